@@ -1,0 +1,1 @@
+"""The emulated MCU board: peripherals and the motors wired to them."""

@@ -1,0 +1,1 @@
+"""Operator-side tools: the ``sandbot`` CLI, the CAN client and the plant."""

@@ -1,0 +1,1 @@
+"""The ``sandbot`` command line."""
