@@ -1,0 +1,255 @@
+"""The emulated MCU board of N robots: timer, PWM, encoders and the six leg motors of each.
+
+Coordinates. The physics runs in *motor coordinates* (the direction the motor turns for a
+positive PWM duty, measured at the gearbox output). Leg coordinates are the paper's leg angle
+theta (clockwise about the axle, forward walking increases it). Per leg::
+
+    leg_angle = direction_sign * motor_angle + zero_offset_rad
+    motor_angle = direction_sign * (leg_angle - zero_offset_rad)     (sign is +-1)
+
+The left legs are mirrored by default (sign -1): a positive duty turns a left leg backwards.
+The encoder counts the motor angle (count 0 = leg at its zero offset), the PWM registers drive
+it; the load torque and the truth angles the board publishes for tests and the plant are in
+leg coordinates.
+
+One ``step(pwm_q15)`` is one control tick, in this order: write the PWM registers (saturating),
+hold voltage and load for the tick, integrate the motors over the tick, latch the encoder
+counters, advance the microsecond timer.
+
+Arrays all have the leading robot axis, shape ``(n_robots, 6)``; no code path depends on N,
+so lane i of an N-robot board is bit-identical to a one-robot board given lane i's inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from firmware.board.encoder import QuadratureEncoders
+from firmware.board.motor import MotorBank, MotorParams
+from firmware.board.pwm import PwmRegisters
+from firmware.board.timer import DEFAULT_TICK_US, Timer
+
+N_LEGS = 6
+N_ROBOTS_MAX = 10_000_000
+
+
+def _six_floats(name: str, value: object) -> tuple[float, ...]:
+    try:
+        items = tuple(float(v) for v in value)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {N_LEGS} finite numbers [rad]") from None
+    if len(items) != N_LEGS or not all(math.isfinite(v) for v in items):
+        raise ValueError(f"{name} must be {N_LEGS} finite numbers [rad] (got {value!r})")
+    return items
+
+
+@dataclass(frozen=True)
+class BoardConfig(MotorParams):
+    """Board wiring on top of the motor physics (``MotorParams``); validated on construction.
+
+    Inherited motor fields (RHex-class proxies, see ``MotorParams``): ``resistance_ohm``
+    [ohm], ``torque_constant_nm_per_a`` [N m/A], ``gear_ratio`` [-], ``rotor_inertia_kgm2``,
+    ``leg_inertia_kgm2`` [kg m^2], ``viscous_friction_nm_s`` [N m s/rad],
+    ``coulomb_friction_nm`` [N m], ``coulomb_smoothing_rad_s`` [rad/s], ``substeps`` [-].
+    """
+
+    counts_per_motor_rev: int = 2000  # [counts/rev] x4 quadrature edges per rotor turn (proxy)
+    supply_v: float = 24.0  # [V] H-bridge supply (proxy)
+    # [-] per leg, +1 or -1: leg angle = sign * motor angle + offset; left side mirrored
+    direction_sign: tuple[int, ...] = (-1, 1, -1, 1, -1, 1)
+    zero_offset_rad: tuple[float, ...] = (0.0,) * N_LEGS  # [rad] leg angle at encoder count 0
+    initial_leg_angle_rad: tuple[float, ...] = (0.0,) * N_LEGS  # [rad] leg angles at boot
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        cpr = self.counts_per_motor_rev
+        if not isinstance(cpr, int) or isinstance(cpr, bool) or not 1 <= cpr <= 1 << 20:
+            raise ValueError(
+                f"counts_per_motor_rev must be an integer in [1, 1048576] (got {cpr!r})"
+            )
+        if not (
+            isinstance(self.supply_v, int | float)
+            and math.isfinite(self.supply_v)
+            and 0 < self.supply_v <= 1000
+        ):
+            raise ValueError(f"supply_v must be in (0, 1000] V (got {self.supply_v!r})")
+        try:
+            signs = tuple(self.direction_sign)
+        except TypeError:
+            signs = ()
+        if len(signs) != N_LEGS or any(
+            isinstance(s, bool) or s not in (-1, 1) or isinstance(s, float) for s in signs
+        ):
+            raise ValueError(
+                f"direction_sign must be {N_LEGS} integers, each -1 or +1 "
+                f"(got {self.direction_sign!r})"
+            )
+        object.__setattr__(self, "direction_sign", tuple(int(s) for s in signs))
+        object.__setattr__(
+            self, "zero_offset_rad", _six_floats("zero_offset_rad", self.zero_offset_rad)
+        )
+        object.__setattr__(
+            self,
+            "initial_leg_angle_rad",
+            _six_floats("initial_leg_angle_rad", self.initial_leg_angle_rad),
+        )
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+class Board:
+    """``n_robots`` emulated motor-controller boards stepped together, one tick per ``step``.
+
+    Published arrays, all ``(n_robots, 6)``, updated in place (keep a reference if you like):
+
+    - ``encoder_counts``: uint16 16-bit quadrature counters (motor coordinates, wrapping)
+    - ``pwm``: int64 PWM registers, Q15 duty last written (-32767..32767, saturated)
+    - ``leg_angle_rad`` / ``leg_velocity_rad_s``: float64 truth, leg coordinates, multi-turn
+    - ``motor_current_a``: float64 winding current at the end of the tick [A], motor coordinates
+    - ``load_torque_nm``: float64, writable; external torque at the leg shaft [N m] in leg
+      coordinates (positive pushes theta up), held over the next step
+
+    The first five are read-only views; change the legs with ``set_leg_angle``.
+    """
+
+    def __init__(
+        self, n_robots: int = 1, config: BoardConfig | None = None, tick_us: int = DEFAULT_TICK_US
+    ) -> None:
+        if (
+            not isinstance(n_robots, int)
+            or isinstance(n_robots, bool)
+            or not 1 <= n_robots <= N_ROBOTS_MAX
+        ):
+            raise ValueError(
+                f"n_robots must be an integer in [1, {N_ROBOTS_MAX}] (got {n_robots!r})"
+            )
+        if config is None:
+            config = BoardConfig()
+        if not isinstance(config, BoardConfig):
+            raise TypeError("config must be a BoardConfig")
+        self.config: BoardConfig = config
+        self.n_robots: int = n_robots
+        self.timer = Timer(tick_us)
+        self.shape: tuple[int, int] = (n_robots, N_LEGS)
+
+        self._sign = np.array(config.direction_sign, dtype=np.float64)
+        self._offset = np.array(config.zero_offset_rad, dtype=np.float64)
+        self.pwm_registers = PwmRegisters(self.shape, config.supply_v)
+        self.encoders = QuadratureEncoders(
+            self.shape, config.counts_per_motor_rev, config.gear_ratio
+        )
+        self.motors = MotorBank(self.shape, config, self.timer.tick_us)
+
+        self._load_leg = np.zeros(self.shape, dtype=np.float64)
+        self._load_motor = np.zeros(self.shape, dtype=np.float64)
+        self._leg_angle = np.zeros(self.shape, dtype=np.float64)
+        self._leg_velocity = np.zeros(self.shape, dtype=np.float64)
+        self._counts_ro = _read_only(self.encoders.counter)
+        self._pwm_ro = _read_only(self.pwm_registers.duty_q15)
+        self._angle_ro = _read_only(self._leg_angle)
+        self._velocity_ro = _read_only(self._leg_velocity)
+        self._current_ro = _read_only(self.motors.current_a)
+        self.set_leg_angle(config.initial_leg_angle_rad)
+
+    # ----- time -----
+    @property
+    def tick_us(self) -> int:
+        """Control-tick period [us]."""
+        return self.timer.tick_us
+
+    @property
+    def now_us(self) -> int:
+        """Time since boot [us] (integer, advanced by ``tick_us`` per step)."""
+        return self.timer.now_us
+
+    # ----- published state -----
+    @property
+    def encoder_counts(self) -> np.ndarray:
+        """(N, 6) uint16 quadrature counter registers (wrap modulo 65536)."""
+        return self._counts_ro
+
+    @property
+    def pwm(self) -> np.ndarray:
+        """(N, 6) int64 PWM registers, Q15 duty (-32767..32767), as last written."""
+        return self._pwm_ro
+
+    @property
+    def leg_angle_rad(self) -> np.ndarray:
+        """(N, 6) float64 leg angle [rad], leg coordinates, multi-turn (truth)."""
+        return self._angle_ro
+
+    @property
+    def leg_velocity_rad_s(self) -> np.ndarray:
+        """(N, 6) float64 leg speed [rad/s], leg coordinates (truth)."""
+        return self._velocity_ro
+
+    @property
+    def motor_current_a(self) -> np.ndarray:
+        """(N, 6) float64 winding current [A] at the end of the last tick, motor coordinates."""
+        return self._current_ro
+
+    @property
+    def load_torque_nm(self) -> np.ndarray:
+        """(N, 6) float64 external torque at the leg shaft [N m], leg coordinates (writable)."""
+        return self._load_leg
+
+    @load_torque_nm.setter
+    def load_torque_nm(self, value: ArrayLike) -> None:
+        self._load_leg[...] = self._leg_array("load_torque_nm", value, "N m")
+
+    # ----- actions -----
+    def step(self, pwm_q15: ArrayLike) -> None:
+        """One control tick: write the PWM registers, advance the physics by ``tick_us``,
+        latch the encoder counters, advance ``now_us``.
+
+        ``pwm_q15``: integer Q15 duties broadcastable to (N, 6); values beyond +-32767
+        saturate. A wrong dtype or shape raises before anything moves.
+        """
+        self.pwm_registers.write(pwm_q15)
+        np.multiply(self._load_leg, self._sign, out=self._load_motor)
+        self.motors.advance(self.pwm_registers.voltage_v, self._load_motor)
+        self._publish()
+        self.timer.advance()
+
+    def set_leg_angle(self, angle_rad: ArrayLike, velocity_rad_s: ArrayLike = 0.0) -> None:
+        """Place the legs (leg coordinates, broadcast to (N, 6)) and latch the counters.
+
+        For tests and set-up; the firmware sees the new counts on its next read.
+        """
+        angle = self._leg_array("angle_rad", angle_rad, "rad")
+        velocity = self._leg_array("velocity_rad_s", velocity_rad_s, "rad/s")
+        self.motors.set_state(self._sign * (angle - self._offset), self._sign * velocity)
+        self._publish()
+
+    def reset(self) -> None:
+        """Back to boot: time 0, PWM 0, no load, legs at rest at ``initial_leg_angle_rad``."""
+        self.timer.reset()
+        self.pwm_registers.reset()
+        self._load_leg.fill(0.0)
+        self.set_leg_angle(self.config.initial_leg_angle_rad)
+
+    # ----- internals -----
+    def _publish(self) -> None:
+        self.encoders.update(self.motors.angle_rad)
+        np.multiply(self.motors.angle_rad, self._sign, out=self._leg_angle)
+        self._leg_angle += self._offset
+        np.multiply(self.motors.velocity_rad_s, self._sign, out=self._leg_velocity)
+
+    def _leg_array(self, name: str, value: ArrayLike, unit: str) -> np.ndarray:
+        try:
+            array = np.broadcast_to(np.asarray(value, dtype=np.float64), self.shape)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{name} must be a number or an array broadcastable to {self.shape} [{unit}]"
+            ) from None
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"{name} must be finite [{unit}]")
+        return array
