@@ -1,0 +1,226 @@
+"""``sandbot model``: the paper's closed-form speed model for one gait, or its landscape.
+
+Examples::
+
+    sandbot model --gait sgk
+    sandbot model --theta-s 1.5 --theta-0 -0.5 --dc 0.55 --law iso --json
+    sandbot model --gait opt --set k_n_m=70 --no-overlap
+    sandbot model --landscape --dc 0.5 --law aniso --out landscape.png
+
+Exit codes: 0 ok, 1 failure (e.g. the figure cannot be written), 2 usage error or a value
+out of range (the message names the allowed range).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+
+from host_tools.plant import model
+from host_tools.plant.forces import OVERRIDABLE, ForceLaw, make_law
+
+
+def _law(name: str, settings: tuple[str, ...]) -> ForceLaw:
+    overrides: dict[str, float] = {}
+    for item in settings:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"{item!r} is not NAME=VALUE", param_hint="--set")
+        try:
+            overrides[key.strip()] = float(value)
+        except ValueError:
+            raise click.BadParameter(f"{value!r} is not a number", param_hint="--set") from None
+    try:
+        return make_law(name, **overrides)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
+
+
+def _gait(
+    gait: str | None, theta_s: float | None, theta_0: float | None, dc: float | None
+) -> tuple[float, float, float]:
+    base: tuple[float | None, ...] = model.GAITS[gait] if gait else (None, None, None)
+    values = [v if v is not None else b for v, b in zip((theta_s, theta_0, dc), base, strict=True)]
+    missing = [
+        n for n, v in zip(("--theta-s", "--theta-0", "--dc"), values, strict=True) if v is None
+    ]
+    if missing:
+        raise click.UsageError(
+            f"give --gait hgk|sgk|opt or all of --theta-s, --theta-0, --dc "
+            f"(missing {', '.join(missing)})"
+        )
+    ts, t0, duty = (float(v) for v in values if v is not None)
+    return ts, t0, duty
+
+
+def _range_text(lo: float, hi: float) -> str:
+    return f"[{lo:+.3f}, {hi:+.3f}] rad"
+
+
+@click.command(name="model")
+@click.option("--gait", type=click.Choice(sorted(model.GAITS)), help="A named gait of the paper.")
+@click.option("--theta-s", type=float, help="Slow-phase extent [rad], allowed [0, 2].")
+@click.option("--theta-0", type=float, help="Slow-phase centre [rad], allowed [-2, 2].")
+@click.option("--dc", type=float, help="Duty cycle, allowed (0, 1]; landscape default 0.5.")
+@click.option(
+    "--omega",
+    type=float,
+    default=model.OMEGA_RAD_S,
+    show_default=True,
+    help="Cycle-averaged limb frequency [rad/s], allowed (0, 20].",
+)
+@click.option(
+    "--law",
+    "law_name",
+    type=click.Choice(["aniso", "iso"]),
+    default="aniso",
+    show_default=True,
+    help="Penetration force law preset.",
+)
+@click.option(
+    "--set",
+    "settings",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help=f"Override a force-law parameter ({', '.join(OVERRIDABLE)}).",
+)
+@click.option("--no-overlap", is_flag=True, help="No tripod-overlap correction for d_c > 0.5.")
+@click.option("--landscape", is_flag=True, help="Draw the (theta_s, theta_0) speed landscape.")
+@click.option(
+    "--out", type=click.Path(dir_okay=False, path_type=Path), help="PNG file for --landscape."
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def cli(
+    gait: str | None,
+    theta_s: float | None,
+    theta_0: float | None,
+    dc: float | None,
+    omega: float,
+    law_name: str,
+    settings: tuple[str, ...],
+    no_overlap: bool,
+    landscape: bool,
+    out: Path | None,
+    as_json: bool,
+) -> None:
+    """Predict SandBot's speed from the paper's closed-form kinematic model."""
+    law = _law(law_name, settings)
+    if not (math.isfinite(omega) and 0.0 < omega <= 20.0):
+        raise click.BadParameter(
+            f"{omega!r} out of range; allowed (0, 20] rad/s", param_hint="--omega"
+        )
+    if landscape:
+        _landscape(gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json)
+        return
+    if out is not None:
+        raise click.UsageError("--out is only used with --landscape")
+    ts, t0, duty = _gait(gait, theta_s, theta_0, dc)
+    try:
+        model.validate_gait(ts, t0, duty, omega)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    p = model.predict(ts, t0, duty, omega, law, overlap=not no_overlap)
+    swimming = bool(p.swimming)
+    step = float(p.step_m)
+    speed_cm_s = float(p.speed_m_s) * 100.0
+    slow = (float(p.theta_i_rad), float(p.theta_f_rad))
+    rotary = None if swimming else (float(p.beta_i_rad), float(p.beta_f_rad))
+    overlap = (float(p.psi_i_rad), float(p.psi_f_rad)) if step > 0 else None
+    bound = float(model.theta_s_bound(duty, omega, law))
+    if as_json:
+        figures = {
+            "gait": {"name": gait, "theta_s": ts, "theta_0": t0, "duty": duty, "omega": omega},
+            "law": law.to_dict(),
+            "overlap_correction": not no_overlap,
+            "speed_cm_s": speed_cm_s,
+            "step_cm": step * 100.0,
+            "slow_phase_rad": list(slow),
+            "omega_s_rad_s": float(p.omega_s_rad_s),
+            "required_force_n": float(p.required_force_n),
+            "swimming": swimming,
+            "rotary_range_rad": None if rotary is None else list(rotary),
+            "slow_phase_overlap_rad": None if overlap is None else list(overlap),
+            "overlap_factor": float(p.factor),
+            "theta_s_bound_rad": bound,
+        }
+        click.echo(json.dumps(figures, indent=2))
+        return
+    name = f"{gait.upper()} " if gait else ""
+    law_text = "anisotropic" if law.kind == "aniso" else "isotropic"
+    extra = f", b {law.b:g}, beta_0 {law.beta_0_rad:g} rad" if law.kind == "aniso" else ""
+    lines = [
+        f"gait            {name}{{theta_s, theta_0, d_c}} = {{{ts:g}, {t0:g}, {duty:g}}}, "
+        f"omega {omega:g} rad/s",
+        f"law             {law_text} (k {law.k_n_m:g} N/m, dt {law.dt_s:g} s{extra})",
+        f"speed           {speed_cm_s:.2f} cm/s",
+        f"step size       {step * 100.0:.2f} cm per tripod step",
+        f"slow phase      {_range_text(*slow)} (omega_s {float(p.omega_s_rad_s):.2f} rad/s, "
+        f"W = {float(p.required_force_n):.2f} N)",
+    ]
+    if rotary is None:
+        lines.append(
+            f"rotary walking  none: the robot swims (F_p never reaches W; peak F_p "
+            f"{law.peak_force_n:.2f} N); the model predicts 0, the paper measured ~1 cm/s"
+        )
+    else:
+        lines.append(f"rotary walking  {_range_text(*rotary)}")
+    if overlap is not None:
+        lo, hi = overlap
+        lines.append(f"overlap         {_range_text(lo, hi)} ({hi - lo:.3f} rad of the slow phase)")
+    else:
+        lines.append("overlap         none (the slow phase misses the rotary walking range)")
+    note = " (correction off)" if no_overlap else " (1 for d_c <= 0.5, linear to 0.5 at d_c = 1)"
+    lines.append(f"tripod overlap  factor {float(p.factor):.3f}{note}")
+    lines.append(f"theta_s bound   {bound:.3f} rad (no rotary walking above)")
+    click.echo("\n".join(lines))
+
+
+def _landscape(
+    gait: str | None,
+    theta_s: float | None,
+    theta_0: float | None,
+    dc: float | None,
+    omega: float,
+    law: ForceLaw,
+    overlap: bool,
+    out: Path | None,
+    as_json: bool,
+) -> None:
+    if gait or theta_s is not None or theta_0 is not None:
+        raise click.UsageError(
+            "--landscape takes only --dc, --omega, --law, --set, --no-overlap, --out"
+        )
+    if out is None:
+        raise click.UsageError("--landscape needs --out FILE.png")
+    duty = 0.5 if dc is None else dc
+    if not (math.isfinite(duty) and 0.0 < duty <= 1.0):
+        raise click.BadParameter(f"{duty!r} out of range; allowed (0, 1]", param_hint="--dc")
+    from host_tools.figures import landscape_figure  # matplotlib only when drawing
+
+    try:
+        land = landscape_figure(out, law, duty, omega, overlap)
+    except OSError as exc:
+        click.echo(f"error: cannot write {out}: {exc}", err=True)
+        raise click.exceptions.Exit(1) from None
+    ts_pk, t0_pk, v_pk = land.peak()
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "out": str(out),
+                    "duty": duty,
+                    "omega": omega,
+                    "law": law.to_dict(),
+                    "peak": {"theta_s": ts_pk, "theta_0": t0_pk, "speed_cm_s": v_pk * 100},
+                },
+                indent=2,
+            )
+        )
+    else:
+        click.echo(
+            f"peak {v_pk * 100:.2f} cm/s at theta_s {ts_pk:.3f}, theta_0 {t0_pk:.3f} rad "
+            f"(d_c {duty:g}); wrote {out}"
+        )

@@ -1,0 +1,81 @@
+"""``sandbot speed LOG``: body distance and average speed from a recorded telemetry log.
+
+The log (.log, .asc or .blf, optionally gzipped) is decoded with the DBC; each segment of one
+active gait with the clock running is run through the time-domain plant.
+
+Exit codes: 0 ok, 1 the log cannot be read or holds no usable telemetry, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from host_tools.plant.body import OVERLAP_RULES
+from host_tools.plant.forces import make_law
+from host_tools.speed import speed_from_log
+from host_tools.telemetry import TelemetryError
+
+
+@click.command(name="speed")
+@click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--node",
+    type=click.IntRange(1, 15),
+    default=1,
+    show_default=True,
+    help="Board node id (1..15).",
+)
+@click.option(
+    "--law",
+    "law_name",
+    type=click.Choice(["aniso", "iso"]),
+    default="aniso",
+    show_default=True,
+    help="Penetration force law preset.",
+)
+@click.option(
+    "--skip-cycles",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Leg cycles to leave out at the start of each segment (settling).",
+)
+@click.option(
+    "--overlap-rule",
+    type=click.Choice(OVERLAP_RULES),
+    default="linear",
+    show_default=True,
+    help="Body advance while both tripods are in the slow phase.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
+def cli(
+    log: Path, node: int, law_name: str, skip_cycles: int, overlap_rule: str, as_json: bool
+) -> None:
+    """Body distance and average speed per gait segment of a telemetry LOG."""
+    try:
+        report = speed_from_log(log, node, make_law(law_name), skip_cycles, overlap_rule)
+    except TelemetryError as exc:
+        click.echo(f"error: {exc}", err=True)
+        raise click.exceptions.Exit(1) from None
+    if as_json:
+        click.echo(json.dumps(report.to_dict(), indent=2))
+        return
+    click.echo(f"{report.path} (node {node}, {law_name} law)")
+    click.echo(
+        f"{'seq':>4} {'theta_s':>8} {'theta_0':>8} {'d_c':>6} {'omega':>6} "
+        f"{'time [s]':>9} {'cycles':>6} {'dist [cm]':>10} {'speed [cm/s]':>12}"
+    )
+    for s in report.segments:
+        g = s.gait
+        click.echo(
+            f"{g.seq:>4} {g.theta_s:>8.3f} {g.theta_0:>8.3f} {g.duty:>6.3f} {g.omega:>6.2f} "
+            f"{s.t_end_s - s.t_start_s:>9.2f} {s.cycles:>6} {s.distance_m * 100:>10.2f} "
+            f"{s.average_speed_m_s * 100:>12.2f}"
+        )
+    click.echo(
+        f"{'total':<36} {report.duration_s:>9.2f} {'':>6} {report.distance_m * 100:>10.2f} "
+        f"{report.average_speed_m_s * 100:>12.2f}"
+    )

@@ -1,0 +1,181 @@
+"""Penetration force laws of a c-leg rotating into granular media, and the rotary walking range.
+
+Two laws from Li et al. (2010), both functions of the leg angle ``theta`` [rad] (clockwise about
+the axle, 0 when the c-leg's centre of curvature is straight below it):
+
+* isotropic (the earlier study): ``F = k z = 2 R k (cos(theta) - h / 2R)``;
+* anisotropic (this paper): ``F = 2 R k' {cos[b (theta - beta_0)] + 1}``.
+
+Both are zero while the leg is out of the ground (depth ``z = 2 R cos(theta) - h <= 0``, i.e.
+``|theta| >= arccos(h / 2R)``). Angles are wrapped to ``[-pi, pi)`` before the law is applied,
+so multi-turn angles may be passed.
+
+The required force to support and accelerate the body is ``W = m (g + a)`` with
+``a = R omega / dt``; the rotary walking range ``[beta_i, beta_f]`` is where the leg is in the
+ground and ``F >= W``. Both laws are unimodal on the in-ground interval, so the range is one
+interval, found here in closed form (``arccos``) and vectorised over ``W``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+LawKind = Literal["iso", "aniso"]
+
+#: Standard gravity used throughout the plant [m/s^2].
+G_STANDARD = 9.81
+
+
+@dataclass(frozen=True)
+class ForceLaw:
+    """A penetration force law with the robot's geometry and the granular constants.
+
+    Every field is overridable (``dataclasses.replace`` or :func:`make_law`); values are
+    validated on construction and out-of-range values raise ``ValueError`` naming the range.
+    """
+
+    kind: LawKind  # "iso" (F = k z) or "aniso" (F = 2 R k' {cos[b (theta - beta_0)] + 1})
+    k_n_m: float  # penetration stiffness k (iso) or k' (aniso) [N/m]
+    dt_s: float  # response time Delta t of the leg-media interaction [s]
+    b: float = 0.8  # angular scale of the anisotropic law [1] (unused by "iso")
+    beta_0_rad: float = -0.75  # angle of the anisotropic force peak [rad] (unused by "iso")
+    radius_m: float = 0.0355  # c-leg radius R [m]
+    hip_height_m: float = 0.025  # axle height above the ground with the body resting, h [m]
+    mass_kg: float = 2.3 / 3.0  # mass carried by one leg in the model, m (1/3 of 2.3 kg) [kg]
+    g_m_s2: float = G_STANDARD  # gravity [m/s^2]
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("iso", "aniso"):
+            raise ValueError(f"force law kind must be 'iso' or 'aniso', got {self.kind!r}")
+        positive = {
+            "k_n_m": self.k_n_m,
+            "dt_s": self.dt_s,
+            "radius_m": self.radius_m,
+            "mass_kg": self.mass_kg,
+            "g_m_s2": self.g_m_s2,
+            "b": self.b,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(self.hip_height_m) and 0.0 <= self.hip_height_m < 2 * self.radius_m):
+            raise ValueError(
+                f"hip_height_m must be in [0, 2 R) = [0, {2 * self.radius_m:g}) m, "
+                f"got {self.hip_height_m!r}"
+            )
+        if not (math.isfinite(self.beta_0_rad) and -math.pi <= self.beta_0_rad <= math.pi):
+            raise ValueError(f"beta_0_rad must be in [-pi, pi], got {self.beta_0_rad!r}")
+        if self.kind == "aniso":
+            # The law must be unimodal on the in-ground interval for the closed-form range.
+            lo = self.b * (-self.ground_limit_rad - self.beta_0_rad)
+            hi = self.b * (self.ground_limit_rad - self.beta_0_rad)
+            if lo < -math.pi or hi > math.pi:
+                raise ValueError(
+                    "anisotropic law must be unimodal in the ground: b * |theta - beta_0| <= pi over "
+                    f"|theta| < {self.ground_limit_rad:.4f} rad; got b = {self.b!r}, "
+                    f"beta_0 = {self.beta_0_rad!r}"
+                )
+
+    # -- derived constants -------------------------------------------------------------------
+    @property
+    def ground_limit_rad(self) -> float:
+        """Largest |theta| with the leg in the ground, arccos(h / 2R) [rad]."""
+        return math.acos(self.hip_height_m / (2.0 * self.radius_m))
+
+    @property
+    def peak_angle_rad(self) -> float:
+        """Angle of the largest force inside the ground [rad]."""
+        if self.kind == "iso":
+            return 0.0
+        return float(np.clip(self.beta_0_rad, -self.ground_limit_rad, self.ground_limit_rad))
+
+    @property
+    def peak_force_n(self) -> float:
+        """Largest force over all angles [N]."""
+        return float(self.force(self.peak_angle_rad))
+
+    # -- the law -----------------------------------------------------------------------------
+    def force(self, theta_rad: ArrayLike) -> NDArray[np.float64]:
+        """Penetration force F_p(theta) [N]; 0 out of the ground. Any shape; angles wrap."""
+        theta = wrap_angle(np.asarray(theta_rad, dtype=np.float64))
+        r, h = self.radius_m, self.hip_height_m
+        in_ground = np.abs(theta) < self.ground_limit_rad
+        if self.kind == "iso":
+            f = 2.0 * r * self.k_n_m * (np.cos(theta) - h / (2.0 * r))
+        else:
+            f = 2.0 * r * self.k_n_m * (np.cos(self.b * (theta - self.beta_0_rad)) + 1.0)
+        return np.where(in_ground, np.maximum(f, 0.0), 0.0)
+
+    def acceleration(self, omega_rad_s: ArrayLike) -> NDArray[np.float64]:
+        """Body acceleration a = R |omega| / dt when the ground solidifies [m/s^2]."""
+        return self.radius_m * np.abs(np.asarray(omega_rad_s, dtype=np.float64)) / self.dt_s
+
+    def required_force(self, omega_rad_s: ArrayLike) -> NDArray[np.float64]:
+        """Force W = m (g + a) needed to support and accelerate the body [N]."""
+        return self.mass_kg * (self.g_m_s2 + self.acceleration(omega_rad_s))
+
+    def rotary_range(
+        self, required_force_n: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Rotary walking range for a required force W [N] (any shape).
+
+        Returns ``(beta_i, beta_f, walks)``: the interval [rad] where the leg is in the ground
+        and F >= W, and a mask that is False where F never reaches W (swimming; there
+        ``beta_i = beta_f`` = the peak angle, an empty interval).
+        """
+        w = np.asarray(required_force_n, dtype=np.float64)
+        r, lim = self.radius_m, self.ground_limit_rad
+        if self.kind == "iso":
+            c = w / (2.0 * r * self.k_n_m) + self.hip_height_m / (2.0 * r)
+            half = np.arccos(np.clip(c, -1.0, 1.0))
+            lo, hi = -half, half
+        else:
+            c = w / (2.0 * r * self.k_n_m) - 1.0
+            half = np.arccos(np.clip(c, -1.0, 1.0)) / self.b
+            lo, hi = self.beta_0_rad - half, self.beta_0_rad + half
+        beta_i = np.maximum(lo, -lim)
+        beta_f = np.minimum(hi, lim)
+        walks = (w <= self.peak_force_n) & (beta_f > beta_i)
+        peak = self.peak_angle_rad
+        return np.where(walks, beta_i, peak), np.where(walks, beta_f, peak), walks
+
+    def to_dict(self) -> dict[str, float | str]:
+        """All fields, for JSON output."""
+        return dataclasses.asdict(self)
+
+
+def wrap_angle(theta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Wrap angles to [-pi, pi) [rad]."""
+    return (theta_rad + np.pi) % (2.0 * np.pi) - np.pi
+
+
+#: The paper's isotropic fit (Sec. 2.2 and 4.1): k = 210 N/m, Delta t = 0.37 s.
+ISOTROPIC = ForceLaw(kind="iso", k_n_m=210.0, dt_s=0.37)
+#: The paper's anisotropic fit (Sec. 4.2): k' = 65 N/m, Delta t = 0.4 s, b = 0.8, beta_0 = -0.75.
+ANISOTROPIC = ForceLaw(kind="aniso", k_n_m=65.0, dt_s=0.4, b=0.8, beta_0_rad=-0.75)
+
+#: Named presets, by the names the CLI uses.
+PRESETS: dict[str, ForceLaw] = {"iso": ISOTROPIC, "aniso": ANISOTROPIC}
+
+#: Field names that may be overridden (everything but the kind).
+OVERRIDABLE = tuple(f.name for f in dataclasses.fields(ForceLaw) if f.name != "kind")
+
+
+def make_law(name: str = "aniso", **overrides: float) -> ForceLaw:
+    """A preset by name (``"iso"`` or ``"aniso"``) with any field overridden.
+
+    Raises ``ValueError`` for an unknown preset, an unknown field or an out-of-range value.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown force law {name!r}; choose one of {sorted(PRESETS)}")
+    unknown = sorted(set(overrides) - set(OVERRIDABLE))
+    if unknown:
+        raise ValueError(f"unknown force-law parameter(s) {unknown}; allowed: {list(OVERRIDABLE)}")
+    values = {k: float(v) for k, v in overrides.items()}
+    return dataclasses.replace(PRESETS[name], **values)  # type: ignore[arg-type]

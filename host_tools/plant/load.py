@@ -1,0 +1,62 @@
+"""Terrain load torque on each leg, from the same penetration force law as the body model.
+
+Sign convention: the torque [N m] is what the terrain applies to the leg about its axle, in
+leg coordinates, positive in the direction of increasing leg angle (forward walking). It adds
+to the motor's drive torque; the rig maps it to motor coordinates with the leg's direction
+sign. The derivation is in ``docs/physics-choices.md``; in short, a contact force on a
+circular c-leg (normal to the arc) acts along a line through the arc's centre of curvature C,
+which sits at ``R (-sin theta, -cos theta)`` from the axle (x forward, y up), so
+
+* a leg on solidified ground carries its share of ``W = m (g + a)`` vertically through C:
+  ``tau = + share W R sin(theta)`` -- it resists while the leg lifts the body
+  (``theta < 0``) and gives the work back while lowering it (``theta > 0``);
+* a leg in fluidised ground yields the material at the penetration force ``F_p(theta)``, and
+  the (dissipative) reaction through C opposes the motion of C:
+  ``tau = -F_p(theta) R s(omega)``, ``s = tanh(omega / omega_eps)`` a smoothed sign;
+* a leg out of the ground feels nothing.
+
+``|tau| <= R max(W, F_p)``: below ~0.33 N m for the paper's parameters and leg speeds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+
+#: Leg speed over which the fluidised-ground torque's sign is smoothed [rad/s].
+OMEGA_EPS_RAD_S = 0.2
+
+
+def load_torque(
+    leg_angle_rad: ArrayLike,
+    leg_velocity_rad_s: ArrayLike,
+    solid: ArrayLike,
+    law: ForceLaw = ANISOTROPIC,
+    load_share: ArrayLike = 1.0,
+    omega_eps_rad_s: float = OMEGA_EPS_RAD_S,
+) -> NDArray[np.float64]:
+    """Terrain torque on each leg [N m], any shape (e.g. (N, 6)), leg coordinates.
+
+    ``solid`` marks legs rotary-walking on solidified ground (from
+    :class:`host_tools.plant.body.BodyIntegrator`); ``load_share`` is the fraction of
+    ``W = m (g + R |omega| / dt)`` each solid leg carries (1, or 1/2 while both tripods are in
+    their slow phase).
+    """
+    theta = np.asarray(leg_angle_rad, dtype=np.float64)
+    omega = np.asarray(leg_velocity_rad_s, dtype=np.float64)
+    is_solid = np.asarray(solid, dtype=bool)
+    r = law.radius_m
+    f_p = law.force(theta)
+    in_ground = f_p > 0.0
+    w = law.required_force(omega) * np.asarray(load_share, dtype=np.float64)
+    tau_solid = w * r * np.sin(theta)
+    tau_fluid = -f_p * r * np.tanh(omega / omega_eps_rad_s)
+    return np.where(in_ground & is_solid, tau_solid, np.where(in_ground, tau_fluid, 0.0))
+
+
+def max_load_torque(law: ForceLaw = ANISOTROPIC, omega_max_rad_s: float = 20.0) -> float:
+    """Upper bound of |load_torque| [N m] for leg speeds up to ``omega_max_rad_s``."""
+    w_max = float(law.required_force(omega_max_rad_s))
+    return law.radius_m * max(w_max, law.peak_force_n)

@@ -1,0 +1,164 @@
+"""Body distance and average speed from telemetry: leg trajectories through the plant.
+
+A log is decoded (:mod:`host_tools.telemetry`), cut into segments of one active gait with the
+clock running, each segment's six leg trajectories are put on one uniform time grid (linear
+interpolation of the multi-turn angles and of the measured velocities) and fed to the body
+integrator (:func:`host_tools.plant.body.integrate_body`), whose slow-phase rule uses the
+gait the board reported. Per segment: distance, duration and the average speed over whole
+cycles of leg 0; in total: the sum of distances over the sum of durations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from host_tools.plant.body import integrate_body, whole_cycle_speed
+from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+from host_tools.telemetry import GaitValues, TelemetryError, TelemetryLog, read_log
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One stretch of the log with one gait and the clock running."""
+
+    gait: GaitValues
+    t_start_s: float
+    t_end_s: float
+    distance_m: float  # body travel over the segment [m]
+    average_speed_m_s: float  # over whole cycles of leg 0 [m/s]
+    cycles: int  # whole cycles averaged over (0: too short, whole segment used)
+    t_s: NDArray  # (T,) grid [s]
+    position_m: NDArray  # (T,) body position, 0 at the segment start [m]
+
+    def to_dict(self) -> dict:
+        return {
+            "gait": self.gait.to_dict(),
+            "t_start_s": self.t_start_s,
+            "t_end_s": self.t_end_s,
+            "duration_s": self.t_end_s - self.t_start_s,
+            "distance_m": self.distance_m,
+            "average_speed_m_s": self.average_speed_m_s,
+            "cycles": self.cycles,
+        }
+
+
+@dataclass(frozen=True)
+class SpeedReport:
+    """Every segment and the totals."""
+
+    path: str
+    node: int
+    segments: list[Segment]
+    distance_m: float
+    duration_s: float
+    average_speed_m_s: float
+
+    def to_dict(self) -> dict:
+        return {
+            "log": self.path,
+            "node": self.node,
+            "segments": [s.to_dict() for s in self.segments],
+            "total": {
+                "distance_m": self.distance_m,
+                "duration_s": self.duration_s,
+                "average_speed_m_s": self.average_speed_m_s,
+            },
+        }
+
+
+def _runs(key: NDArray[np.int64]) -> list[tuple[int, int]]:
+    """(start, stop) index pairs of the maximal runs of equal values >= 0."""
+    if key.size == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(key) != 0) + 1
+    starts = np.concatenate([[0], cuts])
+    stops = np.concatenate([cuts, [key.size]])
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if key[a] >= 0]
+
+
+def segments_from_log(
+    log: TelemetryLog,
+    law: ForceLaw = ANISOTROPIC,
+    skip_cycles: int = 0,
+    overlap_rule: str = "linear",
+    min_samples: int = 3,
+) -> list[Segment]:
+    """Segments of ``log`` with their distance and speed (see the module docstring)."""
+    legs = log.legs
+    if any(leg.tick.size == 0 for leg in legs):
+        missing = [i for i, leg in enumerate(legs) if leg.tick.size == 0]
+        raise TelemetryError(f"no MOTOR_TELEM in the log for leg(s) {missing} of node {log.node}")
+    ref = legs[0]
+    # segment key on leg 0's samples: the gait seq when running and the gait is known
+    known = np.isin(ref.gait_seq, list(log.gaits)) & ref.running
+    key = np.where(known, ref.gait_seq, -1)
+    # a new run starts at every change of key; equal seq on both sides of a stop stays split
+    segments: list[Segment] = []
+    for a, b in _runs(key):
+        if b - a < min_samples:
+            continue
+        t0, t1 = float(ref.t_s[a]), float(ref.t_s[b - 1])
+        gait = log.gaits[int(key[a])]
+        step = float(np.median(np.diff(ref.t_s[a:b])))
+        # common grid over the span every leg covers
+        lo = max(t0, *(float(leg.t_s[0]) for leg in legs))
+        hi = min(t1, *(float(leg.t_s[-1]) for leg in legs))
+        if hi - lo < 2 * step:
+            continue
+        n = int(np.floor((hi - lo) / step)) + 1
+        grid = lo + step * np.arange(n)
+        ang = np.stack([np.interp(grid, leg.t_s, leg.angle_rad) for leg in legs], axis=-1)
+        vel = np.stack([np.interp(grid, leg.t_s, leg.velocity_rad_s) for leg in legs], axis=-1)
+        traj = integrate_body(
+            grid,
+            ang,
+            gait.theta_s,
+            gait.theta_0,
+            gait.duty,
+            law,
+            overlap_rule=overlap_rule,
+            leg_velocity_rad_s=vel,
+        )
+        fig = whole_cycle_speed(traj.t_s, traj.position_m, traj.leg_angle_rad[:, 0], skip_cycles)
+        segments.append(
+            Segment(
+                gait,
+                float(grid[0]),
+                float(grid[-1]),
+                fig.distance_m,
+                fig.average_speed_m_s,
+                fig.cycles,
+                traj.t_s,
+                traj.position_m,
+            )
+        )
+    return segments
+
+
+def speed_from_log(
+    path: Path | str,
+    node: int = 1,
+    law: ForceLaw = ANISOTROPIC,
+    skip_cycles: int = 0,
+    overlap_rule: str = "linear",
+) -> SpeedReport:
+    """Decode a log and report distance and speed per gait segment and in total."""
+    log = read_log(path, node)
+    if all(leg.tick.size == 0 for leg in log.legs):
+        raise TelemetryError(f"no MOTOR_TELEM frames of node {node} in {path}")
+    if not log.gaits:
+        raise TelemetryError(f"no gait in {path}: no GAIT_STATUS frame of node {node} with a gait")
+    segments = segments_from_log(log, law, skip_cycles, overlap_rule)
+    if not segments:
+        raise TelemetryError(
+            f"no segment of {path} has a known gait with the clock running (node {node})"
+        )
+    distance = float(sum(s.distance_m for s in segments))
+    duration = float(sum(s.t_end_s - s.t_start_s for s in segments))
+    return SpeedReport(
+        str(path), node, segments, distance, duration, distance / duration if duration > 0 else 0.0
+    )

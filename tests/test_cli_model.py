@@ -1,0 +1,121 @@
+"""``sandbot model`` and ``sandbot figures``: figures, ranges, exit codes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from host_tools.cli.main import main
+from host_tools.plant import model
+from host_tools.plant.forces import ISOTROPIC, make_law
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def run(*args: str):
+    return CliRunner().invoke(main, ["model", *args])
+
+
+def as_json(*args: str) -> dict:
+    res = run(*args, "--json")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.output)
+
+
+@pytest.mark.parametrize("name", ["hgk", "sgk", "opt"])
+def test_named_gait_json_equals_the_model(name: str) -> None:
+    data = as_json("--gait", name)
+    ts, t0, dc = model.GAITS[name]
+    p = model.predict(ts, t0, dc)
+    assert data["speed_cm_s"] == pytest.approx(float(p.speed_m_s) * 100)
+    assert data["step_cm"] == pytest.approx(float(p.step_m) * 100)
+    assert data["rotary_range_rad"] == pytest.approx([float(p.beta_i_rad), float(p.beta_f_rad)])
+    assert data["slow_phase_overlap_rad"] == pytest.approx([float(p.psi_i_rad), float(p.psi_f_rad)])
+    assert data["gait"] == {"name": name, "theta_s": ts, "theta_0": t0, "duty": dc, "omega": 8.0}
+    assert data["swimming"] is False
+
+
+def test_explicit_triplet_equals_named_gait_and_options_apply() -> None:
+    named = as_json("--gait", "hgk")
+    explicit = as_json("--theta-s", "0.85", "--theta-0", "0.13", "--dc", "0.56")
+    assert explicit["speed_cm_s"] == named["speed_cm_s"]
+    no_ov = as_json("--gait", "hgk", "--no-overlap")
+    assert no_ov["speed_cm_s"] == pytest.approx(named["speed_cm_s"] / (1 - 0.06))
+    iso = as_json("--gait", "hgk", "--law", "iso")
+    assert iso["speed_cm_s"] == pytest.approx(
+        float(model.speed(0.85, 0.13, 0.56, law=ISOTROPIC)) * 100
+    )
+    stiff = as_json("--gait", "opt", "--set", "k_n_m=80", "--omega", "10")
+    expect = model.speed(1.5, -0.5, 0.55, 10.0, make_law("aniso", k_n_m=80.0))
+    assert stiff["speed_cm_s"] == pytest.approx(float(expect) * 100)
+    assert stiff["law"]["k_n_m"] == 80.0
+
+
+def test_text_output_names_every_figure() -> None:
+    res = run("--gait", "sgk")
+    assert res.exit_code == 0
+    for word in ("speed", "8.29 cm/s", "step size", "rotary walking", "overlap", "slow phase"):
+        assert word in res.output
+
+
+def test_swimming_is_reported() -> None:
+    res = run("--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.05")
+    assert res.exit_code == 0 and "swims" in res.output and "0.00 cm/s" in res.output
+    data = as_json("--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.05")
+    assert data["swimming"] is True and data["rotary_range_rad"] is None and data["speed_cm_s"] == 0
+
+
+@pytest.mark.parametrize(
+    "args, allowed",
+    [
+        (["--theta-s", "2.5", "--theta-0", "0", "--dc", "0.5"], "[0, 2] rad"),
+        (["--theta-s", "1", "--theta-0", "-2.01", "--dc", "0.5"], "[-2, 2] rad"),
+        (["--theta-s", "1", "--theta-0", "0", "--dc", "1.2"], "(0, 1]"),
+        (["--gait", "sgk", "--omega", "0"], "(0, 20] rad/s"),
+        (["--theta-s", "nan", "--theta-0", "0", "--dc", "0.5"], "[0, 2] rad"),
+        (["--gait", "sgk", "--set", "k_n_m=-3"], "k_n_m must be"),
+        (["--gait", "sgk", "--set", "depth=3"], "unknown force-law parameter"),
+        (["--theta-s", "1"], "missing --theta-0, --dc"),
+        (["--gait", "fast"], "'hgk'"),
+        (["--gait", "sgk", "--out", "x.png"], "only used with --landscape"),
+        (["--landscape"], "needs --out"),
+        (["--landscape", "--gait", "sgk", "--out", "x.png"], "--landscape takes only"),
+    ],
+)
+def test_bad_values_exit_2_naming_the_range(args: list[str], allowed: str) -> None:
+    res = run(*args)
+    assert res.exit_code == 2, res.output
+    assert allowed in res.output and "Traceback" not in res.output
+
+
+def test_landscape_writes_png_and_reports_peak(tmp_path: Path) -> None:
+    out = tmp_path / "land.png"
+    res = run("--landscape", "--dc", "0.5", "--out", str(out), "--json")
+    assert res.exit_code == 0, res.output
+    peak = json.loads(res.output)["peak"]
+    assert abs(peak["theta_s"] - 1.5) < 0.1 and abs(peak["theta_0"] + 0.5) < 0.1
+    assert out.read_bytes()[:8] == PNG_MAGIC
+    iso = run("--landscape", "--law", "iso", "--out", str(tmp_path / "iso.png"))
+    assert iso.exit_code == 0 and "theta_0 0.000" in iso.output
+    bad = run("--landscape", "--out", str(tmp_path / "no" / "dir" / "x.png"))
+    assert bad.exit_code == 1 and "cannot write" in bad.output
+
+
+def test_figures_command_writes_every_figure(tmp_path: Path) -> None:
+    res = CliRunner().invoke(main, ["figures", "--out", str(tmp_path / "figs")])
+    assert res.exit_code == 0, res.output
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == sorted(
+        [
+            "landscape_aniso.png",
+            "landscape_iso.png",
+            "speed_vs_duty.png",
+            "speed_vs_theta_s.png",
+            "body_ideal.png",
+        ]
+    )
+    for n in names:
+        assert (tmp_path / "figs" / n).read_bytes()[:8] == PNG_MAGIC

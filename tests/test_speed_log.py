@@ -1,0 +1,238 @@
+"""Telemetry log -> leg trajectories -> body speed, in .log, .asc and .blf (frames from the DBC)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware import DBC_PATH
+from host_tools.cli.main import main
+from host_tools.plant import body, model
+from host_tools.speed import speed_from_log
+from host_tools.telemetry import TelemetryError, read_log, unwrap_with_velocity
+
+DB = cantools.database.load_file(str(DBC_PATH))
+TICK_US = 1000
+
+
+def frame(name: str, node: int, values: dict, stamp: float) -> can.Message:
+    m = DB.get_message_by_name(name)
+    return can.Message(
+        arbitration_id=(m.frame_id & 0x7F0) | node,
+        data=m.encode(values),
+        is_extended_id=False,
+        timestamp=stamp,
+    )
+
+
+def telemetry_frames(
+    gaits: list[tuple[int, float, float, float, float]],
+    node: int = 1,
+    cycles: float = 4.0,
+    rate_hz: int = 100,
+    tick0: int = 70_000,
+    status_first: bool = True,
+) -> list[can.Message]:
+    """Frames of a board running each (seq, theta_s, theta_0, d_c, omega) with ideal legs.
+
+    STATUS and GAIT_STATUS at 10 Hz, MOTOR_TELEM for six legs and CLOCK_TELEM at ``rate_hz``.
+    """
+    out: list[can.Message] = []
+    tick, wall = tick0, 1000.0
+    every = 1_000_000 // rate_hz // TICK_US
+    for seq, ts, t0, dc, om in gaits:
+        n_ticks = int(round(cycles * 2 * math.pi / om / (TICK_US * 1e-6)))
+        for k in range(0, n_ticks, every):
+            t = k * TICK_US * 1e-6
+            now = tick + k
+            stamp = wall + t
+            status = [
+                frame(
+                    "STATUS",
+                    node,
+                    dict(
+                        State=3, TickPeriodUs=TICK_US, Faults=0, ActiveGaitSeq=seq, Tick=now % 2**32
+                    ),
+                    stamp,
+                ),
+                frame(
+                    "GAIT_STATUS",
+                    node,
+                    dict(
+                        ActiveThetaS=ts,
+                        ActiveTheta0=t0,
+                        ActiveDutyCycle=dc,
+                        ActiveOmega=om,
+                        ActiveGaitSeq=seq,
+                    ),
+                    stamp,
+                ),
+            ]
+            if k % 100 == 0 and (status_first or k > 300 or seq != gaits[0][0]):
+                out += status
+            out.append(
+                frame(
+                    "CLOCK_TELEM",
+                    node,
+                    dict(TickLo=now % 65536, ClockPhase=0.0, CycleCount=0, ActiveGaitSeq=seq),
+                    stamp,
+                )
+            )
+            ang = body.ideal_leg_angles(np.array([t, t + 1e-5]), ts, t0, dc, om)
+            vel = (ang[1] - ang[0]) / 1e-5
+            for leg in range(6):
+                wrapped = (ang[0, leg] + math.pi) % (2 * math.pi) - math.pi
+                out.append(
+                    frame(
+                        "MOTOR_TELEM",
+                        node,
+                        dict(
+                            MotorIndex=leg,
+                            Pwm=0.0,
+                            LegVelocity=float(np.clip(vel[leg], -40.9, 40.9)),
+                            TickLo=now % 65536,
+                            LegAngle=min(wrapped, 3.1414),
+                            TrackingError=0.0,
+                        ),
+                        stamp + 1e-4 * leg,
+                    )
+                )
+        tick += n_ticks
+        wall += n_ticks * TICK_US * 1e-6
+    return out
+
+
+def write_log(path: Path, frames: list[can.Message]) -> Path:
+    with can.Logger(str(path)) as logger:
+        for f in frames:
+            logger.on_message_received(f)
+    return path
+
+
+PAPER = [(i + 1, *model.GAITS[n], 8.0) for i, n in enumerate(("hgk", "sgk", "opt"))]
+
+
+@pytest.fixture(scope="module")
+def paper_frames() -> list[can.Message]:
+    # node 2 interleaved with other gaits must not disturb node 1
+    other = telemetry_frames([(7, 0.5, 1.0, 0.3, 5.0)], node=2, cycles=6.0)
+    frames = telemetry_frames(PAPER)
+    merged = sorted(frames + other, key=lambda m: m.timestamp)
+    return merged
+
+
+@pytest.mark.parametrize("ext", ["log", "asc", "blf"])
+def test_speed_from_log_matches_the_model(tmp_path: Path, paper_frames, ext: str) -> None:
+    path = write_log(tmp_path / f"run.{ext}", paper_frames)
+    report = speed_from_log(path)
+    assert [s.gait.seq for s in report.segments] == [1, 2, 3]
+    for seg, (_, ts, t0, dc, om) in zip(report.segments, PAPER, strict=True):
+        assert (seg.gait.theta_s, seg.gait.theta_0, seg.gait.duty) == pytest.approx((ts, t0, dc))
+        v_cf = float(model.speed(ts, t0, dc, om))
+        assert seg.average_speed_m_s == pytest.approx(v_cf, rel=0.03)
+        assert seg.cycles >= 3
+        # time from the extended tick: tick0 = 70000 > 2^16, 3142 ticks per 4-cycle gait
+        assert seg.t_start_s == pytest.approx(
+            (70_000 + 3142 * (seg.gait.seq - 1)) * 1e-3, abs=0.011
+        )
+    assert report.distance_m == pytest.approx(sum(s.distance_m for s in report.segments))
+
+
+def test_formats_give_identical_figures(tmp_path: Path, paper_frames) -> None:
+    reports = [
+        speed_from_log(write_log(tmp_path / f"r.{e}", paper_frames)) for e in ("log", "asc", "blf")
+    ]
+    speeds = [[s.average_speed_m_s for s in r.segments] for r in reports]
+    np.testing.assert_allclose(speeds[0], speeds[1], rtol=1e-9)
+    np.testing.assert_allclose(speeds[0], speeds[2], rtol=1e-9)
+
+
+def test_other_node_is_selectable(tmp_path: Path, paper_frames) -> None:
+    report = speed_from_log(write_log(tmp_path / "r.log", paper_frames), node=2)
+    assert [s.gait.seq for s in report.segments] == [7]
+    assert report.segments[0].average_speed_m_s == pytest.approx(
+        float(model.speed(0.5, 1.0, 0.3, 5.0)), abs=1e-4
+    )
+
+
+def test_samples_before_the_first_status_are_anchored_backwards(tmp_path: Path) -> None:
+    # the tick wraps 2^16 before the first STATUS arrives
+    frames = telemetry_frames([(5, 1.1, -0.5, 0.45, 8.0)], tick0=65_400, status_first=False)
+    log = read_log(write_log(tmp_path / "late.log", frames))
+    leg = log.legs[0]
+    assert leg.tick[0] == 65_400 and np.all(np.diff(leg.tick) == 10)
+    assert leg.t_s[0] == pytest.approx(65.4)
+    assert np.all(np.diff(leg.angle_rad) > 0)  # multi-turn, unwrapped forward
+    assert leg.angle_rad[-1] - leg.angle_rad[0] > 3.5 * 2 * math.pi
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    omega=st.floats(min_value=-30.0, max_value=30.0),
+    start=st.floats(min_value=-10.0, max_value=10.0),
+    dt=st.floats(min_value=0.001, max_value=0.02),
+)
+def test_unwrap_with_velocity_recovers_multi_turn_angle(
+    omega: float, start: float, dt: float
+) -> None:
+    t = np.arange(200) * dt
+    angle = start + omega * t + 0.3 * np.sin(7 * t)
+    vel = omega + 2.1 * np.cos(7 * t)
+    wrapped = (angle + math.pi) % (2 * math.pi) - math.pi
+    out = unwrap_with_velocity(t, wrapped, vel)
+    np.testing.assert_allclose(out - out[0], angle - angle[0], atol=1e-9)
+
+
+def test_cli_speed_text_and_json(tmp_path: Path, paper_frames) -> None:
+    path = write_log(tmp_path / "run.log", paper_frames)
+    runner = CliRunner()
+    res = runner.invoke(main, ["speed", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output)
+    assert [s["gait"]["seq"] for s in data["segments"]] == [1, 2, 3]
+    sgk = data["segments"][1]["average_speed_m_s"]
+    assert sgk == pytest.approx(float(model.speed(*model.GAITS["sgk"])), rel=0.03)
+    text = runner.invoke(main, ["speed", str(path), "--skip-cycles", "1"])
+    assert text.exit_code == 0 and "total" in text.output and "speed [cm/s]" in text.output
+    assert f"{sgk * 100:.2f}" in runner.invoke(main, ["speed", str(path)]).output
+
+
+def test_cli_speed_errors(tmp_path: Path) -> None:
+    runner = CliRunner()
+    missing = runner.invoke(main, ["speed", str(tmp_path / "nope.log")])
+    assert missing.exit_code == 1 and "no such log file" in missing.output
+    odd = tmp_path / "run.txt"
+    odd.write_text("x")
+    bad_ext = runner.invoke(main, ["speed", str(odd)])
+    assert bad_ext.exit_code == 1 and ".log, .asc, .blf" in bad_ext.output
+    status_only = [f for f in telemetry_frames(PAPER[:1], cycles=1) if f.arbitration_id >> 4 != 0xD]
+    no_motor = runner.invoke(main, ["speed", str(write_log(tmp_path / "a.log", status_only))])
+    assert no_motor.exit_code == 1 and "no MOTOR_TELEM" in no_motor.output
+    no_gait_frames = [
+        f for f in telemetry_frames(PAPER[:1], cycles=1) if f.arbitration_id >> 4 != 0xB
+    ]
+    no_gait = runner.invoke(main, ["speed", str(write_log(tmp_path / "b.log", no_gait_frames))])
+    assert no_gait.exit_code == 1 and "no gait" in no_gait.output
+    bad_node = runner.invoke(main, ["speed", str(tmp_path / "b.log"), "--node", "16"])
+    assert bad_node.exit_code == 2 and "1<=x<=15" in bad_node.output
+    for res in (missing, bad_ext, no_motor, no_gait, bad_node):
+        assert "Traceback" not in res.output
+        assert res.exception is None or isinstance(res.exception, SystemExit)
+
+
+def test_read_log_errors_are_telemetry_errors(tmp_path: Path) -> None:
+    corrupt = tmp_path / "bad.blf"
+    corrupt.write_bytes(b"not a blf file at all")
+    with pytest.raises(TelemetryError):
+        speed_from_log(corrupt)
+    with pytest.raises(TelemetryError, match="node 0 out of range"):
+        read_log(corrupt, node=0)
