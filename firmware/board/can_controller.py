@@ -1,0 +1,204 @@
+"""Emulated classic-CAN controller (one per robot) and the bus segment they share.
+
+What the hardware does, and so what the emulation does:
+
+- **Acceptance filter**: two filter banks pass standard (11-bit) data frames whose node bits
+  (``id & 0x00F``) are the controller's own node id or 0 (broadcast). Extended-id and remote
+  frames are rejected by the filter. Frames that pass are counted (``rx_accepted``).
+- **RX FIFO**: ``rx_fifo_depth`` frames. A frame arriving while the FIFO is full is lost and
+  counted in ``rx_overflows``; arrival never blocks (the firmware drains the FIFO once per
+  tick).
+- **TX mailboxes**: ``n_mailboxes`` (3, like bxCAN). When the bus is free the pending
+  mailbox with the lowest identifier is sent first (what arbitration would do). When a
+  mailbox empties, the driver's TX-complete handler refills it from ``tx_source`` at once.
+- **Bit rate**: :class:`BusSegment` lets through, per control tick, only as many frames as
+  the bit rate allows, counting each frame at its worst-case length with bit stuffing
+  (:func:`frame_bits_worst`). Unused credit carries over while frames wait (a frame may
+  span a tick boundary) and is dropped when the bus goes idle (an idle bus banks nothing).
+  Frames of several controllers on one segment compete by identifier, as on a real bus.
+
+Frames arriving from the host are not charged against the bit rate: the python-can bus
+that feeds them has no arbitration, so a host flood reaches the FIFO as fast as it is sent
+and shows up as RX overflows, which is the worst case for the firmware.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+NODE_MASK = 0x00F
+MAX_STD_ID = 0x7FF
+US_PER_S = 1_000_000
+
+
+class Frame(NamedTuple):
+    """A CAN frame as the controller's registers hold it (classic CAN, DLC 0..8)."""
+
+    can_id: int
+    data: bytes
+    extended: bool = False
+    remote: bool = False
+
+
+def frame_bits_worst(dlc: int) -> int:
+    """Worst-case length in bits of a classic standard data frame with ``dlc`` bytes.
+
+    47 fixed bits (SOF, id, control, CRC, delimiters, ACK, EOF, interframe space) plus the
+    data, plus one stuff bit per 4 bits of the 34 + 8*DLC stuffable bits after the first.
+    """
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"dlc must be in [0, 8] (got {dlc})")
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+FRAME_BITS_WORST: tuple[int, ...] = tuple(frame_bits_worst(d) for d in range(9))
+
+
+class CanController:
+    """One emulated CAN controller with node id ``node_id`` (1..15)."""
+
+    def __init__(self, node_id: int, rx_fifo_depth: int = 16, n_mailboxes: int = 3) -> None:
+        if not isinstance(node_id, int) or not 1 <= node_id <= NODE_MASK:
+            raise ValueError(f"node_id must be an integer in [1, 15] (got {node_id!r})")
+        if not isinstance(rx_fifo_depth, int) or not 1 <= rx_fifo_depth <= 1024:
+            raise ValueError(f"rx_fifo_depth must be in [1, 1024] (got {rx_fifo_depth!r})")
+        if not isinstance(n_mailboxes, int) or not 1 <= n_mailboxes <= 32:
+            raise ValueError(f"n_mailboxes must be in [1, 32] (got {n_mailboxes!r})")
+        self.node_id = node_id
+        self.rx_fifo_depth = rx_fifo_depth
+        self._rx: deque[Frame] = deque()
+        self.rx_accepted = 0  # frames that passed the acceptance filter
+        self.rx_overflows = 0  # of those, frames lost to a full FIFO
+        self.mailboxes: list[Frame | None] = [None] * n_mailboxes
+        self.tx_sent = 0
+        #: TX-complete handler: returns the next frame to load into a free mailbox, or None
+        self.tx_source: Callable[[], Frame | None] | None = None
+
+    # -- receive ------------------------------------------------------------------------------
+    def accepts(self, frame: Frame) -> bool:
+        """The hardware acceptance filter: own node or broadcast, standard data frames."""
+        if frame.extended or frame.remote or not 0 <= frame.can_id <= MAX_STD_ID:
+            return False
+        node = frame.can_id & NODE_MASK
+        return node == self.node_id or node == 0
+
+    def deliver(self, frame: Frame) -> bool:
+        """A frame seen on the bus. Returns True if it was stored in the RX FIFO."""
+        if not self.accepts(frame):
+            return False
+        self.rx_accepted += 1
+        if len(self._rx) >= self.rx_fifo_depth:
+            self.rx_overflows += 1
+            return False
+        self._rx.append(frame)
+        return True
+
+    def read(self) -> Frame | None:
+        """Pop the oldest frame of the RX FIFO (None when empty)."""
+        return self._rx.popleft() if self._rx else None
+
+    def peek(self) -> Frame | None:
+        """The oldest frame of the RX FIFO without removing it."""
+        return self._rx[0] if self._rx else None
+
+    @property
+    def rx_pending(self) -> int:
+        return len(self._rx)
+
+    # -- transmit -----------------------------------------------------------------------------
+    def refill(self) -> None:
+        """Load free mailboxes from ``tx_source`` (the TX-complete interrupt's work)."""
+        source = self.tx_source
+        if source is None:
+            return
+        boxes = self.mailboxes
+        for i, box in enumerate(boxes):
+            if box is None:
+                frame = source()
+                if frame is None:
+                    return
+                boxes[i] = frame
+
+    def lowest_mailbox(self) -> int | None:
+        """Index of the pending mailbox with the lowest identifier, or None."""
+        best = None
+        best_id = MAX_STD_ID + 1
+        for i, box in enumerate(self.mailboxes):
+            if box is not None and box.can_id < best_id:
+                best, best_id = i, box.can_id
+        return best
+
+    def take(self, index: int) -> Frame:
+        """Mark mailbox ``index`` as sent and return its frame."""
+        frame = self.mailboxes[index]
+        if frame is None:
+            raise IndexError(f"mailbox {index} is empty")
+        self.mailboxes[index] = None
+        self.tx_sent += 1
+        return frame
+
+
+class BusSegment:
+    """The wire shared by ``controllers``: arbitration by identifier, limited by ``bitrate``.
+
+    ``transmit_tick()`` is called once per control tick of ``tick_us`` microseconds; the
+    credit is kept in bit-microseconds so that it stays an exact integer.
+    """
+
+    def __init__(self, controllers: Sequence[CanController], bitrate: int, tick_us: int) -> None:
+        if not isinstance(bitrate, int) or not 10_000 <= bitrate <= 1_000_000:
+            raise ValueError(
+                f"bitrate must be an integer in [10000, 1000000] bit/s (got {bitrate!r})"
+            )
+        if not isinstance(tick_us, int) or tick_us <= 0:
+            raise ValueError(f"tick_us must be a positive integer (got {tick_us!r})")
+        self.controllers = list(controllers)
+        self.bitrate = bitrate
+        self.tick_us = tick_us
+        self._credit = 0  # [bit * us]
+        self._per_tick = bitrate * tick_us
+        self.frames_sent = 0
+        self.bits_sent = 0
+
+    def set_tick_us(self, tick_us: int) -> None:
+        """Change the tick period (a new firmware configuration)."""
+        self.tick_us = tick_us
+        self._per_tick = self.bitrate * tick_us
+
+    def transmit_tick(self) -> list[Frame]:
+        """Frames that go out on the bus during this tick, in bus order."""
+        self._credit += self._per_tick
+        out: list[Frame] = []
+        ctrls = self.controllers
+        while True:
+            best_ctrl: CanController | None = None
+            best_box = -1
+            best_id = MAX_STD_ID + 1
+            for ctrl in ctrls:
+                ctrl.refill()
+                i = ctrl.lowest_mailbox()
+                if i is not None:
+                    frame_id = ctrl.mailboxes[i].can_id  # type: ignore[union-attr]
+                    if frame_id < best_id:
+                        best_ctrl, best_box, best_id = ctrl, i, frame_id
+            if best_ctrl is None:
+                self._credit = 0  # idle: the bus banks no time
+                break
+            frame = best_ctrl.mailboxes[best_box]
+            assert frame is not None
+            bits = FRAME_BITS_WORST[len(frame.data)]
+            cost = bits * US_PER_S
+            if self._credit < cost:
+                break  # it goes out (partly) next tick; keep the credit
+            self._credit -= cost
+            out.append(best_ctrl.take(best_box))
+            self.frames_sent += 1
+            self.bits_sent += bits
+        return out
+
+    @property
+    def frames_per_tick_max(self) -> float:
+        """Frames of 8 bytes the bit rate carries per tick, at worst-case stuffing."""
+        return self._per_tick / (FRAME_BITS_WORST[8] * US_PER_S)

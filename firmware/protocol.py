@@ -1,0 +1,321 @@
+"""CAN frame layouts derived from ``dbc/sandbot.dbc``, with integer-only pack and unpack.
+
+The DBC is the one definition of the protocol. This module reads it once at import, the way
+a code generator would at build time, and turns every message into an integer table (start
+bit, bit length, signedness, raw range, exact scale). At run time the firmware only shifts
+and masks Python ints: no float, no cantools call in the control path.
+
+Identifier scheme (see the DBC's database comment): ``can_id = (msg_type << 4) | node_id``
+with 11-bit standard identifiers, ``node_id`` 1..15 and node 0 for broadcast (ESTOP_ALL).
+All signals are little-endian (Intel): signal bit ``k`` of a frame is bit ``k % 8`` of data
+byte ``k // 8``, so the whole payload is one little-endian integer.
+
+CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, not reflected, xorout 0xFF) over data bytes
+0..6 of the 8-byte commands, stored in byte 7.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import cantools
+
+DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
+
+NODE_BITS = 4
+NODE_MASK = (1 << NODE_BITS) - 1  # 0x00F
+BROADCAST_NODE = 0
+MAX_NODE = NODE_MASK  # 15
+MAX_STD_ID = 0x7FF
+
+
+def make_id(msg_type: int, node_id: int) -> int:
+    """Arbitration id of ``msg_type`` (0..15) for ``node_id`` (0..15)."""
+    return (msg_type << NODE_BITS) | node_id
+
+
+def split_id(can_id: int) -> tuple[int, int]:
+    """``(msg_type, node_id)`` of an 11-bit arbitration id."""
+    return can_id >> NODE_BITS, can_id & NODE_MASK
+
+
+# ---------------------------------------------------------------------------------------------
+# CRC-8/SAE-J1850
+# ---------------------------------------------------------------------------------------------
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOROUT = 0xFF
+
+
+def _crc8_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE = _crc8_table()
+
+
+def crc8(data: bytes | bytearray) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (check value for b"123456789" is 0x4B)."""
+    crc = CRC8_INIT
+    for byte in data:
+        crc = _CRC8_TABLE[crc ^ byte]
+    return crc ^ CRC8_XOROUT
+
+
+CRC_BYTE = 7  # the CRC sits in byte 7 of every 8-byte command
+SEQ_BYTE = 6  # and the sequence counter in byte 6
+
+
+# ---------------------------------------------------------------------------------------------
+# Layout tables
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SignalLayout:
+    """One signal as integers: raw bits ``start .. start+length-1`` of the payload.
+
+    ``scale`` is the exact size of one raw LSB in the signal's DBC unit (a decimal fraction
+    read from the DBC text); ``raw_min``/``raw_max`` are the DBC's minimum and maximum in raw
+    LSBs, rounded inward.
+    """
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: Fraction
+    raw_min: int
+    raw_max: int
+    unit: str
+
+    mask: int  # (1 << length) - 1
+    bits_min: int  # smallest raw value the bit field can carry
+    bits_max: int  # largest raw value the bit field can carry
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    """One message: its type (``id >> 4``), DLC, signals in DBC order, cycle time [ms]."""
+
+    name: str
+    frame_id: int  # as written in the DBC (node 1, or node 0 for ESTOP_ALL)
+    msg_type: int
+    dlc: int
+    signals: tuple[SignalLayout, ...]
+    cycle_time_ms: int | None
+
+    def index(self, signal_name: str) -> int:
+        """Position of ``signal_name`` in ``signals`` (and in pack/unpack tuples)."""
+        for i, sig in enumerate(self.signals):
+            if sig.name == signal_name:
+                return i
+        raise KeyError(f"{self.name} has no signal {signal_name!r}")
+
+    def signal(self, signal_name: str) -> SignalLayout:
+        return self.signals[self.index(signal_name)]
+
+    @property
+    def has_crc(self) -> bool:
+        return self.dlc == 8 and any(
+            s.start == 8 * CRC_BYTE and s.length == 8 for s in self.signals
+        )
+
+    def frame_id_for(self, node_id: int) -> int:
+        """Arbitration id of this message for ``node_id``."""
+        return make_id(self.msg_type, node_id)
+
+
+def _exact(value: float) -> Fraction:
+    # The DBC text is decimal; repr() of the parsed float gives the shortest decimal back.
+    return Fraction(repr(float(value)))
+
+
+def _raw_bound(limit: float | None, scale: Fraction, inward_up: bool, default: int) -> int:
+    if limit is None:
+        return default
+    q = _exact(limit) / scale
+    nearest = round(q)
+    if abs(q - nearest) < Fraction(1, 10**6):
+        return int(nearest)
+    return math.ceil(q) if inward_up else math.floor(q)
+
+
+def _layout_of(message: cantools.database.Message) -> MessageLayout:
+    signals = []
+    for sig in message.signals:
+        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer:
+            raise ValueError(f"{message.name}.{sig.name}: only little-endian integers are used")
+        if sig.offset != 0:
+            raise ValueError(f"{message.name}.{sig.name}: offsets are not used in this protocol")
+        scale = _exact(sig.scale)
+        bits_min = -(1 << (sig.length - 1)) if sig.is_signed else 0
+        bits_max = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+        raw_min = max(bits_min, _raw_bound(sig.minimum, scale, True, bits_min))
+        raw_max = min(bits_max, _raw_bound(sig.maximum, scale, False, bits_max))
+        signals.append(
+            SignalLayout(
+                name=sig.name,
+                start=sig.start,
+                length=sig.length,
+                signed=sig.is_signed,
+                scale=scale,
+                raw_min=raw_min,
+                raw_max=raw_max,
+                unit=sig.unit or "",
+                mask=(1 << sig.length) - 1,
+                bits_min=bits_min,
+                bits_max=bits_max,
+            )
+        )
+    msg_type, _ = split_id(message.frame_id)
+    return MessageLayout(
+        name=message.name,
+        frame_id=message.frame_id,
+        msg_type=msg_type,
+        dlc=message.length,
+        signals=tuple(signals),
+        cycle_time_ms=message.cycle_time,
+    )
+
+
+def load_layouts(path: Path = DBC_PATH) -> dict[str, MessageLayout]:
+    """Integer layout tables of every message in the DBC at ``path``, by message name."""
+    db = cantools.database.load_file(str(path), strict=True)
+    return {m.name: _layout_of(m) for m in db.messages}
+
+
+LAYOUTS: dict[str, MessageLayout] = load_layouts()
+
+ESTOP_ALL = LAYOUTS["ESTOP_ALL"]
+ESTOP = LAYOUTS["ESTOP"]
+MODE_CMD = LAYOUTS["MODE_CMD"]
+GAIT_CMD = LAYOUTS["GAIT_CMD"]
+CONFIG_PD = LAYOUTS["CONFIG_PD"]
+CONFIG_LIMITS = LAYOUTS["CONFIG_LIMITS"]
+CONFIG_COMM = LAYOUTS["CONFIG_COMM"]
+HOST_HEARTBEAT = LAYOUTS["HOST_HEARTBEAT"]
+CMD_ACK = LAYOUTS["CMD_ACK"]
+STATUS = LAYOUTS["STATUS"]
+STATUS_COUNTERS = LAYOUTS["STATUS_COUNTERS"]
+GAIT_STATUS = LAYOUTS["GAIT_STATUS"]
+CLOCK_TELEM = LAYOUTS["CLOCK_TELEM"]
+MOTOR_TELEM = LAYOUTS["MOTOR_TELEM"]
+
+#: node-addressed messages by msg_type (ESTOP_ALL shares type 0 with ESTOP)
+BY_TYPE: dict[int, MessageLayout] = {m.msg_type: m for m in LAYOUTS.values() if m is not ESTOP_ALL}
+#: types 0..7 travel host -> board, 8..15 board -> host (see the DBC's database comment)
+COMMAND_TYPES = frozenset(t for t in BY_TYPE if t < 8)
+BOARD_TYPES = frozenset(t for t in BY_TYPE if t >= 8)
+
+
+# ---------------------------------------------------------------------------------------------
+# Integer pack / unpack
+# ---------------------------------------------------------------------------------------------
+def pack(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:
+    """Payload bytes for raw signal values given in ``layout.signals`` order.
+
+    Each raw value must fit its bit field (``bits_min..bits_max``); a value that does not is
+    a programming error (``OverflowError``), never silently wrapped. Unused bits are 0.
+    """
+    word = 0
+    for sig, raw in zip(layout.signals, raws, strict=True):
+        if raw < sig.bits_min or raw > sig.bits_max:
+            raise OverflowError(
+                f"{layout.name}.{sig.name}: raw {raw} outside [{sig.bits_min}, {sig.bits_max}]"
+            )
+        word |= (raw & sig.mask) << sig.start
+    return word.to_bytes(layout.dlc, "little")
+
+
+def unpack(layout: MessageLayout, data: bytes | bytearray) -> tuple[int, ...]:
+    """Raw signal values (``layout.signals`` order) of a payload of at least ``layout.dlc`` bytes."""
+    word = int.from_bytes(data[: layout.dlc], "little")
+    out = []
+    for sig in layout.signals:
+        raw = (word >> sig.start) & sig.mask
+        if sig.signed and raw >> (sig.length - 1):
+            raw -= 1 << sig.length
+        out.append(raw)
+    return tuple(out)
+
+
+def pack_command(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:
+    """Like :func:`pack`, then write the CRC-8 of bytes 0..6 into byte 7 (the CRC raw is ignored)."""
+    data = bytearray(pack(layout, raws))
+    data[CRC_BYTE] = crc8(data[:CRC_BYTE])
+    return bytes(data)
+
+
+def out_of_range(layout: MessageLayout, raws: tuple[int, ...]) -> str | None:
+    """Name of the first signal whose raw value is outside the DBC's [minimum, maximum]."""
+    for sig, raw in zip(layout.signals, raws, strict=True):
+        if raw < sig.raw_min or raw > sig.raw_max:
+            return sig.name
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Fixed-point <-> raw conversion, derived from the DBC scales
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class IntMap:
+    """``raw = fit((x * mul + rnd) >> shift)``: an integer map from a firmware fixed-point
+    value to a signal's raw LSBs. ``rnd`` is half an output LSB (round half up) or 0 (floor);
+    ``fit`` saturates to the signal's DBC range, or wraps to its bit field when ``wrap``.
+
+    Built once (at import or configuration time) from the exact ratio of the source LSB to
+    the signal's LSB; applying it is integer only.
+    """
+
+    mul: int
+    shift: int
+    rnd: int
+    lo: int
+    hi: int
+    wrap: bool
+
+    def __call__(self, x: int) -> int:
+        raw = (x * self.mul + self.rnd) >> self.shift
+        if self.wrap:
+            span = self.hi - self.lo + 1
+            return (raw - self.lo) % span + self.lo
+        return self.lo if raw < self.lo else self.hi if raw > self.hi else raw
+
+
+def int_map(
+    sig: SignalLayout,
+    src_lsb: float | Fraction,
+    *,
+    wrap: bool = False,
+    floor: bool = False,
+    shift: int = 24,
+) -> IntMap:
+    """:class:`IntMap` from a source LSB (in ``sig``'s unit) to ``sig``'s raw LSB.
+
+    Exact integer or power-of-two ratios stay exact; any other ratio is approximated by a
+    ``shift``-bit multiplier. ``wrap`` wraps into the whole bit field (angles, phases);
+    otherwise the result saturates to the DBC's [minimum, maximum].
+    """
+    ratio = Fraction(src_lsb) / sig.scale
+    lo, hi = (sig.bits_min, sig.bits_max) if wrap else (sig.raw_min, sig.raw_max)
+    if ratio.denominator == 1 and ratio.numerator > 0:
+        return IntMap(int(ratio), 0, 0, lo, hi, wrap)
+    if ratio.numerator == 1 and ratio.denominator & (ratio.denominator - 1) == 0:
+        mul, sh = 1, ratio.denominator.bit_length() - 1
+    else:
+        mul, sh = round(ratio * (1 << shift)), shift
+    return IntMap(mul, sh, 0 if floor else 1 << (sh - 1), lo, hi, wrap)
+
+
+def exact_lsb(sig: SignalLayout, expected: Fraction) -> None:
+    """Raise at import if the DBC's scale of ``sig`` is not ``expected`` (a codegen-time check)."""
+    if sig.scale != expected:
+        raise ValueError(f"DBC: {sig.name} scale {sig.scale} but the firmware expects {expected}")

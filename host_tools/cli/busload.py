@@ -1,0 +1,46 @@
+"""``sandbot busload``: worst-case CAN bus load from the DBC and the configured rates."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from host_tools.busload import DEFAULT_LIMIT, compute_busload, format_table
+
+
+@click.command("busload")
+@click.option(
+    "--bitrate",
+    type=click.IntRange(10_000, 1_000_000),
+    default=1_000_000,
+    show_default=True,
+    help="Bus bit rate [bit/s].",
+)
+@click.option(
+    "--telemetry-hz",
+    type=click.IntRange(0, 1000),
+    default=100,
+    show_default=True,
+    help="MOTOR_TELEM rate per motor [Hz].",
+)
+@click.option(
+    "--nodes", type=click.IntRange(1, 15), default=1, show_default=True, help="Boards on the bus."
+)
+@click.option(
+    "--events-per-s",
+    type=click.FloatRange(0, 1000),
+    default=10.0,
+    show_default=True,
+    help="Command (and ack) allowance per node [1/s].",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def cli(bitrate: int, telemetry_hz: int, nodes: int, events_per_s: float, as_json: bool) -> None:
+    """Worst-case bus load (bit stuffing included) of the SandBot protocol."""
+    load = compute_busload(bitrate, telemetry_hz, nodes, events_per_s)
+    if as_json:
+        d = load.to_dict()
+        d["limit_percent"] = 100 * DEFAULT_LIMIT
+        click.echo(json.dumps(d, indent=2))
+    else:
+        click.echo(format_table(load))

@@ -1,0 +1,183 @@
+"""``sandbot emulate``: run the emulator and serve its CAN bus to other processes.
+
+The emulator joins a python-can bus (``virtual`` channel ``sandbot`` by default, or e.g.
+``--interface socketcan --channel vcan0``). With ``--serve`` (the default) a
+python-can-remote server on ``ws://127.0.0.1:54701/`` shares that bus, so the ``sandbot``
+CLI, ``can_logger -i remote -c ws://127.0.0.1:54701/`` and ``cantools monitor`` join it.
+The server binds loopback only. Ctrl-C or SIGTERM stops cleanly (exit 0).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+
+import can
+import click
+
+from host_tools.transports import (
+    DEFAULT_REMOTE_URL,
+    RemoteBusServer,
+    TransportError,
+    parse_serve_url,
+    resolve_config,
+)
+
+CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
+
+
+@click.command("emulate")
+@click.option(
+    "--interface",
+    default="virtual",
+    show_default=True,
+    help="python-can interface of the emulator's bus.",
+)
+@click.option(
+    "--channel",
+    default="sandbot",
+    show_default=True,
+    help="python-can channel of the emulator's bus.",
+)
+@click.option(
+    "--bitrate",
+    type=click.IntRange(10_000, 1_000_000),
+    default=1_000_000,
+    show_default=True,
+    help="Bus bit rate [bit/s] (limits the board's TX).",
+)
+@click.option(
+    "--serve",
+    "serve_url",
+    default=DEFAULT_REMOTE_URL,
+    show_default=True,
+    help="Serve the bus on this loopback ws:// URL (port 0: any free port).",
+)
+@click.option("--no-serve", is_flag=True, help="Do not start the remote server.")
+@click.option(
+    "--nodes",
+    type=click.IntRange(1, 15),
+    default=1,
+    show_default=True,
+    help="Boards on the bus (node ids 1..N).",
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(0, 1e6, min_open=True),
+    default=None,
+    help="Stop after this many seconds of emulated time (default: run until stopped).",
+)
+@click.option(
+    "--realtime/--lockstep",
+    default=True,
+    show_default=True,
+    help="Pace ticks to the wall clock, or run as fast as possible.",
+)
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the start and end reports as JSON lines."
+)
+def cli(
+    interface: str,
+    channel: str,
+    bitrate: int,
+    serve_url: str,
+    no_serve: bool,
+    nodes: int,
+    duration: float | None,
+    realtime: bool,
+    as_json: bool,
+) -> None:
+    """Run the SandBot emulator (real time by default) and serve its CAN bus."""
+    from firmware.emulator import Emulator
+
+    try:
+        if not no_serve:
+            parse_serve_url(serve_url)
+        cfg = resolve_config(interface, channel, None)
+    except TransportError as exc:
+        raise click.BadParameter(str(exc)) from None
+    try:
+        bus = can.Bus(**cfg)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise click.ClickException(
+            f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
+        ) from None
+    server: RemoteBusServer | None = None
+    emu = Emulator(n_robots=nodes, bus=bus, bitrate=bitrate)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    old_int = signal.signal(signal.SIGINT, _stop)
+    old_term = signal.signal(signal.SIGTERM, _stop)
+    try:
+        if not no_serve:
+            try:
+                server = RemoteBusServer(
+                    serve_url, interface=cfg["interface"], channel=cfg["channel"]
+                )
+            except OSError as exc:
+                raise click.ClickException(f"cannot serve on {serve_url}: {exc}") from None
+        info = {
+            "event": "ready",
+            "nodes": emu.node_ids,
+            "interface": cfg["interface"],
+            "channel": str(cfg["channel"]),
+            "serve": server.url if server else None,
+            "tick_us": emu.tick_us,
+            "mode": "realtime" if realtime else "lockstep",
+        }
+        if as_json:
+            click.echo(json.dumps(info))
+        else:
+            where = f"; serving {server.url}" if server else ""
+            click.echo(
+                f"sandbot emulate: node(s) {emu.node_ids} on {cfg['interface']} {cfg['channel']}{where} "
+                f"({info['mode']}, tick {emu.tick_us} us). Ctrl-C stops."
+            )
+        sys.stdout.flush()
+        t0 = time.perf_counter()
+        ticks = caught_up = max_late = 0
+        remaining = duration
+        while not stop.is_set() and (remaining is None or remaining > 0):
+            chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
+            if realtime:
+                rep = emu.run_realtime(chunk, stop_event=stop)
+            else:
+                emu.stop_event = stop
+                rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
+            ticks += rep.ticks_run
+            caught_up += rep.ticks_caught_up
+            max_late = max(max_late, rep.max_lateness_us)
+            if remaining is not None:
+                remaining -= chunk
+        wall = time.perf_counter() - t0
+        end = {
+            "event": "stopped",
+            "ticks": ticks,
+            "emulated_s": ticks * emu.tick_us / 1e6,
+            "wall_s": round(wall, 3),
+            "ticks_caught_up": caught_up,
+            "max_lateness_us": max_late,
+            "frames_sent": emu.bridge.tx_frames,
+            "frames_received": emu.bridge.rx_frames,
+        }
+        if as_json:
+            click.echo(json.dumps(end))
+        else:
+            click.echo(
+                f"sandbot emulate: stopped after {end['emulated_s']:.3f} s emulated in {wall:.3f} s; "
+                f"{end['frames_sent']} frames sent, {end['frames_received']} received; "
+                f"max tick lateness {max_late} us"
+            )
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        if server is not None:
+            server.close()
+        emu.close()
+        bus.shutdown()

@@ -1,0 +1,118 @@
+"""Shared fixtures. The autouse ``no_leaks`` fixture fails any test that leaves behind an
+open python-can bus, a running Notifier or a new thread (python-can's own test suite does
+the same for virtual channels)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+pytest_plugins = ["pytester"]
+
+# strong references: a bus dropped without shutdown() must not escape by being collected
+_OPEN_BUSES: list[can.BusABC] = []
+_original_init = can.BusABC.__init__
+
+
+def _tracking_init(self: can.BusABC, *args: object, **kwargs: object) -> None:
+    _original_init(self, *args, **kwargs)
+    _OPEN_BUSES.append(self)
+
+
+can.BusABC.__init__ = _tracking_init  # type: ignore[method-assign]
+
+
+def _open_buses() -> set[int]:
+    _OPEN_BUSES[:] = [b for b in _OPEN_BUSES if not getattr(b, "_is_shutdown", False)]
+    return {id(b) for b in _OPEN_BUSES}
+
+
+def _running_notifiers() -> list[can.Notifier]:
+    registry = can.Notifier._registry  # python-can >= 4.5
+    with registry.lock:
+        return [p.notifier for p in registry.pairs if not p.notifier.stopped]
+
+
+@pytest.fixture(autouse=True)
+def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
+    threads_before = set(threading.enumerate())
+    buses_before = _open_buses()
+    notifiers_before = {id(n) for n in _running_notifiers()}
+    yield
+    deadline = time.monotonic() + 2.0
+    while True:  # give threads that were told to stop a moment to finish
+        new_threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+        if not new_threads or time.monotonic() > deadline:
+            break
+        time.sleep(0.01)
+    leaked_buses = [b for b in list(_OPEN_BUSES) if id(b) in _open_buses() - buses_before]
+    leaked_notifiers = [n for n in _running_notifiers() if id(n) not in notifiers_before]
+    problems = []
+    if leaked_buses:
+        problems.append(
+            f"open buses: {[type(b).__name__ + ' ' + str(b.channel_info) for b in leaked_buses]}"
+        )
+        for b in leaked_buses:
+            b.shutdown()
+    if leaked_notifiers:
+        problems.append(f"running notifiers: {len(leaked_notifiers)}")
+        for n in leaked_notifiers:
+            n.stop()
+    if new_threads:
+        problems.append(f"threads: {[t.name for t in new_threads]}")
+    if problems:
+        pytest.fail(f"{request.node.nodeid} leaked " + "; ".join(problems), pytrace=False)
+
+
+class EmulatorProcess:
+    """``sandbot emulate`` in a child process, serving its bus on a free loopback port."""
+
+    def __init__(self, *args: str) -> None:
+        import json
+        import subprocess
+        import sys
+
+        cmd = [
+            sys.executable,
+            "-m",
+            "host_tools.cli.main",
+            "emulate",
+            "--serve",
+            "ws://127.0.0.1:0/",
+            "--json",
+            *args,
+        ]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if not line:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            self.proc.wait(5)
+            raise RuntimeError(f"sandbot emulate did not start: {err}")
+        self.ready = json.loads(line)
+        self.url: str = self.ready["serve"]
+
+    def stop(self) -> tuple[int, str]:
+        """SIGTERM, then the exit code and the rest of stdout."""
+        import signal
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, _ = self.proc.communicate(timeout=10)
+        except Exception:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        return self.proc.returncode, out
+
+
+@pytest.fixture
+def emulator_process() -> Iterator[EmulatorProcess]:
+    p = EmulatorProcess("--duration", "120")
+    try:
+        yield p
+    finally:
+        p.stop()

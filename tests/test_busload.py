@@ -1,0 +1,64 @@
+"""Worst-case bus load from the DBC: the default configuration stays at or below 40 %."""
+
+from __future__ import annotations
+
+import json
+
+import cantools
+from click.testing import CliRunner
+
+from firmware import protocol as P
+from host_tools.busload import DEFAULT_LIMIT, compute_busload
+from host_tools.cli.busload import cli
+
+DB = cantools.database.load_file(str(P.DBC_PATH), strict=True)
+
+
+def _stuffed_bits(dlc: int) -> int:
+    # an independent count: 1 SOF + 11 id + RTR + IDE + r0 + 4 DLC + data + 15 CRC (34 + 8 DLC
+    # bits that can be stuffed, one stuff bit per 4 after the first) + 10 bits of delimiters,
+    # ACK, EOF and 3 interframe
+    stuffable = 1 + 11 + 3 + 4 + 8 * dlc + 15
+    return stuffable + (stuffable - 1) // 4 + 1 + 1 + 1 + 7 + 3
+
+
+def test_default_configuration_within_40_percent_of_1_mbit() -> None:
+    load = compute_busload()
+    assert load.load <= DEFAULT_LIMIT
+    print(f"default worst-case bus load: {100 * load.load:.1f} % of 1 Mbit/s")
+
+
+def test_total_is_the_sum_of_rates_times_stuffed_lengths() -> None:
+    load = compute_busload(telemetry_hz=100, events_per_s=0)
+    expected = 0.0
+    for m in DB.messages:
+        if m.name == "MOTOR_TELEM":
+            rate = 100 * 6
+        elif m.name == "CLOCK_TELEM":
+            rate = 100
+        elif m.cycle_time:
+            rate = 1000 / m.cycle_time
+        else:
+            continue
+        expected += rate * _stuffed_bits(m.length)
+    assert load.bits_per_s == expected
+    assert {r.name for r in load.messages} == {m.name for m in DB.messages if m.cycle_time}
+
+
+def test_load_scales_with_nodes_rate_and_bitrate() -> None:
+    base = compute_busload()
+    assert compute_busload(nodes=2).bits_per_s == 2 * base.bits_per_s
+    assert compute_busload(telemetry_hz=500).load > 4 * base.load
+    assert compute_busload(bitrate=500_000).load == 2 * base.load
+
+
+def test_cli_json_and_range_errors() -> None:
+    runner = CliRunner()
+    r = runner.invoke(cli, ["--json"])
+    assert r.exit_code == 0
+    d = json.loads(r.output)
+    assert d["load_percent"] <= 40 and d["bitrate"] == 1_000_000
+    r = runner.invoke(cli, ["--bitrate", "2000000"])
+    assert r.exit_code == 2 and "10000<=x<=1000000" in r.output
+    r = runner.invoke(cli, [])
+    assert r.exit_code == 0 and "MOTOR_TELEM" in r.output and "%" in r.output

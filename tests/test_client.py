@@ -1,0 +1,196 @@
+"""SandbotClient against a real-time emulator on the virtual bus (in-process, two threads)."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from firmware.config import PRESETS
+from firmware.emulator import Emulator
+from firmware.states import Fault, ModeRequest, ResultCode, State
+from host_tools import protocol as hp
+from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
+
+_channels = itertools.count()
+
+
+class Running:
+    def __init__(self) -> None:
+        self.channel = f"client-{next(_channels)}"
+        self.emu = Emulator(channel=self.channel)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(
+            target=self.emu.run_realtime, args=(120.0, self.stop), name="emu"
+        )
+        self.thread.start()
+        self.buses: list[can.BusABC] = []
+
+    def bus(self) -> can.BusABC:
+        b = can.Bus(interface="virtual", channel=self.channel)
+        self.buses.append(b)
+        return b
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        for b in self.buses:
+            b.shutdown()
+        self.emu.close()
+
+
+@pytest.fixture
+def running() -> Iterator[Running]:
+    r = Running()
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def test_commands_return_the_matching_ack(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        a = c.set_gait(PRESETS["sgk"])
+        assert (a.node_id, a.msg_type, a.seq, a.result) == (
+            1,
+            hp.MSG_TYPE["GAIT_CMD"],
+            1,
+            ResultCode.ACCEPTED,
+        )
+        b = c.set_gait(0.85, 0.13, 0.56, 8.0)
+        assert (b.msg_type, b.seq) == (hp.MSG_TYPE["GAIT_CMD"], 2)
+        m = c.set_mode(ModeRequest.STAND)
+        assert (m.msg_type, m.seq) == (hp.MSG_TYPE["MODE_CMD"], 1)
+        assert c.wait_state(State.STAND).active_gait_seq == 2
+        gs = c.wait_status() and c.gait_status
+        assert gs is not None and (gs.theta_s, gs.seq) == (0.85, 2)
+
+
+def test_rejections_raise_with_the_reason(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        with pytest.raises(CommandRejected, match="WRONG_STATE") as info:
+            c.set_mode(ModeRequest.RUN)  # RUN from IDLE
+        assert info.value.reason == ResultCode.WRONG_STATE and info.value.ack.seq == 1
+        with pytest.raises(CommandRejected, match="LEG_SPEED_TOO_HIGH"):
+            c.set_gait(0.0, 0.0, 0.95, 20.0)
+        with pytest.raises(hp.ProtocolError, match=r"\[0, 2\] rad"):
+            c.set_gait(2.5, 0.0, 0.5, 8.0)  # refused before sending
+        assert c.set_gait(PRESETS["hgk"]).accepted  # the counter moved on after rejections
+
+
+def test_a_second_host_session_resyncs_its_counters(running: Running) -> None:
+    with SandbotClient(running.bus()) as c1:
+        c1.set_gait(PRESETS["sgk"])
+        c1.set_gait(PRESETS["hgk"])
+    with SandbotClient(running.bus()) as c2:
+        a = c2.set_gait(PRESETS["opt"])  # seq 1 is stale for the board: resync to 3
+        assert a.seq == 3 and a.accepted
+        assert c2.set_gait(PRESETS["sgk"]).seq == 4
+    with SandbotClient(running.bus(), resync=False) as c3:
+        with pytest.raises(CommandRejected, match="BAD_SEQUENCE"):
+            c3.set_gait(PRESETS["sgk"])
+
+
+def test_timeout_when_no_board_answers(running: Running) -> None:
+    with SandbotClient(running.bus(), node_id=5, ack_timeout_s=0.1, heartbeat=False) as c:
+        t0 = time.monotonic()
+        with pytest.raises(CommandTimeout, match="node 5"):
+            c.set_gait(PRESETS["sgk"])
+        assert time.monotonic() - t0 < 2.0
+
+
+def test_start_stop_estop_clear_and_heartbeat(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        c.set_gait(PRESETS["sgk"])
+        c.start()
+        c.wait_state(State.RUN, timeout=3.0)
+        time.sleep(0.6)  # well past the 250 ms watchdog: the heartbeat keeps it fed
+        st = c.wait_status()
+        assert st.state == State.RUN and st.faults == Fault.NONE
+        c.stop()
+        c.wait_state(State.STAND, timeout=3.0)
+        a = c.estop()
+        assert a.msg_type == 0 and a.accepted
+        assert c.wait_state(State.FAULT).faults & Fault.ESTOP
+        c.clear()
+        assert c.wait_state(State.IDLE).faults == Fault.NONE
+
+
+def test_without_heartbeat_the_watchdog_stops_the_robot(running: Running) -> None:
+    with SandbotClient(running.bus(), heartbeat=False) as c:
+        c.set_gait(PRESETS["sgk"])
+        c.set_mode(ModeRequest.STAND)
+        st = c.wait_state(State.FAULT, timeout=3.0)
+        assert st.faults == Fault.WATCHDOG
+
+
+def test_telemetry_stream_has_firmware_timestamps(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        c.set_gait(PRESETS["sgk"])
+        c.start()
+        c.telemetry.drain()
+        samples = list(itertools.islice(c.telemetry.iter(timeout=2.0), 300))
+        motors = [s for s in samples if isinstance(s.record, hp.MotorSample)]
+        assert {s.record.motor for s in motors} == set(range(6))
+        ticks = [s.tick for s in samples]
+        assert ticks == sorted(ticks) and ticks[-1] - ticks[0] >= 300
+        assert all(s.time_s == pytest.approx(s.tick / 1000) for s in samples)
+        st = c.status
+        assert st is not None and abs(ticks[-1] - st.tick) < 1000
+        assert any(abs(s.record.velocity_rad_s) > 1.0 for s in motors)
+
+
+def test_configure_groups(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        with pytest.raises(TypeError, match="kd, max_duty"):
+            c.configure(kp=5.0)
+        with pytest.raises(TypeError, match="unknown"):
+            c.configure(kq=5.0)
+        acks = c.configure(kp=5.0, kd=0.1, max_duty=0.8, telemetry_hz=50, watchdog_timeout_ms=400)
+        assert [a.msg_type for a in acks] == [hp.MSG_TYPE["CONFIG_PD"], hp.MSG_TYPE["CONFIG_COMM"]]
+        time.sleep(0.05)
+        cfg = running.emu.firmware.config(0)
+        assert (cfg.kp, cfg.kd, cfg.max_duty, cfg.telemetry_hz, cfg.watchdog_timeout_ms) == (
+            5.0,
+            0.1,
+            0.8,
+            50,
+            400,
+        )
+        assert len(c.configure(running.emu.firmware.config(0))) == 3
+
+
+def test_close_is_clean_and_idempotent(running: Running) -> None:
+    c = SandbotClient(running.bus())
+    c.close()
+    c.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        c.set_mode(ModeRequest.STAND)
+
+
+def test_the_leak_fixture_fails_tests_that_leak(pytester: pytest.Pytester) -> None:
+    from pathlib import Path
+
+    pytester.makeconftest(Path(__file__).with_name("conftest.py").read_text())
+    pytester.makepyfile(
+        """
+        import threading, can
+
+        def test_leaks_a_bus():
+            can.Bus(interface="virtual", channel="leak-test")
+
+        def test_leaks_a_thread():
+            threading.Thread(target=threading.Event().wait, args=(3,), daemon=True).start()
+
+        def test_clean():
+            with can.Bus(interface="virtual", channel="ok") as bus:
+                bus.send(can.Message(arbitration_id=1))
+        """
+    )
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=3, errors=2)  # the fixture fails the two leaky tests
+    result.stdout.fnmatch_lines(["*leaked open buses*", "*leaked threads*"])

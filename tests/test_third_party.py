@@ -1,0 +1,125 @@
+"""A third party with only the DBC, cantools and python-can drives the emulator.
+
+Deliberately no host_tools (and no firmware) import here: ids, scaling, the CRC and the
+sequence rule all come from the DBC and its comments. The emulator runs as ``sandbot
+emulate`` in another process and is reached through python-can's ``remote`` interface.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+pytestmark = pytest.mark.slow
+
+DBC = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
+NODE = 1
+
+
+def crc8_sae_j1850(data: bytes) -> int:
+    """As the DBC comment states: poly 0x1D, init 0xFF, not reflected, xorout 0xFF."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def test_crc_check_value() -> None:
+    assert crc8_sae_j1850(b"123456789") == 0x4B
+
+
+def command(db: cantools.database.Database, name: str, **signals: float) -> can.Message:
+    msg = db.get_message_by_name(name)
+    crc_name = next((s.name for s in msg.signals if s.name.endswith("Crc")), None)
+    if crc_name:
+        signals[crc_name] = 0
+    data = bytearray(msg.encode(signals, strict=True))
+    if crc_name:
+        data[7] = crc8_sae_j1850(bytes(data[:7]))
+    return can.Message(
+        arbitration_id=(msg.frame_id & 0x7F0) | NODE, data=bytes(data), is_extended_id=False
+    )
+
+
+def wait_for(
+    bus: can.BusABC,
+    db: cantools.database.Database,
+    name: str,
+    timeout: float = 2.0,
+    **match: object,
+) -> dict:
+    frame_id = db.get_message_by_name(name).frame_id
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = bus.recv(0.1)
+        if m is None or m.arbitration_id != frame_id:
+            continue
+        values = db.decode_message(m.arbitration_id, m.data)
+        if all(values[k] == v for k, v in match.items()):
+            return values
+    raise AssertionError(f"no {name} matching {match}")
+
+
+def test_upload_sgk_start_and_read_telemetry(emulator_process) -> None:
+    db = cantools.database.load_file(str(DBC), strict=True)
+    node_filter = [{"can_id": NODE, "can_mask": 0x00F, "extended": False}]
+    with can.Bus(interface="remote", channel=emulator_process.url, can_filters=node_filter) as bus:
+        bus.send(
+            command(db, "GAIT_CMD", ThetaS=1.10, Theta0=-0.50, DutyCycle=0.45, Omega=8.0, GaitSeq=1)
+        )
+        ack = wait_for(bus, db, "CMD_ACK", AckedMsgType="GAIT_CMD", AckedSeq=1)
+        assert ack["Result"] == "ACCEPTED"
+        bus.send(command(db, "MODE_CMD", RequestedState="STAND", ModeSeq=1))
+        assert (
+            wait_for(bus, db, "CMD_ACK", AckedMsgType="MODE_CMD", AckedSeq=1)["Result"]
+            == "ACCEPTED"
+        )
+        bus.send(command(db, "MODE_CMD", RequestedState="RUN", ModeSeq=2))
+        assert (
+            wait_for(bus, db, "CMD_ACK", AckedMsgType="MODE_CMD", AckedSeq=2)["Result"]
+            == "ACCEPTED"
+        )
+        heartbeat = db.get_message_by_name("HOST_HEARTBEAT")
+        hb_id = (heartbeat.frame_id & 0x7F0) | NODE
+        t_end = time.monotonic() + 1.5
+        angles: dict[int, list[float]] = {}
+        state = None
+        next_hb = 0.0
+        while time.monotonic() < t_end:
+            if time.monotonic() >= next_hb:  # feed the watchdog every 50 ms
+                bus.send(
+                    can.Message(
+                        arbitration_id=hb_id,
+                        data=heartbeat.encode({"HeartbeatCounter": 0}),
+                        is_extended_id=False,
+                    )
+                )
+                next_hb = time.monotonic() + heartbeat.cycle_time / 1000
+            m = bus.recv(0.01)
+            if m is None:
+                continue
+            name = db.get_message_by_frame_id(m.arbitration_id).name
+            values = db.decode_message(m.arbitration_id, m.data)
+            if name == "MOTOR_TELEM":
+                angles.setdefault(int(values["MotorIndex"]), []).append(float(values["LegAngle"]))
+            elif name == "STATUS":
+                state = str(values["State"])
+        # a repeated sequence counter is refused, as the DBC comment says
+        bus.send(
+            command(db, "GAIT_CMD", ThetaS=1.10, Theta0=-0.50, DutyCycle=0.45, Omega=8.0, GaitSeq=1)
+        )
+        assert (
+            wait_for(bus, db, "CMD_ACK", AckedMsgType="GAIT_CMD", AckedSeq=1)["Result"]
+            == "BAD_SEQUENCE"
+        )
+    assert state == "RUN"
+    assert sorted(angles) == [0, 1, 2, 3, 4, 5]
+    for series in angles.values():
+        assert len(series) > 50  # ~100 Hz per motor
+        assert max(series) - min(series) > 1.0  # the legs turn
