@@ -53,7 +53,14 @@ def resolve_config(
     if bitrate is not None:
         given["bitrate"] = bitrate
     try:
-        cfg = dict(can.util.load_config(config=given))
+        try:
+            cfg = dict(can.util.load_config(config=given))
+        except can.CanInterfaceNotImplementedError:
+            if "interface" in given:
+                raise
+            # nothing (arguments, ~/.canrc, CAN_INTERFACE) names an interface: python-can
+            # refuses "None"; fall back to the emulator's remote server
+            cfg = dict(can.util.load_config(config={**given, "interface": "remote"}))
     except can.CanInterfaceNotImplementedError as exc:
         raise TransportError(
             f"{exc}; choose one of: {', '.join(sorted(can.VALID_INTERFACES))}"
