@@ -1,0 +1,330 @@
+"""Firmware configuration and gaits: validated dataclasses (SI units) and their integer form.
+
+A ``FirmwareConfig`` is validated completely when it is built (``ConfigError`` names the
+field and its allowed range; nothing is clamped) and carries its fixed-point constants in
+``consts`` (a ``FirmwareConstants``), computed once then. A ``Gait`` is checked against a
+config by ``validate_gait`` (a ``ResultCode`` per reason) and quantised by
+``check_gait_arrays``; the firmware never sees a float after that.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware.clock import N_LEGS, GaitQ, leg_speed_ok, quantize_gaits
+from firmware.fixedpoint import (
+    ANGLE,
+    ANGLE_ONE,
+    DUTY_MAX,
+    GAIN_KD,
+    GAIN_KP,
+    SPEED,
+    TURN_RAD,
+)
+from firmware.pd import VEL_SCALE_BITS
+from firmware.states import ResultCode
+
+TICK_HZ_MIN, TICK_HZ_MAX = 250, 10_000
+US_PER_S = 1_000_000
+KP_MAX = 10_000.0  # [duty/rad]     (GAIN_KP holds up to ~10430)
+KD_MAX = 10_000.0  # [duty/(rad/s)] (GAIN_KD holds up to ~10430)
+MAX_LEG_SPEED_MAX = 200.0  # [rad/s]
+COUNTS_PER_LEG_TURN_RANGE = (64, 1 << 24)
+ENCODER_JUMP_MARGIN = 3  # derived jump limit = 3x the count change per tick at max_leg_speed
+ENCODER_JUMP_MIN = 16  # [counts] floor of the derived jump limit
+
+# Gait ranges (SI) and the same ranges in protocol units (integers: no float edge effects)
+THETA_S_RANGE = (0.0, 2.0)  # [rad]
+THETA_0_RANGE = (-2.0, 2.0)  # [rad]
+D_C_RANGE = (0.05, 0.95)  # [-]
+OMEGA_MAX = 20.0  # [rad/s], range (0, OMEGA_MAX]
+THETA_S_MRAD_RANGE = (0, 2000)
+THETA_0_MRAD_RANGE = (-2000, 2000)
+D_C_MILLI_RANGE = (50, 950)
+OMEGA_CENTI_RANGE = (1, 2000)
+
+
+class ConfigError(ValueError):
+    """A configuration value outside its allowed range; the message names field and range."""
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def _is_real(v: object) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class FirmwareConstants:
+    """Integer constants derived from a FirmwareConfig (formats per ``firmware.fixedpoint``)."""
+
+    tick_hz: int  # [Hz]
+    tick_us: int  # [us]
+    counts_per_leg_turn: int  # encoder counts per leg (output-shaft) turn
+    kp_q: int  # GAIN_KP_Q24
+    kd_q: int  # GAIN_KD_Q16
+    max_duty_q15: int  # DUTY_Q15, 1.0 -> 32767
+    max_step_q24: int  # ANGLE LSB per tick at max_leg_speed (floor)
+    max_speed_q16: int  # SPEED_Q16 of max_leg_speed (floor)
+    stand_step_q24: int  # ANGLE LSB per tick at stand_speed (floor, >= 1)
+    stall_error_q24: int  # ANGLE
+    stall_ticks: int  # consecutive ticks above stall_error_q24 that raise STALL
+    jump_counts: int  # largest |count change| per tick that is not an encoder jump
+    watchdog_ticks: int  # 0 = disabled
+    vel_scale: int  # VEL_SCALE_Q16: SPEED LSB per count per tick
+    vel_shift: int  # IIR shift of the velocity estimate
+    direction_sign: tuple[int, ...]
+    zero_offset_q24: tuple[int, ...]  # ANGLE
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Motor-controller configuration (SI units unless stated); validated on construction."""
+
+    tick_hz: int = 1000  # [Hz] 250..10000, must divide 1_000_000
+    counts_per_motor_rev: int = 2000  # [counts/motor turn] 1..1_000_000
+    gear_ratio: float = 33.0625  # [-] motor turns per leg turn; cpr*ratio must be whole
+    direction_sign: tuple[int, ...] = (-1, 1, -1, 1, -1, 1)  # leg = sign*motor + offset
+    zero_offset_rad: tuple[float, ...] = (0.0,) * 6  # [rad] each in [-pi, pi]
+    kp: float = 20.0  # [duty/rad] 0..10000 (tuned at 1 kHz on the proxy motor)
+    kd: float = 0.3  # [duty/(rad/s)] 0..10000
+    max_duty: float = 1.0  # [fraction] (0, 1]; PWM saturation
+    max_leg_speed: float = 30.0  # [rad/s] (0, 200]; gait validation and clock slew limit
+    stand_speed: float = 2.0  # [rad/s] (0, max_leg_speed]; speed of the STAND approach
+    stall_error_rad: float = 0.5  # [rad] (0, 2 pi]
+    stall_time_s: float = 0.5  # [s] [one tick, 60]
+    encoder_jump_counts: int | None = None  # [counts/tick] 1..32767; None = derived
+    telemetry_hz: int = 100  # [Hz] 1..min(1000, tick_hz); MOTOR_TELEM rate per motor
+    watchdog_timeout_ms: int = 250  # [ms] 0..60000; 0 disables the watchdog
+    velocity_filter_shift: int = 1  # [-] 0..8: v += (v_count - v) / 2**shift each tick
+    consts: FirmwareConstants = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "direction_sign", tuple(self.direction_sign))
+        object.__setattr__(self, "zero_offset_rad", tuple(self.zero_offset_rad))
+        object.__setattr__(self, "consts", _derive(self))
+
+    def replace(self, **changes: object) -> FirmwareConfig:
+        """A copy with ``changes`` applied and validated (raises ConfigError)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _bad(name: str, value: object, allowed: str) -> ConfigError:
+    return ConfigError(f"FirmwareConfig.{name} = {value!r} is outside the allowed range {allowed}")
+
+
+def _int_in(cfg: FirmwareConfig, name: str, lo: int, hi: int, unit: str = "") -> int:
+    v = getattr(cfg, name)
+    if not _is_int(v) or not lo <= v <= hi:
+        raise _bad(name, v, f"[{lo}, {hi}]{unit} (an integer)")
+    return int(v)
+
+
+def _real_in(
+    cfg: FirmwareConfig, name: str, lo: float, hi: float, unit: str, lo_open: bool = False
+) -> float:
+    v = getattr(cfg, name)
+    ok = _is_real(v) and math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
+    if not ok:
+        raise _bad(name, v, f"{'(' if lo_open else '['}{lo:g}, {hi:g}] {unit}")
+    return float(v)
+
+
+def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
+    """Validate every field of ``cfg`` and compute its integer constants."""
+    hz = _int_in(cfg, "tick_hz", TICK_HZ_MIN, TICK_HZ_MAX, " Hz")
+    if US_PER_S % hz:
+        raise _bad("tick_hz", hz, f"[{TICK_HZ_MIN}, {TICK_HZ_MAX}] Hz dividing 1000000")
+    cpr = _int_in(cfg, "counts_per_motor_rev", 1, 1_000_000)
+    ratio = _real_in(cfg, "gear_ratio", 0.0, 1000.0, "", lo_open=True)
+    cpl_f = cpr * ratio
+    cpl = round(cpl_f)
+    lo_c, hi_c = COUNTS_PER_LEG_TURN_RANGE
+    if abs(cpl_f - cpl) > 1e-9 * cpl_f or not lo_c <= cpl <= hi_c:
+        raise _bad(
+            "gear_ratio",
+            ratio,
+            f"such that counts_per_motor_rev * gear_ratio is a whole number in [{lo_c}, {hi_c}]",
+        )
+    signs = cfg.direction_sign
+    if len(signs) != N_LEGS or any(not _is_int(s) or s not in (-1, 1) for s in signs):
+        raise _bad("direction_sign", signs, "six values, each -1 or 1")
+    offs = cfg.zero_offset_rad
+    if len(offs) != N_LEGS or any(
+        not _is_real(o) or not math.isfinite(o) or abs(o) > math.pi for o in offs
+    ):
+        raise _bad("zero_offset_rad", offs, "six values, each in [-pi, pi] rad")
+    kp = _real_in(cfg, "kp", 0.0, KP_MAX, "duty/rad")
+    kd = _real_in(cfg, "kd", 0.0, KD_MAX, "duty/(rad/s)")
+    max_duty = _real_in(cfg, "max_duty", 0.0, 1.0, "", lo_open=True)
+    vmax = _real_in(cfg, "max_leg_speed", 0.0, MAX_LEG_SPEED_MAX, "rad/s", lo_open=True)
+    vstand = _real_in(cfg, "stand_speed", 0.0, vmax, "rad/s (max_leg_speed)", lo_open=True)
+    stall_err = _real_in(cfg, "stall_error_rad", 0.0, TURN_RAD, "rad", lo_open=True)
+    stall_t = _real_in(cfg, "stall_time_s", 1.0 / hz, 60.0, "s")
+    tel = _int_in(cfg, "telemetry_hz", 1, min(1000, hz), " Hz")
+    del tel
+    wd_ms = _int_in(cfg, "watchdog_timeout_ms", 0, 60_000, " ms")
+    vshift = _int_in(cfg, "velocity_filter_shift", 0, 8)
+
+    step_per_rad = ANGLE_ONE / TURN_RAD / hz  # ANGLE LSB per tick per rad/s
+    counts_per_tick = vmax / TURN_RAD * cpl / hz  # at max_leg_speed
+    if cfg.encoder_jump_counts is None:
+        jump = max(ENCODER_JUMP_MIN, math.ceil(ENCODER_JUMP_MARGIN * counts_per_tick))
+        if jump > 32767:
+            raise _bad(
+                "max_leg_speed",
+                vmax,
+                f"(0, {32767 / ENCODER_JUMP_MARGIN / cpl * hz * TURN_RAD:.4g}] rad/s for "
+                "this tick rate and encoder (16-bit counter change per tick)",
+            )
+    else:
+        jump = _int_in(cfg, "encoder_jump_counts", 1, 32767, " counts")
+    return FirmwareConstants(
+        tick_hz=hz,
+        tick_us=US_PER_S // hz,
+        counts_per_leg_turn=cpl,
+        kp_q=GAIN_KP.from_real(kp * TURN_RAD * 2**15 / ANGLE.scale),
+        kd_q=GAIN_KD.from_real(kd * TURN_RAD * 2**15 / SPEED.scale),
+        max_duty_q15=math.floor(max_duty * DUTY_MAX + 0.5),
+        max_step_q24=math.floor(vmax * step_per_rad),
+        max_speed_q16=math.floor(vmax / TURN_RAD * SPEED.scale),
+        stand_step_q24=max(1, math.floor(vstand * step_per_rad)),
+        stall_error_q24=math.floor(stall_err / TURN_RAD * ANGLE_ONE + 0.5),
+        stall_ticks=max(1, math.ceil(stall_t * hz - 1e-9)),
+        jump_counts=jump,
+        watchdog_ticks=math.ceil(wd_ms * hz / 1000) if wd_ms else 0,
+        vel_scale=(2 * hz * SPEED.scale * (1 << VEL_SCALE_BITS) + cpl) // (2 * cpl),
+        vel_shift=vshift,
+        direction_sign=tuple(int(s) for s in signs),
+        zero_offset_q24=tuple(math.floor(o / TURN_RAD * ANGLE_ONE + 0.5) for o in offs),
+    )
+
+
+def try_config(base: FirmwareConfig, **changes: object) -> tuple[FirmwareConfig | None, str]:
+    """``base`` with ``changes``, or (None, the ConfigError message) if one is invalid."""
+    try:
+        return dataclasses.replace(base, **changes), ""
+    except (ConfigError, TypeError) as exc:
+        return None, str(exc)
+
+
+# ----- gaits --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Gait:
+    """A Buehler-clock gait in SI units; checked against a config by ``validate_gait``."""
+
+    theta_s: float  # [rad] [0, 2]: angular extent of the slow phase
+    theta_0: float  # [rad] [-2, 2]: centre of the slow phase
+    d_c: float  # [-] [0.05, 0.95]: fraction of the period in the slow phase
+    omega: float  # [rad/s] (0, 20]: cycle-averaged leg frequency
+
+    @classmethod
+    def from_protocol(
+        cls, theta_s_mrad: int, theta_0_mrad: int, d_c_milli: int, omega_centi: int
+    ) -> Gait:
+        """Gait from CAN units: theta_s/theta_0 in 0.001 rad, d_c in 0.001, omega 0.01 rad/s."""
+        return cls(theta_s_mrad / 1000, theta_0_mrad / 1000, d_c_milli / 1000, omega_centi / 100)
+
+    def to_protocol(self) -> tuple[int, int, int, int]:
+        """(theta_s_mrad, theta_0_mrad, d_c_milli, omega_centi), rounded half up."""
+        return (
+            math.floor(self.theta_s * 1000 + 0.5),
+            math.floor(self.theta_0 * 1000 + 0.5),
+            math.floor(self.d_c * 1000 + 0.5),
+            math.floor(self.omega * 100 + 0.5),
+        )
+
+    @property
+    def omega_s(self) -> float:
+        """Slow-phase leg speed theta_s * omega / (2 pi d_c) [rad/s]."""
+        return self.theta_s * self.omega / (TURN_RAD * self.d_c)
+
+    @property
+    def omega_f(self) -> float:
+        """Fast-phase leg speed (2 pi - theta_s) * omega / (2 pi (1 - d_c)) [rad/s]."""
+        return (TURN_RAD - self.theta_s) * self.omega / (TURN_RAD * (1.0 - self.d_c))
+
+
+PRESETS: dict[str, Gait] = {
+    "hgk": Gait(0.85, 0.13, 0.56, 8.0),  # hard-ground kinematics
+    "sgk": Gait(1.10, -0.50, 0.45, 8.0),  # soft-ground kinematics
+    "opt": Gait(1.5, -0.5, 0.55, 8.0),  # optimum on poppy seeds
+}
+
+
+def check_gait_arrays(
+    theta_s, theta_0, d_c, omega, tick_hz, max_step_q24
+) -> tuple[np.ndarray, GaitQ]:
+    """Validate and quantise gaits elementwise (any broadcastable shapes).
+
+    Returns (codes, GaitQ): codes is an int64 array of ResultCode values (the first failing
+    check, in the order theta_s, theta_0, d_c, omega, leg speed); GaitQ holds the quantised
+    gait where the code is ACCEPTED (placeholder values elsewhere). The leg-speed check is
+    exact on the quantised gait, in both segments (fast and slow), against max_step_q24.
+    """
+    ts, t0, dc, om, hz, ms = np.broadcast_arrays(
+        *[np.asarray(v, dtype=np.float64) for v in (theta_s, theta_0, d_c, omega)],
+        np.asarray(tick_hz, dtype=np.int64),
+        np.asarray(max_step_q24, dtype=np.int64),
+    )
+    codes = np.full(ts.shape, int(ResultCode.ACCEPTED), dtype=np.int64)
+    checks = (
+        (~((ts >= THETA_S_RANGE[0]) & (ts <= THETA_S_RANGE[1])), ResultCode.THETA_S_OUT_OF_RANGE),
+        (~((t0 >= THETA_0_RANGE[0]) & (t0 <= THETA_0_RANGE[1])), ResultCode.THETA_0_OUT_OF_RANGE),
+        (~((dc >= D_C_RANGE[0]) & (dc <= D_C_RANGE[1])), ResultCode.DUTY_OUT_OF_RANGE),
+        (~((om > 0.0) & (om <= OMEGA_MAX)), ResultCode.OMEGA_OUT_OF_RANGE),
+    )
+    for bad, code in reversed(checks):  # the first failing check wins
+        codes[bad] = int(code)
+    ok = codes == int(ResultCode.ACCEPTED)
+    # placeholders where rejected, so quantisation never sees NaN or a zero duty cycle
+    q = quantize_gaits(
+        np.where(ok, ts, 0.0),
+        np.where(ok, t0, 0.0),
+        np.where(ok, dc, 0.5),
+        np.where(ok, om, 1.0),
+        hz,
+    )
+    too_fast = ok & ~leg_speed_ok(q, ms)
+    codes[too_fast] = int(ResultCode.LEG_SPEED_TOO_HIGH)
+    return codes, q
+
+
+def _float_or_nan(v: object) -> float:
+    return float(v) if _is_real(v) else math.nan
+
+
+def validate_gait(g: Gait, cfg: FirmwareConfig) -> ResultCode:
+    """ACCEPTED, or the specific reason ``g`` cannot run under ``cfg``."""
+    if not isinstance(g, Gait):
+        return ResultCode.VALUE_OUT_OF_RANGE
+    vals = [_float_or_nan(v) for v in (g.theta_s, g.theta_0, g.d_c, g.omega)]
+    codes, _ = check_gait_arrays(*vals, cfg.consts.tick_hz, cfg.consts.max_step_q24)
+    return ResultCode(int(codes))
+
+
+def validate_gait_protocol(
+    theta_s_mrad: int, theta_0_mrad: int, d_c_milli: int, omega_centi: int, cfg: FirmwareConfig
+) -> ResultCode:
+    """``validate_gait`` for CAN units, with the range checks done on the integers.
+
+    2000 mrad is accepted and 2001 rejected whatever float rounding would do; the leg-speed
+    check then runs on the quantised gait, as in ``validate_gait``.
+    """
+    for v, (lo, hi), code in (
+        (theta_s_mrad, THETA_S_MRAD_RANGE, ResultCode.THETA_S_OUT_OF_RANGE),
+        (theta_0_mrad, THETA_0_MRAD_RANGE, ResultCode.THETA_0_OUT_OF_RANGE),
+        (d_c_milli, D_C_MILLI_RANGE, ResultCode.DUTY_OUT_OF_RANGE),
+        (omega_centi, OMEGA_CENTI_RANGE, ResultCode.OMEGA_OUT_OF_RANGE),
+    ):
+        if not _is_int(v) or not lo <= v <= hi:
+            return code
+    return validate_gait(
+        Gait.from_protocol(theta_s_mrad, theta_0_mrad, d_c_milli, omega_centi), cfg
+    )
