@@ -92,8 +92,8 @@ class FirmwareConfig:
     gear_ratio: float = 33.0625  # [-] motor turns per leg turn; cpr*ratio must be whole
     direction_sign: tuple[int, ...] = (-1, 1, -1, 1, -1, 1)  # leg = sign*motor + offset
     zero_offset_rad: tuple[float, ...] = (0.0,) * 6  # [rad] each in [-pi, pi]
-    kp: float = 20.0  # [duty/rad] 0..10000 (tuned at 1 kHz on the proxy motor)
-    kd: float = 0.3  # [duty/(rad/s)] 0..10000
+    kp: float = 10.0  # [duty/rad] 0..10000 (tuned at 1 kHz on the proxy motor)
+    kd: float = 0.06  # [duty/(rad/s)] 0..10000
     max_duty: float = 1.0  # [fraction] (0, 1]; PWM saturation
     max_leg_speed: float = 30.0  # [rad/s] (0, 200]; gait validation and clock slew limit
     stand_speed: float = 2.0  # [rad/s] (0, max_leg_speed]; speed of the STAND approach
@@ -102,7 +102,7 @@ class FirmwareConfig:
     encoder_jump_counts: int | None = None  # [counts/tick] 1..32767; None = derived
     telemetry_hz: int = 100  # [Hz] 1..min(1000, tick_hz); MOTOR_TELEM rate per motor
     watchdog_timeout_ms: int = 250  # [ms] 0..60000; 0 disables the watchdog
-    velocity_filter_shift: int = 1  # [-] 0..8: v += (v_count - v) / 2**shift each tick
+    velocity_filter_shift: int = 0  # [-] 0..8: v += (v_count - v) / 2**shift each tick
     consts: FirmwareConstants = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:

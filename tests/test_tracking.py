@@ -21,8 +21,13 @@ from firmware.states import ModeRequest, State
 TAU = 2 * math.pi
 
 
-def track(gait: Gait, cfg: FirmwareConfig, cycles: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
-    """Run ``gait`` closed loop on the board; per-leg RMS and peak error [rad] after cycle 1."""
+def track(
+    gait: Gait, cfg: FirmwareConfig, cycles: float = 3.0, speeds: list | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run ``gait`` closed loop on the board; per-leg RMS and peak error [rad] after cycle 1.
+
+    With ``speeds``, the legs' true speeds (6,) [rad/s] after each tick are appended to it.
+    """
     board = Board(n_robots=1, config=BoardConfig(), tick_us=cfg.consts.tick_us)
     fw = Firmware(cfg)
     fw.tick(board.encoder_counts)
@@ -51,6 +56,8 @@ def track(gait: Gait, cfg: FirmwareConfig, cycles: float = 3.0) -> tuple[np.ndar
         board.step(pwm)
         errors[0, k] = ref - sampled
         errors[1, k] = ref - board.leg_angle_rad[0]
+        if speeds is not None and k >= period:
+            speeds.append(board.leg_velocity_rad_s[0].copy())
     assert fw.state[0] == State.RUN and fw.faults[0] == 0
     after = errors[:, period:]
     return np.sqrt((after**2).mean(axis=1)).max(axis=0), np.abs(after).max(axis=(0, 1))
@@ -79,3 +86,18 @@ def test_tracking_fails_the_bound_with_a_useless_gain():
         PRESETS["sgk"], FirmwareConfig(kp=0.5, kd=0.0, stall_error_rad=6.0), cycles=2.0
     )
     assert rms.max() > 0.05 or peak.max() > 0.15
+
+
+@pytest.mark.parametrize("name", ["hgk", "sgk", "opt"])
+def test_legs_never_turn_backwards_while_running(name):
+    """The loop is damped enough that no leg chatters backwards in its slow phase.
+
+    A PD loop can meet the angle bound while its velocity rings through zero every few ticks;
+    on sand that would undo rotary walking (the plant counts backward rotation), so the true
+    leg speed must stay positive all cycle long, and not far below the slow-phase speed.
+    """
+    gait = PRESETS[name]
+    speeds: list = []
+    track(gait, FirmwareConfig(), cycles=2.0, speeds=speeds)
+    v = np.array(speeds)
+    assert v.min() > 0.5 * min(gait.omega_s, gait.omega_f), v.min()
