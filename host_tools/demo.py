@@ -1,0 +1,261 @@
+"""``sandbot demo``: the main job, end to end in one process.
+
+What runs, and where each figure comes from:
+
+1. An :class:`~firmware.emulator.Emulator` (firmware + emulated board) and the
+   :class:`~host_tools.rig.TerrainRig` (granular terrain under the legs) step together in
+   lockstep, as fast as the machine allows, in a background thread.
+2. A :class:`~host_tools.client.SandbotClient` on the same in-process ``virtual`` CAN bus
+   configures the board, then uploads HGK, SGK and OPT in turn over CAN and runs each for a
+   number of gait cycles (counted from CLOCK_TELEM).
+3. A recorder on the bus writes every frame to a candump ``.log``. The speed is then measured
+   from that log exactly as ``sandbot speed LOG`` does: MOTOR_TELEM leg angles through the
+   plant's body integrator.
+4. The table puts that speed beside the rig's own body position (the plant in the loop),
+   the paper's closed-form model and the paper's measured speeds.
+
+The emulator runs faster than real time, so the host's wall-clock heartbeat cannot keep up
+with the board's 250 ms watchdog; the demo turns the watchdog off over CAN (CONFIG_COMM) and
+says so in its output.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from firmware.config import PRESETS, FirmwareConfig
+from firmware.emulator import Emulator
+from firmware.states import State
+from host_tools.client import SandbotClient
+from host_tools.plant.body import whole_cycle_speed
+from host_tools.plant.forces import ANISOTROPIC
+from host_tools.plant.model import MEASURED_SPEED_M_S, predict
+from host_tools.protocol import ClockSample
+from host_tools.rig import TerrainRig
+from host_tools.speed import speed_from_log
+
+GAIT_ORDER = ("hgk", "sgk", "opt")
+
+
+class DemoError(RuntimeError):
+    """The demo could not complete (the message says which step failed)."""
+
+
+@dataclass
+class GaitResult:
+    name: str
+    theta_s: float  # [rad]
+    theta_0: float  # [rad]
+    d_c: float  # [-]
+    omega: float  # [rad/s]
+    cycles: int  # whole cycles measured (after the skipped transient)
+    hil_speed_cm_s: float  # from CAN telemetry through the plant (as `sandbot speed`)
+    rig_speed_cm_s: float  # the rig's body position over the same span
+    model_speed_cm_s: float  # the paper's closed-form model (anisotropic law)
+    paper_measured_cm_s: float  # the paper's measurement on poppy seeds
+    hil_vs_model_pct: float  # (hil - model) / model * 100
+
+
+@dataclass
+class DemoReport:
+    gaits: list[GaitResult]
+    sgk_over_hgk: float
+    emulated_s: float  # firmware time covered
+    wall_s: float  # wall time of the whole demo
+    ticks: int
+    log_path: str
+    plot_path: str | None
+    watchdog: str = "off (the emulator runs faster than real time)"
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
+    """Consume telemetry until the clock's cycle counter has advanced ``n_cycles``."""
+    start: int | None = None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        sample = client.telemetry.get(timeout=0.2)
+        if sample is None or not isinstance(sample.record, ClockSample):
+            continue
+        count = sample.record.cycle_count
+        if start is None:
+            start = count
+        advanced = (count - start) & 0xFFFF
+        if advanced >= n_cycles:
+            return advanced
+    raise DemoError(f"the clock did not complete {n_cycles} cycles within {timeout_s:.0f} s")
+
+
+def _rig_speed(rig: TerrainRig, t_start_s: float, t_end_s: float, skip_cycles: int) -> float:
+    """Rig body speed [m/s] over the same whole cycles of leg 0 as the telemetry figure."""
+    hist = rig.history or []
+    t = np.array([h[0] for h in hist], dtype=np.float64) * 1e-6
+    sel = (t >= t_start_s) & (t <= t_end_s)
+    if sel.sum() < 2:
+        return float("nan")
+    x = np.array([h[2][0] for h in hist], dtype=np.float64)[sel]
+    leg0 = np.array([h[1][0, 0] for h in hist], dtype=np.float64)[sel]
+    return whole_cycle_speed(t[sel], x, leg0, skip_cycles).average_speed_m_s
+
+
+def run_demo(
+    cycles: int = 6,
+    skip_cycles: int = 1,
+    telemetry_hz: int = 200,
+    out_dir: Path | str = "sandbot-demo",
+    plot: bool = True,
+    progress: bool = True,
+    timeout_s: float = 120.0,
+) -> DemoReport:
+    """Run HGK, SGK and OPT closed loop over CAN and measure their speeds (see module doc)."""
+    if not 1 <= cycles <= 1000:
+        raise ValueError(f"cycles must be in [1, 1000] (got {cycles})")
+    if not 0 <= skip_cycles < 100:
+        raise ValueError(f"skip_cycles must be in [0, 99] (got {skip_cycles})")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "demo.log"
+    channel = f"sandbot-demo-{uuid.uuid4().hex[:8]}"
+    wall0 = time.perf_counter()
+
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    rec_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    writer = can.Logger(str(log_path))
+    recorder = can.Notifier(rec_bus, [writer], timeout=0.05)
+    emulator = Emulator(firmware_config=FirmwareConfig(), bus=emu_bus)
+    rig = TerrainRig(emulator, law=ANISOTROPIC)
+    rig.record()
+    client = SandbotClient(host_bus, node_id=1, ack_timeout_s=5.0)
+    stop = threading.Event()
+    failure: list[BaseException] = []
+
+    def run_board() -> None:
+        try:
+            while not stop.is_set():
+                emulator.step(20)
+        except BaseException as exc:  # surfaced in the main thread
+            failure.append(exc)
+            stop.set()
+
+    board_thread = threading.Thread(target=run_board, name="sandbot-demo-board", daemon=True)
+    board_thread.start()
+    bar = None
+    spans: dict[str, tuple[float, float]] = {}
+    try:
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(GAIT_ORDER) * (cycles + skip_cycles), unit="cycle", leave=False)
+        client.wait_state(State.IDLE, timeout=timeout_s)
+        client.configure_comm(telemetry_hz=telemetry_hz, watchdog_timeout_ms=0)
+        for name in GAIT_ORDER:
+            gait = PRESETS[name]
+            client.set_gait(gait)
+            client.start(timeout=timeout_s)
+            client.telemetry.drain()
+            for _ in range(cycles + skip_cycles):
+                _wait_cycles(client, 1, timeout_s)
+                if bar is not None:
+                    bar.set_postfix_str(name.upper())
+                    bar.update(1)
+                if failure:
+                    raise DemoError(f"the board stopped: {failure[0]!r}")
+            client.stop()
+            client.wait_state(State.STAND, timeout=timeout_s)
+        client.set_mode(1)  # IDLE
+    finally:
+        if bar is not None:
+            bar.close()
+        stop.set()
+        board_thread.join(10.0)
+        client.close()
+        recorder.stop(timeout=2.0)
+        writer.stop()
+        ticks = int(emulator.firmware.tick_count[0])
+        emulated_s = emulator.board.now_us * 1e-6
+        rig.close()
+        emulator.close()
+        for bus in (host_bus, rec_bus, emu_bus):
+            bus.shutdown()
+    if failure:
+        raise DemoError(f"the board stopped: {failure[0]!r}")
+
+    report = speed_from_log(log_path, node=1, law=ANISOTROPIC, skip_cycles=skip_cycles)
+    results: list[GaitResult] = []
+    for name, segment in zip(GAIT_ORDER, report.segments, strict=False):
+        gait = PRESETS[name]
+        model = float(predict(gait.theta_s, gait.theta_0, gait.d_c, gait.omega).speed_m_s)
+        hil = segment.average_speed_m_s
+        spans[name] = (segment.t_start_s, segment.t_end_s)
+        results.append(
+            GaitResult(
+                name=name.upper(),
+                theta_s=gait.theta_s,
+                theta_0=gait.theta_0,
+                d_c=gait.d_c,
+                omega=gait.omega,
+                cycles=segment.cycles,
+                hil_speed_cm_s=100 * hil,
+                rig_speed_cm_s=100
+                * _rig_speed(rig, segment.t_start_s, segment.t_end_s, skip_cycles),
+                model_speed_cm_s=100 * model,
+                paper_measured_cm_s=100 * MEASURED_SPEED_M_S[name],
+                hil_vs_model_pct=100 * (hil - model) / model if model else float("nan"),
+            )
+        )
+    if len(results) != len(GAIT_ORDER):
+        raise DemoError(
+            f"expected {len(GAIT_ORDER)} gait segments in {log_path}, found {len(report.segments)}"
+        )
+    plot_path = None
+    if plot:
+        from host_tools.demo_plot import plot_demo
+
+        plot_path = str(plot_demo(rig, spans, out / "demo.png"))
+    by = {r.name: r for r in results}
+    return DemoReport(
+        gaits=results,
+        sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
+        emulated_s=emulated_s,
+        wall_s=time.perf_counter() - wall0,
+        ticks=ticks,
+        log_path=str(log_path),
+        plot_path=plot_path,
+    )
+
+
+def format_table(report: DemoReport) -> str:
+    """The demo's table as text."""
+    head = (
+        f"{'gait':<5} {'theta_s':>7} {'theta_0':>7} {'d_c':>5} {'cycles':>6} "
+        f"{'HIL (CAN) cm/s':>14} {'rig cm/s':>9} {'model cm/s':>10} {'paper cm/s':>10} "
+        f"{'HIL vs model':>12}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in report.gaits:
+        lines.append(
+            f"{r.name:<5} {r.theta_s:>7.2f} {r.theta_0:>7.2f} {r.d_c:>5.2f} {r.cycles:>6d} "
+            f"{r.hil_speed_cm_s:>14.2f} {r.rig_speed_cm_s:>9.2f} {r.model_speed_cm_s:>10.2f} "
+            f"{r.paper_measured_cm_s:>10.1f} {r.hil_vs_model_pct:>+11.1f}%"
+        )
+    lines.append("")
+    lines.append(
+        f"SGK / HGK = {report.sgk_over_hgk:.2f}   emulated {report.emulated_s:.1f} s "
+        f"({report.ticks} ticks) in {report.wall_s:.1f} s wall"
+    )
+    lines.append(f"watchdog {report.watchdog}")
+    lines.append(
+        f"bus log: {report.log_path}" + (f"   plot: {report.plot_path}" if report.plot_path else "")
+    )
+    return "\n".join(lines)

@@ -1,0 +1,99 @@
+"""The hardware-in-the-loop rig: the terrain plant wired to the emulated board's motors.
+
+Each control tick, in lockstep with the firmware (an :class:`~firmware.emulator.Emulator`
+pre-step hook, i.e. after the firmware has written PWM and before the board advances):
+
+1. read the legs' true angles and speeds from the board (leg coordinates),
+2. advance the body integrator over the last tick (rotary walking where the ground holds),
+3. write each leg's terrain load torque into the board, which the motors feel during the
+   coming tick.
+
+So the loop is PWM in -> motor and leg dynamics with the terrain's load -> encoder counts out,
+and the firmware only ever sees its encoders, as on the real robot. Everything carries the
+emulator's leading robot axis, so one rig serves one robot or a batch.
+
+The plant's slow-phase rule (``docs/physics-choices.md``) needs the slow-phase interval of the
+running gait. The rig takes it from the gait the firmware has active — the same triplet the
+board reports in GAIT_STATUS — and re-reads it whenever the active gait's sequence changes.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from host_tools.plant.body import BodyIntegrator
+from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+from host_tools.plant.load import load_torque
+
+if TYPE_CHECKING:
+    from firmware.emulator import Emulator
+
+
+class TerrainRig:
+    """Granular-media terrain under every leg of ``emulator``'s robots.
+
+    ``law``: the penetration force law (and its parameters). ``terrain=False`` gives the
+    no-load bench (legs in the air): the body integrator still runs, the load torque is 0.
+    """
+
+    def __init__(
+        self,
+        emulator: Emulator,
+        law: ForceLaw = ANISOTROPIC,
+        terrain: bool = True,
+        overlap_rule: str = "linear",
+    ) -> None:
+        self.emulator = emulator
+        self.law = law
+        self.terrain = terrain
+        n = emulator.n_robots
+        self.body = BodyIntegrator(n, 0.0, 0.0, 0.5, law=law, overlap_rule=overlap_rule)
+        self._gait_seq: NDArray[np.int64] = np.full(n, -1, dtype=np.int64)
+        self._has_gait = np.zeros(n, dtype=bool)
+        self.history: list[tuple[int, NDArray, NDArray]] | None = None
+        emulator.pre_step_hooks.append(self._pre_step)
+
+    # -- recording ------------------------------------------------------------------------------
+    def record(self, on: bool = True) -> None:
+        """Start (or stop) keeping (tick_us, leg angles (N,6), body position (N,)) per tick."""
+        self.history = [] if on else None
+
+    @property
+    def body_position_m(self) -> NDArray[np.float64]:
+        """Body forward position (N,) [m] since the rig started."""
+        return self.body.position_m
+
+    # -- the hook ------------------------------------------------------------------------------
+    def _sync_gaits(self) -> None:
+        fw = self.emulator.firmware
+        seq = np.asarray(fw.active_gait_seq, dtype=np.int64)
+        changed = np.flatnonzero(seq != self._gait_seq)
+        for i in changed:
+            gait = fw.active_gait(int(i))
+            if gait is not None:
+                self.body.set_gait(gait.theta_s, gait.theta_0, gait.d_c, robots=[int(i)])
+                self._has_gait[i] = True
+            self._gait_seq[i] = seq[i]
+
+    def _pre_step(self, emulator: Emulator) -> None:
+        board = emulator.board
+        self._sync_gaits()
+        angle = board.leg_angle_rad
+        velocity = board.leg_velocity_rad_s
+        position = self.body.update(board.now_us * 1e-6, angle, velocity)
+        if self.terrain:
+            # a robot without a gait yet stands on its legs: no slow phase, no rotary walking
+            solid = self.body.solid & self._has_gait[:, None]
+            board.load_torque_nm = load_torque(
+                angle, velocity, solid, self.law, self.body.load_share
+            )
+        if self.history is not None:
+            self.history.append((board.now_us, np.array(angle), np.array(position)))
+
+    def close(self) -> None:
+        """Detach from the emulator (idempotent)."""
+        if self._pre_step in self.emulator.pre_step_hooks:
+            self.emulator.pre_step_hooks.remove(self._pre_step)

@@ -1,0 +1,49 @@
+"""`sandbot demo`: the closed-loop speeds over CAN against the model and each other."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from host_tools.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def demo_json(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    out = tmp_path_factory.mktemp("demo")
+    result = CliRunner().invoke(main, ["demo", "--cycles", "3", "--json", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+@pytest.mark.slow
+def test_demo_reports_three_gaits_with_files(demo_json: dict) -> None:
+    names = [g["name"] for g in demo_json["gaits"]]
+    assert names == ["HGK", "SGK", "OPT"]
+    assert all(g["cycles"] >= 3 for g in demo_json["gaits"])
+    from pathlib import Path
+
+    assert Path(demo_json["log_path"]).stat().st_size > 0
+    assert Path(demo_json["plot_path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_sgk_at_least_one_and_a_half_times_hgk(demo_json: dict) -> None:
+    by = {g["name"]: g for g in demo_json["gaits"]}
+    assert by["SGK"]["hil_speed_cm_s"] >= 1.5 * by["HGK"]["hil_speed_cm_s"]
+
+
+@pytest.mark.slow
+def test_hil_speeds_within_15_percent_of_the_model(demo_json: dict) -> None:
+    for g in demo_json["gaits"]:
+        assert abs(g["hil_speed_cm_s"] - g["model_speed_cm_s"]) <= 0.15 * g["model_speed_cm_s"], g
+        # the rig's own body position agrees with the telemetry-based figure
+        assert g["rig_speed_cm_s"] == pytest.approx(g["hil_speed_cm_s"], rel=0.1)
+
+
+def test_demo_rejects_bad_cycles() -> None:
+    result = CliRunner().invoke(main, ["demo", "--cycles", "0"])
+    assert result.exit_code == 2
+    assert "1<=x<=1000" in result.output or "range" in result.output
