@@ -14,9 +14,10 @@ What runs, and where each figure comes from:
 4. The table puts that speed beside the rig's own body position (the plant in the loop),
    the paper's closed-form model and the paper's measured speeds.
 
-The emulator runs faster than real time, so the host's wall-clock heartbeat cannot keep up
-with the board's 250 ms watchdog; the demo turns the watchdog off over CAN (CONFIG_COMM) and
-says so in its output.
+The emulator runs unpaced, faster than real time by a factor that depends on the machine, so
+the host's wall-clock heartbeat (every 50 ms) cannot be relied on to arrive within the
+board's default 250 ms of firmware time. The demo keeps the watchdog on but sets it to its
+longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from firmware.config import PRESETS, FirmwareConfig
+from firmware.config import PRESETS, FirmwareConfig, Gait
 from firmware.emulator import Emulator
 from firmware.states import State
 from host_tools.client import SandbotClient
@@ -39,9 +40,11 @@ from host_tools.plant.forces import ANISOTROPIC
 from host_tools.plant.model import MEASURED_SPEED_M_S, predict
 from host_tools.protocol import ClockSample
 from host_tools.rig import TerrainRig
-from host_tools.speed import speed_from_log
+from host_tools.speed import Segment, speed_from_log
 
 GAIT_ORDER = ("hgk", "sgk", "opt")
+#: The demo's watchdog timeout [ms] (the largest CONFIG_COMM allows; see the module doc).
+WATCHDOG_MS = 60_000
 
 
 class DemoError(RuntimeError):
@@ -72,7 +75,7 @@ class DemoReport:
     ticks: int
     log_path: str
     plot_path: str | None
-    watchdog: str = "off (the emulator runs faster than real time)"
+    watchdog: str = f"{WATCHDOG_MS} ms (the emulator runs unpaced, faster than real time)"
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -106,6 +109,22 @@ def _rig_speed(rig: TerrainRig, t_start_s: float, t_end_s: float, skip_cycles: i
     x = np.array([h[2][0] for h in hist], dtype=np.float64)[sel]
     leg0 = np.array([h[1][0, 0] for h in hist], dtype=np.float64)[sel]
     return whole_cycle_speed(t[sel], x, leg0, skip_cycles).average_speed_m_s
+
+
+def _segment_for(segments: list, gait: Gait, log_path: Path) -> Segment:
+    """The one segment of the log that ran ``gait`` (matched by the GAIT_STATUS values)."""
+    found = [
+        seg
+        for seg in segments
+        if seg.gait is not None
+        and abs(seg.gait.theta_s - gait.theta_s) < 1e-3
+        and abs(seg.gait.theta_0 - gait.theta_0) < 1e-3
+        and abs(seg.gait.duty - gait.d_c) < 1e-3
+        and abs(seg.gait.omega - gait.omega) < 1e-2
+    ]
+    if len(found) != 1:
+        raise DemoError(f"expected one running segment of {gait} in {log_path}, found {len(found)}")
+    return found[0]
 
 
 def run_demo(
@@ -158,7 +177,7 @@ def run_demo(
 
             bar = tqdm(total=len(GAIT_ORDER) * (cycles + skip_cycles), unit="cycle", leave=False)
         client.wait_state(State.IDLE, timeout=timeout_s)
-        client.configure_comm(telemetry_hz=telemetry_hz, watchdog_timeout_ms=0)
+        client.configure_comm(telemetry_hz=telemetry_hz, watchdog_timeout_ms=WATCHDOG_MS)
         for name in GAIT_ORDER:
             gait = PRESETS[name]
             client.set_gait(gait)
@@ -193,8 +212,9 @@ def run_demo(
 
     report = speed_from_log(log_path, node=1, law=ANISOTROPIC, skip_cycles=skip_cycles)
     results: list[GaitResult] = []
-    for name, segment in zip(GAIT_ORDER, report.segments, strict=False):
+    for name in GAIT_ORDER:
         gait = PRESETS[name]
+        segment = _segment_for(report.segments, gait, log_path)
         model = float(predict(gait.theta_s, gait.theta_0, gait.d_c, gait.omega).speed_m_s)
         hil = segment.average_speed_m_s
         spans[name] = (segment.t_start_s, segment.t_end_s)
@@ -213,10 +233,6 @@ def run_demo(
                 paper_measured_cm_s=100 * MEASURED_SPEED_M_S[name],
                 hil_vs_model_pct=100 * (hil - model) / model if model else float("nan"),
             )
-        )
-    if len(results) != len(GAIT_ORDER):
-        raise DemoError(
-            f"expected {len(GAIT_ORDER)} gait segments in {log_path}, found {len(report.segments)}"
         )
     plot_path = None
     if plot:
