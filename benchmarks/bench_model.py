@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from host_tools.plant import body, model
+from host_tools.plant import body, ideal, model
 from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC
 
 
@@ -32,18 +32,18 @@ def main() -> None:
         )
     ts, t0, dc = model.GAITS["sgk"]
     t = np.arange(0.0, 10.0, 1e-3)
-    ang = body.ideal_leg_angles(t, ts, t0, dc, 8.0)
-    dt = best_of(lambda: body.integrate_body(t, ang, ts, t0, dc, max_step_s=None), 3)
+    ang = ideal.ideal_leg_angles(t, ts, t0, dc, 8.0)
+    dt = best_of(lambda: body.integrate_body(t, ang, max_step_s=None), 3)
     print(
         f"integrate_body, 10 s at 1 kHz, 1 robot:   {dt * 1e3:7.2f} ms "
         f"(real-time factor {10.0 / dt:.0f})"
     )
     n = 64
     batch = np.broadcast_to(ang, (n, *ang.shape))
-    dt = best_of(lambda: body.integrate_body(t, batch, ts, t0, dc, max_step_s=None), 3)
+    dt = best_of(lambda: body.integrate_body(t, batch, max_step_s=None), 3)
     print(f"integrate_body, 10 s at 1 kHz, {n} robots: {dt * 1e3:7.2f} ms")
     for robots in (1, n):
-        integ = body.BodyIntegrator(robots, ts, t0, dc)
+        integ = body.BodyIntegrator(robots)
         steps = 2000
         a = np.broadcast_to(ang[:steps, None, :], (steps, robots, 6))
         start = time.perf_counter()

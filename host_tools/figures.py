@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from host_tools.plant import body, model  # noqa: E402
+from host_tools.plant import body, ideal, model  # noqa: E402
 from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC, ForceLaw  # noqa: E402
 
 _MARKS = {
@@ -94,9 +94,9 @@ def ideal_speed(
     step_s: float = 5e-4,
 ) -> tuple[body.BodyTrajectory, float]:
     """Time-domain plant with ideal clock-following legs: trajectory and speed [m/s]."""
-    t = body.ideal_time_grid(duty, omega, cycles, step_s)
-    ang = body.ideal_leg_angles(t, theta_s, theta_0, duty, omega)
-    traj = body.integrate_body(t, ang, theta_s, theta_0, duty, law)
+    t = ideal.ideal_time_grid(duty, omega, cycles, step_s)
+    ang = ideal.ideal_leg_angles(t, theta_s, theta_0, duty, omega)
+    traj = body.integrate_body(t, ang, law=law)
     figs = body.whole_cycle_speed(traj.t_s, traj.position_m, traj.leg_angle_rad[:, 0])
     return traj, figs.average_speed_m_s
 
@@ -118,11 +118,18 @@ def duty_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
         color="tab:blue",
         label="model, linear overlap correction",
     )
-    pts = np.array([0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
+    pts = np.array([0.05, 0.1, 0.2, 0.3, 0.36, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
     td = [ideal_speed(1.5, -0.5, d, law=law)[1] * 100 for d in pts]
-    ax.plot(pts, td, "o", color="tab:orange", label="time-domain plant, ideal legs")
-    ax.axvspan(0.0, 0.1, color="0.9", zorder=0)
-    ax.text(0.012, 0.5, "swimming:\nmodel 0,\nmeasured ~1", fontsize=7)
+    ax.plot(pts, td, "o", color="tab:orange", label="time-domain plant, ideal legs, mean rule")
+    # below this d_c the slow phase is faster than the critical limb speed: fluidised
+    dc_fluid = 1.5 * model.OMEGA_RAD_S / (2 * np.pi * law.omega_fluid_rad_s)
+    ax.axvspan(0.0, dc_fluid, color="0.9", zorder=0)
+    ax.text(
+        0.02,
+        1.0,
+        f"swimming ($\\omega_s$ > {law.omega_fluid_rad_s:g} rad/s):\nmodel 0, measured ~1",
+        fontsize=7,
+    )
     ax.set_xlabel("$d_c$")
     ax.set_ylabel("speed [cm/s]")
     ax.set_title(r"$\{\theta_s, \theta_0\}$ = {1.5, -0.5}, $\omega$ = 8 rad/s")

@@ -12,9 +12,9 @@ So the loop is PWM in -> motor and leg dynamics with the terrain's load -> encod
 and the firmware only ever sees its encoders, as on the real robot. Everything carries the
 emulator's leading robot axis, so one rig serves one robot or a batch.
 
-The plant's slow-phase rule (``docs/physics-choices.md``) needs the slow-phase interval of the
-running gait. The rig takes it from the gait the firmware has active — the same triplet the
-board reports in GAIT_STATUS — and re-reads it whenever the active gait's sequence changes.
+The plant knows nothing of the gait: whether the ground under a leg holds depends only on the
+leg's angle and speed (``docs/physics-choices.md``), so the rig never looks inside the
+firmware, as a real test bench could not.
 """
 
 from __future__ import annotations
@@ -44,15 +44,13 @@ class TerrainRig:
         emulator: Emulator,
         law: ForceLaw = ANISOTROPIC,
         terrain: bool = True,
-        overlap_rule: str = "linear",
+        overlap_rule: str = "mean",
     ) -> None:
         self.emulator = emulator
         self.law = law
         self.terrain = terrain
         n = emulator.n_robots
-        self.body = BodyIntegrator(n, 0.0, 0.0, 0.5, law=law, overlap_rule=overlap_rule)
-        self._gait_seq: NDArray[np.int64] = np.full(n, -1, dtype=np.int64)
-        self._has_gait = np.zeros(n, dtype=bool)
+        self.body = BodyIntegrator(n, law=law, overlap_rule=overlap_rule)
         self.history: list[tuple[int, NDArray, NDArray]] | None = None
         emulator.pre_step_hooks.append(self._pre_step)
 
@@ -67,28 +65,14 @@ class TerrainRig:
         return self.body.position_m
 
     # -- the hook ------------------------------------------------------------------------------
-    def _sync_gaits(self) -> None:
-        fw = self.emulator.firmware
-        seq = np.asarray(fw.active_gait_seq, dtype=np.int64)
-        changed = np.flatnonzero(seq != self._gait_seq)
-        for i in changed:
-            gait = fw.active_gait(int(i))
-            if gait is not None:
-                self.body.set_gait(gait.theta_s, gait.theta_0, gait.d_c, robots=[int(i)])
-                self._has_gait[i] = True
-            self._gait_seq[i] = seq[i]
-
     def _pre_step(self, emulator: Emulator) -> None:
         board = emulator.board
-        self._sync_gaits()
         angle = board.leg_angle_rad
         velocity = board.leg_velocity_rad_s
         position = self.body.update(board.now_us * 1e-6, angle, velocity)
         if self.terrain:
-            # a robot without a gait yet stands on its legs: no slow phase, no rotary walking
-            solid = self.body.solid & self._has_gait[:, None]
             board.load_torque_nm = load_torque(
-                angle, velocity, solid, self.law, self.body.load_share
+                angle, velocity, self.body.solid, self.law, self.body.load_share
             )
         if self.history is not None:
             self.history.append((board.now_us, np.array(angle), np.array(position)))

@@ -1,16 +1,19 @@
 """Body distance and average speed from telemetry: leg trajectories through the plant.
 
-A log is decoded (:mod:`host_tools.telemetry`), cut into segments of one active gait with the
-clock running, each segment's six leg trajectories are put on one uniform time grid (linear
-interpolation of the multi-turn angles and of the measured velocities) and fed to the body
-integrator (:func:`host_tools.plant.body.integrate_body`), whose slow-phase rule uses the
-gait the board reported. Per segment: distance, duration and the average speed over whole
-cycles of leg 0; in total: the sum of distances over the sum of durations.
+A log is decoded (:mod:`host_tools.telemetry`) and cut into segments: a new segment starts
+wherever the active gait (ActiveGaitSeq of CLOCK_TELEM, STATUS or GAIT_STATUS) changes, and
+the samples where STATUS says the clock is not running are left out; a log with neither
+(e.g. MOTOR_TELEM only) is one segment. Each segment's six leg trajectories are put on one
+uniform time grid (linear interpolation of the multi-turn angles and of the measured
+velocities) and fed to the body integrator (:func:`host_tools.plant.body.integrate_body`),
+which judges the grains from the legs' motion alone: the gait the board reported is only a
+label. Per segment: distance, duration and the average speed over whole cycles of leg 0; in
+total: the sum of distances over the sum of durations.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +23,14 @@ from host_tools.plant.body import integrate_body, whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC, ForceLaw
 from host_tools.telemetry import GaitValues, TelemetryError, TelemetryLog, read_log
 
+NOT_RUNNING = -2  # segment key of samples where the clock is stopped
+
 
 @dataclass(frozen=True)
 class Segment:
-    """One stretch of the log with one gait and the clock running."""
+    """One stretch of the log with one active gait (or gait unknown) and the clock running."""
 
-    gait: GaitValues
+    gait: GaitValues | None  # the gait GAIT_STATUS reported for ``seq`` (None: not in the log)
     t_start_s: float
     t_end_s: float
     distance_m: float  # body travel over the segment [m]
@@ -33,10 +38,12 @@ class Segment:
     cycles: int  # whole cycles averaged over (0: too short, whole segment used)
     t_s: NDArray  # (T,) grid [s]
     position_m: NDArray  # (T,) body position, 0 at the segment start [m]
+    seq: int = -1  # ActiveGaitSeq of the segment (-1: unknown)
 
     def to_dict(self) -> dict:
         return {
-            "gait": self.gait.to_dict(),
+            "gait": None if self.gait is None else self.gait.to_dict(),
+            "seq": self.seq,
             "t_start_s": self.t_start_s,
             "t_end_s": self.t_end_s,
             "duration_s": self.t_end_s - self.t_start_s,
@@ -56,6 +63,8 @@ class SpeedReport:
     distance_m: float
     duration_s: float
     average_speed_m_s: float
+    warnings: list[str] = field(default_factory=list)  # what had to be assumed about the log
+    tick_period_us: int = 1000  # tick period used for the time base [us]
 
     def to_dict(self) -> dict:
         return {
@@ -67,24 +76,39 @@ class SpeedReport:
                 "duration_s": self.duration_s,
                 "average_speed_m_s": self.average_speed_m_s,
             },
+            "tick_period_us": self.tick_period_us,
+            "warnings": list(self.warnings),
         }
 
 
 def _runs(key: NDArray[np.int64]) -> list[tuple[int, int]]:
-    """(start, stop) index pairs of the maximal runs of equal values >= 0."""
+    """(start, stop) index pairs of the maximal runs of equal values, NOT_RUNNING left out."""
     if key.size == 0:
         return []
     cuts = np.flatnonzero(np.diff(key) != 0) + 1
     starts = np.concatenate([[0], cuts])
     stops = np.concatenate([cuts, [key.size]])
-    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if key[a] >= 0]
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True) if key[a] != NOT_RUNNING]
+
+
+def segment_keys(log: TelemetryLog) -> NDArray[np.int64]:
+    """Segment key of each of leg 0's samples: the gait seq (-1 unknown), NOT_RUNNING to drop.
+
+    Samples before the first ActiveGaitSeq of a log that has one are dropped too.
+    """
+    ref = log.legs[0]
+    seq = ref.gait_seq
+    drop = ~ref.running
+    if log.has_gait_seq:
+        drop = drop | (seq < 0)
+    return np.where(drop, NOT_RUNNING, seq)
 
 
 def segments_from_log(
     log: TelemetryLog,
     law: ForceLaw = ANISOTROPIC,
     skip_cycles: int = 0,
-    overlap_rule: str = "linear",
+    overlap_rule: str = "mean",
     min_samples: int = 3,
 ) -> list[Segment]:
     """Segments of ``log`` with their distance and speed (see the module docstring)."""
@@ -93,16 +117,15 @@ def segments_from_log(
         missing = [i for i, leg in enumerate(legs) if leg.tick.size == 0]
         raise TelemetryError(f"no MOTOR_TELEM in the log for leg(s) {missing} of node {log.node}")
     ref = legs[0]
-    # segment key on leg 0's samples: the gait seq when running and the gait is known
-    known = np.isin(ref.gait_seq, list(log.gaits)) & ref.running
-    key = np.where(known, ref.gait_seq, -1)
+    key = segment_keys(log)
     # a new run starts at every change of key; equal seq on both sides of a stop stays split
     segments: list[Segment] = []
     for a, b in _runs(key):
         if b - a < min_samples:
             continue
         t0, t1 = float(ref.t_s[a]), float(ref.t_s[b - 1])
-        gait = log.gaits[int(key[a])]
+        seq = int(key[a])
+        gait = log.gaits.get(seq)
         step = float(np.median(np.diff(ref.t_s[a:b])))
         # common grid over the span every leg covers
         lo = max(t0, *(float(leg.t_s[0]) for leg in legs))
@@ -113,16 +136,7 @@ def segments_from_log(
         grid = lo + step * np.arange(n)
         ang = np.stack([np.interp(grid, leg.t_s, leg.angle_rad) for leg in legs], axis=-1)
         vel = np.stack([np.interp(grid, leg.t_s, leg.velocity_rad_s) for leg in legs], axis=-1)
-        traj = integrate_body(
-            grid,
-            ang,
-            gait.theta_s,
-            gait.theta_0,
-            gait.duty,
-            law,
-            overlap_rule=overlap_rule,
-            leg_velocity_rad_s=vel,
-        )
+        traj = integrate_body(grid, ang, law=law, overlap_rule=overlap_rule, leg_velocity_rad_s=vel)
         fig = whole_cycle_speed(traj.t_s, traj.position_m, traj.leg_angle_rad[:, 0], skip_cycles)
         segments.append(
             Segment(
@@ -134,6 +148,7 @@ def segments_from_log(
                 fig.cycles,
                 traj.t_s,
                 traj.position_m,
+                seq,
             )
         )
     return segments
@@ -144,21 +159,30 @@ def speed_from_log(
     node: int = 1,
     law: ForceLaw = ANISOTROPIC,
     skip_cycles: int = 0,
-    overlap_rule: str = "linear",
+    overlap_rule: str = "mean",
 ) -> SpeedReport:
-    """Decode a log and report distance and speed per gait segment and in total."""
+    """Decode a log and report distance and speed per gait segment and in total.
+
+    No GAIT_STATUS is needed; ``report.warnings`` lists what had to be assumed (tick period,
+    clock state). Raises :class:`TelemetryError` for an unusable log.
+    """
     log = read_log(path, node)
     if all(leg.tick.size == 0 for leg in log.legs):
         raise TelemetryError(f"no MOTOR_TELEM frames of node {node} in {path}")
-    if not log.gaits:
-        raise TelemetryError(f"no gait in {path}: no GAIT_STATUS frame of node {node} with a gait")
     segments = segments_from_log(log, law, skip_cycles, overlap_rule)
     if not segments:
         raise TelemetryError(
-            f"no segment of {path} has a known gait with the clock running (node {node})"
+            f"no segment of {path} has enough samples with the clock running (node {node})"
         )
     distance = float(sum(s.distance_m for s in segments))
     duration = float(sum(s.t_end_s - s.t_start_s for s in segments))
     return SpeedReport(
-        str(path), node, segments, distance, duration, distance / duration if duration > 0 else 0.0
+        str(path),
+        node,
+        segments,
+        distance,
+        duration,
+        distance / duration if duration > 0 else 0.0,
+        list(log.warnings),
+        log.tick_period_us,
     )

@@ -8,11 +8,14 @@ GAIT_STATUS and CLOCK_TELEM it reconstructs:
 * the full firmware tick of every sample: ``TickLo`` (tick mod 65536) is extended to the
   nearest value around the latest full tick known in log order (STATUS.Tick, or the previous
   sample's); samples before the first STATUS are anchored backwards from it;
-* time [s] = tick x STATUS.TickPeriodUs (frame timestamps when the log has no STATUS);
+* time [s] = tick x STATUS.TickPeriodUs, one time base for every leg; a log without STATUS
+  (e.g. MOTOR_TELEM only) uses the default period of 1000 us and says so in ``warnings``;
 * each leg's multi-turn angle: ``LegAngle`` is wrapped to [-pi, pi), and between two samples
   the 2 pi branch is the one closest to the mean measured velocity times the time step;
 * the active gait and state at each sample (latest ActiveGaitSeq and State before it in tick
-  order; the gait values of a sequence number come from GAIT_STATUS).
+  order; the gait values of a sequence number come from GAIT_STATUS). Without STATUS the
+  state is unknown and every sample counts as running (a warning says so); without any
+  ActiveGaitSeq the gait is unknown (-1) -- the plant does not need it.
 
 Nothing here depends on the emulator: any log that follows the DBC works, a real robot's too.
 """
@@ -33,6 +36,8 @@ SUFFIXES = (".log", ".asc", ".blf")
 TICK_MOD = 1 << 16
 N_LEGS = 6
 RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's State table)
+#: Tick period assumed when no STATUS frame gives TickPeriodUs [us] (the firmware's default).
+DEFAULT_TICK_PERIOD_US = 1000
 
 
 class TelemetryError(Exception):
@@ -68,7 +73,7 @@ class LegSamples:
     angle_rad: NDArray[np.float64]  # multi-turn leg angle [rad]
     velocity_rad_s: NDArray[np.float64]  # measured leg velocity [rad/s]
     gait_seq: NDArray[np.int64]  # active gait sequence number at the sample (-1: unknown)
-    running: NDArray[np.bool_]  # clock running (RUN or STOPPING, or no STATUS in the log)
+    running: NDArray[np.bool_]  # clock running (RUN or STOPPING; all True without STATUS)
 
 
 @dataclass
@@ -77,11 +82,14 @@ class TelemetryLog:
 
     path: Path
     node: int
-    tick_period_us: int | None  # from STATUS (None: no STATUS, times from frame timestamps)
+    tick_period_us: int  # from STATUS, else DEFAULT_TICK_PERIOD_US
     legs: list[LegSamples]  # index = MotorIndex 0..5 (a leg with no sample has empty arrays)
     gaits: dict[int, GaitValues] = field(default_factory=dict)  # seq -> values
     frames: int = 0  # frames of this node decoded
     undecodable: int = 0  # frames of this node that did not decode (bad DLC, ...)
+    has_status: bool = True  # STATUS frames present (state and tick period known)
+    has_gait_seq: bool = True  # some frame carried an ActiveGaitSeq
+    warnings: list[str] = field(default_factory=list)  # one line each, for stderr
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
@@ -176,7 +184,16 @@ def _reconstruct(
     full = _full_ticks(records)
     statuses = [(full[i], v) for i, (k, v, _) in enumerate(records) if k == "STATUS"]
     periods = [int(v["TickPeriodUs"]) for _, v in statuses if int(v["TickPeriodUs"]) > 0]
-    period_us = max(set(periods), key=periods.count) if periods else None
+    warnings: list[str] = []
+    if periods:
+        period_us = max(set(periods), key=periods.count)
+    else:
+        period_us = DEFAULT_TICK_PERIOD_US
+        warnings.append(
+            f"no STATUS with TickPeriodUs in the log: assuming a tick period of {period_us} us"
+        )
+    if not statuses:
+        warnings.append("no STATUS in the log: clock state unknown, every sample is used")
 
     # events (tick, gait seq or -1, state or -1) in tick order; GAIT_STATUS takes the last tick
     gaits: dict[int, GaitValues] = {}
@@ -210,7 +227,23 @@ def _reconstruct(
         _leg_samples([r for r in motor if int(r[1]["MotorIndex"]) == leg], period_us, timeline)
         for leg in range(N_LEGS)
     ]
-    return TelemetryLog(path, node, period_us, legs, gaits, len(records), undecodable)
+    has_seq = bool(events)
+    if not has_seq:
+        warnings.append(
+            "no ActiveGaitSeq in the log (no STATUS, GAIT_STATUS, CLOCK_TELEM): one segment"
+        )
+    return TelemetryLog(
+        path,
+        node,
+        period_us,
+        legs,
+        gaits,
+        len(records),
+        undecodable,
+        has_status=bool(statuses),
+        has_gait_seq=has_seq,
+        warnings=warnings,
+    )
 
 
 @dataclass(frozen=True)
@@ -236,21 +269,20 @@ class _Timeline:
 
 
 def _leg_samples(
-    rows: list[tuple[int | None, dict, float]], period_us: int | None, timeline: _Timeline
+    rows: list[tuple[int | None, dict, float]], period_us: int, timeline: _Timeline
 ) -> LegSamples:
-    """One leg's samples in tick order (duplicates dropped), unwrapped, with gait and state."""
+    """One leg's samples in tick order (duplicates dropped), unwrapped, with gait and state.
+
+    Time is the full tick times the period: the same time base for every leg (frame
+    timestamps are not used: .asc and .blf store them relative to the first frame).
+    """
     tick = np.asarray([r[0] for r in rows], dtype=np.int64)
-    stamp = np.asarray([r[2] for r in rows], dtype=np.float64)
     wrapped = np.asarray([r[1]["LegAngle"] for r in rows], dtype=np.float64)
     vel = np.asarray([r[1]["LegVelocity"] for r in rows], dtype=np.float64)
     order = np.argsort(tick, kind="stable")
     keep = order[np.concatenate([[True], np.diff(tick[order]) > 0])] if tick.size else order
-    tick, stamp, wrapped, vel = tick[keep], stamp[keep], wrapped[keep], vel[keep]
-    t_s: NDArray[np.float64]
-    if period_us:
-        t_s = (tick * (period_us * 1e-6)).astype(np.float64)
-    else:  # no STATUS: fall back on the frames' timestamps
-        t_s = (stamp - (stamp[0] if stamp.size else 0.0)).astype(np.float64)
+    tick, wrapped, vel = tick[keep], wrapped[keep], vel[keep]
+    t_s = (tick * (period_us * 1e-6)).astype(np.float64)
     seq, running = timeline.at(tick)
     return LegSamples(tick, t_s, unwrap_with_velocity(t_s, wrapped, vel), vel, seq, running)
 

@@ -83,6 +83,9 @@ def test_swimming_is_reported() -> None:
         (["--gait", "sgk", "--out", "x.png"], "only used with --landscape"),
         (["--landscape"], "needs --out"),
         (["--landscape", "--gait", "sgk", "--out", "x.png"], "--landscape takes only"),
+        (["--landscape", "--out", "x.txt"], "allowed: .png"),
+        (["--landscape", "--out", "x"], "allowed: .png"),
+        (["--gait", "sgk", "--set", "omega_fluid_rad_s=0"], "omega_fluid_rad_s must be"),
     ],
 )
 def test_bad_values_exit_2_naming_the_range(args: list[str], allowed: str) -> None:
@@ -119,3 +122,36 @@ def test_figures_command_writes_every_figure(tmp_path: Path) -> None:
     )
     for n in names:
         assert (tmp_path / "figs" / n).read_bytes()[:8] == PNG_MAGIC
+
+
+def test_landscape_suffix_is_checked_before_drawing(tmp_path: Path) -> None:
+    out = tmp_path / "x.txt"
+    res = run("--landscape", "--out", str(out))
+    assert res.exit_code == 2 and "Traceback" not in res.output and not out.exists()
+    assert run("--landscape", "--out", str(tmp_path / "upper.PNG")).exit_code == 0
+
+
+def test_preset_with_overrides_is_labelled_custom() -> None:
+    plain = as_json("--gait", "sgk")
+    assert plain["gait"]["name"] == "sgk" and plain["custom"] is False
+    same = as_json("--gait", "sgk", "--dc", "0.45")  # an override equal to the preset
+    assert same["gait"]["name"] == "sgk" and same["custom"] is False
+    custom = as_json("--gait", "sgk", "--dc", "0.3")
+    assert custom["custom"] is True and custom["gait"]["name"] == "sgk (custom)"
+    assert custom["gait"]["duty"] == 0.3
+    text = run("--gait", "sgk", "--theta-s", "1.3").output
+    assert "custom (from SGK)" in text and "SGK {" not in text
+    assert "SGK {" in run("--gait", "sgk").output
+
+
+def test_fluidised_slow_phase_is_reported() -> None:
+    res = run("--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.3")
+    assert res.exit_code == 0 and "omega_fluid 5.5 rad/s fluidises" in res.output
+    assert "swims" in res.output and "0.00 cm/s" in res.output
+    data = as_json("--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.3")
+    assert data["slow_phase_fluidised"] is True and data["swimming"] is True
+    assert data["theta_s_fluid_bound_rad"] == pytest.approx(2 * 3.141592653589793 * 0.3 * 5.5 / 8)
+    walks = as_json(
+        "--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.3", "--set", "omega_fluid_rad_s=7"
+    )
+    assert walks["speed_cm_s"] > 9.0 and walks["law"]["omega_fluid_rad_s"] == 7.0

@@ -79,6 +79,8 @@ def test_overrides_change_the_law_and_leave_the_preset() -> None:
         ("iso", {"hip_height_m": 0.08}, r"hip_height_m must be in \[0, 2 R\)"),
         ("aniso", {"b": 3.0}, "unimodal"),
         ("aniso", {"mass_kg": float("nan")}, "mass_kg must be"),
+        ("aniso", {"omega_fluid_rad_s": 0.0}, "omega_fluid_rad_s must be"),
+        ("iso", {"omega_fluid_rad_s": float("inf")}, "omega_fluid_rad_s must be"),
     ],
 )
 def test_invalid_parameters_are_rejected(name: str, overrides: dict, match: str) -> None:
@@ -127,3 +129,25 @@ def test_rotary_range_vectorised_and_swimming() -> None:
     )
     ibi, ibf, _ = ISOTROPIC.rotary_range(7.7)
     assert ibi == pytest.approx(-ibf)
+
+
+def test_critical_limb_speed_default_and_override() -> None:
+    for law in (ISOTROPIC, ANISOTROPIC):
+        assert law.omega_fluid_rad_s == 5.5
+    assert make_law("aniso", omega_fluid_rad_s=7.0).omega_fluid_rad_s == 7.0
+    # the paper's a = R omega / dt alone fluidises the anisotropic ground only near 25 rad/s
+    w_max = ANISOTROPIC.peak_force_n
+    omega_force = (w_max / ANISOTROPIC.mass_kg - 9.81) * 0.4 / 0.0355
+    assert omega_force == pytest.approx(25.1, abs=0.1)
+
+
+def test_solid_range_is_empty_above_the_critical_speed() -> None:
+    omega = np.array([-6.0, -5.5, 0.0, 3.0, 5.5, 5.50001, 8.0])
+    bi, bf, walks = ANISOTROPIC.solid_range(omega)
+    assert walks.tolist() == [False, True, True, True, True, False, False]
+    rbi, rbf, rwalks = ANISOTROPIC.rotary_range(ANISOTROPIC.required_force(omega))
+    assert rwalks.all()  # the force alone would let every one of them walk
+    np.testing.assert_array_equal(bi[walks], rbi[walks])
+    np.testing.assert_array_equal(bf[walks], rbf[walks])
+    assert np.all(bi[~walks] == bf[~walks])
+    assert ANISOTROPIC.fluidised(omega).tolist() == (~walks).tolist()

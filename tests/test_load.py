@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from host_tools.plant import body, model
+from host_tools.plant import body, ideal, model
 from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC, ForceLaw
 from host_tools.plant.load import load_torque, max_load_torque
 
@@ -70,9 +70,9 @@ def test_magnitude_is_physical(law: ForceLaw) -> None:
 
 def test_torque_from_the_integrators_classification() -> None:
     ts, t0, dc = model.GAITS["sgk"]
-    integ = body.BodyIntegrator(2, ts, t0, dc)
+    integ = body.BodyIntegrator(2)
     t = np.arange(0, 2 * math.pi / 8.0, 1e-3)
-    ang = body.ideal_leg_angles(t, ts, t0, dc, 8.0)
+    ang = ideal.ideal_leg_angles(t, ts, t0, dc, 8.0)
     vel = np.gradient(ang, t, axis=0)
     solid_tau, fluid_tau = [], []
     for k in range(t.size):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -74,12 +75,77 @@ def test_swimming_predicts_zero() -> None:
 @pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC, make_law("aniso", k_n_m=80.0)])
 @pytest.mark.parametrize("dc, omega", [(0.05, 8.0), (0.1, 8.0), (0.2, 12.0), (0.5, 20.0)])
 def test_theta_s_bound_is_where_the_rotary_range_vanishes(law, dc: float, omega: float) -> None:
+    # the paper's force bound alone: lift the critical speed out of the way
+    law = dataclasses.replace(law, omega_fluid_rad_s=1e3)
     bound = float(model.theta_s_bound(dc, omega, law))
     below = model.predict(bound * (1 - 1e-6), law.peak_angle_rad, dc, omega, law)
     above = model.predict(bound * (1 + 1e-6), law.peak_angle_rad, dc, omega, law)
-    assert not bool(below.swimming) and bool(above.swimming)
+    assert bool(below.slow_walks) and not bool(above.slow_walks)
     # the range shrinks to nothing as theta_s approaches the bound
     assert float(below.beta_f_rad - below.beta_i_rad) < 0.05
+
+
+@pytest.mark.parametrize("dc, omega", [(0.05, 8.0), (0.3, 8.0), (0.5, 8.0), (0.5, 20.0)])
+def test_slow_phase_walks_only_below_both_bounds(dc: float, omega: float) -> None:
+    fluid = float(model.theta_s_fluid_bound(dc, omega))
+    assert fluid == pytest.approx(2 * math.pi * dc * 5.5 / omega)
+    limit = min(fluid, float(model.theta_s_bound(dc, omega)))
+    below = model.predict(limit * (1 - 1e-6), -0.75, dc, omega)
+    above = model.predict(limit * (1 + 1e-6), -0.75, dc, omega)
+    assert bool(below.slow_walks) and not bool(above.slow_walks)
+    assert bool(above.slow_fluidised) == (fluid < float(model.theta_s_bound(dc, omega)))
+
+
+def test_critical_speed_numbers_of_the_papers_landscape() -> None:
+    """At omega = 8 every slow phase of the d_c = 0.5 landscape walks-capable and no fast phase
+    of a gait with theta_s <= 2, d_c >= 0.05 does, so the cutoff leaves the landscape alone."""
+    assert float(model.slow_phase_speed(2.0, 0.5, 8.0)) == pytest.approx(16 / (2 * math.pi * 0.5))
+    assert float(model.slow_phase_speed(2.0, 0.5, 8.0)) < 5.5
+    ts = np.linspace(0.0, 2.0, 201)[:, None]
+    dc = np.linspace(0.05, 0.95, 181)[None, :]
+    omega_f = model.fast_phase_speed(ts, dc, 8.0)
+    assert omega_f.min() == pytest.approx((2 * math.pi - 2) * 8 / (2 * math.pi * 0.95))
+    assert omega_f.min() > 5.7 > 5.5
+    assert not model.predict(ts, 0.0, dc).fast_walks.any()
+    no_cut = dataclasses.replace(ANISOTROPIC, omega_fluid_rad_s=1e3)
+    land = model.landscape()
+    # the slow phase alone, without any cutoff, gives the very same landscape
+    v_pure = model.predict(land.theta_s_rad[:, None], land.theta_0_rad[None, :], 0.5, law=no_cut)
+    np.testing.assert_array_equal(land.speed_m_s, v_pure.slow_step_m * 8.0 / math.pi)
+
+
+def test_fast_phase_steps_when_slower_than_the_critical_speed() -> None:
+    # omega = 3: omega_s = 0.95, omega_f = 5.05 rad/s, both below 5.5: both phases walk
+    p = model.predict(1.0, 0.0, 0.5, 3.0)
+    assert bool(p.slow_walks) and bool(p.fast_walks)
+    bi, bf, _ = ANISOTROPIC.solid_range(float(p.omega_f_rad_s))
+    # the fast phase covers [0.5, 2 pi - 0.5]: the range below -0.5 only
+    expect = R * (math.sin(-0.5) - math.sin(float(bi)))
+    assert float(bf) < 0.5 and float(p.fast_step_m) == pytest.approx(expect)
+    assert float(p.step_m) == pytest.approx(float(p.slow_step_m) + expect)
+    assert float(p.factor) == 0.5  # always slow: both tripods always share the body
+    assert not bool(model.predict(1.0, 0.0, 0.5, 8.0).fast_walks)
+
+
+def test_fast_phase_step_in_two_pieces() -> None:
+    # a slow phase inside the range leaves range on both sides for the fast phase
+    p = model.predict(0.2, -0.5, 0.9, 1.0)  # omega_f = (2 pi - 0.2) / (2 pi 0.1): 9.7 rad/s
+    assert not bool(p.fast_walks)
+    law = dataclasses.replace(ANISOTROPIC, omega_fluid_rad_s=12.0)
+    p = model.predict(0.2, -0.5, 0.9, 1.0, law)
+    bi, bf, _ = law.solid_range(float(p.omega_f_rad_s))
+    expect = R * (math.sin(-0.6) - math.sin(float(bi)) + math.sin(float(bf)) - math.sin(-0.4))
+    assert float(p.fast_step_m) == pytest.approx(expect)
+
+
+def test_plant_and_model_agree_when_the_fast_phase_walks() -> None:
+    from host_tools.plant import ideal
+
+    for ts, t0, dc in ((1.0, 0.0, 0.5), (1.5, -0.5, 0.4)):
+        v_cf = float(model.speed(ts, t0, dc, 3.0))
+        assert bool(model.predict(ts, t0, dc, 3.0).fast_walks)
+        v_td = ideal.ideal_speed(ts, t0, dc, 3.0)
+        assert v_td == pytest.approx(v_cf, rel=0.03)
 
 
 def test_theta_s_bound_matches_the_papers_formula_for_the_anisotropic_law() -> None:
@@ -103,10 +169,14 @@ def test_speed_scales_with_law_and_omega_sensibly() -> None:
     stronger = make_law("aniso", k_n_m=80.0)
     assert model.speed(ts, t0, dc, law=stronger) >= model.speed(ts, t0, dc)
     # faster limbs: larger a, narrower rotary range, a shorter step where the range binds
-    s8 = float(model.predict(1.5, 0.0, 0.5, omega=8.0).step_m)
-    s20 = float(model.predict(1.5, 0.0, 0.5, omega=20.0).step_m)
+    fast_ok = make_law("aniso", omega_fluid_rad_s=20.0)
+    s8 = float(model.predict(1.5, 0.0, 0.5, omega=8.0, law=fast_ok).step_m)
+    s20 = float(model.predict(1.5, 0.0, 0.5, omega=20.0, law=fast_ok).step_m)
     assert 0.0 < s20 < s8
-    assert bool(model.predict(1.5, -0.75, 0.1, omega=20.0).swimming)
+    assert not bool(model.predict(1.5, -0.75, 0.1, omega=20.0, law=fast_ok).slow_walks)
+    # with the default critical speed, omega_s = 9.5 rad/s fluidises the ground
+    p20 = model.predict(1.5, 0.0, 0.5, omega=20.0)
+    assert bool(p20.swimming) and bool(p20.slow_fluidised) and float(p20.speed_m_s) == 0.0
 
 
 @pytest.mark.parametrize(

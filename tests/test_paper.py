@@ -58,12 +58,23 @@ def test_anisotropic_sgk_within_15_percent_of_measured() -> None:
     assert abs(v - model.MEASURED_SPEED_M_S["sgk"]) <= 0.15 * model.MEASURED_SPEED_M_S["sgk"]
 
 
-def test_speed_vs_duty_rises_then_flat_then_halves_with_overlap() -> None:
-    dc_low = np.linspace(0.02, 0.5, 97)
+def test_speed_vs_duty_swims_then_rises_then_flat_then_halves_with_overlap() -> None:
+    """Fig. 6b with the critical limb speed: at small d_c the slow phase (omega_s = 1.91 / d_c)
+    fluidises the ground and the model predicts 0 (region I, measured ~1 cm/s); above
+    d_c = 1.91 / 5.5 ~ 0.35 it walks, rising while the force range binds (to ~0.42), then
+    flat; with the overlap correction it falls to half as d_c -> 1."""
+    dc_swim = 1.5 * 8.0 / (2 * math.pi * ANISOTROPIC.omega_fluid_rad_s)
+    assert dc_swim == pytest.approx(0.347, abs=1e-3)
+    dc_low = np.linspace(0.02, 0.5, 481)
     v_low = model.speed(1.5, -0.5, dc_low, overlap=False)
-    assert np.all(np.diff(v_low) >= -1e-15)  # non-decreasing below 0.5 ...
-    assert v_low[-1] > 1.5 * v_low[dc_low.searchsorted(0.1)] > 0  # ... and clearly rising
-    assert v_low[0] == 0.0  # very small d_c: swimming, model speed 0
+    assert np.all(v_low[dc_low < dc_swim * 0.999] == 0.0)  # swimming
+    walking = dc_low > dc_swim * 1.001
+    assert np.all(v_low[walking] > 0.09)
+    rising = walking & (dc_low < 0.40)
+    assert np.all(np.diff(v_low[rising]) > 0)  # rises while F_p >= W limits the range ...
+    assert v_low[-1] > 1.01 * v_low[walking][0]  # ... by a few per cent
+    plateau = dc_low[np.argmax(v_low >= v_low[-1] * (1 - 1e-12))]
+    assert 0.40 <= plateau <= 0.46  # ... up to ~0.42, then flat
     dc_high = np.linspace(0.5, 1.0, 51)
     v_flat = model.speed(1.5, -0.5, dc_high, overlap=False)
     np.testing.assert_allclose(v_flat, v_flat[0], rtol=1e-9)  # flat without the correction

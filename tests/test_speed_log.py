@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from firmware import DBC_PATH
 from host_tools.cli.main import main
-from host_tools.plant import body, model
+from host_tools.plant import ideal, model
 from host_tools.speed import speed_from_log
 from host_tools.telemetry import TelemetryError, read_log, unwrap_with_velocity
 
@@ -87,7 +87,7 @@ def telemetry_frames(
                     stamp,
                 )
             )
-            ang = body.ideal_leg_angles(np.array([t, t + 1e-5]), ts, t0, dc, om)
+            ang = ideal.ideal_leg_angles(np.array([t, t + 1e-5]), ts, t0, dc, om)
             vel = (ang[1] - ang[0]) / 1e-5
             for leg in range(6):
                 wrapped = (ang[0, leg] + math.pi) % (2 * math.pi) - math.pi
@@ -217,14 +217,9 @@ def test_cli_speed_errors(tmp_path: Path) -> None:
     status_only = [f for f in telemetry_frames(PAPER[:1], cycles=1) if f.arbitration_id >> 4 != 0xD]
     no_motor = runner.invoke(main, ["speed", str(write_log(tmp_path / "a.log", status_only))])
     assert no_motor.exit_code == 1 and "no MOTOR_TELEM" in no_motor.output
-    no_gait_frames = [
-        f for f in telemetry_frames(PAPER[:1], cycles=1) if f.arbitration_id >> 4 != 0xB
-    ]
-    no_gait = runner.invoke(main, ["speed", str(write_log(tmp_path / "b.log", no_gait_frames))])
-    assert no_gait.exit_code == 1 and "no gait" in no_gait.output
-    bad_node = runner.invoke(main, ["speed", str(tmp_path / "b.log"), "--node", "16"])
+    bad_node = runner.invoke(main, ["speed", str(tmp_path / "a.log"), "--node", "16"])
     assert bad_node.exit_code == 2 and "1<=x<=15" in bad_node.output
-    for res in (missing, bad_ext, no_motor, no_gait, bad_node):
+    for res in (missing, bad_ext, no_motor, bad_node):
         assert "Traceback" not in res.output
         assert res.exception is None or isinstance(res.exception, SystemExit)
 
@@ -236,3 +231,76 @@ def test_read_log_errors_are_telemetry_errors(tmp_path: Path) -> None:
         speed_from_log(corrupt)
     with pytest.raises(TelemetryError, match="node 0 out of range"):
         read_log(corrupt, node=0)
+
+
+MOTOR_TELEM_ID = 0xD  # message type (id >> 4) of MOTOR_TELEM in the DBC
+GAIT_STATUS_ID = 0xB
+
+
+def test_dbc_message_types_used_by_these_tests() -> None:
+    assert DB.get_message_by_name("MOTOR_TELEM").frame_id >> 4 == MOTOR_TELEM_ID
+    assert DB.get_message_by_name("GAIT_STATUS").frame_id >> 4 == GAIT_STATUS_ID
+
+
+def test_log_without_gait_status_is_segmented_by_seq(tmp_path: Path, paper_frames) -> None:
+    frames = [f for f in paper_frames if f.arbitration_id >> 4 != GAIT_STATUS_ID]
+    report = speed_from_log(write_log(tmp_path / "nogait.log", frames))
+    assert [s.seq for s in report.segments] == [1, 2, 3]  # CLOCK_TELEM / STATUS carry the seq
+    assert all(s.gait is None for s in report.segments)
+    for seg, (_, ts, t0, dc, om) in zip(report.segments, PAPER, strict=True):
+        assert seg.average_speed_m_s == pytest.approx(float(model.speed(ts, t0, dc, om)), rel=0.03)
+    assert report.warnings == []  # STATUS gives the period and the state
+
+
+def test_motor_telem_only_log(tmp_path: Path) -> None:
+    frames = telemetry_frames([(4, *model.GAITS["sgk"], 8.0)], cycles=5.0, tick0=70_000)
+    only = [f for f in frames if f.arbitration_id >> 4 == MOTOR_TELEM_ID]
+    path = write_log(tmp_path / "motor.log", only)
+    log = read_log(path)
+    assert log.tick_period_us == 1000 and not log.has_status and not log.has_gait_seq
+    assert any("1000 us" in w for w in log.warnings)
+    assert any("state unknown" in w for w in log.warnings)
+    # one time base for all legs: a tick is the same instant for every leg, whatever the
+    # frames' own timestamps (each leg's frame is 0.1 ms later than the previous leg's)
+    first = log.legs[0].t_s[0]
+    for leg in log.legs:
+        np.testing.assert_array_equal(leg.tick, log.legs[0].tick)
+        np.testing.assert_allclose(leg.t_s, leg.tick * 1e-3)
+    assert first == pytest.approx((70_000 % 65_536) * 1e-3)  # extended tick, 1000 us default
+    report = speed_from_log(path)
+    assert len(report.segments) == 1 and report.segments[0].seq == -1
+    seg = report.segments[0]
+    assert seg.average_speed_m_s == pytest.approx(float(model.speed(*model.GAITS["sgk"])), rel=0.03)
+    assert seg.cycles >= 4
+
+
+def test_motor_telem_only_log_through_the_cli(tmp_path: Path) -> None:
+    frames = telemetry_frames([(4, *model.GAITS["opt"], 8.0)], cycles=3.0)
+    only = [f for f in frames if f.arbitration_id >> 4 == MOTOR_TELEM_ID]
+    path = write_log(tmp_path / "motor.asc", only)
+    res = CliRunner().invoke(main, ["speed", str(path), "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)  # warnings go to stderr, JSON stays parseable
+    assert "warning: no STATUS" in res.stderr and "assuming a tick period of 1000 us" in res.stderr
+    assert data["segments"][0]["gait"] is None and data["segments"][0]["seq"] == -1
+    assert data["tick_period_us"] == 1000 and len(data["warnings"]) == 3
+    assert set(data["total"]) == {"distance_m", "duration_s", "average_speed_m_s"}
+    v_cf = float(model.speed(*model.GAITS["opt"]))
+    assert data["segments"][0]["average_speed_m_s"] == pytest.approx(v_cf, rel=0.04)
+    text = CliRunner().invoke(main, ["speed", str(path)])
+    assert text.exit_code == 0 and "total" in text.stdout and "Traceback" not in text.output
+
+
+def test_stopped_samples_are_left_out(tmp_path: Path) -> None:
+    frames = telemetry_frames([(1, *model.GAITS["sgk"], 8.0)], cycles=4.0)
+    stopped = []
+    for f in frames:  # the second half of the run reports State IDLE (not running)
+        if f.arbitration_id >> 4 == DB.get_message_by_name("STATUS").frame_id >> 4:
+            v = DB.decode_message(f.arbitration_id & 0x7F0 | 1, f.data)
+            if v["Tick"] >= 70_000 + 1571:
+                v["State"] = 1
+                f = frame("STATUS", 1, v, f.timestamp)
+        stopped.append(f)
+    report = speed_from_log(write_log(tmp_path / "stop.log", stopped))
+    assert len(report.segments) == 1
+    assert report.segments[0].t_end_s < (70_000 + 1571 + 101) * 1e-3

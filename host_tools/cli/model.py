@@ -42,6 +42,7 @@ def _law(name: str, settings: tuple[str, ...]) -> ForceLaw:
 def _gait(
     gait: str | None, theta_s: float | None, theta_0: float | None, dc: float | None
 ) -> tuple[float, float, float]:
+    """The triplet: the preset's values with any explicit value taking precedence."""
     base: tuple[float | None, ...] = model.GAITS[gait] if gait else (None, None, None)
     values = [v if v is not None else b for v, b in zip((theta_s, theta_0, dc), base, strict=True)]
     missing = [
@@ -122,17 +123,25 @@ def cli(
         model.validate_gait(ts, t0, duty, omega)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
+    # a preset with any value overridden is no longer that preset
+    custom = gait is not None and (ts, t0, duty) != model.GAITS[gait]
+    label = None if gait is None else (f"{gait} (custom)" if custom else gait)
     p = model.predict(ts, t0, duty, omega, law, overlap=not no_overlap)
     swimming = bool(p.swimming)
     step = float(p.step_m)
+    slow_step = float(p.slow_step_m)
+    fast_step = float(p.fast_step_m)
     speed_cm_s = float(p.speed_m_s) * 100.0
     slow = (float(p.theta_i_rad), float(p.theta_f_rad))
-    rotary = None if swimming else (float(p.beta_i_rad), float(p.beta_f_rad))
-    overlap = (float(p.psi_i_rad), float(p.psi_f_rad)) if step > 0 else None
+    rotary = (float(p.beta_i_rad), float(p.beta_f_rad)) if bool(p.slow_walks) else None
+    overlap = (float(p.psi_i_rad), float(p.psi_f_rad)) if slow_step > 0 else None
     bound = float(model.theta_s_bound(duty, omega, law))
+    fluid_bound = float(model.theta_s_fluid_bound(duty, omega, law))
+    omega_f = float(p.omega_f_rad_s)
     if as_json:
         figures = {
-            "gait": {"name": gait, "theta_s": ts, "theta_0": t0, "duty": duty, "omega": omega},
+            "gait": {"name": label, "theta_s": ts, "theta_0": t0, "duty": duty, "omega": omega},
+            "custom": custom,
             "law": law.to_dict(),
             "overlap_correction": not no_overlap,
             "speed_cm_s": speed_cm_s,
@@ -145,36 +154,65 @@ def cli(
             "slow_phase_overlap_rad": None if overlap is None else list(overlap),
             "overlap_factor": float(p.factor),
             "theta_s_bound_rad": bound,
+            "theta_s_fluid_bound_rad": fluid_bound,
+            "omega_fluid_rad_s": law.omega_fluid_rad_s,
+            "slow_phase_fluidised": bool(p.slow_fluidised),
+            "slow_step_cm": slow_step * 100.0,
+            "omega_f_rad_s": omega_f,
+            "fast_phase_walks": bool(p.fast_walks),
+            "fast_step_cm": fast_step * 100.0,
         }
         click.echo(json.dumps(figures, indent=2))
         return
-    name = f"{gait.upper()} " if gait else ""
+    name = (
+        "" if gait is None else (f"custom (from {gait.upper()}) " if custom else f"{gait.upper()} ")
+    )
     law_text = "anisotropic" if law.kind == "aniso" else "isotropic"
     extra = f", b {law.b:g}, beta_0 {law.beta_0_rad:g} rad" if law.kind == "aniso" else ""
     lines = [
         f"gait            {name}{{theta_s, theta_0, d_c}} = {{{ts:g}, {t0:g}, {duty:g}}}, "
         f"omega {omega:g} rad/s",
-        f"law             {law_text} (k {law.k_n_m:g} N/m, dt {law.dt_s:g} s{extra})",
+        f"law             {law_text} (k {law.k_n_m:g} N/m, dt {law.dt_s:g} s{extra}, "
+        f"omega_fluid {law.omega_fluid_rad_s:g} rad/s)",
         f"speed           {speed_cm_s:.2f} cm/s",
         f"step size       {step * 100.0:.2f} cm per tripod step",
         f"slow phase      {_range_text(*slow)} (omega_s {float(p.omega_s_rad_s):.2f} rad/s, "
         f"W = {float(p.required_force_n):.2f} N)",
     ]
-    if rotary is None:
+    if rotary is not None:
+        lines.append(f"rotary walking  {_range_text(*rotary)}")
+    elif bool(p.slow_fluidised):
         lines.append(
-            f"rotary walking  none: the robot swims (F_p never reaches W; peak F_p "
-            f"{law.peak_force_n:.2f} N); the model predicts 0, the paper measured ~1 cm/s"
+            f"rotary walking  none in the slow phase: omega_s {float(p.omega_s_rad_s):.2f} > "
+            f"omega_fluid {law.omega_fluid_rad_s:g} rad/s fluidises the ground"
         )
     else:
-        lines.append(f"rotary walking  {_range_text(*rotary)}")
+        lines.append(
+            f"rotary walking  none in the slow phase: F_p never reaches W (peak F_p "
+            f"{law.peak_force_n:.2f} N)"
+        )
     if overlap is not None:
         lo, hi = overlap
         lines.append(f"overlap         {_range_text(lo, hi)} ({hi - lo:.3f} rad of the slow phase)")
     else:
         lines.append("overlap         none (the slow phase misses the rotary walking range)")
+    if bool(p.fast_walks):
+        lines.append(
+            f"fast phase      omega_f {omega_f:.2f} rad/s <= omega_fluid: step "
+            f"{fast_step * 100.0:.2f} cm"
+        )
+    else:
+        lines.append(f"fast phase      omega_f {omega_f:.2f} rad/s: fluidised or F_p < W, no step")
+    if swimming:
+        lines.append(
+            "swimming        the robot swims: the model predicts 0, the paper measured ~1 cm/s"
+        )
     note = " (correction off)" if no_overlap else " (1 for d_c <= 0.5, linear to 0.5 at d_c = 1)"
     lines.append(f"tripod overlap  factor {float(p.factor):.3f}{note}")
-    lines.append(f"theta_s bound   {bound:.3f} rad (no rotary walking above)")
+    lines.append(
+        f"theta_s bound   {bound:.3f} rad (F_p < W above), {fluid_bound:.3f} rad "
+        f"(omega_s > omega_fluid above)"
+    )
     click.echo("\n".join(lines))
 
 
@@ -195,6 +233,11 @@ def _landscape(
         )
     if out is None:
         raise click.UsageError("--landscape needs --out FILE.png")
+    if out.suffix.lower() != ".png":
+        raise click.BadParameter(
+            f"{str(out)!r} has suffix {out.suffix or '(none)'!r}; allowed: .png",
+            param_hint="--out",
+        )
     duty = 0.5 if dc is None else dc
     if not (math.isfinite(duty) and 0.0 < duty <= 1.0):
         raise click.BadParameter(f"{duty!r} out of range; allowed (0, 1]", param_hint="--dc")

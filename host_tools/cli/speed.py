@@ -1,7 +1,9 @@
 """``sandbot speed LOG``: body distance and average speed from a recorded telemetry log.
 
 The log (.log, .asc or .blf, optionally gzipped) is decoded with the DBC; each segment of one
-active gait with the clock running is run through the time-domain plant.
+active gait with the clock running (the whole log if it carries neither) is run through the
+time-domain plant, which needs only the leg trajectories. What had to be assumed about the
+log (tick period, clock state) is printed as ``warning:`` lines on stderr.
 
 Exit codes: 0 ok, 1 the log cannot be read or holds no usable telemetry, 2 usage error.
 """
@@ -46,9 +48,9 @@ from host_tools.telemetry import TelemetryError
 @click.option(
     "--overlap-rule",
     type=click.Choice(OVERLAP_RULES),
-    default="linear",
+    default="mean",
     show_default=True,
-    help="Body advance while both tripods are in the slow phase.",
+    help="Body advance while both tripods are slow: mean of their rates, or sum.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def cli(
@@ -60,6 +62,8 @@ def cli(
     except TelemetryError as exc:
         click.echo(f"error: {exc}", err=True)
         raise click.exceptions.Exit(1) from None
+    for line in report.warnings:
+        click.echo(f"warning: {line}", err=True)
     if as_json:
         click.echo(json.dumps(report.to_dict(), indent=2))
         return
@@ -70,8 +74,14 @@ def cli(
     )
     for s in report.segments:
         g = s.gait
+        seq = "-" if s.seq < 0 else str(s.seq)
+        gait = (
+            f"{'-':>8} {'-':>8} {'-':>6} {'-':>6}"
+            if g is None
+            else f"{g.theta_s:>8.3f} {g.theta_0:>8.3f} {g.duty:>6.3f} {g.omega:>6.2f}"
+        )
         click.echo(
-            f"{g.seq:>4} {g.theta_s:>8.3f} {g.theta_0:>8.3f} {g.duty:>6.3f} {g.omega:>6.2f} "
+            f"{seq:>4} {gait} "
             f"{s.t_end_s - s.t_start_s:>9.2f} {s.cycles:>6} {s.distance_m * 100:>10.2f} "
             f"{s.average_speed_m_s * 100:>12.2f}"
         )

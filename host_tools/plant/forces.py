@@ -14,6 +14,13 @@ The required force to support and accelerate the body is ``W = m (g + a)`` with
 ``a = R omega / dt``; the rotary walking range ``[beta_i, beta_f]`` is where the leg is in the
 ground and ``F >= W``. Both laws are unimodal on the in-ground interval, so the range is one
 interval, found here in closed form (``arccos``) and vectorised over ``W``.
+
+A leg turning faster than the critical limb speed ``omega_fluid_rad_s`` (default 5.5 rad/s)
+fluidises the grains whatever the force: it swims and gives no advance
+(:meth:`ForceLaw.solid_range`). This is how the project realises the paper's premise that fast
+limb rotation results in swimming (Sec. 4.1), which ``a = R omega / dt`` alone does not give
+with the paper's anisotropic numbers (W reaches F_max only at ~25 rad/s); see
+``docs/physics-choices.md``.
 """
 
 from __future__ import annotations
@@ -30,6 +37,10 @@ LawKind = Literal["iso", "aniso"]
 
 #: Standard gravity used throughout the plant [m/s^2].
 G_STANDARD = 9.81
+#: Default critical limb speed above which the ground is fluidised (the leg swims) [rad/s].
+#: At omega = 8 rad/s every slow phase of the d_c = 0.5 landscape is slower (<= 5.09 rad/s)
+#: and no fast phase of a gait with theta_s <= 2, d_c >= 0.05 is (>= 5.74 rad/s).
+OMEGA_FLUID_RAD_S = 5.5
 
 
 @dataclass(frozen=True)
@@ -49,6 +60,7 @@ class ForceLaw:
     hip_height_m: float = 0.025  # axle height above the ground with the body resting, h [m]
     mass_kg: float = 2.3 / 3.0  # mass carried by one leg in the model, m (1/3 of 2.3 kg) [kg]
     g_m_s2: float = G_STANDARD  # gravity [m/s^2]
+    omega_fluid_rad_s: float = OMEGA_FLUID_RAD_S  # critical limb speed: faster legs swim [rad/s]
 
     def __post_init__(self) -> None:
         if self.kind not in ("iso", "aniso"):
@@ -60,6 +72,7 @@ class ForceLaw:
             "mass_kg": self.mass_kg,
             "g_m_s2": self.g_m_s2,
             "b": self.b,
+            "omega_fluid_rad_s": self.omega_fluid_rad_s,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
@@ -142,6 +155,23 @@ class ForceLaw:
         beta_i = np.maximum(lo, -lim)
         beta_f = np.minimum(hi, lim)
         walks = (w <= self.peak_force_n) & (beta_f > beta_i)
+        peak = self.peak_angle_rad
+        return np.where(walks, beta_i, peak), np.where(walks, beta_f, peak), walks
+
+    def fluidised(self, omega_rad_s: ArrayLike) -> NDArray[np.bool_]:
+        """True where the leg speed exceeds the critical speed: the grains flow [bool]."""
+        return np.abs(np.asarray(omega_rad_s, dtype=np.float64)) > self.omega_fluid_rad_s
+
+    def solid_range(
+        self, omega_rad_s: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Rotary walking range of a leg turning at ``omega_rad_s`` [rad/s] (any shape).
+
+        As :meth:`rotary_range` for ``W = m (g + R |omega| / dt)``, and empty (``walks``
+        False) where ``|omega| > omega_fluid_rad_s``: there the ground is fluidised.
+        """
+        beta_i, beta_f, walks = self.rotary_range(self.required_force(omega_rad_s))
+        walks = walks & ~self.fluidised(omega_rad_s)
         peak = self.peak_angle_rad
         return np.where(walks, beta_i, peak), np.where(walks, beta_f, peak), walks
 

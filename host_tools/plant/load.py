@@ -41,8 +41,8 @@ def load_torque(
 
     ``solid`` marks legs rotary-walking on solidified ground (from
     :class:`host_tools.plant.body.BodyIntegrator`); ``load_share`` is the fraction of
-    ``W = m (g + R |omega| / dt)`` each solid leg carries (1, or 1/2 while both tripods are in
-    their slow phase).
+    ``W = m (g + R |omega| / dt)`` each solid leg carries (1, or 1/2 while both tripods have
+    a solid leg). No gait input: ``solid`` already says where the grains hold.
     """
     theta = np.asarray(leg_angle_rad, dtype=np.float64)
     omega = np.asarray(leg_velocity_rad_s, dtype=np.float64)
