@@ -1,12 +1,18 @@
 """CAN figures, printed (no asserts): command -> CMD_ACK round trip through the remote
 interface, and decode rates of the firmware's DBC-derived codec against a plain cantools loop.
 
-    python benchmarks/bench_can.py [--n 300]
+    python benchmarks/bench_can.py [--n 1000]
+
+The machine (CPU count, model) and how busy its cores were during the round trips (all
+processes, and this one) are printed with the figures: the round trip depends on the load.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import platform
 import statistics
 import threading
 import time
@@ -78,15 +84,61 @@ def decode_rates(n: int) -> dict[str, float]:
     return rates
 
 
+def percentile(sorted_values: list[float], q: float) -> float:
+    """Nearest-rank percentile ``q`` (0..100) of an ascending list."""
+    rank = max(1, math.ceil(q / 100 * len(sorted_values)))
+    return sorted_values[rank - 1]
+
+
+def cpu_times() -> tuple[float, float]:
+    """(busy, total) jiffies of all cores since boot, from /proc/stat (zeros elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [float(v) for v in f.readline().split()[1:]]
+    except OSError:
+        return 0.0, 0.0
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
+    return sum(fields) - idle, sum(fields)
+
+
+def machine() -> str:
+    """CPU count, model and the 1/5/15-minute load averages."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next(
+                (ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model
+            )
+    except OSError:
+        pass
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    return f"{os.cpu_count()} cores ({model}), load average {load}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--n", type=int, default=300, help="round trips to time")
+    ap.add_argument("--n", type=int, default=1000, help="round trips to time")
     args = ap.parse_args()
+    print(machine())
+    busy0, total0 = cpu_times()
+    own0 = time.process_time()
+    wall0 = time.perf_counter()
     rtts = sorted(ack_round_trip(args.n))
+    wall = time.perf_counter() - wall0
+    busy1, total1 = cpu_times()
+    if total1 > total0:
+        cores = os.cpu_count() or 1
+        all_busy = (busy1 - busy0) / (total1 - total0) * cores
+        own = (time.process_time() - own0) / wall
+        print(
+            f"during the run ({wall:.1f} s): {all_busy:.2f} of {cores} cores busy, "
+            f"{own:.2f} by this benchmark, {max(0.0, all_busy - own):.2f} by other processes"
+        )
     ms = [1e3 * r for r in rtts]
     print(
-        f"GAIT_CMD -> CMD_ACK through remote (1 kHz tick, n={len(ms)}): median {statistics.median(ms):.2f} ms, "
-        f"p90 {ms[int(0.9 * len(ms))]:.2f} ms, p99 {ms[int(0.99 * len(ms)) - 1]:.2f} ms, max {ms[-1]:.2f} ms"
+        f"GAIT_CMD -> CMD_ACK through remote (1 kHz tick, n={len(ms)}): "
+        f"median {statistics.median(ms):.2f} ms, p90 {percentile(ms, 90):.2f} ms, "
+        f"p99 {percentile(ms, 99):.2f} ms, max {ms[-1]:.2f} ms"
     )
     rates = decode_rates(100_000)
     base = rates["cantools decode (raw)"]

@@ -13,7 +13,7 @@ refused.
 100 ms of firmware ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate
 (each of the six motors staggered over the period).
 
-The TX queue (:class:`TxQueue`) is bounded. Telemetry is dropped first (and counted);
+The TX queue (:class:`~firmware.canstack_tx.TxQueue`) is bounded. Telemetry is dropped first (and counted);
 acknowledgements and status are never dropped: a command is only processed while the
 queue has room for its acknowledgement (otherwise it waits in the RX FIFO, whose overflow
 is counted), and a status frame still queued from the previous cycle is replaced by the
@@ -31,8 +31,19 @@ from typing import Any
 from firmware import fixedpoint as FX
 from firmware import protocol as P
 from firmware.board.can_controller import CanController, Frame
+from firmware.canstack_tx import ACK_TYPE, STATUS_TYPES, TELEMETRY_TYPES, TxQueue
 from firmware.config import Gait
 from firmware.states import ModeRequest, ResultCode
+
+__all__ = [
+    "ACK_TYPE",
+    "CONFIG_FIELDS",
+    "STATUS_TYPES",
+    "TELEMETRY_TYPES",
+    "CanStack",
+    "TxQueue",
+    "seq_is_fresh",
+]
 
 # Firmware fixed-point formats the telemetry is converted from (firmware/fixedpoint.py).
 _TWO_PI = Fraction(2 * math.pi)  # the float 2*pi, exactly
@@ -64,8 +75,8 @@ _RANGE_CODE: dict[str, ResultCode] = {
     "Omega": ResultCode.OMEGA_OUT_OF_RANGE,
 }
 _CONFIG_TYPES = {P.CONFIG_PD.msg_type, P.CONFIG_LIMITS.msg_type, P.CONFIG_COMM.msg_type}
-# CONFIG_* signal -> FirmwareConfig field, converted from raw at acceptance (not in the tick)
-_CONFIG_FIELDS: dict[str, tuple[str, type]] = {
+#: CONFIG_* signal -> FirmwareConfig field, converted from raw at acceptance (not in the tick)
+CONFIG_FIELDS: dict[str, tuple[str, type]] = {
     "Kp": ("kp", float),
     "Kd": ("kd", float),
     "MaxDuty": ("max_duty", float),
@@ -77,88 +88,8 @@ _CONFIG_FIELDS: dict[str, tuple[str, type]] = {
     "WatchdogTimeout": ("watchdog_timeout_ms", int),
 }
 
-ACK_TYPE = P.CMD_ACK.msg_type
-STATUS_TYPES = frozenset({P.STATUS.msg_type, P.STATUS_COUNTERS.msg_type, P.GAIT_STATUS.msg_type})
-TELEMETRY_TYPES = frozenset({P.CLOCK_TELEM.msg_type, P.MOTOR_TELEM.msg_type})
 STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
 N_MOTORS = _MT.signal("MotorIndex").raw_max + 1
-
-
-class TxQueue:
-    """Bounded software TX queue, released lowest identifier first (FIFO within an id).
-
-    ``depth`` frames in all. Telemetry may use every slot but is evicted (oldest first) to
-    make room for an acknowledgement or a status frame; ``room_for_ack()`` keeps
-    ``status_reserve`` slots that acknowledgements cannot take, so status always fits.
-    """
-
-    def __init__(self, depth: int = 32, status_reserve: int = 3) -> None:
-        if not isinstance(depth, int) or depth < status_reserve + 2:
-            raise ValueError(f"depth must be an integer >= {status_reserve + 2} (got {depth!r})")
-        self.depth = depth
-        self.status_reserve = status_reserve
-        self._items: list[list[Any]] = []  # [can_id, order, is_telemetry, frame]
-        self._order = 0
-        self._non_telemetry = 0
-        self.dropped = 0  # telemetry frames dropped
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def room_for_ack(self) -> bool:
-        """True if one more acknowledgement may be queued without risking a status frame."""
-        return self._non_telemetry < self.depth - self.status_reserve
-
-    def _evict_telemetry(self) -> bool:
-        items = self._items
-        oldest = -1
-        for i, item in enumerate(items):
-            if item[2] and (oldest < 0 or item[1] < items[oldest][1]):
-                oldest = i
-        if oldest < 0:
-            return False
-        del items[oldest]
-        self.dropped += 1
-        return True
-
-    def push(self, frame: Frame) -> bool:
-        """Queue ``frame``; returns False if it (telemetry only) was dropped."""
-        msg_type = frame.can_id >> P.NODE_BITS
-        items = self._items
-        self._order += 1
-        if msg_type in TELEMETRY_TYPES:
-            if len(items) >= self.depth and not self._evict_telemetry():
-                self.dropped += 1
-                return False
-            items.append([frame.can_id, self._order, True, frame])
-            return True
-        if msg_type in STATUS_TYPES:
-            for item in items:  # coalesce with an older status of the same id
-                if item[0] == frame.can_id:
-                    item[3] = frame
-                    return True
-        if len(items) >= self.depth and not self._evict_telemetry():
-            raise OverflowError(
-                "TX queue full of acknowledgements and status (room_for_ack not honoured)"
-            )
-        items.append([frame.can_id, self._order, False, frame])
-        self._non_telemetry += 1
-        return True
-
-    def pop(self) -> Frame | None:
-        """Remove and return the queued frame with the lowest id (oldest first), or None."""
-        items = self._items
-        if not items:
-            return None
-        best = 0
-        for i in range(1, len(items)):
-            a, b = items[i], items[best]
-            if a[0] < b[0] or (a[0] == b[0] and a[1] < b[1]):
-                best = i
-        item = items.pop(best)
-        if not item[2]:
-            self._non_telemetry -= 1
-        return item[3]
 
 
 def seq_is_fresh(last: int | None, seq: int) -> bool:
@@ -182,7 +113,10 @@ class _RobotComm:
         self.telemetry_hz = 100
         self.motor_acc = [0] * N_MOTORS
         self.clock_acc = 0
-        self.gait_key: tuple[int, object] | None = None
+        # GAIT_STATUS raws: gaits accepted from the bus keep their GAIT_CMD raws by sequence
+        # counter until the firmware switches one in; the active one's are then cached.
+        self.accepted_gaits: dict[int, tuple[int, int, int, int]] = {}
+        self.gait_key: int | None = None  # firmware active_gait_seq the cache belongs to
         self.gait_raws: tuple[int, int, int, int] = (0, 0, 0, 0)
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
@@ -277,6 +211,12 @@ class CanStack:
         result, seq = self._validate_and_stage(r, rc, layout, data)
         if result == ResultCode.ACCEPTED:
             rc.last_seq[msg_type] = seq
+            if layout is P.GAIT_CMD:
+                lay = P.GAIT_CMD
+                raws = P.unpack(lay, data)
+                rc.accepted_gaits[seq] = tuple(  # type: ignore[assignment]
+                    raws[lay.index(n)] for n in ("ThetaS", "Theta0", "DutyCycle", "Omega")
+                )
         self._ack(rc, msg_type, seq, result)
 
     def _validate_and_stage(
@@ -318,8 +258,8 @@ class CanStack:
     def _stage_config(self, r: int, layout: P.MessageLayout, raws: tuple[int, ...]) -> ResultCode:
         changes: dict[str, Any] = {}
         for sig, raw in zip(layout.signals, raws, strict=True):
-            if sig.name in _CONFIG_FIELDS:
-                field, kind = _CONFIG_FIELDS[sig.name]
+            if sig.name in CONFIG_FIELDS:
+                field, kind = CONFIG_FIELDS[sig.name]
                 value = sig.scale * raw
                 changes[field] = int(value) if kind is int else float(value)
         try:
@@ -340,12 +280,25 @@ class CanStack:
         rc.motor_acc = [rc.tick_hz - 1 - (i * rc.tick_hz) // N_MOTORS for i in range(N_MOTORS)]
         rc.clock_acc = rc.tick_hz - 1
 
-    def _gait_raws(self, r: int, rc: _RobotComm, seq: int) -> tuple[int, int, int, int]:
-        gait = self.firmware.active_gait(r)
-        key = (seq, gait)
-        if rc.gait_key != key:  # a new gait was switched in: convert once, not every cycle
-            rc.gait_key = key
-            rc.gait_raws = (0, 0, 0, 0) if gait is None else gait.to_protocol()
+    def _gait_raws(self, r: int, rc: _RobotComm, active_seq: int) -> tuple[int, int, int, int]:
+        """GAIT_STATUS raws of the active gait: integer lookups, no Gait built per cycle.
+
+        Keyed by the firmware's active gait sequence (-1: none). On a change, the raws of
+        the gait accepted from the bus with that counter are taken (after the tick, every
+        accepted gait is either active or superseded, so the rest are forgotten); a gait
+        staged through the firmware API directly (not from the bus) is converted once.
+        """
+        if rc.gait_key != active_seq:
+            rc.gait_key = active_seq
+            if active_seq < 0:  # no gait yet: all zero
+                raws: tuple[int, int, int, int] | None = (0, 0, 0, 0)
+            else:
+                raws = rc.accepted_gaits.pop(active_seq & 0xFF, None)
+            rc.accepted_gaits.clear()
+            if raws is None:
+                gait = self.firmware.active_gait(r)
+                raws = (0, 0, 0, 0) if gait is None else gait.to_protocol()
+            rc.gait_raws = raws
         return rc.gait_raws
 
     def after_tick(self) -> None:
@@ -398,7 +351,8 @@ class CanStack:
 
     def _queue_status(self, r: int, rc: _RobotComm, tick: int) -> None:
         fw = self.firmware
-        seq = max(0, int(fw.active_gait_seq[r])) & 0xFF
+        active_seq = int(fw.active_gait_seq[r])  # -1 before the first gait
+        seq = max(0, active_seq) & 0xFF
         status = (
             int(fw.state[r]),
             rc.tick_period_us,
@@ -415,5 +369,5 @@ class CanStack:
                 P.pack(P.STATUS_COUNTERS, tuple(v & 0xFFFF for v in counters.values())),
             )
         )
-        ts, t0, dc, om = self._gait_raws(r, rc, seq)
+        ts, t0, dc, om = self._gait_raws(r, rc, active_seq)
         txq.push(Frame(rc.ids["GAIT_STATUS"], P.pack(P.GAIT_STATUS, (ts, t0, dc, om, seq))))

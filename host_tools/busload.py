@@ -4,8 +4,10 @@ Every frame is counted at its worst-case length with bit stuffing (classic stand
 47 + 8*DLC bits + floor((34 + 8*DLC - 1) / 4) stuff bits). Rates:
 
 - cyclic messages at ``1000 / GenMsgCycleTime`` per second, except the telemetry, which
-  follows the configured telemetry rate: CLOCK_TELEM once and MOTOR_TELEM once per motor
-  (MotorIndex 0..5) per telemetry period;
+  follows the configured telemetry rate (default: the firmware's default
+  ``FirmwareConfig().telemetry_hz``): CLOCK_TELEM once and MOTOR_TELEM once per motor
+  (MotorIndex 0..5) per telemetry period, and HOST_HEARTBEAT, which follows the host's
+  heartbeat period (default: the client's, ``DEFAULT_HEARTBEAT_PERIOD_S``);
 - board messages (and the host's heartbeat to each board) once per node;
 - an allowance for event messages: ``events_per_s`` 8-byte commands per node and their
   CMD_ACKs.
@@ -18,10 +20,14 @@ from dataclasses import asdict, dataclass, field
 import cantools
 
 from firmware.board.can_controller import frame_bits_worst
+from firmware.config import FirmwareConfig
+from host_tools.client import DEFAULT_HEARTBEAT_PERIOD_S
 from host_tools.protocol import DB
 
 TELEMETRY_MESSAGES = ("CLOCK_TELEM", "MOTOR_TELEM")
 DEFAULT_LIMIT = 0.40  # the default configuration stays at or below 40 % of the bit rate
+DEFAULT_TELEMETRY_HZ: int = FirmwareConfig().telemetry_hz  # [Hz] the firmware's default
+HEARTBEAT_MESSAGE = "HOST_HEARTBEAT"
 
 
 @dataclass(frozen=True)
@@ -32,7 +38,7 @@ class MessageLoad:
     frames_per_s: float  # all nodes
     bits_per_frame: int  # worst case, stuffed
     bits_per_s: float
-    source: str  # "cycle time", "telemetry rate" or "event allowance"
+    source: str  # "cycle time", "telemetry rate", "heartbeat period" or "event allowance"
 
 
 @dataclass(frozen=True)
@@ -67,12 +73,14 @@ def _motor_count(db: cantools.database.Database) -> int:
 
 def compute_busload(
     bitrate: int = 1_000_000,
-    telemetry_hz: int = 100,
+    telemetry_hz: int = DEFAULT_TELEMETRY_HZ,
     nodes: int = 1,
     events_per_s: float = 10.0,
     db: cantools.database.Database = DB,
+    heartbeat_period_s: float = DEFAULT_HEARTBEAT_PERIOD_S,
 ) -> BusLoad:
-    """Worst-case load of ``nodes`` boards at ``telemetry_hz`` on a ``bitrate`` bus."""
+    """Worst-case load of ``nodes`` boards at ``telemetry_hz`` [Hz] on a ``bitrate`` [bit/s]
+    bus, the host sending each board a heartbeat every ``heartbeat_period_s`` [s]."""
     if not 10_000 <= bitrate <= 1_000_000:
         raise ValueError(f"bitrate must be in [10000, 1000000] bit/s (got {bitrate})")
     if not 0 <= telemetry_hz <= 1000:
@@ -81,6 +89,8 @@ def compute_busload(
         raise ValueError(f"nodes must be in [1, 15] (got {nodes})")
     if not 0 <= events_per_s <= 1000:
         raise ValueError(f"events_per_s must be in [0, 1000] (got {events_per_s})")
+    if not 0.001 <= heartbeat_period_s <= 10.0:
+        raise ValueError(f"heartbeat_period_s must be in [0.001, 10] s (got {heartbeat_period_s})")
     motors = _motor_count(db)
     rows: list[MessageLoad] = []
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
@@ -88,6 +98,9 @@ def compute_busload(
         if msg.name in TELEMETRY_MESSAGES:
             per_node = telemetry_hz * (motors if msg.name == "MOTOR_TELEM" else 1)
             source = "telemetry rate"
+        elif msg.name == HEARTBEAT_MESSAGE:
+            per_node = 1.0 / heartbeat_period_s
+            source = "heartbeat period"
         elif msg.cycle_time:
             per_node = 1000.0 / msg.cycle_time
             source = "cycle time"

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import can
 
@@ -30,8 +28,22 @@ from firmware.config import FirmwareConfig, Gait
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
 from host_tools.protocol import Ack, ClockSample, Counters, GaitStatus, MotorSample, Status
+from host_tools.telemetry_stream import SampleStream, TelemetrySample, TickUnwrapper
+
+__all__ = [
+    "DEFAULT_HEARTBEAT_PERIOD_S",
+    "CommandRejected",
+    "CommandTimeout",
+    "SampleStream",
+    "SandbotClient",
+    "TelemetrySample",
+]
 
 MT = hp.MSG_TYPE
+#: [s] the client's heartbeat period by default: the DBC's HOST_HEARTBEAT cycle time
+DEFAULT_HEARTBEAT_PERIOD_S = hp.HEARTBEAT_PERIOD_S
+#: [s] how long ``start()`` waits for a first STATUS before deciding whether to send STAND
+START_STATUS_WAIT_S = 0.3
 
 
 class CommandRejected(Exception):
@@ -50,53 +62,6 @@ class CommandTimeout(TimeoutError):
     """No CMD_ACK arrived within the timeout."""
 
 
-@dataclass(frozen=True)
-class TelemetrySample:
-    """A telemetry record with its firmware timestamp (tick since boot, and seconds)."""
-
-    node_id: int
-    tick: int
-    time_s: float
-    record: MotorSample | ClockSample
-
-
-class SampleStream:
-    """Thread-safe bounded FIFO of telemetry samples (drops the oldest when full)."""
-
-    def __init__(self, maxlen: int) -> None:
-        self._items: deque[TelemetrySample] = deque(maxlen=maxlen)
-        self._cond = threading.Condition()
-        self.received = 0
-
-    def put(self, sample: TelemetrySample) -> None:
-        with self._cond:
-            self._items.append(sample)
-            self.received += 1
-            self._cond.notify_all()
-
-    def get(self, timeout: float | None = None) -> TelemetrySample | None:
-        """Oldest sample, waiting up to ``timeout`` seconds; None if none came."""
-        with self._cond:
-            if not self._items and not self._cond.wait_for(lambda: bool(self._items), timeout):
-                return None
-            return self._items.popleft()
-
-    def drain(self) -> list[TelemetrySample]:
-        """Every buffered sample, oldest first; the buffer is emptied."""
-        with self._cond:
-            items = list(self._items)
-            self._items.clear()
-            return items
-
-    def iter(self, timeout: float = 1.0) -> Iterator[TelemetrySample]:
-        """Yield samples as they come; stops after ``timeout`` seconds without one."""
-        while (sample := self.get(timeout)) is not None:
-            yield sample
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-
 class _Waiter:
     __slots__ = ("event", "ack")
 
@@ -112,7 +77,7 @@ class SandbotClient:
         self,
         bus: can.BusABC,
         node_id: int = 1,
-        heartbeat_period_s: float = 0.05,
+        heartbeat_period_s: float = DEFAULT_HEARTBEAT_PERIOD_S,
         ack_timeout_s: float = 1.0,
         heartbeat: bool = True,
         telemetry_buffer: int = 100_000,
@@ -142,7 +107,7 @@ class SandbotClient:
         self.gait_status: GaitStatus | None = None
         self.telemetry = SampleStream(telemetry_buffer)
         self.acks_received = 0
-        self._tick_anchor: int | None = None
+        self._ticks = TickUnwrapper()
         self._tick_period_us = 1000
         self._hb_counter = 0
         self._closed = False
@@ -187,13 +152,13 @@ class SandbotClient:
                 waiter.ack = rec
                 waiter.event.set()
         elif isinstance(rec, MotorSample | ClockSample):
-            tick = self._unwrap(rec.tick_lo)
+            tick = self._ticks.unwrap(rec.tick_lo)
             self.telemetry.put(
                 TelemetrySample(rec.node_id, tick, tick * self._tick_period_us / 1e6, rec)
             )
         elif isinstance(rec, Status):
             self._tick_period_us = rec.tick_period_us or 1000
-            self._tick_anchor = rec.tick
+            self._ticks.anchor(rec.tick)
             with self._status_cond:
                 self.status = rec
                 self._status_cond.notify_all()
@@ -201,15 +166,6 @@ class SandbotClient:
             self.counters = rec
         elif isinstance(rec, GaitStatus):
             self.gait_status = rec
-
-    def _unwrap(self, tick_lo: int) -> int:
-        anchor = self._tick_anchor
-        if anchor is None:
-            full = tick_lo
-        else:
-            full = anchor + (((tick_lo - anchor) + 0x8000) & 0xFFFF) - 0x8000
-        self._tick_anchor = full
-        return full
 
     def wait_status(
         self, predicate: Callable[[Status], bool] | None = None, timeout: float = 1.0
@@ -310,11 +266,26 @@ class SandbotClient:
         return self._command("MODE_CMD", lambda seq: hp.build_mode(req, seq, self.node_id))
 
     def start(self, timeout: float = 5.0) -> Ack:
-        """STAND, then RUN once the board accepts it (within ``timeout`` s); returns RUN's ack."""
-        st = self.status
-        if st is None or st.state != State.STAND:
-            self.set_mode(ModeRequest.STAND)
+        """STAND, then RUN once the board accepts it (within ``timeout`` s); returns RUN's ack.
+
+        A client that has not heard the board yet waits up to ``START_STATUS_WAIT_S`` for a
+        STATUS first, so a board already standing is sent RUN only; if STAND is still
+        refused WRONG_STATE while the board reports STAND, the request is moot and RUN
+        follows.
+        """
         deadline = time.monotonic() + timeout
+        st = self.status
+        if st is None:
+            try:
+                st = self.wait_status(timeout=START_STATUS_WAIT_S)
+            except CommandTimeout:
+                st = None  # no STATUS yet: ask for STAND and let the ack decide
+        if st is None or st.state != State.STAND:
+            try:
+                self.set_mode(ModeRequest.STAND)
+            except CommandRejected as exc:
+                if exc.reason != ResultCode.WRONG_STATE or not self._reports_stand():
+                    raise
         while True:
             try:
                 return self.set_mode(ModeRequest.RUN)
@@ -322,6 +293,13 @@ class SandbotClient:
                 if exc.reason != ResultCode.WRONG_STATE or time.monotonic() > deadline:
                     raise
                 time.sleep(0.02)  # still driving to the starting posture
+
+    def _reports_stand(self) -> bool:
+        """True if the next STATUS (within START_STATUS_WAIT_S) reports STAND."""
+        try:
+            return self.wait_status(timeout=START_STATUS_WAIT_S).state == State.STAND
+        except CommandTimeout:
+            return False
 
     def stop(self) -> Ack:
         """Finish the current cycle, then stand (STOP)."""

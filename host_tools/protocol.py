@@ -29,6 +29,8 @@ BROADCAST = 0
 DEFAULT_NODE = 1
 _BY_TYPE = {m.frame_id >> 4: m for m in DB.messages if m.name != "ESTOP_ALL"}
 MSG_TYPE: dict[str, int] = {m.name: m.frame_id >> 4 for m in DB.messages}
+#: [s] HOST_HEARTBEAT period: the DBC's GenMsgCycleTime (the client's default, and busload's)
+HEARTBEAT_PERIOD_S: float = DB.get_message_by_name("HOST_HEARTBEAT").cycle_time / 1000
 
 
 class ProtocolError(ValueError):

@@ -4,7 +4,8 @@
 python-can's configuration sources (``can.rc``, the ``CAN_INTERFACE`` / ``CAN_CHANNEL`` /
 ``CAN_BITRATE`` environment variables, ``~/.canrc`` and friends). When none of them names
 an interface, the bus is the emulator's remote server, ``remote`` on
-``ws://127.0.0.1:54701/``.
+``ws://127.0.0.1:54701/``; an interface that any of them names but python-can does not know
+is an error (never silently replaced).
 
 Transports:
 - ``virtual``: in-process (tests, the rig); every bus on the same channel sees the others.
@@ -41,10 +42,62 @@ def node_filters(node_id: int) -> list[dict[str, Any]]:
     return [{"can_id": node_id, "can_mask": 0x00F, "extended": False}]
 
 
+BITRATE_RANGE = (10_000, 1_000_000)  # [bit/s]
+
+#: where python-can looks for bus options, in its order of precedence (``can.util.load_config``)
+_SOURCES = ("the arguments", "can.rc", "CAN_INTERFACE / CAN_CONFIG", "the python-can config file")
+
+
+def _source_configs(given: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    return [
+        (_SOURCES[0], given),
+        (_SOURCES[1], dict(can.rc)),
+        (_SOURCES[2], dict(can.util.load_environment_config())),
+        (_SOURCES[3], dict(can.util.load_file_config())),
+    ]
+
+
+def configured_interface(given: dict[str, Any] | None = None) -> tuple[Any, str | None]:
+    """``(interface, source)`` as python-can would pick it, or ``(None, None)`` if unnamed.
+
+    Mirrors ``can.util.load_config``: the first source that has an ``interface`` (or the
+    legacy ``bustype``) key decides, whatever its value.
+    """
+    for source, cfg in _source_configs(dict(given or {})):
+        if "bustype" in cfg and not cfg.get("interface"):
+            cfg["interface"] = cfg["bustype"]
+        if "interface" in cfg:
+            value = cfg["interface"]
+            return (None, None) if value is None else (value, source)
+    return None, None
+
+
+def _check_bitrate(value: Any) -> int:
+    lo, hi = BITRATE_RANGE
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(value, float) and value.is_integer():
+        value, ok = int(value), True
+    if not ok or not lo <= value <= hi:
+        raise TransportError(f"bitrate must be an integer in [{lo}, {hi}] bit/s (got {value!r})")
+    return int(value)
+
+
 def resolve_config(
-    interface: str | None = None, channel: str | None = None, bitrate: int | None = None
+    interface: str | None = None,
+    channel: Any = None,
+    bitrate: int | None = None,
+    *,
+    fallback: tuple[str, Any] = ("remote", DEFAULT_REMOTE_URL),
 ) -> dict[str, Any]:
-    """The bus configuration python-can would use, with the remote default as a fallback."""
+    """The bus configuration python-can would use, with ``fallback`` when nothing names one.
+
+    Explicit arguments win, then python-can's sources (``can.rc``, ``CAN_INTERFACE``,
+    ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG``, ``~/.canrc`` ...). Only when *no*
+    source names an interface is ``fallback`` ``(interface, default channel)`` used (the
+    emulator's remote server for the operator tools). An interface named anywhere that
+    python-can does not know, or a bitrate that is not an integer in [10000, 1000000]
+    bit/s, is a :class:`TransportError`.
+    """
     given: dict[str, Any] = {}
     if interface is not None:
         given["interface"] = interface
@@ -53,26 +106,25 @@ def resolve_config(
     if bitrate is not None:
         given["bitrate"] = bitrate
     try:
-        try:
-            cfg = dict(can.util.load_config(config=given))
-        except can.CanInterfaceNotImplementedError:
-            if "interface" in given:
-                raise
-            # nothing (arguments, ~/.canrc, CAN_INTERFACE) names an interface: python-can
-            # refuses "None"; fall back to the emulator's remote server
-            cfg = dict(can.util.load_config(config={**given, "interface": "remote"}))
-    except can.CanInterfaceNotImplementedError as exc:
+        named, source = configured_interface(given)
+        if named is None:
+            given["interface"] = fallback[0]
+        cfg = dict(can.util.load_config(config=given))
+    except can.CanInterfaceNotImplementedError:
         raise TransportError(
-            f"{exc}; choose one of: {', '.join(sorted(can.VALID_INTERFACES))}"
+            f"unknown CAN interface {named!r} (from {source}); choose one of: "
+            f"{', '.join(sorted(can.VALID_INTERFACES))}"
         ) from None
-    if not cfg.get("interface"):
-        cfg["interface"] = "remote"
+    except (ValueError, TypeError) as exc:  # e.g. malformed CAN_CONFIG JSON or bit timing
+        raise TransportError(f"invalid python-can configuration: {exc}") from None
+    if named is None and cfg.get("channel") is None:
+        cfg["channel"] = fallback[1]
     if cfg["interface"] == "remote" and not cfg.get("channel"):
         cfg["channel"] = DEFAULT_REMOTE_URL
     if cfg["interface"] == "virtual" and cfg.get("channel") is None:
         cfg["channel"] = DEFAULT_CHANNEL
-    if cfg.get("bitrate") is not None and not 10_000 <= int(cfg["bitrate"]) <= 1_000_000:
-        raise TransportError(f"bitrate must be in [10000, 1000000] bit/s (got {cfg['bitrate']})")
+    if cfg.get("bitrate") is not None:
+        cfg["bitrate"] = _check_bitrate(cfg["bitrate"])
     return cfg
 
 

@@ -81,6 +81,8 @@ class EmulatorProcess:
             "-m",
             "host_tools.cli.main",
             "emulate",
+            "--interface",  # independent of the developer's CAN_INTERFACE / ~/.canrc
+            "virtual",
             "--serve",
             "ws://127.0.0.1:0/",
             "--json",

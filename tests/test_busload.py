@@ -62,3 +62,27 @@ def test_cli_json_and_range_errors() -> None:
     assert r.exit_code == 2 and "10000<=x<=1000000" in r.output
     r = runner.invoke(cli, [])
     assert r.exit_code == 0 and "MOTOR_TELEM" in r.output and "%" in r.output
+
+
+def test_defaults_are_tied_to_the_firmware_and_the_client() -> None:
+    import inspect
+
+    from firmware.config import FirmwareConfig
+    from host_tools import busload
+    from host_tools.client import SandbotClient
+
+    client_period = inspect.signature(SandbotClient).parameters["heartbeat_period_s"].default
+    assert busload.DEFAULT_TELEMETRY_HZ == FirmwareConfig().telemetry_hz
+    load = compute_busload()
+    assert load.telemetry_hz == FirmwareConfig().telemetry_hz
+    hb = next(m for m in load.messages if m.name == "HOST_HEARTBEAT")
+    assert (hb.frames_per_s, hb.source) == (1.0 / client_period, "heartbeat period")
+    d = json.loads(CliRunner().invoke(cli, ["--json"]).output)
+    assert d["telemetry_hz"] == FirmwareConfig().telemetry_hz
+
+
+def test_heartbeat_period_sets_the_heartbeat_row() -> None:
+    rows = {m.name: m for m in compute_busload(heartbeat_period_s=0.2, nodes=3).messages}
+    assert rows["HOST_HEARTBEAT"].frames_per_s == 3 * 5.0
+    base = {m.name: m for m in compute_busload(nodes=3).messages}
+    assert all(rows[n] == base[n] for n in rows if n != "HOST_HEARTBEAT")

@@ -405,3 +405,37 @@ def test_config_out_of_dbc_range_and_tick_rate(rig: Rig) -> None:
         == RC.CONFIG_OUT_OF_RANGE
     )
     assert FirmwareConfig().telemetry_hz == 100
+
+
+def test_gait_status_uses_the_accepted_raws_without_building_a_gait(
+    rig: Rig, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fw = rig.emu.firmware
+
+    def no_float_gait(robot: int) -> None:
+        raise AssertionError("GAIT_STATUS built a float Gait")
+
+    monkeypatch.setattr(fw, "active_gait", no_float_gait)
+    rig.emu.step(150)  # no gait yet: zeros, seq 0
+    gs = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.GaitStatus)]
+    assert gs and (gs[-1].theta_s, gs[-1].omega, gs[-1].seq) == (0.0, 0.0, 0)
+    # two gaits within one status period: the later (active) one is reported, exactly
+    assert rig.one(hp.build_gait(0.85, 0.13, 0.56, 8.0, seq=4)).accepted
+    assert rig.one(hp.build_gait(1.1, -0.5, 0.45, 7.37, seq=5)).accepted
+    rig.emu.step(300)
+    gs = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.GaitStatus)]
+    assert len(gs) == 3
+    assert all(
+        (g.theta_s, g.theta_0, g.d_c, g.omega, g.seq) == (1.1, -0.5, 0.45, 7.37, 5) for g in gs
+    )
+    assert rig.emu.stack.robots[0].accepted_gaits == {}  # superseded ones are forgotten
+
+
+def test_gait_status_of_a_gait_staged_through_the_firmware_api(rig: Rig) -> None:
+    from firmware.config import Gait
+
+    fw = rig.emu.firmware
+    assert fw.stage_gait(0, Gait(1.5, -0.5, 0.55, 6.0), seq=9) == RC.ACCEPTED
+    rig.emu.step(200)
+    gs = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.GaitStatus)][-1]
+    assert (gs.theta_s, gs.theta_0, gs.d_c, gs.omega, gs.seq) == (1.5, -0.5, 0.55, 6.0, 9)

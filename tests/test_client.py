@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 import threading
-import time
 from collections.abc import Iterator
 
 import can
@@ -97,19 +96,18 @@ def test_a_second_host_session_resyncs_its_counters(running: Running) -> None:
 
 def test_timeout_when_no_board_answers(running: Running) -> None:
     with SandbotClient(running.bus(), node_id=5, ack_timeout_s=0.1, heartbeat=False) as c:
-        t0 = time.monotonic()
-        with pytest.raises(CommandTimeout, match="node 5"):
+        with pytest.raises(CommandTimeout, match=r"node 5 within 0.1 s"):
             c.set_gait(PRESETS["sgk"])
-        assert time.monotonic() - t0 < 2.0
+        assert c.acks_received == 0 and c.status is None  # node 1's frames are not node 5's
 
 
 def test_start_stop_estop_clear_and_heartbeat(running: Running) -> None:
     with SandbotClient(running.bus()) as c:
         c.set_gait(PRESETS["sgk"])
         c.start()
-        c.wait_state(State.RUN, timeout=3.0)
-        time.sleep(0.6)  # well past the 250 ms watchdog: the heartbeat keeps it fed
-        st = c.wait_status()
+        t_run = c.wait_state(State.RUN, timeout=3.0).tick
+        # 600 firmware ticks (well past the 250 ms watchdog): the heartbeat keeps it fed
+        st = c.wait_status(lambda s: s.tick >= t_run + 600, timeout=5.0)
         assert st.state == State.RUN and st.faults == Fault.NONE
         c.stop()
         c.wait_state(State.STAND, timeout=3.0)
@@ -118,6 +116,42 @@ def test_start_stop_estop_clear_and_heartbeat(running: Running) -> None:
         assert c.wait_state(State.FAULT).faults & Fault.ESTOP
         c.clear()
         assert c.wait_state(State.IDLE).faults == Fault.NONE
+
+
+def test_start_from_a_fresh_client_on_a_standing_board(running: Running) -> None:
+    with SandbotClient(running.bus()) as c1:
+        c1.set_gait(PRESETS["sgk"])
+        c1.set_mode(ModeRequest.STAND)
+        c1.wait_state(State.STAND)
+        with SandbotClient(running.bus()) as c2:  # a new session: has heard nothing yet
+            assert c2.status is None
+            a = c2.start()
+            assert a.accepted and a.msg_type == hp.MSG_TYPE["MODE_CMD"]
+            assert c2.wait_state(State.RUN, timeout=3.0).state == State.RUN
+
+
+def test_start_accepts_a_moot_stand_refusal(running: Running) -> None:
+    with SandbotClient(running.bus()) as c1:
+        c1.set_gait(PRESETS["sgk"])
+        c1.set_mode(ModeRequest.STAND)
+        c1.wait_state(State.STAND)
+        with SandbotClient(running.bus()) as c2:
+            # as if no STATUS had come in time: STAND is sent and refused WRONG_STATE
+            c2.wait_status = _no_status_first(c2)  # type: ignore[method-assign]
+            assert c2.start().accepted
+            assert c2.wait_state(State.RUN, timeout=3.0).state == State.RUN
+
+
+def _no_status_first(client: SandbotClient):
+    real = client.wait_status
+    calls = itertools.count()
+
+    def wait_status(predicate=None, timeout: float = 1.0):
+        if next(calls) == 0:
+            raise CommandTimeout("simulated: no STATUS yet")
+        return real(predicate, timeout)
+
+    return wait_status
 
 
 def test_without_heartbeat_the_watchdog_stops_the_robot(running: Running) -> None:
@@ -152,7 +186,7 @@ def test_configure_groups(running: Running) -> None:
             c.configure(kq=5.0)
         acks = c.configure(kp=5.0, kd=0.1, max_duty=0.8, telemetry_hz=50, watchdog_timeout_ms=400)
         assert [a.msg_type for a in acks] == [hp.MSG_TYPE["CONFIG_PD"], hp.MSG_TYPE["CONFIG_COMM"]]
-        time.sleep(0.05)
+        c.wait_status()  # sent after a tick that began after the acks: the config is in
         cfg = running.emu.firmware.config(0)
         assert (cfg.kp, cfg.kd, cfg.max_duty, cfg.telemetry_hz, cfg.watchdog_timeout_ms) == (
             5.0,

@@ -8,6 +8,7 @@ from crccheck.crc import Crc8SaeJ1850
 
 from firmware import config as fc
 from firmware import protocol as P
+from firmware.canstack import CONFIG_FIELDS
 from firmware.states import Fault, ModeRequest, ResultCode, State
 
 DB = cantools.database.load_file(str(P.DBC_PATH), strict=True)
@@ -130,3 +131,76 @@ def test_status_split_is_documented() -> None:
     assert "STATUS_COUNTERS" in DB.get_message_by_name("STATUS").comment
     for m in DB.messages:
         assert m.length <= 8
+
+
+# ---- DBC ranges = what the firmware accepts --------------------------------------------------
+# A base that every edge value of one signal is compatible with (cross-field rules:
+# stand_speed <= max_leg_speed, the fast-phase leg speed of a gait <= max_leg_speed).
+_PROBE_BASE = fc.FirmwareConfig(max_leg_speed=fc.MAX_LEG_SPEED_MAX, stand_speed=0.01)
+_CONFIG_LAYOUTS = [P.LAYOUTS[n] for n in sorted(P.LAYOUTS) if n.startswith("CONFIG_")]
+_CONFIG_SIGNALS = [
+    (lay.name, sig.name)
+    for lay in _CONFIG_LAYOUTS
+    for sig in lay.signals
+    if sig.name in CONFIG_FIELDS
+]
+
+
+def _config_accepts(signal: str, raw: int) -> bool:
+    field, kind = CONFIG_FIELDS[signal]
+    layout = next(lay for lay in _CONFIG_LAYOUTS if signal in {s.name for s in lay.signals})
+    value = layout.signal(signal).scale * raw  # exact, as the CAN stack converts it
+    cfg, _ = fc.try_config(_PROBE_BASE, **{field: int(value) if kind is int else float(value)})
+    return cfg is not None
+
+
+def test_every_config_signal_is_probed() -> None:
+    # every CONFIG_* signal below the sequence counter (byte 6) and CRC (byte 7) is a setting
+    settings = {s.name for lay in _CONFIG_LAYOUTS for s in lay.signals if s.start < 8 * P.SEQ_BYTE}
+    assert {s for _, s in _CONFIG_SIGNALS} == settings and len(settings) == 9
+
+
+@pytest.mark.parametrize(("message", "signal"), _CONFIG_SIGNALS)
+def test_dbc_config_ranges_equal_the_firmware_validation(message: str, signal: str) -> None:
+    """Both DBC limits are accepted by FirmwareConfig; one raw step beyond either is
+    rejected, unless the limit is the bit field's own (nothing beyond can be sent)."""
+    sig = P.LAYOUTS[message].signal(signal)
+    assert _config_accepts(signal, sig.raw_min), f"{signal} minimum {sig.raw_min * sig.scale}"
+    assert _config_accepts(signal, sig.raw_max), f"{signal} maximum {sig.raw_max * sig.scale}"
+    if sig.raw_min > sig.bits_min:
+        assert not _config_accepts(signal, sig.raw_min - 1), f"{signal}: DBC minimum too high"
+    if sig.raw_max < sig.bits_max:
+        assert not _config_accepts(signal, sig.raw_max + 1), f"{signal}: DBC maximum too low"
+
+
+_GAIT_SIGNALS = {
+    "ThetaS": ResultCode.THETA_S_OUT_OF_RANGE,
+    "Theta0": ResultCode.THETA_0_OUT_OF_RANGE,
+    "DutyCycle": ResultCode.DUTY_OUT_OF_RANGE,
+    "Omega": ResultCode.OMEGA_OUT_OF_RANGE,
+}
+_GAIT_BASE = {"ThetaS": 1100, "Theta0": -500, "DutyCycle": 450, "Omega": 800}  # SGK, raw
+
+
+@pytest.mark.parametrize("signal", sorted(_GAIT_SIGNALS))
+def test_dbc_gait_edges_are_the_firmware_validation_edges(signal: str) -> None:
+    sig = P.GAIT_CMD.signal(signal)
+
+    def result(raw: int) -> ResultCode:
+        raws = dict(_GAIT_BASE, **{signal: raw})
+        return fc.validate_gait_protocol(
+            raws["ThetaS"], raws["Theta0"], raws["DutyCycle"], raws["Omega"], _PROBE_BASE
+        )
+
+    assert result(sig.raw_min) == ResultCode.ACCEPTED
+    assert result(sig.raw_max) == ResultCode.ACCEPTED
+    if sig.raw_min > sig.bits_min:
+        assert result(sig.raw_min - 1) == _GAIT_SIGNALS[signal]
+    assert sig.raw_max < sig.bits_max  # the rejection above the range is reachable
+    assert result(sig.raw_max + 1) == _GAIT_SIGNALS[signal]
+
+
+def test_leg_velocity_saturation_is_documented() -> None:
+    sig = DB.get_message_by_name("MOTOR_TELEM").get_signal_by_name("LegVelocity")
+    assert "saturating" in sig.comment and "40.96" in sig.comment and "40.94" in sig.comment
+    assert (sig.minimum, sig.maximum) == (-40.96, 40.94)

@@ -20,19 +20,18 @@ DB = cantools.database.load_file(str(P.DBC_PATH), strict=True)
 NAMES = sorted(P.LAYOUTS)
 
 
-@st.composite
-def raw_values(draw: st.DrawFn) -> tuple[str, tuple[int, ...]]:
-    name = draw(st.sampled_from(NAMES))
-    layout = P.LAYOUTS[name]
-    raws = tuple(draw(st.integers(s.bits_min, s.bits_max)) for s in layout.signals)
-    return name, raws
+def _raws(layout: P.MessageLayout) -> st.SearchStrategy[tuple[int, ...]]:
+    """Any raw values that fit each signal's bit field (in and out of the DBC ranges)."""
+    return st.tuples(*(st.integers(s.bits_min, s.bits_max) for s in layout.signals))
 
 
-@settings(max_examples=600, deadline=None)
-@given(raw_values())
-def test_pack_is_bit_exact_with_cantools_encode(case: tuple[str, tuple[int, ...]]) -> None:
-    name, raws = case
+# every message of the DBC, each with its own hypothesis run (none left to chance)
+@pytest.mark.parametrize("name", NAMES)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_pack_is_bit_exact_with_cantools_encode(name: str, data: st.DataObject) -> None:
     layout = P.LAYOUTS[name]
+    raws = data.draw(_raws(layout))
     msg = DB.get_message_by_name(name)
     expected = msg.encode(
         dict(zip((s.name for s in layout.signals), raws, strict=True)), scaling=False, strict=False
@@ -41,13 +40,18 @@ def test_pack_is_bit_exact_with_cantools_encode(case: tuple[str, tuple[int, ...]
     assert P.unpack(layout, expected) == raws
 
 
-@settings(max_examples=600, deadline=None)
-@given(st.sampled_from(NAMES), st.data())
+@pytest.mark.parametrize("name", NAMES)
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
 def test_unpack_is_bit_exact_with_cantools_decode(name: str, data: st.DataObject) -> None:
     layout = P.LAYOUTS[name]
     payload = data.draw(st.binary(min_size=layout.dlc, max_size=layout.dlc))
     decoded = DB.get_message_by_name(name).decode(payload, scaling=False, decode_choices=False)
     assert P.unpack(layout, payload) == tuple(decoded[s.name] for s in layout.signals)
+
+
+def test_the_property_tests_cover_every_dbc_message() -> None:
+    assert NAMES == sorted(m.name for m in DB.messages)
 
 
 def test_layout_tables_follow_the_dbc() -> None:

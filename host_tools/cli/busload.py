@@ -6,7 +6,7 @@ import json
 
 import click
 
-from host_tools.busload import DEFAULT_LIMIT, compute_busload, format_table
+from host_tools.busload import DEFAULT_LIMIT, DEFAULT_TELEMETRY_HZ, compute_busload, format_table
 
 
 @click.command("busload")
@@ -20,9 +20,9 @@ from host_tools.busload import DEFAULT_LIMIT, compute_busload, format_table
 @click.option(
     "--telemetry-hz",
     type=click.IntRange(0, 1000),
-    default=100,
+    default=DEFAULT_TELEMETRY_HZ,
     show_default=True,
-    help="MOTOR_TELEM rate per motor [Hz].",
+    help="MOTOR_TELEM rate per motor [Hz] (default: the firmware's).",
 )
 @click.option(
     "--nodes", type=click.IntRange(1, 15), default=1, show_default=True, help="Boards on the bus."

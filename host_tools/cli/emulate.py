@@ -1,7 +1,11 @@
 """``sandbot emulate``: run the emulator and serve its CAN bus to other processes.
 
-The emulator joins a python-can bus (``virtual`` channel ``sandbot`` by default, or e.g.
-``--interface socketcan --channel vcan0``). With ``--serve`` (the default) a
+The emulator joins a python-can bus chosen as python-can would: ``--interface``/``--channel``/
+``--bitrate``, then python-can's configuration (``CAN_INTERFACE``, ``CAN_CHANNEL``,
+``CAN_BITRATE``, ``CAN_CONFIG``, ``~/.canrc``); only when nothing names an interface is it
+``virtual`` channel ``sandbot`` (e.g. ``--interface socketcan --channel vcan0`` for vcan).
+A configured ``remote`` bus is refused while serving (the emulator would serve its own
+client); pass ``--interface virtual`` or ``--no-serve``. With ``--serve`` (the default) a
 python-can-remote server on ``ws://127.0.0.1:54701/`` shares that bus, so the ``sandbot``
 CLI, ``can_logger -i remote -c ws://127.0.0.1:54701/`` and ``cantools monitor`` join it.
 The server binds loopback only. Ctrl-C or SIGTERM stops cleanly (exit 0).
@@ -19,6 +23,7 @@ import can
 import click
 
 from host_tools.transports import (
+    DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
     RemoteBusServer,
     TransportError,
@@ -27,27 +32,27 @@ from host_tools.transports import (
 )
 
 CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
+DEFAULT_BITRATE = 1_000_000  # [bit/s] when neither options nor python-can's config give one
+#: the emulator's own bus when nothing is configured (the remote fallback is its server)
+EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 
 
 @click.command("emulate")
 @click.option(
     "--interface",
-    default="virtual",
-    show_default=True,
-    help="python-can interface of the emulator's bus.",
+    default=None,
+    help="python-can interface of the emulator's bus (default: config/env, else virtual).",
 )
 @click.option(
     "--channel",
-    default="sandbot",
-    show_default=True,
-    help="python-can channel of the emulator's bus.",
+    default=None,
+    help="python-can channel of the emulator's bus (default: config/env, else sandbot).",
 )
 @click.option(
     "--bitrate",
     type=click.IntRange(10_000, 1_000_000),
-    default=1_000_000,
-    show_default=True,
-    help="Bus bit rate [bit/s] (limits the board's TX).",
+    default=None,
+    help=f"Bus bit rate [bit/s] (limits the board's TX; default: config/env, else {DEFAULT_BITRATE}).",
 )
 @click.option(
     "--serve",
@@ -80,9 +85,9 @@ CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
     "--json", "as_json", is_flag=True, help="Print the start and end reports as JSON lines."
 )
 def cli(
-    interface: str,
-    channel: str,
-    bitrate: int,
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
     serve_url: str,
     no_serve: bool,
     nodes: int,
@@ -96,9 +101,16 @@ def cli(
     try:
         if not no_serve:
             parse_serve_url(serve_url)
-        cfg = resolve_config(interface, channel, None)
+        cfg = resolve_config(interface, channel, bitrate, fallback=EMULATOR_FALLBACK)
     except TransportError as exc:
-        raise click.BadParameter(str(exc)) from None
+        raise click.UsageError(str(exc)) from None
+    if cfg["interface"] == "remote" and not no_serve:
+        raise click.UsageError(
+            f"the emulator's bus resolves to remote {cfg.get('channel')} (python-can "
+            "configuration or options); it cannot serve a bus it joins as a client: give "
+            "--interface virtual (or socketcan), or --no-serve"
+        )
+    bus_bitrate = int(cfg.get("bitrate") or DEFAULT_BITRATE)
     try:
         bus = can.Bus(**cfg)
     except (can.CanError, OSError, ValueError) as exc:
@@ -106,7 +118,7 @@ def cli(
             f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
         ) from None
     server: RemoteBusServer | None = None
-    emu = Emulator(n_robots=nodes, bus=bus, bitrate=bitrate)
+    emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
     stop = threading.Event()
 
     def _stop(signum: int, frame: object) -> None:
@@ -128,6 +140,7 @@ def cli(
             "interface": cfg["interface"],
             "channel": str(cfg["channel"]),
             "serve": server.url if server else None,
+            "bitrate": bus_bitrate,
             "tick_us": emu.tick_us,
             "mode": "realtime" if realtime else "lockstep",
         }
