@@ -5,7 +5,8 @@ Run: ``python benchmarks/bench_firmware.py [--seconds 1.0]``.
 Figures, each measured side by side in this one run:
 
 * ``Firmware.tick()`` alone in RUN (SGK), for N = 1, 100 and 10 000 robots: ticks/s and
-  robot-ticks/s (the leading robot axis at work);
+  robot-ticks/s (the leading robot axis at work), and the peak memory tracemalloc sees
+  during 100 ticks (numpy temporaries would show up here, growing with N);
 * one robot closed loop on the emulated board (firmware + motors), with the CAN stack
   (the ``Emulator``), and with the terrain rig: real-time factor at 1 kHz;
 * the batch against one robot at a time: the same robot-ticks of firmware + board, as one
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import tracemalloc
 from collections.abc import Callable
 
 import numpy as np
@@ -40,6 +42,18 @@ def _rate(step: Callable[[], None], seconds: float) -> float:
         dt = time.perf_counter() - t0
         if dt >= seconds:
             return n / dt
+
+
+def _peak_bytes(fw: Firmware, counts: np.ndarray, ticks: int = 100) -> int:
+    """Peak traced allocation [bytes] above the start while ``ticks`` ticks run."""
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        for _ in range(ticks):
+            fw.tick(counts)
+        return tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
 
 
 def _running(n: int) -> tuple[Firmware, Board]:
@@ -88,7 +102,11 @@ def main() -> None:
         fw, board = _running(n)
         counts = board.encoder_counts.copy()
         r = _rate(lambda fw=fw, counts=counts: fw.tick(counts), s)
-        print(f"  N={n:>6}: {r:>10.0f} ticks/s  {r * n:>12.3g} robot-ticks/s")
+        peak = _peak_bytes(fw, counts)
+        print(
+            f"  N={n:>6}: {r:>10.0f} ticks/s  {r * n:>12.3g} robot-ticks/s  "
+            f"peak alloc/100 ticks {peak:>6} B"
+        )
 
     print(f"One robot closed loop at {tick_hz} Hz (real-time factor = ticks/s / {tick_hz}):")
     fw, board = _running(1)

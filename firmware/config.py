@@ -48,6 +48,28 @@ D_C_MILLI_RANGE = (50, 950)
 OMEGA_CENTI_RANGE = (1, 2000)
 
 
+#: Default PD gains per tick rate: tick_hz [Hz] -> (kp [duty/rad], kd [duty/(rad/s)]).
+#: Tuned on the emulated board's RHex-class proxy motors with no load (HGK, SGK and OPT at
+#: omega = 8 rad/s): each entry meets the tracking bound (0.05 rad RMS, 0.15 rad peak) with
+#: margin and keeps every leg at or above half its slow-phase speed (no backward motion);
+#: figures in docs/firmware.md. A rate between entries uses the entry below it.
+DEFAULT_GAINS: dict[int, tuple[float, float]] = {
+    250: (3.5, 0.02),
+    500: (5.5, 0.03),
+    1000: (10.0, 0.06),
+    2000: (16.0, 0.09),
+    5000: (24.0, 0.18),
+    10000: (24.0, 0.18),
+}
+WATCHDOG_STOP_S_MAX = 60.0  # [s]
+
+
+def default_gains(tick_hz: int) -> tuple[float, float]:
+    """(kp, kd) defaults for ``tick_hz``: the DEFAULT_GAINS entry at or below that rate."""
+    rate = max(r for r in DEFAULT_GAINS if r <= max(tick_hz, min(DEFAULT_GAINS)))
+    return DEFAULT_GAINS[rate]
+
+
 class ConfigError(ValueError):
     """A configuration value outside its allowed range; the message names field and range."""
 
@@ -77,6 +99,7 @@ class FirmwareConstants:
     stall_ticks: int  # consecutive ticks above stall_error_q24 that raise STALL
     jump_counts: int  # largest |count change| per tick that is not an encoder jump
     watchdog_ticks: int  # 0 = disabled
+    watchdog_stop_ticks: int  # longest controlled stop after a watchdog timeout (ceil)
     vel_scale: int  # VEL_SCALE_Q16: SPEED LSB per count per tick
     vel_shift: int  # IIR shift of the velocity estimate
     direction_sign: tuple[int, ...]
@@ -92,8 +115,8 @@ class FirmwareConfig:
     gear_ratio: float = 33.0625  # [-] motor turns per leg turn; cpr*ratio must be whole
     direction_sign: tuple[int, ...] = (-1, 1, -1, 1, -1, 1)  # leg = sign*motor + offset
     zero_offset_rad: tuple[float, ...] = (0.0,) * 6  # [rad] each in [-pi, pi]
-    kp: float = 10.0  # [duty/rad] 0..10000 (tuned at 1 kHz on the proxy motor)
-    kd: float = 0.06  # [duty/(rad/s)] 0..10000
+    kp: float | None = None  # [duty/rad] 0..10000; None = DEFAULT_GAINS for tick_hz
+    kd: float | None = None  # [duty/(rad/s)] 0..10000; None = DEFAULT_GAINS for tick_hz
     max_duty: float = 1.0  # [fraction] (0, 1]; PWM saturation
     max_leg_speed: float = 30.0  # [rad/s] (0, 200]; gait validation and clock slew limit
     stand_speed: float = 2.0  # [rad/s] (0, max_leg_speed]; speed of the STAND approach
@@ -102,16 +125,35 @@ class FirmwareConfig:
     encoder_jump_counts: int | None = None  # [counts/tick] 1..32767; None = derived
     telemetry_hz: int = 100  # [Hz] 1..min(1000, tick_hz); MOTOR_TELEM rate per motor
     watchdog_timeout_ms: int = 250  # [ms] 0..60000; 0 disables the watchdog
+    watchdog_stop_s: float = 2.0  # [s] [0, 60]: longest controlled stop after a timeout
     velocity_filter_shift: int = 0  # [-] 0..8: v += (v_count - v) / 2**shift each tick
     consts: FirmwareConstants = field(init=False, repr=False, compare=False)
+    #: (kp, kd) were left at None and taken from DEFAULT_GAINS
+    gains_from_table: tuple[bool, bool] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "direction_sign", tuple(self.direction_sign))
-        object.__setattr__(self, "zero_offset_rad", tuple(self.zero_offset_rad))
+        for name in ("direction_sign", "zero_offset_rad"):
+            object.__setattr__(self, name, _six_tuple(self, name))
+        auto = (self.kp is None, self.kd is None)
+        if any(auto):
+            hz = _tick_hz(self)
+            for name, is_auto, value in zip(("kp", "kd"), auto, default_gains(hz), strict=True):
+                if is_auto:
+                    object.__setattr__(self, name, value)
+        object.__setattr__(self, "gains_from_table", auto)
         object.__setattr__(self, "consts", _derive(self))
 
     def replace(self, **changes: object) -> FirmwareConfig:
-        """A copy with ``changes`` applied and validated (raises ConfigError)."""
+        """A copy with ``changes`` applied and validated (raises ConfigError).
+
+        Gains that came from DEFAULT_GAINS follow a new ``tick_hz`` (they are looked up
+        again) unless ``changes`` sets them. ``dataclasses.replace`` does not do this: it
+        keeps the resolved values.
+        """
+        if "tick_hz" in changes:
+            for name, is_auto in zip(("kp", "kd"), self.gains_from_table, strict=True):
+                if is_auto:
+                    changes.setdefault(name, None)
         return dataclasses.replace(self, **changes)
 
 
@@ -130,17 +172,43 @@ def _real_in(
     cfg: FirmwareConfig, name: str, lo: float, hi: float, unit: str, lo_open: bool = False
 ) -> float:
     v = getattr(cfg, name)
-    ok = _is_real(v) and math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
+    try:
+        ok = _is_real(v) and math.isfinite(v) and (lo < v if lo_open else lo <= v) and v <= hi
+    except OverflowError:  # an int too large for a float
+        ok = False
     if not ok:
         raise _bad(name, v, f"{'(' if lo_open else '['}{lo:g}, {hi:g}] {unit}")
     return float(v)
 
 
-def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
-    """Validate every field of ``cfg`` and compute its integer constants."""
+_SIX_ALLOWED = {
+    "direction_sign": "six values, each -1 or 1",
+    "zero_offset_rad": "six values, each in [-pi, pi] rad",
+}
+
+
+def _six_tuple(cfg: FirmwareConfig, name: str) -> tuple:
+    """Field ``name`` as a tuple (the six values are checked in ``_derive``); ConfigError
+    if it is not a sequence at all."""
+    v = getattr(cfg, name)
+    try:
+        if isinstance(v, str | bytes):
+            raise TypeError
+        return tuple(v)
+    except TypeError:
+        raise _bad(name, v, _SIX_ALLOWED[name]) from None
+
+
+def _tick_hz(cfg: FirmwareConfig) -> int:
     hz = _int_in(cfg, "tick_hz", TICK_HZ_MIN, TICK_HZ_MAX, " Hz")
     if US_PER_S % hz:
         raise _bad("tick_hz", hz, f"[{TICK_HZ_MIN}, {TICK_HZ_MAX}] Hz dividing 1000000")
+    return hz
+
+
+def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
+    """Validate every field of ``cfg`` and compute its integer constants."""
+    hz = _tick_hz(cfg)
     cpr = _int_in(cfg, "counts_per_motor_rev", 1, 1_000_000)
     ratio = _real_in(cfg, "gear_ratio", 0.0, 1000.0, "", lo_open=True)
     cpl_f = cpr * ratio
@@ -154,12 +222,12 @@ def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
         )
     signs = cfg.direction_sign
     if len(signs) != N_LEGS or any(not _is_int(s) or s not in (-1, 1) for s in signs):
-        raise _bad("direction_sign", signs, "six values, each -1 or 1")
+        raise _bad("direction_sign", signs, _SIX_ALLOWED["direction_sign"])
     offs = cfg.zero_offset_rad
     if len(offs) != N_LEGS or any(
         not _is_real(o) or not math.isfinite(o) or abs(o) > math.pi for o in offs
     ):
-        raise _bad("zero_offset_rad", offs, "six values, each in [-pi, pi] rad")
+        raise _bad("zero_offset_rad", offs, _SIX_ALLOWED["zero_offset_rad"])
     kp = _real_in(cfg, "kp", 0.0, KP_MAX, "duty/rad")
     kd = _real_in(cfg, "kd", 0.0, KD_MAX, "duty/(rad/s)")
     max_duty = _real_in(cfg, "max_duty", 0.0, 1.0, "", lo_open=True)
@@ -170,6 +238,7 @@ def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
     tel = _int_in(cfg, "telemetry_hz", 1, min(1000, hz), " Hz")
     del tel
     wd_ms = _int_in(cfg, "watchdog_timeout_ms", 0, 60_000, " ms")
+    wd_stop = _real_in(cfg, "watchdog_stop_s", 0.0, WATCHDOG_STOP_S_MAX, "s")
     vshift = _int_in(cfg, "velocity_filter_shift", 0, 8)
 
     step_per_rad = ANGLE_ONE / TURN_RAD / hz  # ANGLE LSB per tick per rad/s
@@ -199,6 +268,7 @@ def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
         stall_ticks=max(1, math.ceil(stall_t * hz - 1e-9)),
         jump_counts=jump,
         watchdog_ticks=math.ceil(wd_ms * hz / 1000) if wd_ms else 0,
+        watchdog_stop_ticks=math.ceil(wd_stop * hz - 1e-9),
         vel_scale=(2 * hz * SPEED.scale * (1 << VEL_SCALE_BITS) + cpl) // (2 * cpl),
         vel_shift=vshift,
         direction_sign=tuple(int(s) for s in signs),
@@ -209,7 +279,7 @@ def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
 def try_config(base: FirmwareConfig, **changes: object) -> tuple[FirmwareConfig | None, str]:
     """``base`` with ``changes``, or (None, the ConfigError message) if one is invalid."""
     try:
-        return dataclasses.replace(base, **changes), ""
+        return base.replace(**changes), ""
     except (ConfigError, TypeError) as exc:
         return None, str(exc)
 

@@ -10,7 +10,8 @@ computes:
 - ``saturate`` / ``sat_i32``: explicit clamping, only where the firmware saturates on purpose.
 - ``asr``: arithmetic right shift, i.e. floor division by a power of two (``>>`` on a signed
   integer on every MCU compiler we target; numpy's ``>>`` on int64 does the same).
-- ``shift_round``: right shift rounding half up (add half an LSB, then floor shift).
+- ``shift_round``: right shift rounding half up (add half an LSB, then floor shift);
+  ``shift_round_var`` does the same by a per-element shift count.
 - ``mul_shift_round``: 32 x 32 -> 64-bit product, then ``shift_round``.
 - ``udiv``: division of non-negative operands (C's ``/`` and floor agree there).
 
@@ -99,6 +100,11 @@ ANGLE = QFormat("ANGLE_Q24", 24, 64, True, "turn", "leg angle, multi-turn")
 #: Gait-clock phase: 2**32 per cycle in an unsigned 32-bit accumulator that wraps once per
 #: cycle (the carry counts cycles). Resolution 2.3e-10 cycle.
 PHASE = QFormat("PHASE_Q32", 32, 32, False, "cycle", "clock phase, wraps every cycle")
+#: Sub-LSB extension of the phase accumulator: the 24 bits *below* PHASE's LSB, so that
+#: PHASE word (high) + this word (low) is the phase in Q56 (2**56 per cycle). The clock adds
+#: its per-tick increment in Q56 and carries out of this word into PHASE, so the per-tick
+#: rounding is 2**-57 cycle instead of 2**-33 (see clock.py). Resolution 1.4e-17 cycle.
+PHASE_EXT = QFormat("PHASE_EXT_Q56", 56, 24, False, "cycle", "phase bits below PHASE's LSB")
 #: Leg speed: turns/s in Q16, int32 (+-32768 turns/s). Resolution 1/65536 turn/s = 9.6e-5
 #: rad/s.
 SPEED = QFormat("SPEED_Q16", 16, 32, True, "turn/s", "leg speed")
@@ -119,13 +125,17 @@ VEL_SCALE = QFormat("VEL_SCALE_Q16", 16, 64, True, "speed LSB/count", "count-rat
 #: (slope [angle/phase] * tick_hz * 2**16 / 2**24 * 2**32), precomputed per gait.
 FF_SCALE = QFormat("FF_SCALE_Q32", 32, 64, True, "speed LSB/(phase LSB/tick)", "feed-forward")
 
-ALL_FORMATS = (ANGLE, PHASE, SPEED, DUTY, GAIN_KP, GAIN_KD, VEL_SCALE, FF_SCALE)
+ALL_FORMATS = (ANGLE, PHASE, PHASE_EXT, SPEED, DUTY, GAIN_KP, GAIN_KD, VEL_SCALE, FF_SCALE)
 
 ANGLE_ONE = ANGLE.scale  # raw value of one leg turn (2**24)
 PHASE_ONE = 1 << 32  # one cycle (the PHASE accumulator's modulus)
 PHASE_MASK = PHASE_ONE - 1
 PHASE_HALF = 1 << 31
 DUTY_MAX = DUTY.max_raw  # 32767
+PHASE_EXT_BITS = PHASE_EXT.frac_bits - PHASE.frac_bits  # width of the extension word (24)
+PHASE_EXT_MASK = (1 << PHASE_EXT_BITS) - 1
+#: ANGLE LSB per tick -> SPEED LSB: multiply by tick_hz, then shift_round by this (8)
+ANGLE_TO_SPEED_SHIFT = ANGLE.frac_bits - SPEED.frac_bits
 
 INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
@@ -189,6 +199,18 @@ def shift_round(x: IntArray, n: int, out: IntArray | None = None) -> IntArray:
     if n == 0:
         return np.add(x, 0, out=out)
     r = np.add(x, 1 << (n - 1), out=out)
+    return np.right_shift(r, n, out=r)
+
+
+def shift_round_var(
+    x: IntArray, n: IntArray, half: IntArray, out: IntArray | None = None
+) -> IntArray:
+    """``shift_round`` by a per-element shift ``n`` >= 0, with ``half = (1 << n) >> 1``.
+
+    ``half`` is passed in (precomputed when the shift is configured) so that the tick does not
+    recompute it; for ``n = 0`` it is 0 and the result is ``x``.
+    """
+    r = np.add(x, half, out=out)
     return np.right_shift(r, n, out=r)
 
 

@@ -1,7 +1,9 @@
 """Encoder extension, velocity estimate, PD law and stall check: one motor per element.
 
 All functions work in place on int64 arrays of shape (N, 6) with per-robot constants of
-shape (N, 1) (or (N, 6)), so one call serves one robot or thousands. Integer only.
+shape (N, 1) (or (N, 6)), so one call serves one robot or thousands. Integer only; every
+wrap, shift and rounding is a ``firmware.fixedpoint`` operation (the ones its tests check)
+with widths taken from the format definitions there.
 
 - Encoder: the 16-bit hardware counter (motor coordinates) is extended to a multi-turn
   count by adding the wrap-safe difference ``wrap_i16(new - old)`` each tick (correct while
@@ -12,7 +14,7 @@ shape (N, 1) (or (N, 6)), so one call serves one robot or thousands. Integer onl
   integer IIR ``v += shift_round(v_count - v, k)`` (k = ``velocity_filter_shift``; time
   constant ~2**k ticks; k = 0 is the raw one-tick difference).
 - PD: u = shift_round(Kp * e, 24) + shift_round(Kd * (omega_ref - omega_est), 16) in
-  DUTY_Q15, with e and the speed error saturated to int32 first (so each 64-bit product
+  DUTY_Q15 (the shifts are GAIN_KP's and GAIN_KD's fractional bits), with e and the speed error saturated to int32 first (so each 64-bit product
   stays below 2**62), the sum saturated to +-max_duty.
 """
 
@@ -20,18 +22,26 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware.fixedpoint import INT32_MAX, INT32_MIN
+from firmware.fixedpoint import (
+    ANGLE,
+    GAIN_KD,
+    GAIN_KP,
+    VEL_SCALE,
+    mul_shift_round,
+    sat_i32,
+    saturate,
+    shift_round_var,
+    wrap_i16,
+)
 
-VEL_SCALE_BITS = 16  # fractional bits of vel_scale (VEL_SCALE_Q16)
+VEL_SCALE_BITS = VEL_SCALE.frac_bits  # fractional bits of vel_scale (VEL_SCALE_Q16)
+_ANGLE_BITS = ANGLE.frac_bits  # ANGLE LSBs per turn = 2**_ANGLE_BITS
 
 
 def count_delta(counts_u16: np.ndarray, last_u16: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Signed change between 16-bit readings, ``wrap_i16(counts - last)`` (in ``out``)."""
     np.subtract(counts_u16, last_u16, out=out)
-    out += 1 << 15
-    out &= 0xFFFF
-    out -= 1 << 15
-    return out
+    return wrap_i16(out, out=out)
 
 
 def counts_to_angle_q24(
@@ -41,19 +51,23 @@ def counts_to_angle_q24(
     offset_q24: np.ndarray,
     out: np.ndarray,
     scratch: np.ndarray,
+    half_cpl: np.ndarray | None = None,
 ) -> np.ndarray:
     """Leg angle [ANGLE_Q24] of multi-turn motor counts: ``sign * motor + offset``.
 
     Whole turns are carried exactly; the remainder is converted rounding half up.
+    ``half_cpl`` = ``counts_per_leg_turn >> 1``, precomputed by the caller (else computed).
     """
     cpl = counts_per_leg_turn
+    if half_cpl is None:
+        half_cpl = cpl >> 1
     np.floor_divide(multi_counts, cpl, out=out)  # whole leg turns (floor)
     np.multiply(out, cpl, out=scratch)
     np.subtract(multi_counts, scratch, out=scratch)  # remainder in [0, cpl)
-    scratch <<= 24  # < 2**24 * 2**24: no overflow
-    scratch += cpl >> 1
+    scratch <<= _ANGLE_BITS  # < 2**24 * 2**24: no overflow
+    scratch += half_cpl
     np.floor_divide(scratch, cpl, out=scratch)
-    out <<= 24
+    out <<= _ANGLE_BITS
     out += scratch
     out *= sign
     out += offset_q24
@@ -72,17 +86,13 @@ def velocity_update(
     """Update the leg-speed estimate [SPEED_Q16] in place from the per-tick count change.
 
     v_count = shift_round(sign * delta * vel_scale, 16); v += shift_round(v_count - v, k)
-    with a per-robot ``shift`` k and ``half`` = (1 << k) >> 1 (arrays). |delta| < 2**15 and vel_scale < 2**40 keep the
-    product below 2**55.
+    with a per-robot ``shift`` k and ``half`` = (1 << k) >> 1 (arrays). |delta| < 2**15 and
+    vel_scale < 2**40 keep the product below 2**55.
     """
     np.multiply(delta_counts, sign, out=scratch)
-    scratch *= vel_scale
-    scratch += 1 << (VEL_SCALE_BITS - 1)
-    scratch >>= VEL_SCALE_BITS
+    mul_shift_round(scratch, vel_scale, VEL_SCALE_BITS, out=scratch)
     scratch -= omega_est_q16
-    # shift_round by a per-robot k: add half (0 when k = 0), then arithmetic shift
-    scratch += half
-    scratch >>= shift
+    shift_round_var(scratch, shift, half, out=scratch)  # per-robot k
     omega_est_q16 += scratch
     return omega_est_q16
 
@@ -108,17 +118,13 @@ def pd_law(
     error, then +-max_duty on the sum.
     """
     np.subtract(theta_ref_q24, theta_q24, out=error_q24)
-    np.clip(error_q24, INT32_MIN, INT32_MAX, out=error_q24)
-    np.multiply(error_q24, kp_q24, out=out_q15)
-    out_q15 += 1 << 23
-    out_q15 >>= 24
+    sat_i32(error_q24, out=error_q24)
+    mul_shift_round(error_q24, kp_q24, GAIN_KP.frac_bits, out=out_q15)
     np.subtract(omega_ref_q16, omega_est_q16, out=scratch)
-    np.clip(scratch, INT32_MIN, INT32_MAX, out=scratch)
-    scratch *= kd_q16
-    scratch += 1 << 15
-    scratch >>= 16
+    sat_i32(scratch, out=scratch)
+    mul_shift_round(scratch, kd_q16, GAIN_KD.frac_bits, out=scratch)
     out_q15 += scratch
-    np.clip(out_q15, min_duty_q15, max_duty_q15, out=out_q15)
+    saturate(out_q15, min_duty_q15, max_duty_q15, out=out_q15)
     return out_q15
 
 
@@ -133,11 +139,13 @@ def stall_update(
     """Count consecutive ticks with |error| > limit on driven robots; reset otherwise.
 
     ``stall_ticks`` (N, 6) is updated in place; ``active`` is (N, 1) bool; ``scratch`` and
-    ``over`` are (N, 6) int64 and bool work arrays. Returns ``stall_ticks``.
+    ``over`` are (N, 6) int64 and bool work arrays (``over`` ends up holding the ticks that
+    were *not* over the limit). Returns ``stall_ticks``.
     """
     np.abs(error_q24, out=scratch)
     np.greater(scratch, limit_q24, out=over)
     over &= active
     stall_ticks += 1
-    stall_ticks *= over
+    np.logical_not(over, out=over)
+    np.copyto(stall_ticks, 0, where=over)
     return stall_ticks

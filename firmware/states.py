@@ -12,7 +12,7 @@ class State(IntEnum):
     IDLE = 1  # PWM 0
     STAND = 2  # legs driven at bounded speed to the clock's starting posture; clock frozen
     RUN = 3  # clock running
-    STOPPING = 4  # clock runs on to the end of the cycle, then STAND
+    STOPPING = 4  # clock runs on to the end of the cycle, then STAND (watchdog: FAULT)
     FAULT = 5  # PWM 0, latched until cleared (MODE_CMD IDLE)
 
 
@@ -27,10 +27,10 @@ class ModeRequest(IntEnum):
 
 class Fault(IntFlag):
     NONE = 0
-    STALL = 1 << 0  # tracking error above the limit for longer than the time limit
+    STALL = 1 << 0  # tracking error above stall_error_rad for stall_time_s or longer
     ENCODER_JUMP = 1 << 1  # an impossible count change in one tick
     ESTOP = 1 << 2
-    WATCHDOG = 1 << 3  # no HOST_HEARTBEAT within the timeout while in STAND or RUN
+    WATCHDOG = 1 << 3  # no HOST_HEARTBEAT within the timeout in STAND, RUN or STOPPING
 
 
 class ResultCode(IntEnum):
@@ -44,7 +44,7 @@ class ResultCode(IntEnum):
     THETA_0_OUT_OF_RANGE = 5  # allowed [-2, 2] rad
     DUTY_OUT_OF_RANGE = 6  # allowed [0.05, 0.95]
     OMEGA_OUT_OF_RANGE = 7  # allowed (0, 20] rad/s
-    LEG_SPEED_TOO_HIGH = 8  # fast-phase leg speed above the configured maximum
+    LEG_SPEED_TOO_HIGH = 8  # fast- or slow-phase leg speed above the configured maximum
     CONFIG_OUT_OF_RANGE = 9
     WRONG_STATE = 10  # not allowed in the current state
     UNKNOWN_COMMAND = 11

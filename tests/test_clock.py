@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from firmware.clock import (
@@ -25,7 +25,7 @@ from firmware.config import (
     validate_gait,
     validate_gait_protocol,
 )
-from firmware.fixedpoint import ANGLE_ONE, PHASE_MASK, PHASE_ONE
+from firmware.fixedpoint import ANGLE_ONE, PHASE_EXT_BITS, PHASE_MASK, PHASE_ONE
 from firmware.states import ResultCode
 
 TAU = 2.0 * math.pi
@@ -147,13 +147,14 @@ def test_resync_only_slows_legs_down():
     run(clock, 200)
     clock.switch(np.array([0]), gait_q(PRESETS["hgk"], 1000))
     assert not in_sync(clock)
-    inc = int(clock.inc_q32[0])
+    inc = int(clock.inc_q32[0])  # whole PHASE LSBs per tick; + 1 on ticks with a carry
+    assert int(clock.inc_ext[0]) > 0
     phases = [clock.leg_phase_q32[0].copy()]
     for _ in range(900):
         clock.step(np.ones(1, bool), np.zeros(1, bool))
         phases.append(clock.leg_phase_q32[0].copy())
     adv = (np.diff(np.array(phases), axis=0)) & PHASE_MASK
-    assert adv.min() >= inc - inc // 2 and adv.max() <= inc
+    assert adv.min() >= inc - inc // 2 and adv.max() <= inc + 1
     assert (adv < inc).any()
     assert in_sync(clock)
 
@@ -180,10 +181,9 @@ def test_periodic_in_ticks_and_tripods_half_a_period_apart(triplet, k):
     inc = 1 << k  # 2**(32 - k) ticks per cycle at 1 kHz
     omega = inc / PHASE_ONE * TAU * 1000
     g = Gait(triplet.theta_s, triplet.theta_0, triplet.d_c, omega)
-    if validate_gait(g, DEFAULT) != ResultCode.ACCEPTED:
-        return
+    assume(validate_gait(g, DEFAULT) == ResultCode.ACCEPTED)
     clock = running_clock(g, 1000)
-    assert int(clock.inc_q32[0]) == inc
+    assert int(clock.inc_q32[0]) == inc and int(clock.inc_ext[0]) == 0
     period = PHASE_ONE // inc
     angles, omegas = run(clock, 2 * period)
     assert np.array_equal(angles[period:], angles[: period + 1] + ANGLE_ONE)
@@ -267,6 +267,74 @@ def test_fixed_point_clock_agrees_with_float_reference(g, tick_hz):
     assert np.all(np.abs(w[fast] - g.omega_f) < 1e-3)
 
 
+@settings(max_examples=20, deadline=None)
+@given(
+    g=valid_gaits(omega_min=0.01), ticks=st.integers(1, 1500), tick_hz=st.sampled_from([250, 10000])
+)
+def test_phase_accumulator_is_exact_in_q56(g, ticks, tick_hz):
+    """The master phase after k ticks is exactly k increments of round(omega dt / 2 pi * 2**56)."""
+    clock = running_clock(g, tick_hz)
+    inc56 = (int(clock.inc_q32[0]) << PHASE_EXT_BITS) + int(clock.inc_ext[0])
+    assert inc56 == math.floor(g.omega / TAU * 2.0**56 / tick_hz + 0.5)
+    run(clock, ticks)
+    total = ticks * inc56
+    phase56 = (int(clock.phase_q32[0]) << PHASE_EXT_BITS) + int(clock.phase_ext[0])
+    assert phase56 == total % (1 << 56)
+    assert int(clock.cycle_count[0]) == total >> 56
+
+
+#: Gaits for the long run: the steepest accepted profile at 10 kHz (theta_s 0, d_c 0.95:
+#: the fast phase turns 2 pi in 5 % of the cycle, 125 rad per cycle, at 29.8 rad/s), a
+#: steep slow phase, the presets, and an omega with no short binary expansion.
+LONG_RUN_GAITS = [
+    Gait(0.0, 0.0, 0.95, 1.49),
+    Gait(2.0, -1.0, 0.05, 4.7),
+    PRESETS["hgk"],
+    PRESETS["sgk"],
+    PRESETS["opt"],
+    Gait(1.234, 0.567, 0.333, 7.777),
+]
+
+
+@pytest.mark.slow
+def test_float_reference_bound_holds_over_a_long_run_at_10_khz():
+    """200,000 ticks (20 s) at 10 kHz, every tick, several gaits as lanes of one clock.
+
+    The per-tick phase increment is held to 2**-57 cycle (Q56 accumulator), so the error
+    against the float clock stays at the profile's own quantisation (~1e-6 rad) instead of
+    growing with the tick count (whole-Q32 rounding crossed 1e-3 rad at tick ~82,000).
+    """
+    hz, ticks = 10_000, 200_000
+    cfg = FirmwareConfig(tick_hz=hz)
+    gs = LONG_RUN_GAITS
+    for g in gs:
+        assert validate_gait(g, cfg) == ResultCode.ACCEPTED, g
+    n = len(gs)
+    clock = BuehlerClock(n)
+    lanes = np.arange(n)
+    clock.load(
+        lanes, quantize_gaits(*([getattr(g, f) for g in gs] for f in Gait.__annotations__), hz)
+    )
+    clock.reset_to_posture(lanes, np.zeros((n, 6), dtype=np.int64))
+    legs = [TRIPOD_A[0], TRIPOD_B[0]]
+    angles = np.empty((ticks + 1, n, 2), dtype=np.int64)
+    angles[0] = clock.angle_q24[:, legs]
+    run_m, stop_m = np.ones(n, bool), np.zeros(n, bool)
+    for k in range(1, ticks + 1):
+        clock.step(run_m, stop_m)
+        angles[k] = clock.angle_q24[:, legs]
+    t = np.arange(ticks + 1) / hz
+    worst = []
+    for lane, g in enumerate(gs):
+        for j, lag in enumerate((0.0, 0.5)):
+            ref = float_clock_angle(g, t, lag)
+            got = to_rad(angles[:, lane, j])
+            err = np.abs((got - got[0]) - (ref - ref[0]))
+            worst.append(err.max())
+            assert err.max() < 1e-5, (g, lag, err.max(), int(err.argmax()))
+    print(f"\nlong run at 10 kHz: worst |fixed - float| {max(worst):.2e} rad over {ticks} ticks")
+
+
 # ----- gait validation --------------------------------------------------------------------------
 FIELD_CODES = [
     ("theta_s", ResultCode.THETA_S_OUT_OF_RANGE, (0.0, 2.0)),
@@ -290,8 +358,7 @@ OUTSIDE = st.one_of(
 def test_out_of_range_field_gets_its_reason_code(base, which, value):
     name, code, (lo, hi) = FIELD_CODES[which]
     inside = lo < value <= hi if name == "omega" else lo <= value <= hi
-    if inside:
-        return
+    assume(not inside)
     fields = {
         "theta_s": base.theta_s,
         "theta_0": base.theta_0,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -10,7 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware.clock import TRIPOD_A, TRIPOD_B
-from firmware.config import PRESETS, FirmwareConfig, Gait, validate_gait
+from firmware.config import (
+    DEFAULT_GAINS,
+    PRESETS,
+    ConfigError,
+    FirmwareConfig,
+    Gait,
+    validate_gait,
+)
 from firmware.core import Firmware
 from firmware.fixedpoint import ANGLE_ONE
 from firmware.states import Fault, ModeRequest, ResultCode, State
@@ -528,3 +536,161 @@ def test_n_robots_together_are_bit_identical_to_n_single_runs():
     assert all(State.RUN in states[:, lane] for lane in range(n))  # every lane really ran
     assert states[-1, 2] == State.FAULT  # the e-stopped lane
     assert len({int(x) for x in states[-1]}) > 1  # the lanes ended in different states
+
+
+# ----- watchdog stop bound, argument checks ---------------------------------------------------------
+SLOW = Gait(1.1, -0.5, 0.45, 0.5)  # one cycle takes 12.6 s
+
+
+def run_then_starve(cfg: FirmwareConfig, gait: Gait) -> Rig:
+    """A lane in RUN with ``gait`` that stops being fed: returns on the watchdog timeout tick."""
+    rig = Rig(cfg)
+    fw = rig.fw
+    fw.stage_gait(0, gait, 1)
+    fw.stage_mode(0, ModeRequest.STAND)
+    rig.tick()
+    fw.stage_mode(0, ModeRequest.RUN)
+    while fw.state[0] != State.RUN:
+        fw.feed_watchdog(0)
+        rig.tick()
+    for _ in range(200):
+        fw.feed_watchdog(0)
+        rig.tick()
+    for _ in range(10_000):
+        rig.tick()
+        if fw.faults[0] & Fault.WATCHDOG:
+            return rig
+    raise AssertionError("the watchdog never timed out")
+
+
+@pytest.mark.parametrize("stop_s", [2.0, 0.25])
+def test_watchdog_stop_is_bounded_in_time_on_a_slow_gait(stop_s):
+    cfg = FirmwareConfig(watchdog_timeout_ms=20, watchdog_stop_s=stop_s, stand_speed=8.0)
+    rig = run_then_starve(cfg, SLOW)
+    fw = rig.fw
+    assert fw.state[0] == State.STOPPING
+    refs = [fw.theta_ref_q24[0].copy()]
+    ticks = 0
+    while fw.state[0] == State.STOPPING:
+        pwm = rig.tick()
+        refs.append(fw.theta_ref_q24[0].copy())
+        ticks += 1
+        assert ticks <= 100_000
+    # the cycle is far from finished, but the stop ends on the bound: FAULT, PWM exactly 0
+    assert ticks == cfg.consts.watchdog_stop_ticks == round(stop_s * 1000)
+    assert fw.state[0] == State.FAULT and fw.faults[0] == Fault.WATCHDOG
+    assert np.all(pwm == 0) and np.all(fw.pwm_q15 == 0)
+    # while stopping the legs only went forward (on the FAULT tick the reference follows the
+    # measured angle, as in every undriven state)
+    assert np.diff(np.array(refs[:-1]), axis=0).min() >= 0
+    assert fw.phase_q32[0] != 0  # it did not get to the posture
+    assert np.all(rig.tick() == 0)
+
+
+def test_watchdog_stop_of_zero_faults_on_the_timeout_tick():
+    rig = run_then_starve(FirmwareConfig(watchdog_timeout_ms=20, watchdog_stop_s=0.0), SGK)
+    assert rig.fw.state[0] == State.FAULT and np.all(rig.fw.pwm_q15 == 0)
+
+
+def test_watchdog_stop_that_finishes_in_time_still_reaches_the_posture():
+    cfg = FirmwareConfig(watchdog_timeout_ms=20, watchdog_stop_s=2.0, stand_speed=8.0)
+    rig = run_then_starve(cfg, SGK)  # one cycle = 0.79 s < 2 s
+    fw = rig.fw
+    ticks = 0
+    while fw.state[0] == State.STOPPING:
+        rig.tick()
+        ticks += 1
+    assert ticks < cfg.consts.watchdog_stop_ticks
+    assert fw.state[0] == State.FAULT and fw.phase_q32[0] == 0
+
+
+@pytest.mark.parametrize("bad", ["abc", 2**70, 256, -1, 1.0, True, None])
+def test_stage_gait_rejects_a_bad_sequence_number_with_its_range(bad):
+    fw = rig_in(State.IDLE).fw
+    with pytest.raises(ValueError, match=r"seq must be an integer in \[0, 255\]"):
+        fw.stage_gait(0, SGK, bad)
+    with pytest.raises(ValueError, match=r"\[0, 255\]"):
+        fw.stage_gait_arrays([0], 1.1, -0.5, 0.45, 8.0, [bad])
+    assert fw.active_gait(0) is None
+
+
+@pytest.mark.parametrize("robots", [[0.7], [True], [1], [-1], ["0"], 0.0])
+def test_stage_gait_arrays_rejects_bad_robot_indices(robots):
+    fw = rig_in(State.IDLE).fw
+    with pytest.raises(IndexError, match=r"\[0, 0\]"):
+        fw.stage_gait_arrays(robots, 1.1, -0.5, 0.45, 8.0, 1)
+    rig_fw = fw
+    rig_fw.tick(np.zeros((1, 6), np.uint16))
+    assert rig_fw.active_gait(0) is None
+
+
+def test_seq_at_the_range_edges_is_accepted():
+    fw = rig_in(State.IDLE).fw
+    assert fw.stage_gait(0, SGK, 255) == ResultCode.ACCEPTED
+    assert fw.stage_gait_arrays(np.array([0], np.uint8), 1.1, -0.5, 0.45, 8.0, np.uint8(0))[0] == 0
+    fw.tick(np.zeros((1, 6), np.uint16))
+    assert fw.active_gait_seq[0] == 0
+
+
+def test_stand_speed_reference_is_the_rounded_angle_step():
+    """The ANGLE-per-tick -> SPEED conversion in the tick is fixedpoint's shift_round."""
+    rig = Rig()
+    fw = rig.fw
+    fw.stage_gait(0, OPT, 1)
+    fw.stage_mode(0, ModeRequest.STAND)
+    rig.tick()
+    prev = fw.theta_ref_q24[0].copy()
+    for _ in range(30):
+        rig.tick()
+        step = fw.theta_ref_q24[0] - prev
+        prev = fw.theta_ref_q24[0].copy()
+        expected = [
+            math.floor(Fraction(int(d) * fw.tick_hz, 1 << 8) + Fraction(1, 2)) for d in step
+        ]
+        assert fw.omega_ref_q16[0].tolist() == expected
+        assert np.any(step != 0)
+
+
+# ----- configuration: bad types, per-rate default gains, watchdog stop bound -------------------------
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("direction_sign", 5),
+        ("direction_sign", "-1"),
+        ("direction_sign", None),
+        ("zero_offset_rad", None),
+        ("zero_offset_rad", 0.0),
+        ("watchdog_stop_s", -0.1),
+        ("watchdog_stop_s", 60.5),
+        ("watchdog_stop_s", math.nan),
+        ("watchdog_stop_s", "2"),
+        ("kp", 10**400),
+    ],
+)
+def test_bad_config_values_raise_config_error_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=rf"FirmwareConfig\.{field} = .*allowed"):
+        FirmwareConfig(**{field: value})
+
+
+def test_default_gains_follow_the_tick_rate():
+    for hz, (kp, kd) in DEFAULT_GAINS.items():
+        cfg = FirmwareConfig(tick_hz=hz)
+        assert (cfg.kp, cfg.kd) == (kp, kd)
+    assert (FirmwareConfig(tick_hz=400).kp, FirmwareConfig(tick_hz=8000).kp) == (
+        DEFAULT_GAINS[250][0],
+        DEFAULT_GAINS[5000][0],
+    )
+    explicit = FirmwareConfig(tick_hz=250, kp=7.0)
+    assert (explicit.kp, explicit.kd) == (7.0, DEFAULT_GAINS[250][1])
+    # replace() looks defaulted gains up again for a new rate, keeps explicit ones
+    moved = explicit.replace(tick_hz=2000)
+    assert (moved.kp, moved.kd) == (7.0, DEFAULT_GAINS[2000][1])
+    assert FirmwareConfig().replace(tick_hz=500).kp == DEFAULT_GAINS[500][0]
+    assert FirmwareConfig().replace(kd=0.1).kp == DEFAULT_GAINS[1000][0]
+    assert FirmwareConfig() == FirmwareConfig(kp=DEFAULT_GAINS[1000][0], kd=DEFAULT_GAINS[1000][1])
+
+
+def test_watchdog_stop_bound_is_whole_ticks_rounded_up():
+    assert FirmwareConfig(tick_hz=250, watchdog_stop_s=0.01).consts.watchdog_stop_ticks == 3
+    assert FirmwareConfig(watchdog_stop_s=2.0).consts.watchdog_stop_ticks == 2000
+    assert FirmwareConfig(watchdog_stop_s=0.0).consts.watchdog_stop_ticks == 0

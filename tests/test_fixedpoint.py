@@ -157,3 +157,26 @@ def test_from_real_rounds_half_up_and_rejects_out_of_range():
     with pytest.raises(ValueError, match="finite"):
         fx.SPEED.from_real(float("nan"))
     assert fx.ANGLE.to_real(3 << 23) == 1.5
+
+
+@SETTINGS
+@given(
+    st.lists(st.tuples(st.integers(-(2**55), 2**55), st.integers(0, 8)), min_size=1, max_size=20)
+)
+def test_shift_round_var_is_round_half_up_per_element(pairs):
+    x = arr([p[0] for p in pairs])
+    n = arr([p[1] for p in pairs])
+    half = (1 << n) >> 1
+    got = fx.shift_round_var(x, n, half)
+    for (v, k), g in zip(pairs, got, strict=True):
+        assert int(g) == math.floor(Fraction(v, 2**k) + Fraction(1, 2))
+        assert int(g) == int(fx.shift_round(arr([v]), k)[0])
+
+
+def test_phase_extension_sits_below_the_phase_lsb():
+    """PHASE word + PHASE_EXT word = the phase in Q56; the widths are stated once."""
+    assert fx.PHASE_EXT.frac_bits == fx.PHASE.frac_bits + fx.PHASE_EXT.word_bits
+    assert fx.PHASE_EXT_BITS == fx.PHASE_EXT.word_bits
+    assert fx.PHASE_EXT_MASK == fx.PHASE_EXT.max_raw
+    assert fx.PHASE_EXT.resolution == 2.0**-56
+    assert fx.ANGLE_TO_SPEED_SHIFT == fx.ANGLE.frac_bits - fx.SPEED.frac_bits

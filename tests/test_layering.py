@@ -50,3 +50,51 @@ def test_the_checker_sees_imports(tmp_path):
         "import os\nfrom host_tools.rig import Rig\nimportlib.import_module('host_tools.x')\n"
     )
     assert {"os", "host_tools.rig", "host_tools.x"} <= imported_modules(probe)
+
+
+# ----- fixed-point widths come from fixedpoint.py ------------------------------------------------
+#: Modules on the tick's path: every shift width and rounding constant must be derived from the
+#: format definitions in firmware/fixedpoint.py (or be one of its operations), not written out.
+TICK_MODULES = ["clock.py", "pd.py", "core.py"]
+SHIFT_FUNCS = {"right_shift", "left_shift", "asr", "shift_round", "mul_shift_round"}
+#: literal values that can only be a format's width, mask or half-LSB
+MAGIC = {0x7F, 0x80, 0xFF, 0x7FFF, 0x8000, 0xFFFF, 2**23, 2**31 - 1, 2**31, 2**32 - 1, 2**32}
+
+
+def literal_widths(source: str) -> list[str]:
+    """Places in ``source`` where a fixed-point width is a literal (line: snippet)."""
+    found = []
+
+    def lit(node: ast.AST) -> int | None:
+        if isinstance(node, ast.Constant) and type(node.value) is int:
+            return node.value
+        return None
+
+    for node in ast.walk(ast.parse(source)):
+        amount = None
+        if isinstance(node, ast.BinOp | ast.AugAssign) and isinstance(
+            node.op, ast.LShift | ast.RShift
+        ):
+            amount = lit(node.right if isinstance(node, ast.BinOp) else node.value)
+        elif isinstance(node, ast.Call):
+            name = getattr(node.func, "attr", getattr(node.func, "id", ""))
+            if name in SHIFT_FUNCS and len(node.args) >= 2:
+                amount = lit(node.args[-1] if name != "mul_shift_round" else node.args[2])
+        if amount is not None and amount > 1:  # ">> 1" halves; it is not a format width
+            found.append(f"{node.lineno}: {ast.unparse(node)}")
+        value = lit(node)
+        if value is not None and value in MAGIC:
+            found.append(f"{node.lineno}: literal {value:#x}")
+    return found
+
+
+@pytest.mark.parametrize("name", TICK_MODULES)
+def test_tick_modules_take_their_widths_from_fixedpoint(name):
+    bad = literal_widths((FIRMWARE / name).read_text())
+    assert not bad, f"{name} writes fixed-point widths out: {bad}"
+
+
+def test_the_width_checker_sees_literal_widths():
+    src = "x >>= 24\ny = (a + (1 << 23)) >> 24\nz = np.right_shift(t, 32, out=t)\nw = a & 0xFFFF\n"
+    assert len(literal_widths(src)) == 5
+    assert literal_widths("h = inc >> 1\nq = x >> ANGLE.frac_bits\n") == []

@@ -1,0 +1,179 @@
+"""The staging API of the firmware: validate a whole command now, apply it at the next tick.
+
+Commands from the bus never touch live control state. Each ``stage_*`` method checks the
+complete command against the lane's current state and configuration and returns a
+``ResultCode`` (or raises ``IndexError``/``ValueError`` for arguments no frame can carry, such
+as a robot index outside the board or a sequence counter outside 0..255); accepted commands
+are parked in per-lane slots, which ``Firmware.tick()`` swaps in at its start (tick step 1).
+
+``StagingMixin`` is one half of ``firmware.core.Firmware``; it owns the slots
+(``_init_staging``) and reads the core's state arrays (``_state``, ``_has_gait``, ...).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from firmware.clock import GAITQ_FIELDS
+from firmware.config import FirmwareConfig, Gait, check_gait_arrays
+from firmware.states import ModeRequest, ResultCode, State
+
+_IDLE, _STAND, _RUN, _STOPPING, _FAULT = (
+    int(s) for s in (State.IDLE, State.STAND, State.RUN, State.STOPPING, State.FAULT)
+)
+#: (state, request) pairs a mode request is accepted in; anything else is WRONG_STATE
+ALLOWED_REQUESTS = {
+    (_IDLE, ModeRequest.STAND),
+    (_STAND, ModeRequest.RUN),
+    (_STAND, ModeRequest.IDLE),
+    (_RUN, ModeRequest.STOP),
+    (_RUN, ModeRequest.STAND),
+    (int(State.FAULT), ModeRequest.IDLE),
+}
+SEQ_RANGE = (0, 255)  # a command's sequence counter (one byte on the bus)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+class StagingMixin:
+    """``stage_gait``, ``stage_gait_arrays``, ``stage_mode``, ``stage_config``,
+    ``stage_estop`` and ``feed_watchdog`` for ``Firmware`` (see the module doc)."""
+
+    n_robots: int
+    tick_hz: int
+    _state: np.ndarray
+    _has_gait: np.ndarray
+    _slot: np.ndarray
+    _gait_slots: np.ndarray
+    _max_step: np.ndarray
+
+    def _init_staging(self, n: int) -> None:
+        self._st_mode = np.zeros(n, np.int64)  # 0 = none, else a ModeRequest
+        self._st_from = np.zeros(n, np.int64)  # the state the request was checked against
+        self._st_gait = np.zeros(n, bool)
+        self._st_q = {f: np.zeros(n, np.int64) for f in GAITQ_FIELDS}
+        self._st_seq = np.zeros(n, np.int64)
+        self._st_config: dict[int, FirmwareConfig] = {}
+        self._st_estop = np.zeros(n, bool)
+        self._st_feed = np.zeros(n, bool)
+        self._dirty = False  # something other than a watchdog feed is staged
+        self._fed = False  # a watchdog feed is staged
+
+    def _robot(self, robot: int) -> int:
+        if not _is_int(robot) or not 0 <= robot < self.n_robots:
+            raise IndexError(f"robot must be an integer in [0, {self.n_robots - 1}]")
+        return int(robot)
+
+    def _robots(self, robots: object) -> np.ndarray:
+        """``robots`` (an int or an array of ints) as a flat int64 index array."""
+        idx = np.asarray(robots)
+        if idx.size and (idx.dtype.kind not in "iu" or idx.min() < 0 or idx.max() >= self.n_robots):
+            raise IndexError(f"robots must be integers in [0, {self.n_robots - 1}]")
+        return idx.astype(np.int64).ravel()
+
+    @staticmethod
+    def _seqs(seq: object, shape: tuple[int, ...]) -> np.ndarray:
+        lo, hi = SEQ_RANGE
+        s = np.asarray(seq)
+        if s.size and (s.dtype.kind not in "iu" or s.min() < lo or s.max() > hi):
+            raise ValueError(f"seq must be an integer in [{lo}, {hi}] (got {seq!r})")
+        try:
+            return np.broadcast_to(s.astype(np.int64), shape)
+        except ValueError:
+            raise ValueError(f"seq must be one integer or one per robot (got {seq!r})") from None
+
+    def stage_gait(self, robot: int, gait: Gait, seq: int) -> ResultCode:
+        """Validate ``gait`` for lane ``robot``; if ACCEPTED it becomes active at the next tick.
+
+        ``seq`` (0..255) is reported back as the lane's ``active_gait_seq``.
+        """
+        r = self._robot(robot)
+        if not _is_int(seq):
+            raise ValueError(f"seq must be an integer in [{SEQ_RANGE[0]}, {SEQ_RANGE[1]}]")
+        self._seqs(seq, ())
+        if not isinstance(gait, Gait):
+            return ResultCode.VALUE_OUT_OF_RANGE
+        vals = []
+        for v in (gait.theta_s, gait.theta_0, gait.d_c, gait.omega):
+            ok = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+            vals.append(float(v) if ok else np.nan)
+        codes = self.stage_gait_arrays(np.array([r]), *vals, seq)
+        return ResultCode(int(codes[0]))
+
+    def stage_gait_arrays(self, robots, theta_s, theta_0, d_c, omega, seq) -> np.ndarray:
+        """Vectorised ``stage_gait``: int arrays of robots and per-robot gaits (SI) and seqs.
+
+        Returns the ResultCode values (int64 array, one per entry). With repeated robots the
+        last accepted entry wins. Robot indices must be integers in [0, n_robots - 1]
+        (IndexError otherwise) and seqs integers in [0, 255] (ValueError otherwise).
+        """
+        idx = self._robots(robots)
+        sq = self._seqs(seq, idx.shape)
+        ts, t0, dc, om = (
+            np.broadcast_to(np.asarray(v), idx.shape) for v in (theta_s, theta_0, d_c, omega)
+        )
+        codes, q = check_gait_arrays(ts, t0, dc, om, self.tick_hz, self._max_step[idx])
+        codes[self._state[idx] == _FAULT] = int(ResultCode.WRONG_STATE)
+        ok = codes == int(ResultCode.ACCEPTED)
+        lanes = idx[ok]
+        for f in GAITQ_FIELDS:
+            self._st_q[f][lanes] = getattr(q, f)[ok]
+        self._st_seq[lanes] = sq[ok]
+        slots = 1 - self._slot[lanes]
+        self._gait_slots[lanes, slots] = np.stack([ts[ok], t0[ok], dc[ok], om[ok]], axis=-1)
+        self._st_gait[lanes] = True
+        self._dirty |= bool(lanes.size)
+        return codes
+
+    def stage_mode(self, robot: int, request: ModeRequest) -> ResultCode:
+        """Request a state change; WRONG_STATE unless allowed now (see docs/firmware.md)."""
+        r = self._robot(robot)
+        try:
+            req = ModeRequest(request)
+        except ValueError:
+            return ResultCode.VALUE_OUT_OF_RANGE
+        if (int(self._state[r]), req) not in ALLOWED_REQUESTS:
+            return ResultCode.WRONG_STATE
+        if req == ModeRequest.RUN and not (self._has_gait[r] or self._st_gait[r]):
+            return ResultCode.WRONG_STATE
+        self._st_mode[r] = int(req)
+        self._st_from[r] = self._state[r]
+        self._dirty = True
+        return ResultCode.ACCEPTED
+
+    def stage_config(self, robot: int, config: FirmwareConfig) -> ResultCode:
+        """Replace lane ``robot``'s configuration at the next tick; only in IDLE.
+
+        CONFIG_OUT_OF_RANGE if ``config`` is not a FirmwareConfig or changes tick_hz (common
+        to all lanes); the gait's own code if the lane's gait would be invalid under it.
+        """
+        r = self._robot(robot)
+        if not isinstance(config, FirmwareConfig) or config.consts.tick_hz != self.tick_hz:
+            return ResultCode.CONFIG_OUT_OF_RANGE
+        if self._state[r] != _IDLE:
+            return ResultCode.WRONG_STATE
+        if self._has_gait[r] or self._st_gait[r]:
+            slot = self._slot[r] if not self._st_gait[r] else 1 - self._slot[r]
+            codes, _ = check_gait_arrays(
+                *self._gait_slots[r, slot], self.tick_hz, config.consts.max_step_q24
+            )
+            if int(codes) != ResultCode.ACCEPTED:
+                return ResultCode(int(codes))
+        self._st_config[r] = config
+        self._dirty = True
+        return ResultCode.ACCEPTED
+
+    def stage_estop(self, robot: int | None = None) -> None:
+        """Emergency stop of one lane (or all with None): FAULT and PWM 0 on the next tick."""
+        if robot is None:
+            self._st_estop[:] = True
+        else:
+            self._st_estop[self._robot(robot)] = True
+        self._dirty = True
+
+    def feed_watchdog(self, robot: int) -> None:
+        """Host heartbeat for lane ``robot``: restarts its watchdog at the next tick."""
+        self._st_feed[self._robot(robot)] = True
+        self._fed = True
