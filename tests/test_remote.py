@@ -54,6 +54,9 @@ def test_scenario_across_two_processes(emulator_process) -> None:
     assert code == 0
     end = json.loads(out.strip().splitlines()[-1])
     assert end["event"] == "stopped" and end["frames_received"] > 0
+    # the real-time scheduler's pacing figures are reported, not just kept internally
+    assert end["ticks"] > 0 and end["final_drift_us"] >= 0 and end["resyncs"] >= 0
+    assert end["max_lateness_us"] >= end["final_drift_us"]
 
 
 def test_cli_ops_against_the_emulator_process(emulator_process) -> None:

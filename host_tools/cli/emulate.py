@@ -154,7 +154,7 @@ def cli(
             )
         sys.stdout.flush()
         t0 = time.perf_counter()
-        ticks = caught_up = max_late = 0
+        ticks = caught_up = max_late = resyncs = final_drift = 0
         remaining = duration
         while not stop.is_set() and (remaining is None or remaining > 0):
             chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
@@ -166,6 +166,8 @@ def cli(
             ticks += rep.ticks_run
             caught_up += rep.ticks_caught_up
             max_late = max(max_late, rep.max_lateness_us)
+            resyncs += rep.resyncs
+            final_drift = rep.final_drift_us
             if remaining is not None:
                 remaining -= chunk
         wall = time.perf_counter() - t0
@@ -176,6 +178,8 @@ def cli(
             "wall_s": round(wall, 3),
             "ticks_caught_up": caught_up,
             "max_lateness_us": max_late,
+            "final_drift_us": final_drift,
+            "resyncs": resyncs,
             "frames_sent": emu.bridge.tx_frames,
             "frames_received": emu.bridge.rx_frames,
         }
@@ -185,7 +189,8 @@ def cli(
             click.echo(
                 f"sandbot emulate: stopped after {end['emulated_s']:.3f} s emulated in {wall:.3f} s; "
                 f"{end['frames_sent']} frames sent, {end['frames_received']} received; "
-                f"max tick lateness {max_late} us"
+                f"max tick lateness {max_late} us, final drift {final_drift} us, "
+                f"{resyncs} resync(s)"
             )
     finally:
         signal.signal(signal.SIGINT, old_int)
