@@ -46,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from firmware.fixedpoint import (
     ANGLE,
@@ -100,7 +101,9 @@ class GaitQ:
 GAITQ_FIELDS = tuple(f.name for f in fields(GaitQ))
 
 
-def quantize_gaits(theta_s, theta_0, d_c, omega, tick_hz) -> GaitQ:
+def quantize_gaits(
+    theta_s: ArrayLike, theta_0: ArrayLike, d_c: ArrayLike, omega: ArrayLike, tick_hz: ArrayLike
+) -> GaitQ:
     """Quantise gaits (SI floats, any broadcastable shapes) for a tick rate [Hz].
 
     Inputs must already be range-checked (config.validate_gait does it). Rounding: half up
@@ -126,7 +129,7 @@ def quantize_gaits(theta_s, theta_0, d_c, omega, tick_hz) -> GaitQ:
     return GaitQ(a0, s, pd, inc, inc_ext, k_slow, k_fast)
 
 
-def leg_speed_ok(q: GaitQ, max_step_q24) -> np.ndarray:
+def leg_speed_ok(q: GaitQ, max_step_q24: ArrayLike) -> np.ndarray:
     """True where neither segment moves a leg more than ``max_step_q24`` ANGLE LSB per tick.
 
     Exact integer test on the quantised gait with the largest whole-LSB advance of a tick,

@@ -12,8 +12,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any, TypeGuard
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from firmware.clock import N_LEGS, GaitQ, leg_speed_ok, quantize_gaits
 from firmware.fixedpoint import (
@@ -74,11 +76,11 @@ class ConfigError(ValueError):
     """A configuration value outside its allowed range; the message names field and range."""
 
 
-def _is_int(v: object) -> bool:
+def _is_int(v: object) -> TypeGuard[int | np.integer]:
     return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
 
-def _is_real(v: object) -> bool:
+def _is_real(v: object) -> TypeGuard[int | float | np.integer | np.floating]:
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
 
@@ -143,7 +145,7 @@ class FirmwareConfig:
         object.__setattr__(self, "gains_from_table", auto)
         object.__setattr__(self, "consts", _derive(self))
 
-    def replace(self, **changes: object) -> FirmwareConfig:
+    def replace(self, **changes: Any) -> FirmwareConfig:
         """A copy with ``changes`` applied and validated (raises ConfigError).
 
         Gains that came from DEFAULT_GAINS follow a new ``tick_hz`` (they are looked up
@@ -329,7 +331,12 @@ PRESETS: dict[str, Gait] = {
 
 
 def check_gait_arrays(
-    theta_s, theta_0, d_c, omega, tick_hz, max_step_q24
+    theta_s: ArrayLike,
+    theta_0: ArrayLike,
+    d_c: ArrayLike,
+    omega: ArrayLike,
+    tick_hz: ArrayLike,
+    max_step_q24: ArrayLike,
 ) -> tuple[np.ndarray, GaitQ]:
     """Validate and quantise gaits elementwise (any broadcastable shapes).
 
@@ -374,8 +381,8 @@ def validate_gait(g: Gait, cfg: FirmwareConfig) -> ResultCode:
     """ACCEPTED, or the specific reason ``g`` cannot run under ``cfg``."""
     if not isinstance(g, Gait):
         return ResultCode.VALUE_OUT_OF_RANGE
-    vals = [_float_or_nan(v) for v in (g.theta_s, g.theta_0, g.d_c, g.omega)]
-    codes, _ = check_gait_arrays(*vals, cfg.consts.tick_hz, cfg.consts.max_step_q24)
+    ts, t0, dc, om = (_float_or_nan(v) for v in (g.theta_s, g.theta_0, g.d_c, g.omega))
+    codes, _ = check_gait_arrays(ts, t0, dc, om, cfg.consts.tick_hz, cfg.consts.max_step_q24)
     return ResultCode(int(codes))
 
 

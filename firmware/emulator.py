@@ -21,6 +21,7 @@ import threading
 from collections.abc import Callable, Sequence
 
 import can
+import numpy as np
 
 from firmware.board.board import Board, BoardConfig
 from firmware.board.bridge import CanBridge
@@ -86,7 +87,7 @@ class Emulator:
         self.pre_step_hooks: list[Hook] = []
         self.post_tick_hooks: list[Hook] = []
         self.stop_event = threading.Event()
-        self.last_pwm = None
+        self.last_pwm: np.ndarray | None = None  # PWM of the last tick, (N, 6)
         self._closed = False
 
     # -- stepping -----------------------------------------------------------------------------

@@ -176,7 +176,9 @@ def wrap_i32(x: IntArray, out: IntArray | None = None) -> IntArray:
     return wrap(x, 32, True, out)
 
 
-def saturate(x: IntArray, lo: int | IntArray, hi: int | IntArray, out: IntArray | None = None):
+def saturate(
+    x: IntArray, lo: int | IntArray, hi: int | IntArray, out: IntArray | None = None
+) -> IntArray:
     """Clamp ``x`` to [lo, hi] (the firmware's deliberate saturation)."""
     return np.clip(x, lo, hi, out=out)
 

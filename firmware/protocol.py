@@ -189,6 +189,8 @@ def _layout_of(message: cantools.database.Message) -> MessageLayout:
 def load_layouts(path: Path = DBC_PATH) -> dict[str, MessageLayout]:
     """Integer layout tables of every message in the DBC at ``path``, by message name."""
     db = cantools.database.load_file(str(path), strict=True)
+    if not isinstance(db, cantools.database.can.Database):
+        raise TypeError(f"{path} is not a CAN database")
     return {m.name: _layout_of(m) for m in db.messages}
 
 

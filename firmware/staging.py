@@ -13,6 +13,7 @@ are parked in per-lane slots, which ``Firmware.tick()`` swaps in at its start (t
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from firmware.clock import GAITQ_FIELDS
 from firmware.config import FirmwareConfig, Gait, check_gait_arrays
@@ -99,10 +100,19 @@ class StagingMixin:
         for v in (gait.theta_s, gait.theta_0, gait.d_c, gait.omega):
             ok = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
             vals.append(float(v) if ok else np.nan)
-        codes = self.stage_gait_arrays(np.array([r]), *vals, seq)
+        ts, t0, dc, om = vals
+        codes = self.stage_gait_arrays(np.array([r]), ts, t0, dc, om, seq)
         return ResultCode(int(codes[0]))
 
-    def stage_gait_arrays(self, robots, theta_s, theta_0, d_c, omega, seq) -> np.ndarray:
+    def stage_gait_arrays(
+        self,
+        robots: ArrayLike,
+        theta_s: ArrayLike,
+        theta_0: ArrayLike,
+        d_c: ArrayLike,
+        omega: ArrayLike,
+        seq: ArrayLike,
+    ) -> np.ndarray:
         """Vectorised ``stage_gait``: int arrays of robots and per-robot gaits (SI) and seqs.
 
         Returns the ResultCode values (int64 array, one per entry). With repeated robots the
@@ -156,9 +166,8 @@ class StagingMixin:
             return ResultCode.WRONG_STATE
         if self._has_gait[r] or self._st_gait[r]:
             slot = self._slot[r] if not self._st_gait[r] else 1 - self._slot[r]
-            codes, _ = check_gait_arrays(
-                *self._gait_slots[r, slot], self.tick_hz, config.consts.max_step_q24
-            )
+            ts, t0, dc, om = self._gait_slots[r, slot]
+            codes, _ = check_gait_arrays(ts, t0, dc, om, self.tick_hz, config.consts.max_step_q24)
             if int(codes) != ResultCode.ACCEPTED:
                 return ResultCode(int(codes))
         self._st_config[r] = config

@@ -66,8 +66,10 @@ class BusLoad:
         return d
 
 
-def _motor_count(db: cantools.database.Database) -> int:
+def _motor_count(db: cantools.database.can.Database) -> int:
     sig = db.get_message_by_name("MOTOR_TELEM").get_signal_by_name("MotorIndex")
+    if sig.maximum is None:
+        raise ValueError("MOTOR_TELEM.MotorIndex has no maximum in the DBC")
     return int(sig.maximum) + 1
 
 
@@ -76,7 +78,7 @@ def compute_busload(
     telemetry_hz: int = DEFAULT_TELEMETRY_HZ,
     nodes: int = 1,
     events_per_s: float = 10.0,
-    db: cantools.database.Database = DB,
+    db: cantools.database.can.Database = DB,
     heartbeat_period_s: float = DEFAULT_HEARTBEAT_PERIOD_S,
 ) -> BusLoad:
     """Worst-case load of ``nodes`` boards at ``telemetry_hz`` [Hz] on a ``bitrate`` [bit/s]
@@ -95,6 +97,7 @@ def compute_busload(
     rows: list[MessageLoad] = []
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
         bits = frame_bits_worst(msg.length)
+        per_node: float  # [frames/s] from one node
         if msg.name in TELEMETRY_MESSAGES:
             per_node = telemetry_hz * (motors if msg.name == "MOTOR_TELEM" else 1)
             source = "telemetry rate"

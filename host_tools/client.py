@@ -350,7 +350,8 @@ class SandbotClient:
         no partial update): kp/kd/max_duty; max_leg_speed/stall_error_rad/stall_time_s/
         stand_speed; telemetry_hz/watchdog_timeout_ms. Returns the acks in send order.
         """
-        groups = (
+        # each sender takes its group's fields positionally (floats, or ints for CONFIG_COMM)
+        groups: tuple[tuple[tuple[str, ...], Callable[..., Ack]], ...] = (
             (("kp", "kd", "max_duty"), self.configure_pd),
             (
                 ("max_leg_speed", "stall_error_rad", "stall_time_s", "stand_speed"),

@@ -25,7 +25,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import can
@@ -76,7 +76,6 @@ class DemoReport:
     log_path: str
     plot_path: str | None
     watchdog: str = f"{WATCHDOG_MS} ms (the emulator runs unpaced, faster than real time)"
-    notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -11,9 +11,10 @@ node 1's ids, other nodes are derived here.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
@@ -22,7 +23,17 @@ from crccheck.crc import Crc8SaeJ1850
 from firmware.states import Fault, ModeRequest, ResultCode, State
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
-DB = cantools.database.load_file(str(DBC_PATH), strict=True)
+
+
+def _load_can_db(path: Path) -> cantools.database.can.Database:
+    """The CAN database in the DBC file at ``path`` (TypeError for a diagnostics database)."""
+    db = cantools.database.load_file(str(path), strict=True)
+    if not isinstance(db, cantools.database.can.Database):
+        raise TypeError(f"{path} is not a CAN database")
+    return db
+
+
+DB = _load_can_db(DBC_PATH)
 
 NODE_MASK = 0x00F
 BROADCAST = 0
@@ -30,7 +41,10 @@ DEFAULT_NODE = 1
 _BY_TYPE = {m.frame_id >> 4: m for m in DB.messages if m.name != "ESTOP_ALL"}
 MSG_TYPE: dict[str, int] = {m.name: m.frame_id >> 4 for m in DB.messages}
 #: [s] HOST_HEARTBEAT period: the DBC's GenMsgCycleTime (the client's default, and busload's)
-HEARTBEAT_PERIOD_S: float = DB.get_message_by_name("HOST_HEARTBEAT").cycle_time / 1000
+_HEARTBEAT_CYCLE_MS = DB.get_message_by_name("HOST_HEARTBEAT").cycle_time
+if _HEARTBEAT_CYCLE_MS is None:
+    raise TypeError(f"{DBC_PATH}: HOST_HEARTBEAT has no GenMsgCycleTime")
+HEARTBEAT_PERIOD_S: float = _HEARTBEAT_CYCLE_MS / 1000
 
 
 class ProtocolError(ValueError):
@@ -58,6 +72,8 @@ def crc8(data: bytes | bytearray) -> int:
 def signal_range(message: str, signal: str) -> tuple[float, float, str]:
     """``(minimum, maximum, unit)`` of a signal as the DBC gives it."""
     sig = DB.get_message_by_name(message).get_signal_by_name(signal)
+    if sig.minimum is None or sig.maximum is None:
+        raise ValueError(f"{message}.{signal} has no range in the DBC")
     return float(sig.minimum), float(sig.maximum), sig.unit or ""
 
 
@@ -68,10 +84,17 @@ def _check_ranges(
         sig = message.get_signal_by_name(name)
         if sig.minimum is None or sig.maximum is None:
             continue
-        if not isinstance(value, int | float) or not sig.minimum <= value <= sig.maximum:
+        # a unit-scaled signal carries whole numbers: a fraction would be rounded silently
+        whole = sig.scale == 1 and sig.offset == 0 and not sig.is_float
+        if (
+            not isinstance(value, int | float)
+            or not sig.minimum <= value <= sig.maximum
+            or (whole and not float(value).is_integer())
+        ):
             unit = f" {sig.unit}" if sig.unit and sig.unit not in ("count", "enum") else ""
+            kind = " an integer" if whole else ""
             raise ProtocolError(
-                f"{label.get(name, name)} must be in [{sig.minimum:g}, {sig.maximum:g}]{unit} (got {value!r})"
+                f"{label.get(name, name)} must be{kind} in [{sig.minimum:g}, {sig.maximum:g}]{unit} (got {value!r})"
             )
 
 
@@ -117,6 +140,8 @@ def build_mode(
     request: ModeRequest | int, seq: int, node_id: int = DEFAULT_NODE, strict: bool = True
 ) -> can.Message:
     """MODE_CMD requesting ``request`` (ModeRequest)."""
+    if strict and (isinstance(request, bool) or not isinstance(request, int)):
+        raise ValueError(f"requested state must be a ModeRequest (1..4), got {request!r}")
     return _encode(
         "MODE_CMD",
         node_id,
@@ -306,9 +331,15 @@ def parse(msg: can.Message) -> Record | None:
     if message is None or len(msg.data) < message.length:
         return None
     try:
-        v = message.decode(bytes(msg.data[: message.length]), decode_choices=False, scaling=True)
+        decoded = message.decode(
+            bytes(msg.data[: message.length]), decode_choices=False, scaling=True
+        )
     except (cantools.database.DecodeError, ValueError):
         return None
+    if not isinstance(decoded, Mapping):  # a container message's list (none in this DBC)
+        return None
+    # decode_choices=False: every value is a number (int, or float where scaled)
+    v = cast(Mapping[str, int | float], decoded)
     name = message.name
     if name == "CMD_ACK":
         try:

@@ -1,4 +1,4 @@
-"""Firmware core: state machine, staging API, faults (PWM exactly 0), batching."""
+"""Firmware core: state machine, faults (PWM exactly 0), watchdog stop, batching."""
 
 from __future__ import annotations
 
@@ -7,90 +7,13 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from core_rig import CFG, HGK, OPT, SGK, TAU, Rig, rig_in
 
-from firmware.clock import TRIPOD_A, TRIPOD_B
-from firmware.config import (
-    DEFAULT_GAINS,
-    PRESETS,
-    ConfigError,
-    FirmwareConfig,
-    Gait,
-    validate_gait,
-)
+from firmware.clock import TRIPOD_A
+from firmware.config import FirmwareConfig, Gait
 from firmware.core import Firmware
 from firmware.fixedpoint import ANGLE_ONE
 from firmware.states import Fault, ModeRequest, ResultCode, State
-
-TAU = 2 * math.pi
-CFG = FirmwareConfig(watchdog_timeout_ms=0, stand_speed=8.0)
-SGK, HGK, OPT = PRESETS["sgk"], PRESETS["hgk"], PRESETS["opt"]
-
-
-def ideal_counts(fw: Firmware) -> np.ndarray:
-    """Encoder readings of a perfect motor that sits exactly at the commanded angle."""
-    out = np.zeros((fw.n_robots, 6), np.int64)
-    for r in range(fw.n_robots):
-        c = fw.config(r).consts
-        leg = fw.theta_ref_q24[r] - np.array(c.zero_offset_q24)
-        motor = np.array(c.direction_sign) * leg
-        out[r] = np.floor_divide(motor * c.counts_per_leg_turn + ANGLE_ONE // 2, ANGLE_ONE)
-    return (out % 65536).astype(np.uint16)
-
-
-class Rig:
-    """A firmware on ideal motors (the encoders follow the reference)."""
-
-    def __init__(self, cfg: FirmwareConfig = CFG, n: int = 1):
-        self.fw = Firmware(cfg, n)
-        self.counts = np.zeros((n, 6), np.uint16)
-        self.pwm = self.tick()
-
-    def tick(self, counts: np.ndarray | None = None) -> np.ndarray:
-        pwm = self.fw.tick(self.counts if counts is None else counts).copy()
-        self.counts = ideal_counts(self.fw)
-        return pwm
-
-    def ticks(self, n: int) -> np.ndarray:
-        refs = np.empty((n + 1, self.fw.n_robots, 6), np.int64)
-        refs[0] = self.fw.theta_ref_q24
-        for k in range(n):
-            self.tick()
-            refs[k + 1] = self.fw.theta_ref_q24
-        return refs
-
-    def until(self, state: State, limit: int = 20_000) -> int:
-        for k in range(limit):
-            if self.fw.state[0] == state:
-                return k
-            self.tick()
-        raise AssertionError(f"never reached {state!r}; state {State(int(self.fw.state[0]))!r}")
-
-
-def rig_in(state: State, cfg: FirmwareConfig = CFG) -> Rig:
-    rig = Rig(cfg)
-    fw = rig.fw
-    if state == State.IDLE:
-        return rig
-    if state == State.FAULT:
-        fw.stage_estop(0)
-        rig.tick()
-        return rig
-    assert fw.stage_gait(0, SGK, 1) == ResultCode.ACCEPTED
-    assert fw.stage_mode(0, ModeRequest.STAND) == ResultCode.ACCEPTED
-    rig.tick()
-    if state == State.STAND:
-        return rig
-    assert fw.stage_mode(0, ModeRequest.RUN) == ResultCode.ACCEPTED
-    rig.until(State.RUN)
-    rig.ticks(100)
-    if state == State.RUN:
-        return rig
-    assert fw.stage_mode(0, ModeRequest.STOP) == ResultCode.ACCEPTED
-    rig.tick()
-    assert fw.state[0] == State.STOPPING
-    return rig
 
 
 # ----- state machine --------------------------------------------------------------------------
@@ -355,120 +278,6 @@ def test_watchdog_in_run_stops_to_the_posture_then_faults():
     )
 
 
-# ----- configuration and gait staging --------------------------------------------------------------
-def test_config_is_staged_only_in_idle_and_applied_at_the_tick():
-    rig = rig_in(State.STAND)
-    fw = rig.fw
-    new = CFG.replace(kp=5.0)
-    assert fw.stage_config(0, new) == ResultCode.WRONG_STATE
-    fw.stage_mode(0, ModeRequest.IDLE)
-    rig.tick()
-    assert fw.stage_config(0, new) == ResultCode.ACCEPTED
-    assert fw.config(0) is CFG
-    rig.tick()
-    assert fw.config(0) is new
-    assert fw.stage_config(0, CFG.replace(tick_hz=500)) == ResultCode.CONFIG_OUT_OF_RANGE
-    assert fw.stage_config(0, "kp=5") == ResultCode.CONFIG_OUT_OF_RANGE  # type: ignore[arg-type]
-    # the lane's gait (SGK, omega_f 12 rad/s) must stay valid under the new limits
-    slow = CFG.replace(max_leg_speed=10.0)
-    assert fw.stage_config(0, slow) == ResultCode.LEG_SPEED_TOO_HIGH
-
-
-def test_gains_take_effect_only_after_the_config_is_applied():
-    outs = []
-    for kp in (10.0, 20.0):
-        rig = rig_in(State.IDLE)
-        rig.fw.stage_config(0, CFG.replace(kp=kp, kd=0.0))
-        rig.tick()
-        rig.fw.stage_mode(0, ModeRequest.STAND)
-        rig.tick()
-        outs.append(rig.tick((rig.counts.astype(np.int64) + 100).astype(np.uint16)))
-    assert np.all(outs[1] != 0)
-    assert np.allclose(outs[1], 2 * outs[0], atol=1)
-
-
-@settings(max_examples=40, deadline=None)
-@given(
-    ts=st.floats(-5, 5, allow_nan=False),
-    t0=st.floats(-5, 5),
-    dc=st.floats(-1, 2),
-    om=st.floats(-5, 60),
-    ticks=st.integers(0, 200),
-)
-def test_rejected_gait_leaves_the_running_gait_untouched(ts, t0, dc, om, ticks):
-    """Lane 1 is the twin that never sees the candidate gait."""
-    g = Gait(ts, t0, dc, om)
-    code = validate_gait(g, CFG)
-    rig = Rig(CFG, n=2)
-    fw = rig.fw
-    for r in (0, 1):
-        fw.stage_gait(r, SGK, 1)
-        fw.stage_mode(r, ModeRequest.STAND)
-    rig.tick()
-    for r in (0, 1):
-        fw.stage_mode(r, ModeRequest.RUN)
-    rig.until(State.RUN)
-    rig.ticks(ticks)
-    assert fw.stage_gait(0, g, 77) == code
-    rig.ticks(5)
-    if code != ResultCode.ACCEPTED:
-        assert fw.active_gait(0) == SGK and fw.active_gait_seq[0] == 1
-        for f in ("theta_ref_q24", "omega_ref_q16", "phase_q32", "state"):
-            a = getattr(fw, f)
-            assert np.array_equal(a[0], a[1]), f
-    else:
-        assert fw.active_gait(0) == g and fw.active_gait_seq[0] == 77
-
-
-def test_vectorised_staging_returns_a_code_per_robot():
-    rig = Rig(CFG, n=4)
-    fw = rig.fw
-    codes = fw.stage_gait_arrays(
-        np.arange(4),
-        [1.1, 2.5, 1.0, 0.0],
-        [-0.5, 0.0, 3.0, 0.0],
-        [0.45, 0.5, 0.5, 0.95],
-        [8, 8, 8, 20],
-        np.arange(4),
-    )
-    assert codes.tolist() == [
-        ResultCode.ACCEPTED,
-        ResultCode.THETA_S_OUT_OF_RANGE,
-        ResultCode.THETA_0_OUT_OF_RANGE,
-        ResultCode.LEG_SPEED_TOO_HIGH,
-    ]
-    rig.tick()
-    assert fw.active_gait(0) == SGK and fw.active_gait(1) is None
-    assert fw.active_gait_seq.tolist() == [0, -1, -1, -1]
-
-
-@settings(max_examples=8, deadline=None)
-@given(
-    switches=st.lists(
-        st.tuples(
-            st.integers(1, 400),
-            st.sampled_from([SGK, HGK, OPT, Gait(0.0, 0.5, 0.3, 4.0), Gait(2.0, -1.0, 0.6, 14.0)]),
-        ),
-        min_size=1,
-        max_size=3,
-    ),
-)
-def test_gait_switches_through_the_staging_api_are_continuous(switches):
-    rig = rig_in(State.RUN)
-    fw = rig.fw
-    chunks = []
-    for n, g in switches:
-        chunks.append(rig.ticks(n)[:, 0])
-        assert fw.stage_gait(0, g, 5) == ResultCode.ACCEPTED
-    chunks.append(rig.ticks(2 * math.ceil(TAU / switches[-1][1].omega * 1000))[:, 0])
-    refs = np.concatenate([c[1:] if i else c for i, c in enumerate(chunks)])
-    d = np.diff(refs, axis=0)
-    assert d.min() >= 0 and d.max() <= CFG.consts.max_step_q24 + 1
-    assert np.abs(fw.omega_ref_q16).max() <= CFG.consts.max_speed_q16 + 1
-    ph = fw.clock.leg_phase_q32[0]
-    assert (int(ph[TRIPOD_B[0]]) - int(ph[TRIPOD_A[0]])) % (1 << 32) == 1 << 31
-
-
 # ----- one code path for one robot or many -------------------------------------------------------
 def test_n_robots_together_are_bit_identical_to_n_single_runs():
     gaits = [SGK, HGK, OPT, Gait(0.0, 0.4, 0.3, 5.0), Gait(1.7, -1.2, 0.7, 11.0)]
@@ -538,7 +347,7 @@ def test_n_robots_together_are_bit_identical_to_n_single_runs():
     assert len({int(x) for x in states[-1]}) > 1  # the lanes ended in different states
 
 
-# ----- watchdog stop bound, argument checks ---------------------------------------------------------
+# ----- watchdog stop bound ---------------------------------------------------------------------------
 SLOW = Gait(1.1, -0.5, 0.45, 0.5)  # one cycle takes 12.6 s
 
 
@@ -604,34 +413,6 @@ def test_watchdog_stop_that_finishes_in_time_still_reaches_the_posture():
     assert fw.state[0] == State.FAULT and fw.phase_q32[0] == 0
 
 
-@pytest.mark.parametrize("bad", ["abc", 2**70, 256, -1, 1.0, True, None])
-def test_stage_gait_rejects_a_bad_sequence_number_with_its_range(bad):
-    fw = rig_in(State.IDLE).fw
-    with pytest.raises(ValueError, match=r"seq must be an integer in \[0, 255\]"):
-        fw.stage_gait(0, SGK, bad)
-    with pytest.raises(ValueError, match=r"\[0, 255\]"):
-        fw.stage_gait_arrays([0], 1.1, -0.5, 0.45, 8.0, [bad])
-    assert fw.active_gait(0) is None
-
-
-@pytest.mark.parametrize("robots", [[0.7], [True], [1], [-1], ["0"], 0.0])
-def test_stage_gait_arrays_rejects_bad_robot_indices(robots):
-    fw = rig_in(State.IDLE).fw
-    with pytest.raises(IndexError, match=r"\[0, 0\]"):
-        fw.stage_gait_arrays(robots, 1.1, -0.5, 0.45, 8.0, 1)
-    rig_fw = fw
-    rig_fw.tick(np.zeros((1, 6), np.uint16))
-    assert rig_fw.active_gait(0) is None
-
-
-def test_seq_at_the_range_edges_is_accepted():
-    fw = rig_in(State.IDLE).fw
-    assert fw.stage_gait(0, SGK, 255) == ResultCode.ACCEPTED
-    assert fw.stage_gait_arrays(np.array([0], np.uint8), 1.1, -0.5, 0.45, 8.0, np.uint8(0))[0] == 0
-    fw.tick(np.zeros((1, 6), np.uint16))
-    assert fw.active_gait_seq[0] == 0
-
-
 def test_stand_speed_reference_is_the_rounded_angle_step():
     """The ANGLE-per-tick -> SPEED conversion in the tick is fixedpoint's shift_round."""
     rig = Rig()
@@ -649,48 +430,3 @@ def test_stand_speed_reference_is_the_rounded_angle_step():
         ]
         assert fw.omega_ref_q16[0].tolist() == expected
         assert np.any(step != 0)
-
-
-# ----- configuration: bad types, per-rate default gains, watchdog stop bound -------------------------
-@pytest.mark.parametrize(
-    ("field", "value"),
-    [
-        ("direction_sign", 5),
-        ("direction_sign", "-1"),
-        ("direction_sign", None),
-        ("zero_offset_rad", None),
-        ("zero_offset_rad", 0.0),
-        ("watchdog_stop_s", -0.1),
-        ("watchdog_stop_s", 60.5),
-        ("watchdog_stop_s", math.nan),
-        ("watchdog_stop_s", "2"),
-        ("kp", 10**400),
-    ],
-)
-def test_bad_config_values_raise_config_error_naming_the_field(field, value):
-    with pytest.raises(ConfigError, match=rf"FirmwareConfig\.{field} = .*allowed"):
-        FirmwareConfig(**{field: value})
-
-
-def test_default_gains_follow_the_tick_rate():
-    for hz, (kp, kd) in DEFAULT_GAINS.items():
-        cfg = FirmwareConfig(tick_hz=hz)
-        assert (cfg.kp, cfg.kd) == (kp, kd)
-    assert (FirmwareConfig(tick_hz=400).kp, FirmwareConfig(tick_hz=8000).kp) == (
-        DEFAULT_GAINS[250][0],
-        DEFAULT_GAINS[5000][0],
-    )
-    explicit = FirmwareConfig(tick_hz=250, kp=7.0)
-    assert (explicit.kp, explicit.kd) == (7.0, DEFAULT_GAINS[250][1])
-    # replace() looks defaulted gains up again for a new rate, keeps explicit ones
-    moved = explicit.replace(tick_hz=2000)
-    assert (moved.kp, moved.kd) == (7.0, DEFAULT_GAINS[2000][1])
-    assert FirmwareConfig().replace(tick_hz=500).kp == DEFAULT_GAINS[500][0]
-    assert FirmwareConfig().replace(kd=0.1).kp == DEFAULT_GAINS[1000][0]
-    assert FirmwareConfig() == FirmwareConfig(kp=DEFAULT_GAINS[1000][0], kd=DEFAULT_GAINS[1000][1])
-
-
-def test_watchdog_stop_bound_is_whole_ticks_rounded_up():
-    assert FirmwareConfig(tick_hz=250, watchdog_stop_s=0.01).consts.watchdog_stop_ticks == 3
-    assert FirmwareConfig(watchdog_stop_s=2.0).consts.watchdog_stop_ticks == 2000
-    assert FirmwareConfig(watchdog_stop_s=0.0).consts.watchdog_stop_ticks == 0

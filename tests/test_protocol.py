@@ -163,6 +163,21 @@ def test_builders_name_the_allowed_range() -> None:
     assert raw[0] == 2001
 
 
+def test_whole_number_signals_reject_fractions_instead_of_rounding() -> None:
+    # TelemetryRate / WatchdogTimeout have scale 1: 100.5 Hz used to go out as 100 Hz
+    with pytest.raises(
+        hp.ProtocolError, match=r"telemetry_hz must be an integer in \[1, 1000\] Hz"
+    ):
+        hp.build_config_comm(100.5, 250, seq=1)
+    with pytest.raises(hp.ProtocolError, match=r"watchdog_timeout_ms must be an integer"):
+        hp.build_config_comm(100, 250.7, seq=1)
+    # an integral float is exact and still accepted; scaled signals still round to resolution
+    assert (
+        hp.build_config_comm(100.0, 250, seq=1).data == hp.build_config_comm(100, 250, seq=1).data
+    )
+    assert hp.build_gait(1.1004, 0, 0.5, 8, seq=1).data == hp.build_gait(1.1, 0, 0.5, 8, seq=1).data
+
+
 def test_parse_board_frames_into_records() -> None:
     import can
 
@@ -196,3 +211,9 @@ def test_parse_board_frames_into_records() -> None:
     assert hp.parse(can.Message(arbitration_id=0x091, data=b"\x00", is_extended_id=False)) is None
     assert hp.parse(can.Message(arbitration_id=0x091, data=bytes(8), is_extended_id=True)) is None
     assert hp.parse(can.Message(arbitration_id=0x0F1, data=bytes(8), is_extended_id=False)) is None
+
+
+@pytest.mark.parametrize("request_value", [1.5, "2", None, True])
+def test_mode_request_must_be_an_integer_state(request_value: object) -> None:
+    with pytest.raises(ValueError, match="ModeRequest"):
+        hp.build_mode(request_value, 1)  # type: ignore[arg-type]

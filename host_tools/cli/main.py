@@ -39,9 +39,9 @@ class LazyGroup(click.Group):
             return None
         module_name, _ = COMMANDS[cmd_name]
         module = importlib.import_module(module_name)
-        command = getattr(module, cmd_name.replace("-", "_") + "_cli", None) or getattr(
-            module, "cli"
-        )
+        command = getattr(module, cmd_name.replace("-", "_") + "_cli", None) or module.cli
+        if not isinstance(command, click.Command):
+            raise TypeError(f"{module_name} has no click command for {cmd_name!r}")
         return command
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:

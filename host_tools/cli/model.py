@@ -207,7 +207,17 @@ def cli(
         lines.append(
             "swimming        the robot swims: the model predicts 0, the paper measured ~1 cm/s"
         )
-    note = " (correction off)" if no_overlap else " (1 for d_c <= 0.5, linear to 0.5 at d_c = 1)"
+    if no_overlap:
+        note = " (correction off)"
+    else:
+        # the correction follows the fraction of the period the legs can hold the ground
+        # (turn at or below omega_fluid); that is d_c whenever only the slow phase can
+        frac = float(
+            (duty if bool(p.slow_walks) else 0.0) + ((1.0 - duty) if bool(p.fast_walks) else 0.0)
+        )
+        if not (bool(p.slow_walks) or bool(p.fast_walks)):
+            frac = duty
+        note = f" (walking fraction of the period {frac:.2f}: 1 up to 0.5, linear to 0.5 at 1)"
     lines.append(f"tripod overlap  factor {float(p.factor):.3f}{note}")
     lines.append(
         f"theta_s bound   {bound:.3f} rad (F_p < W above), {fluid_bound:.3f} rad "

@@ -122,8 +122,8 @@ def combine_tripods(
 def load_shares(solid: NDArray, n_legs: int) -> NDArray:
     """Fraction of W each leg carries (..., L): 1/2 while both tripods have a solid leg, else 1."""
     mask_a, mask_b = tripod_masks(n_legs)
-    both = solid[..., mask_a].any(axis=-1) & solid[..., mask_b].any(axis=-1)
-    return np.where(both[..., None], 0.5, 1.0) * np.ones(solid.shape)
+    both = np.any(solid[..., mask_a], axis=-1) & np.any(solid[..., mask_b], axis=-1)
+    return np.where(np.expand_dims(both, -1), 0.5, 1.0) * np.ones(solid.shape)
 
 
 # -- whole arrays ------------------------------------------------------------------------------
