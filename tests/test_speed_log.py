@@ -304,3 +304,13 @@ def test_stopped_samples_are_left_out(tmp_path: Path) -> None:
     report = speed_from_log(write_log(tmp_path / "stop.log", stopped))
     assert len(report.segments) == 1
     assert report.segments[0].t_end_s < (70_000 + 1571 + 101) * 1e-3
+
+
+def test_speed_cli_rejects_a_bad_law_override_with_exit_2(tmp_path) -> None:
+    from click.testing import CliRunner
+
+    from host_tools.cli.main import main
+
+    result = CliRunner().invoke(main, ["speed", str(tmp_path / "any.log"), "--set", "k_n_m=-1"])
+    assert result.exit_code == 2
+    assert "k_n_m" in result.output and "> 0" in result.output

@@ -19,24 +19,9 @@ from pathlib import Path
 
 import click
 
+from host_tools.cli.law_options import law_from_options, law_options
 from host_tools.plant import model
-from host_tools.plant.forces import OVERRIDABLE, ForceLaw, make_law
-
-
-def _law(name: str, settings: tuple[str, ...]) -> ForceLaw:
-    overrides: dict[str, float] = {}
-    for item in settings:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise click.BadParameter(f"{item!r} is not NAME=VALUE", param_hint="--set")
-        try:
-            overrides[key.strip()] = float(value)
-        except ValueError:
-            raise click.BadParameter(f"{value!r} is not a number", param_hint="--set") from None
-    try:
-        return make_law(name, **overrides)
-    except ValueError as exc:
-        raise click.BadParameter(str(exc), param_hint="--set") from None
+from host_tools.plant.forces import ForceLaw
 
 
 def _gait(
@@ -73,21 +58,7 @@ def _range_text(lo: float, hi: float) -> str:
     show_default=True,
     help="Cycle-averaged limb frequency [rad/s], allowed (0, 20].",
 )
-@click.option(
-    "--law",
-    "law_name",
-    type=click.Choice(["aniso", "iso"]),
-    default="aniso",
-    show_default=True,
-    help="Penetration force law preset.",
-)
-@click.option(
-    "--set",
-    "settings",
-    multiple=True,
-    metavar="NAME=VALUE",
-    help=f"Override a force-law parameter ({', '.join(OVERRIDABLE)}).",
-)
+@law_options
 @click.option("--no-overlap", is_flag=True, help="No tripod-overlap correction for d_c > 0.5.")
 @click.option("--landscape", is_flag=True, help="Draw the (theta_s, theta_0) speed landscape.")
 @click.option(
@@ -108,7 +79,7 @@ def cli(
     as_json: bool,
 ) -> None:
     """Predict SandBot's speed from the paper's closed-form kinematic model."""
-    law = _law(law_name, settings)
+    law = law_from_options(law_name, settings)
     if not (math.isfinite(omega) and 0.0 < omega <= 20.0):
         raise click.BadParameter(
             f"{omega!r} out of range; allowed (0, 20] rad/s", param_hint="--omega"

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import click
 
+from host_tools.cli.law_options import law_from_options, law_options
 from host_tools.plant.body import OVERLAP_RULES
-from host_tools.plant.forces import make_law
 from host_tools.speed import speed_from_log
 from host_tools.telemetry import TelemetryError
 
@@ -30,14 +30,7 @@ from host_tools.telemetry import TelemetryError
     show_default=True,
     help="Board node id (1..15).",
 )
-@click.option(
-    "--law",
-    "law_name",
-    type=click.Choice(["aniso", "iso"]),
-    default="aniso",
-    show_default=True,
-    help="Penetration force law preset.",
-)
+@law_options
 @click.option(
     "--skip-cycles",
     type=click.IntRange(min=0),
@@ -54,11 +47,19 @@ from host_tools.telemetry import TelemetryError
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def cli(
-    log: Path, node: int, law_name: str, skip_cycles: int, overlap_rule: str, as_json: bool
+    log: Path,
+    node: int,
+    law_name: str,
+    settings: tuple[str, ...],
+    skip_cycles: int,
+    overlap_rule: str,
+    as_json: bool,
 ) -> None:
     """Body distance and average speed per gait segment of a telemetry LOG."""
     try:
-        report = speed_from_log(log, node, make_law(law_name), skip_cycles, overlap_rule)
+        report = speed_from_log(
+            log, node, law_from_options(law_name, settings), skip_cycles, overlap_rule
+        )
     except TelemetryError as exc:
         click.echo(f"error: {exc}", err=True)
         raise click.exceptions.Exit(1) from None
