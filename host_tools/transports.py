@@ -21,12 +21,15 @@ tasks' ``modify_data`` fails (the client sends its heartbeat from its own thread
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 from urllib.parse import urlparse
 
 import can
+import can_remote.server as _remote_server
 from can_remote import RemoteServer
+from can_remote.websocket import WebsocketClosed
 
 DEFAULT_REMOTE_URL = "ws://127.0.0.1:54701/"
 DEFAULT_CHANNEL = "sandbot"
@@ -147,7 +150,7 @@ def open_bus(
         cfg["can_filters"] = node_filters(node_id)
     try:
         return can.Bus(**cfg)
-    except (can.CanError, OSError, ValueError) as exc:
+    except (can.CanError, OSError, ValueError, WebsocketClosed) as exc:
         where = f"{cfg.get('interface')} {cfg.get('channel')}"
         raise ConnectionError(f"cannot open CAN bus {where}: {exc}") from exc
 
@@ -166,6 +169,52 @@ def parse_serve_url(url: str) -> tuple[str, int]:
     except ValueError:
         raise TransportError(f"port must be in [0, 65535] (got {url!r})") from None
     return parsed.hostname, port
+
+
+def _send_to_client(self: Any) -> None:
+    """python-can-remote 0.3's per-client forwarder, made to survive a client that vanishes.
+
+    Upstream, the thread that forwards bus frames to a client dies with a printed traceback
+    (ConnectionResetError / BrokenPipeError) when the client's process is killed, and skips
+    the shutdown of that client's bus. This one stops quietly and always shuts the bus down.
+    """
+    try:
+        while self.running:
+            msg = self.bus.recv(0.5)
+            if msg is not None:
+                self.send_msg(msg)
+    except (OSError, WebsocketClosed):
+        self.running = False  # the client went away; the receive side ends too
+    finally:
+        self.bus.shutdown()
+
+
+def _run(self: Any) -> None:
+    """The per-client receive loop; a client that vanished is not told about it (it can't be)."""
+    self._send_thread.start()
+    try:
+        self._receive_from_client()
+    except (OSError, WebsocketClosed):
+        pass  # connection reset or closed mid-frame: nobody left to answer
+    except Exception as exc:
+        try:
+            self.terminate(exc)
+        except (OSError, WebsocketClosed):
+            pass
+    finally:
+        self.running = False
+        if self._send_thread.is_alive():
+            self._send_thread.join(3)
+
+
+def _handle_error(request: Any, client_address: Any) -> None:
+    """One line on stderr for a connection that failed, instead of socketserver's traceback."""
+    exc = sys.exc_info()[1]
+    print(f"remote server: connection from {client_address} failed: {exc!r}", file=sys.stderr)
+
+
+_remote_server.RemoteServerProtocol._send_to_client = _send_to_client
+_remote_server.RemoteServerProtocol.run = _run
 
 
 class RemoteBusServer:
@@ -187,6 +236,7 @@ class RemoteBusServer:
         self.server = RemoteServer(
             host=bind, port=port, interface=interface, channel=channel, **bus_config
         )
+        self.server.handle_error = _handle_error
         real_port = self.server.server_address[1]
         self.url = f"ws://{bind}:{real_port}/"
         self._thread = threading.Thread(

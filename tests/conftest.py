@@ -96,6 +96,7 @@ class EmulatorProcess:
             raise RuntimeError(f"sandbot emulate did not start: {err}")
         self.ready = json.loads(line)
         self.url: str = self.ready["serve"]
+        self.stderr = ""
 
     def stop(self) -> tuple[int, str]:
         """SIGTERM, then the exit code and the rest of stdout."""
@@ -104,10 +105,11 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
-            out, _ = self.proc.communicate(timeout=10)
+            out, err = self.proc.communicate(timeout=10)
         except Exception:
             self.proc.kill()
-            out, _ = self.proc.communicate()
+            out, err = self.proc.communicate()
+        self.stderr += err or ""
         return self.proc.returncode, out
 
 

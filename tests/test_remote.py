@@ -85,3 +85,45 @@ def test_serve_url_must_be_loopback() -> None:
         parse_serve_url("ws://0.0.0.0:54701/")
     with pytest.raises(TransportError, match="ws://"):
         parse_serve_url("http://127.0.0.1:1/")
+
+
+def test_a_killed_client_does_not_disturb_the_emulator(emulator_process) -> None:
+    """A host process that dies mid-connection leaves no traceback and no open bus behind,
+    and the next host is served as usual."""
+    import signal
+    import subprocess
+    import sys
+
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import can, sys, time\n"
+            f"b = can.Bus(interface='remote', channel={emulator_process.url!r})\n"
+            "print('connected', flush=True)\n"
+            "time.sleep(60)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "connected"
+        time.sleep(0.3)  # frames are flowing to it
+        child.send_signal(signal.SIGKILL)
+        child.wait(5)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait(5)
+        if child.stdout is not None:
+            child.stdout.close()
+    bus = open_bus("remote", emulator_process.url, node_id=1)
+    try:
+        with SandbotClient(bus) as c:
+            assert c.wait_status(timeout=3.0).state == State.IDLE
+    finally:
+        bus.shutdown()
+    code, _ = emulator_process.stop()
+    assert code == 0
+    assert "Traceback" not in emulator_process.stderr, emulator_process.stderr
+    assert "not properly shut down" not in emulator_process.stderr, emulator_process.stderr

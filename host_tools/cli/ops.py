@@ -3,7 +3,7 @@
 Every command takes the bus options ``--interface --channel --bitrate`` (python-can's
 configuration file and ``CAN_*`` environment variables apply to what is not given; with
 nothing configured the bus is ``remote`` on ``ws://127.0.0.1:54701/``, i.e. a running
-``sandbot emulate``), ``--node`` and ``--json``.
+``sandbot emulate``), ``--node``, ``--timeout`` (answer timeout, 0.01..60 s) and ``--json``.
 
 Exit codes: 0 ok; 1 the board rejected the command, no answer, or no bus; 2 usage error or
 a value outside its range (the message names the range).
