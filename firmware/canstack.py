@@ -86,6 +86,7 @@ CONFIG_FIELDS: dict[str, tuple[str, type]] = {
     "StandSpeed": ("stand_speed", float),
     "TelemetryRate": ("telemetry_hz", int),
     "WatchdogTimeout": ("watchdog_timeout_ms", int),
+    "WatchdogStop": ("watchdog_stop_s", float),
 }
 
 STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100

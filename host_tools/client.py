@@ -336,11 +336,23 @@ class SandbotClient:
             ),
         )
 
-    def configure_comm(self, telemetry_hz: int, watchdog_timeout_ms: int) -> Ack:
-        """CONFIG_COMM (IDLE only): telemetry_hz [Hz], watchdog_timeout_ms [ms] (0 = off)."""
+    def configure_comm(
+        self,
+        telemetry_hz: int,
+        watchdog_timeout_ms: int,
+        watchdog_stop_s: float = hp.DEFAULT_WATCHDOG_STOP_S,
+    ) -> Ack:
+        """CONFIG_COMM (IDLE only): telemetry_hz [Hz], watchdog_timeout_ms [ms] (0 = off),
+        watchdog_stop_s [s] (longest controlled stop after a watchdog timeout)."""
         return self._command(
             "CONFIG_COMM",
-            lambda seq: hp.build_config_comm(telemetry_hz, watchdog_timeout_ms, seq, self.node_id),
+            lambda seq: hp.build_config_comm(
+                telemetry_hz,
+                watchdog_timeout_ms,
+                seq,
+                self.node_id,
+                watchdog_stop_s=watchdog_stop_s,
+            ),
         )
 
     def configure(self, config: FirmwareConfig | None = None, **fields: float) -> list[Ack]:
@@ -348,7 +360,8 @@ class SandbotClient:
 
         With ``fields``, each CONFIG message touched must be given complete (the board has
         no partial update): kp/kd/max_duty; max_leg_speed/stall_error_rad/stall_time_s/
-        stand_speed; telemetry_hz/watchdog_timeout_ms. Returns the acks in send order.
+        stand_speed; telemetry_hz/watchdog_timeout_ms (with watchdog_stop_s optional, default
+        2 s). Returns the acks in send order.
         """
         # each sender takes its group's fields positionally (floats, or ints for CONFIG_COMM)
         groups: tuple[tuple[tuple[str, ...], Callable[..., Ack]], ...] = (
@@ -357,8 +370,9 @@ class SandbotClient:
                 ("max_leg_speed", "stall_error_rad", "stall_time_s", "stand_speed"),
                 self.configure_limits,
             ),
-            (("telemetry_hz", "watchdog_timeout_ms"), self.configure_comm),
+            (("telemetry_hz", "watchdog_timeout_ms", "watchdog_stop_s"), self.configure_comm),
         )
+        optional = {"watchdog_stop_s"}  # has a default in its frame's builder
         known = {n for names, _ in groups for n in names}
         unknown = set(fields) - known
         if unknown:
@@ -370,12 +384,12 @@ class SandbotClient:
             if config is not None:
                 acks.append(send(*(getattr(config, n) for n in names)))
             elif any(n in fields for n in names):
-                missing = [n for n in names if n not in fields]
+                missing = [n for n in names if n not in fields and n not in optional]
                 if missing:
                     raise TypeError(
                         f"{', '.join(names)} travel in one frame: give {', '.join(missing)} too"
                     )
-                acks.append(send(*(fields[n] for n in names)))
+                acks.append(send(*(fields[n] for n in names if n in fields)))
         return acks
 
     # -- lifetime -----------------------------------------------------------------------------

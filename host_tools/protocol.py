@@ -186,7 +186,13 @@ LIMITS_LABELS = {
     "StallTime": "stall_time_s",
     "StandSpeed": "stand_speed",
 }
-COMM_LABELS = {"TelemetryRate": "telemetry_hz", "WatchdogTimeout": "watchdog_timeout_ms"}
+COMM_LABELS = {
+    "TelemetryRate": "telemetry_hz",
+    "WatchdogTimeout": "watchdog_timeout_ms",
+    "WatchdogStop": "watchdog_stop_s",
+}
+#: The firmware's default longest watchdog stop [s] (FirmwareConfig.watchdog_stop_s).
+DEFAULT_WATCHDOG_STOP_S = 2.0
 
 
 def build_config_pd(
@@ -228,11 +234,14 @@ def build_config_comm(
     seq: int,
     node_id: int = DEFAULT_NODE,
     strict: bool = True,
+    watchdog_stop_s: float = DEFAULT_WATCHDOG_STOP_S,
 ) -> can.Message:
-    """CONFIG_COMM: telemetry_hz [Hz] per motor, watchdog_timeout_ms [ms] (0 = off)."""
+    """CONFIG_COMM: telemetry_hz [Hz] per motor, watchdog_timeout_ms [ms] (0 = off),
+    watchdog_stop_s [s] (longest controlled stop after a watchdog timeout)."""
     values = {
         "TelemetryRate": telemetry_hz,
         "WatchdogTimeout": watchdog_timeout_ms,
+        "WatchdogStop": watchdog_stop_s,
         "CommSeq": _seq(seq),
     }
     return _encode("CONFIG_COMM", node_id, values, strict, COMM_LABELS)

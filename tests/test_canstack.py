@@ -91,7 +91,7 @@ def test_every_command_accepted_and_applied(rig: Rig) -> None:
     a = rig.one(hp.build_config_pd(8.0, 0.2, 0.9, seq=1))
     assert (a.msg_type, a.seq, a.result) == (3, 1, RC.ACCEPTED)
     assert rig.one(hp.build_config_limits(25.0, 0.4, 0.3, 1.5, seq=1)).accepted
-    assert rig.one(hp.build_config_comm(50, 500, seq=1)).accepted
+    assert rig.one(hp.build_config_comm(50, 500, seq=1, watchdog_stop_s=0.75)).accepted
     cfg = fw.config(0)
     assert (cfg.kp, cfg.kd, cfg.max_duty) == (8.0, 0.2, 0.9)
     assert (cfg.max_leg_speed, cfg.stall_error_rad, cfg.stall_time_s, cfg.stand_speed) == (
@@ -100,7 +100,7 @@ def test_every_command_accepted_and_applied(rig: Rig) -> None:
         0.3,
         1.5,
     )
-    assert (cfg.telemetry_hz, cfg.watchdog_timeout_ms) == (50, 500)
+    assert (cfg.telemetry_hz, cfg.watchdog_timeout_ms, cfg.watchdog_stop_s) == (50, 500, 0.75)
     a = rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=7))
     assert (a.msg_type, a.seq, a.result, a.last_accepted_seq) == (2, 7, RC.ACCEPTED, 7)
     assert int(fw.active_gait_seq[0]) == 7 and fw.active_gait(0).theta_0 == -0.5
@@ -439,3 +439,9 @@ def test_gait_status_of_a_gait_staged_through_the_firmware_api(rig: Rig) -> None
     rig.emu.step(200)
     gs = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.GaitStatus)][-1]
     assert (gs.theta_s, gs.theta_0, gs.d_c, gs.omega, gs.seq) == (1.5, -0.5, 0.55, 6.0, 9)
+
+
+def test_host_default_watchdog_stop_is_the_firmwares() -> None:
+    from firmware.config import FirmwareConfig
+
+    assert hp.DEFAULT_WATCHDOG_STOP_S == FirmwareConfig().watchdog_stop_s

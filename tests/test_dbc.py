@@ -157,7 +157,7 @@ def _config_accepts(signal: str, raw: int) -> bool:
 def test_every_config_signal_is_probed() -> None:
     # every CONFIG_* signal below the sequence counter (byte 6) and CRC (byte 7) is a setting
     settings = {s.name for lay in _CONFIG_LAYOUTS for s in lay.signals if s.start < 8 * P.SEQ_BYTE}
-    assert {s for _, s in _CONFIG_SIGNALS} == settings and len(settings) == 9
+    assert {s for _, s in _CONFIG_SIGNALS} == settings and len(settings) == 10
 
 
 @pytest.mark.parametrize(("message", "signal"), _CONFIG_SIGNALS)

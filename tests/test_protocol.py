@@ -142,11 +142,13 @@ def test_build_mode_estop_heartbeat_and_config_byte_for_byte() -> None:
     assert hp.build_estop(seq=4, node_id=0).arbitration_id == 0x000
     h = hp.build_heartbeat(300)
     assert (h.arbitration_id, bytes(h.data)) == (0x061, bytes([300 & 0xFF]))
-    c = hp.build_config_comm(100, 250, seq=1)
-    word = 100 | (250 << 16) | (1 << 48)
+    c = hp.build_config_comm(100, 250, seq=1)  # watchdog stop: the firmware default, 2 s
+    word = 100 | (250 << 16) | (2000 << 32) | (1 << 48)
     cexp = bytearray(word.to_bytes(8, "little"))
     cexp[7] = Crc8SaeJ1850.calc(bytes(cexp[:7]))
     assert (c.arbitration_id, bytes(c.data)) == (0x051, bytes(cexp))
+    c2 = hp.build_config_comm(100, 250, seq=1, watchdog_stop_s=0.5)
+    assert P.unpack(P.CONFIG_COMM, c2.data)[:3] == (100, 250, 500)
     pd = hp.build_config_pd(12.0, 0.25, 1.0, seq=2)
     assert P.unpack(P.CONFIG_PD, pd.data)[:4] == (12000, 2500, 1000, 2)
 
