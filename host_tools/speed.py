@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from host_tools.plant.body import integrate_body, whole_cycle_speed
+from host_tools.plant.body import DEFAULT_OVERLAP_RULE, integrate_body, whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC, ForceLaw
 from host_tools.telemetry import GaitValues, TelemetryError, TelemetryLog, read_log
 
@@ -108,7 +108,7 @@ def segments_from_log(
     log: TelemetryLog,
     law: ForceLaw = ANISOTROPIC,
     skip_cycles: int = 0,
-    overlap_rule: str = "mean",
+    overlap_rule: str = DEFAULT_OVERLAP_RULE,
     min_samples: int = 3,
 ) -> list[Segment]:
     """Segments of ``log`` with their distance and speed (see the module docstring)."""
@@ -159,7 +159,7 @@ def speed_from_log(
     node: int = 1,
     law: ForceLaw = ANISOTROPIC,
     skip_cycles: int = 0,
-    overlap_rule: str = "mean",
+    overlap_rule: str = DEFAULT_OVERLAP_RULE,
 ) -> SpeedReport:
     """Decode a log and report distance and speed per gait segment and in total.
 

@@ -324,3 +324,87 @@ def test_bad_inputs_are_rejected() -> None:
         body.integrate_body(np.arange(3.0), np.zeros((4, 6)))
     with pytest.raises(ValueError, match="duty"):
         ideal.buehler_angle(0.0, 1.0, 0.0, 1.0, OMEGA)
+
+
+# -- the gait-independent "measured" overlap rule ----------------------------------------------
+@pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
+@pytest.mark.parametrize("name", ["hgk", "sgk", "opt"])
+def test_measured_rule_named_gaits_within_3_percent(name: str, law: ForceLaw) -> None:
+    ts, t0, dc = model.GAITS[name]
+    v_cf = float(model.speed(ts, t0, dc, OMEGA, law))
+    assert rel_err(ideal_speed(ts, t0, dc, law, overlap_rule="measured"), v_cf) <= 0.03
+
+
+@pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
+def test_measured_rule_tracks_the_linear_correction_better_than_mean(law: ForceLaw) -> None:
+    for dc in (0.55, 0.65, 0.75, 0.85, 0.95):
+        v_lin = float(model.speed(1.5, -0.5, dc, OMEGA, law))
+        e_meas = rel_err(ideal_speed(1.5, -0.5, dc, law, overlap_rule="measured"), v_lin)
+        e_mean = rel_err(ideal_speed(1.5, -0.5, dc, law), v_lin)
+        assert e_meas < e_mean and e_meas <= 0.04, (dc, e_meas, e_mean)
+
+
+@pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
+def test_measured_rule_leaves_walking_gaits_below_half_duty_alone(law: ForceLaw) -> None:
+    for g in WALKING[:8]:
+        v_mean = ideal_speed(*g, law)
+        assert ideal_speed(*g, law, overlap_rule="measured") == pytest.approx(v_mean, abs=1e-12)
+
+
+def test_walk_fraction_is_measured_from_the_motion() -> None:
+    ts, t0, dc = 1.5, -0.5, 0.7
+    period = 2 * math.pi / OMEGA
+    t = ideal.ideal_time_grid(dc, OMEGA, 3, 5e-4)
+    ang = ideal.ideal_leg_angles(t, ts, t0, dc, OMEGA)
+    adv, slow, _ = body.interval_step(ang[:-1], ang[1:], np.diff(t)[:, None], ANISOTROPIC)
+    f = body.walk_fractions(
+        t, body.tripod_travel(np.diff(ang, axis=0), 6), body.tripod_slow(slow, 6)
+    )
+    assert f.shape == (t.size - 1, 2)
+    late = t[1:] > 1.6 * period  # both tripods past their first whole turn
+    np.testing.assert_allclose(f[late], dc, atol=1e-9)
+    early = t[1:] < 0.5 * dc * period  # A slow from the start: fraction so far is 1
+    np.testing.assert_allclose(f[early, 0], 1.0)
+    spin = ideal.constant_spin_angles(t, 3.0)  # slow all the time, no clock
+    f_spin = body.walk_fractions(
+        t, body.tripod_travel(np.diff(spin, axis=0), 6), np.ones((t.size - 1, 2), dtype=bool)
+    )
+    np.testing.assert_allclose(f_spin, 1.0)
+    spin_traj = body.integrate_body(t, spin, overlap_rule="measured").position_m
+    np.testing.assert_allclose(spin_traj, body.integrate_body(t, spin).position_m, atol=1e-15)
+
+
+@pytest.mark.parametrize("window", [body.WALK_WINDOW_SAMPLES, 300])
+def test_measured_rule_incremental_equals_whole_array(window: int) -> None:
+    gaits = [model.GAITS["hgk"], model.GAITS["opt"], (1.5, -0.5, 0.8)]
+    t = np.arange(0, 2.0, 1e-3)
+    ang = np.stack([ideal.ideal_leg_angles(t, *g, OMEGA) for g in gaits])
+    kw = dict(overlap_rule="measured", window_samples=window)
+    whole = body.integrate_body(t, ang, max_step_s=None, **kw).position_m
+    integ = body.BodyIntegrator(3, **kw)
+    out = np.empty((3, t.size))
+    for k in range(t.size):
+        out[:, k] = integ.update(t[k], ang[:, k])
+    np.testing.assert_allclose(out, whole, atol=1e-12)
+    assert not np.allclose(whole, body.integrate_body(t, ang, max_step_s=None).position_m)
+    expected = [g[2] for g in gaits] if window > 1000 else None
+    if expected is not None:  # whole turns in the window: the commanded d_c is recovered
+        want = np.repeat(np.array(expected)[:, None], 2, axis=1)
+        np.testing.assert_allclose(integ.walk_fraction, want, atol=0.01)
+    integ.reset()
+    assert integ.walk_fraction.tolist() == [[1.0, 1.0]] * 3
+    integ.update(0.0, ang[:, 0])
+    integ.update(1e-3, ang[:, 1])
+    np.testing.assert_allclose(integ.position_m, whole[:, 1], atol=1e-15)
+
+
+def test_measured_rule_weights_and_validation() -> None:
+    adv = np.array([[1.0, 2.0, 2.0, 1.0, 1.0, 2.0]])  # A -> 1, B -> 2
+    slow = np.ones_like(adv, dtype=bool)
+    frac = np.array([[0.6, 1.0]])
+    got, _ = body.combine_tripods(adv, slow, 6, "measured", frac)
+    assert got.tolist() == [pytest.approx(0.7 * 1.0 + 0.5 * 2.0)]
+    with pytest.raises(ValueError, match="walk_fraction"):
+        body.combine_tripods(adv, slow, 6, "measured")
+    with pytest.raises(ValueError, match="window_samples"):
+        body.BodyIntegrator(1, overlap_rule="measured", window_samples=0)

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from host_tools.cli.law_options import law_from_options, law_options
-from host_tools.plant.body import OVERLAP_RULES
+from host_tools.plant.body import DEFAULT_OVERLAP_RULE, OVERLAP_RULES
 from host_tools.speed import speed_from_log
 from host_tools.telemetry import TelemetryError
 
@@ -41,9 +41,12 @@ from host_tools.telemetry import TelemetryError
 @click.option(
     "--overlap-rule",
     type=click.Choice(OVERLAP_RULES),
-    default="mean",
+    default=DEFAULT_OVERLAP_RULE,
     show_default=True,
-    help="Body advance while both tripods are slow: mean of their rates, or sum.",
+    help=(
+        "Body advance while both tripods are slow: the mean of their rates (mean), each "
+        "weighted by 1 - f/2 with f its measured walking fraction (measured), or the sum."
+    ),
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON.")
 def cli(

@@ -17,9 +17,13 @@ gait (the choices are argued in ``docs/physics-choices.md``):
 * A tripod's advance is the mean of its legs' advances (its legs carry the body together). A
   tripod is *slow* over an interval when the majority of its legs turn no faster than
   ``omega_fluid``.
-* Overlap rule: while both tripods are slow, the body advances at the mean of the two
-  tripods' rates (``overlap_rule="mean"``, default); otherwise at their sum.
-  ``overlap_rule="sum"`` always sums (the counterpart of the model's ``overlap=False``).
+* Overlap rule, while both tripods are slow (otherwise the body advances at the sum of the two
+  tripods' rates): ``"mean"`` -- the mean of their rates; ``"measured"`` -- each tripod's rate
+  weighted by ``w = 1 - f / 2``, with ``f`` the tripod's *measured walking fraction* (the
+  fraction of time it was slow over its most recent whole turn of travelled leg angle, see
+  :func:`walk_fractions`; the fraction so far before the first whole turn); ``"sum"`` always
+  sums (the counterpart of the model's ``overlap=False``). ``DEFAULT_OVERLAP_RULE`` is the
+  default everywhere.
 
 Legs follow ``docs/ARCHITECTURE.md``: tripod A = {0, 3, 4}, tripod B = {1, 2, 5}. Two-column
 input (one representative leg per tripod: column 0 = A, column 1 = B) is also accepted.
@@ -38,7 +42,10 @@ from host_tools.plant.forces import ANISOTROPIC, ForceLaw
 TRIPOD_A = (0, 3, 4)
 TRIPOD_B = (1, 2, 5)
 TWO_PI = 2.0 * np.pi
-OVERLAP_RULES = ("mean", "sum")
+OVERLAP_RULES = ("mean", "measured", "sum")
+DEFAULT_OVERLAP_RULE = "mean"
+#: Most sample intervals the walking-fraction window spans (a longer last turn is truncated).
+WALK_WINDOW_SAMPLES = 4096
 ANGLE_EPS = 1e-12  # [rad] smallest solid stretch counted (round-off guard)
 
 
@@ -99,24 +106,96 @@ def interval_step(
     return advance, np.broadcast_to(slow, advance.shape).copy(), solid_end
 
 
+def tripod_slow(slow: NDArray, n_legs: int) -> NDArray:
+    """Whether each tripod is slow (..., 2) [A, B]: the majority of its legs are (..., L)."""
+    mask_a, mask_b = tripod_masks(n_legs)
+    return np.stack(
+        [slow[..., mask_a].mean(axis=-1) > 0.5, slow[..., mask_b].mean(axis=-1) > 0.5], axis=-1
+    )
+
+
+def tripod_travel(d_theta: NDArray, n_legs: int) -> NDArray:
+    """Angle each tripod travels (..., 2) [rad]: the mean of its legs' |d theta| (..., L)."""
+    mask_a, mask_b = tripod_masks(n_legs)
+    mag = np.abs(d_theta)
+    return np.stack([mag[..., mask_a].mean(axis=-1), mag[..., mask_b].mean(axis=-1)], axis=-1)
+
+
 def combine_tripods(
-    advance: NDArray, slow: NDArray, n_legs: int, overlap_rule: str = "mean"
+    advance: NDArray,
+    slow: NDArray,
+    n_legs: int,
+    overlap_rule: str = DEFAULT_OVERLAP_RULE,
+    walk_fraction: NDArray | None = None,
 ) -> tuple[NDArray, NDArray]:
     """Body advance [m] from per-leg advances (..., L) and the overlap rule.
 
     ``slow`` (..., L) marks legs at or below the critical speed; a tripod is slow when the
-    majority of its legs are. Returns ``(body_advance (...), both_slow (...))``.
+    majority of its legs are. ``walk_fraction`` (..., 2) [1], each tripod's measured walking
+    fraction f, is needed by the ``"measured"`` rule (weight ``1 - f / 2`` on each tripod's
+    advance while both are slow). Returns ``(body_advance (...), both_slow (...))``.
     """
+    rule = check_overlap_rule(overlap_rule)
     mask_a, mask_b = tripod_masks(n_legs)
     adv_a = advance[..., mask_a].mean(axis=-1)
     adv_b = advance[..., mask_b].mean(axis=-1)
-    slow_a = slow[..., mask_a].mean(axis=-1) > 0.5  # majority of the tripod's legs
-    slow_b = slow[..., mask_b].mean(axis=-1) > 0.5
-    both = slow_a & slow_b
+    slow_t = tripod_slow(slow, n_legs)
+    both = slow_t[..., 0] & slow_t[..., 1]
     total = adv_a + adv_b
-    if check_overlap_rule(overlap_rule) == "mean":
+    if rule == "mean":
         return np.where(both, 0.5 * total, total), both
+    if rule == "measured":
+        if walk_fraction is None:
+            raise ValueError("overlap_rule 'measured' needs walk_fraction (..., 2)")
+        w = 1.0 - 0.5 * np.asarray(walk_fraction)
+        return np.where(both, w[..., 0] * adv_a + w[..., 1] * adv_b, total), both
     return total, both
+
+
+def walk_fractions(
+    t_s: NDArray,
+    travel_rad: NDArray,
+    slow_tripod: NDArray,
+    window_samples: int = WALK_WINDOW_SAMPLES,
+) -> NDArray:
+    """Each tripod's measured walking fraction at the end of every interval (..., K, 2) [1].
+
+    ``t_s`` (K + 1,) sample times [s]; ``travel_rad`` (..., K, 2) angle each tripod travels
+    over each interval (:func:`tripod_travel`); ``slow_tripod`` (..., K, 2) whether it is slow
+    there. With P the cumulative travelled angle and S the cumulative slow time, f at sample k
+    is the slow time over the time since P was last ``P_k - 2 pi`` (the most recent whole turn,
+    found by linear interpolation within its interval, which is exact: P and S are linear in
+    time over an interval). Before the first whole turn it is the fraction since the first
+    sample; a turn longer than ``window_samples`` intervals is cut to the last ones. The
+    gait is never used: only the legs' motion.
+    """
+    tr = np.moveaxis(np.asarray(travel_rad, dtype=np.float64), -1, -2)  # (..., 2, K)
+    sl = np.moveaxis(np.asarray(slow_tripod, dtype=bool), -1, -2)
+    lead, k_int = tr.shape[:-1], tr.shape[-1]
+    t = np.asarray(t_s, dtype=np.float64)
+    zero = np.zeros(lead + (1,))
+    p = np.concatenate([zero, np.cumsum(tr, axis=-1)], axis=-1).reshape(-1, k_int + 1)
+    s = np.concatenate([zero, np.cumsum(sl * np.diff(t), axis=-1)], axis=-1)
+    s = s.reshape(-1, k_int + 1)
+    rows = p.shape[0]
+    # one searchsorted over all rows: shift each row above the previous one (+ a turn margin)
+    span = float(p[:, -1].max()) + 2.0 * TWO_PI + 1.0
+    offset = span * np.arange(rows)[:, None]
+    target = p[:, 1:] - TWO_PI  # (rows, K): window start angle for samples 1..K
+    found = np.searchsorted((p + offset).ravel(), (target + offset).ravel(), side="right")
+    j = found.reshape(rows, k_int) - 1 - (k_int + 1) * np.arange(rows)[:, None]  # last P <= tgt
+    k = np.arange(1, k_int + 1)
+    lo = np.maximum(k - int(window_samples), 0)
+    cross = j >= lo  # the turn starts within the window: interpolate in its interval
+    j = np.where(cross, j, lo)
+    r = np.arange(rows)[:, None]
+    j1 = np.minimum(j + 1, k_int)
+    dp = p[r, j1] - p[r, j]
+    frac = np.where(cross & (dp > 0.0), (target - p[r, j]) / np.where(dp > 0.0, dp, 1.0), 0.0)
+    t_start = t[j] + frac * (t[j1] - t[j])
+    s_start = s[r, j] + frac * (s[r, j1] - s[r, j])
+    f = (s[:, 1:] - s_start) / (t[1:] - t_start)
+    return np.moveaxis(f.reshape(lead + (k_int,)), -2, -1)
 
 
 def load_shares(solid: NDArray, n_legs: int) -> NDArray:
@@ -163,8 +242,9 @@ def integrate_body(
     *,
     law: ForceLaw = ANISOTROPIC,
     max_step_s: float | None = 1e-3,
-    overlap_rule: str = "mean",
+    overlap_rule: str = DEFAULT_OVERLAP_RULE,
     leg_velocity_rad_s: ArrayLike | None = None,
+    window_samples: int = WALK_WINDOW_SAMPLES,
 ) -> BodyTrajectory:
     """Integrate the body's forward position from multi-turn leg angles.
 
@@ -173,6 +253,7 @@ def integrate_body(
     interpolation (``None``: use the samples as they are). With measured
     ``leg_velocity_rad_s`` [rad/s] (same shape as the angles), the mean of an interval's two
     end velocities judges the grains instead of the angle change over the interval.
+    ``window_samples`` bounds the ``"measured"`` rule's window (:func:`walk_fractions`).
     """
     check_overlap_rule(overlap_rule)
     t = np.asarray(t_s, dtype=np.float64)
@@ -196,7 +277,12 @@ def integrate_body(
         law,
         None if vel is None else 0.5 * (vel[..., :-1, :] + vel[..., 1:, :]),
     )
-    body, _ = combine_tripods(adv, slow, ang.shape[-1], overlap_rule)
+    n_legs = ang.shape[-1]
+    frac = None
+    if overlap_rule == "measured":
+        travel = tripod_travel(np.diff(ang, axis=-2), n_legs)
+        frac = walk_fractions(t, travel, tripod_slow(slow, n_legs), window_samples)
+    body, _ = combine_tripods(adv, slow, n_legs, overlap_rule, frac)
     zero = np.zeros(body.shape[:-1] + (1,))
     position = np.concatenate([zero, np.cumsum(body, axis=-1)], axis=-1)
     return BodyTrajectory(t_s=t, position_m=position, leg_angle_rad=ang)
@@ -257,7 +343,9 @@ class BodyIntegrator:
     ground, ``slow`` (N, L) which legs turn no faster than the critical speed, and
     ``load_share`` (N, L) the fraction of W each carries (1, or 1/2 while both tripods have a
     solid leg); ``solid`` and ``load_share`` feed :func:`host_tools.plant.load.load_torque`.
-    No gait input: the grains are judged from the legs' motion alone.
+    ``walk_fraction`` (N, 2) is each tripod's measured walking fraction (``"measured"`` rule;
+    kept in a ring buffer of the last ``window_samples`` samples, the same figures as
+    :func:`walk_fractions`). No gait input: the grains are judged from the legs' motion alone.
     """
 
     def __init__(
@@ -266,7 +354,8 @@ class BodyIntegrator:
         *,
         law: ForceLaw = ANISOTROPIC,
         n_legs: int = 6,
-        overlap_rule: str = "mean",
+        overlap_rule: str = DEFAULT_OVERLAP_RULE,
+        window_samples: int = WALK_WINDOW_SAMPLES,
     ) -> None:
         tripod_masks(n_legs)  # validates n_legs
         self.overlap_rule = check_overlap_rule(overlap_rule)
@@ -282,6 +371,21 @@ class BodyIntegrator:
         self._t: float | None = None
         self._angle = np.zeros((self.n_robots, n_legs))
         self._velocity: NDArray | None = None
+        if int(window_samples) < 1:
+            raise ValueError(f"window_samples must be >= 1, got {window_samples!r}")
+        self.window_samples = int(window_samples)
+        self.walk_fraction = np.ones((self.n_robots, 2))
+        if self.overlap_rule == "measured":  # ring buffers (N, 2, window + 1) of P, S and t
+            cap = self.window_samples + 1
+            self._buf_p = np.zeros((self.n_robots, 2, cap))
+            self._buf_s = np.zeros((self.n_robots, 2, cap))
+            self._buf_t = np.zeros(cap)
+            self._p = np.zeros((self.n_robots, 2))  # travelled angle since reset [rad]
+            self._s = np.zeros((self.n_robots, 2))  # slow time since reset [s]
+            self._start = np.zeros((self.n_robots, 2), dtype=np.int64)  # window start sample
+            self._n = 0  # samples stored since reset
+            self._rows = np.arange(self.n_robots)[:, None]
+            self._cols = np.arange(2)[None, :]
 
     def reset(self, position_m: ArrayLike = 0.0) -> None:
         """Forget the previous sample and set the body position [m]."""
@@ -291,6 +395,44 @@ class BodyIntegrator:
         self.solid[:] = False
         self.slow[:] = True
         self.load_share[:] = 1.0
+        self.walk_fraction[:] = 1.0
+        if self.overlap_rule == "measured":
+            self._p[:] = 0.0
+            self._s[:] = 0.0
+            self._start[:] = 0
+            self._n = 0
+
+    def _store(self, t_s: float) -> None:
+        """Append the current (P, S, t) as sample ``_n`` of the ring buffers."""
+        i = self._n % (self.window_samples + 1)
+        self._buf_p[:, :, i] = self._p
+        self._buf_s[:, :, i] = self._s
+        self._buf_t[i] = t_s
+        self._n += 1
+
+    def _walk_fraction(self, t_s: float) -> NDArray:
+        """Walking fraction (N, 2) at the newest sample (same as :func:`walk_fractions`)."""
+        cap = self.window_samples + 1
+        k = self._n - 1
+        target = self._p - TWO_PI
+        j = np.maximum(self._start, max(k - self.window_samples, 0))
+        rows, cols, bp = self._rows, self._cols, self._buf_p
+        while True:  # advance to the last sample with P <= target (P never decreases)
+            step = (j + 1 <= k) & (bp[rows, cols, (j + 1) % cap] <= target)
+            if not step.any():
+                break
+            j += step
+        self._start = j
+        i0, i1 = j % cap, np.minimum(j + 1, k) % cap
+        p0, p1 = bp[rows, cols, i0], bp[rows, cols, i1]
+        dp = p1 - p0
+        cross = p0 <= target
+        frac = np.where(cross & (dp > 0.0), (target - p0) / np.where(dp > 0.0, dp, 1.0), 0.0)
+        t0, t1 = self._buf_t[i0], self._buf_t[i1]
+        s0, s1 = self._buf_s[rows, cols, i0], self._buf_s[rows, cols, i1]
+        t_start = t0 + frac * (t1 - t0)
+        s_start = s0 + frac * (s1 - s0)
+        return (self._s - s_start) / (t_s - t_start)
 
     def update(
         self,
@@ -310,6 +452,8 @@ class BodyIntegrator:
             vel = np.asarray(leg_velocity_rad_s, dtype=np.float64).reshape(angle.shape)
         if self._t is None:
             self._t, self._angle, self._velocity = float(t_s), angle.copy(), vel
+            if self.overlap_rule == "measured":
+                self._store(float(t_s))
             return self.position_m
         dt = float(t_s) - self._t
         if dt <= 0.0:
@@ -323,7 +467,13 @@ class BodyIntegrator:
         raw = angle - self._angle
         d_theta = raw - TWO_PI * np.round((raw - expected) / TWO_PI)
         adv, slow, solid = interval_step(self._angle, self._angle + d_theta, dt, self.law, omega)
-        body, _ = combine_tripods(adv, slow, self.n_legs, self.overlap_rule)
+        frac = None
+        if self.overlap_rule == "measured":
+            self._p += tripod_travel(d_theta, self.n_legs)
+            self._s += dt * tripod_slow(slow, self.n_legs)
+            self._store(float(t_s))
+            frac = self.walk_fraction = self._walk_fraction(float(t_s))
+        body, _ = combine_tripods(adv, slow, self.n_legs, self.overlap_rule, frac)
         self.position_m = self.position_m + body
         self.solid = solid
         self.slow = slow
