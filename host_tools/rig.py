@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from host_tools.plant.body import BodyIntegrator
+from host_tools.plant.body import DEFAULT_OVERLAP_RULE, BodyIntegrator
 from host_tools.plant.forces import ANISOTROPIC, ForceLaw
 from host_tools.plant.load import load_torque
 
@@ -44,7 +44,7 @@ class TerrainRig:
         emulator: Emulator,
         law: ForceLaw = ANISOTROPIC,
         terrain: bool = True,
-        overlap_rule: str = "mean",
+        overlap_rule: str = DEFAULT_OVERLAP_RULE,
     ) -> None:
         self.emulator = emulator
         self.law = law
