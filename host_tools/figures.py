@@ -120,7 +120,13 @@ def duty_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
     )
     pts = np.array([0.05, 0.1, 0.2, 0.3, 0.36, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
     td = [ideal_speed(1.5, -0.5, d, law=law)[1] * 100 for d in pts]
-    ax.plot(pts, td, "o", color="tab:orange", label="time-domain plant, ideal legs, mean rule")
+    ax.plot(
+        pts,
+        td,
+        "o",
+        color="tab:orange",
+        label="time-domain plant, ideal legs (measured overlap rule)",
+    )
     # below this d_c the slow phase is faster than the critical limb speed: fluidised
     dc_fluid = 1.5 * model.OMEGA_RAD_S / (2 * np.pi * law.omega_fluid_rad_s)
     ax.axvspan(0.0, dc_fluid, color="0.9", zorder=0)

@@ -51,16 +51,24 @@ def test_named_gaits_match_closed_form_within_3_percent_aniso(name: str) -> None
     assert rel_err(ideal_speed(ts, t0, dc), v_cf) <= 0.03
 
 
-def test_isotropic_named_gaits() -> None:
-    """SGK (d_c < 0.5) within 3 %; HGK and OPT (tripod overlap) are reported, not hidden:
-    the mean rule gives ~-3.1 % and ~-4.3 % there, so they are held to 5 %."""
+@pytest.mark.parametrize("name", ["hgk", "sgk", "opt"])
+def test_named_gaits_match_closed_form_within_3_percent_iso(name: str) -> None:
+    ts, t0, dc = model.GAITS[name]
+    v_cf = float(model.speed(ts, t0, dc, OMEGA, ISOTROPIC))
+    assert v_cf > 0
+    assert rel_err(ideal_speed(ts, t0, dc, ISOTROPIC), v_cf) <= 0.03
+
+
+def test_isotropic_named_gaits_with_the_mean_rule() -> None:
+    """The simpler mean rule: SGK (d_c < 0.5) within 3 %; HGK and OPT (tripod overlap) lose
+    ~3.1 % and ~4.3 %, which is why the measured rule is the default."""
     errs = {}
     for name in ("hgk", "sgk", "opt"):
         ts, t0, dc = model.GAITS[name]
         v_cf = float(model.speed(ts, t0, dc, OMEGA, ISOTROPIC))
-        errs[name] = (ideal_speed(ts, t0, dc, ISOTROPIC) - v_cf) / v_cf
+        errs[name] = (ideal_speed(ts, t0, dc, ISOTROPIC, overlap_rule="mean") - v_cf) / v_cf
     assert abs(errs["sgk"]) <= 0.03
-    assert -0.05 <= errs["hgk"] < 0 and -0.05 <= errs["opt"] < 0  # the mean rule loses a little
+    assert -0.05 <= errs["hgk"] < -0.03 and -0.05 <= errs["opt"] < -0.03
 
 
 def random_gaits(seed: int = 20100101) -> tuple[list, list]:
@@ -116,14 +124,14 @@ def test_mean_overlap_rule_against_the_papers_linear_correction(dc: float) -> No
 def test_overlap_rules_on_both_tripods_slow() -> None:
     adv = np.array([[1.0, 2.0, 2.0, 1.0, 1.0, 2.0]])  # A = {0, 3, 4} -> 1, B -> 2
     slow = np.ones_like(adv, dtype=bool)
-    both, flag = body.combine_tripods(adv, slow, 6)
+    both, flag = body.combine_tripods(adv, slow, 6, "mean")
     assert flag.tolist() == [True] and both.tolist() == [1.5]
     one_fast_leg = slow.copy()
     one_fast_leg[0, 0] = False  # A still slow by majority
-    assert body.combine_tripods(adv, one_fast_leg, 6)[0].tolist() == [1.5]
+    assert body.combine_tripods(adv, one_fast_leg, 6, "mean")[0].tolist() == [1.5]
     only_a = slow.copy()
     only_a[:, list(body.TRIPOD_B)] = False
-    total, flag = body.combine_tripods(adv, only_a, 6)
+    total, flag = body.combine_tripods(adv, only_a, 6, "mean")
     assert flag.tolist() == [False] and total.tolist() == [3.0]
     assert body.combine_tripods(adv, slow, 6, "sum")[0].tolist() == [3.0]
     with pytest.raises(ValueError, match="overlap_rule"):
@@ -190,11 +198,14 @@ def test_plant_speed_follows_the_firmware_clocks_duty_cycle() -> None:
             assert v == 0.0
         elif dc <= 0.5:
             assert rel_err(v, v_cf) <= 0.03
-        assert v == pytest.approx(ideal_speed(ts, t0, dc), rel=0.01, abs=1e-9)  # fixed point
+        # the fixed-point clock on its 1 ms grid gives the ideal profile's speed; with tripod
+        # overlap the measured walking fraction of the first turn differs a little (~1 %)
+        rel = 0.01 if dc <= 0.5 else 0.02
+        assert v == pytest.approx(ideal_speed(ts, t0, dc), rel=rel, abs=1e-9)
     v30, v38, v50, v70 = speeds
     assert v30 == 0.0  # omega_s = 6.4 rad/s: fluidised, the robot swims
     assert v38 < v50 * 0.995  # the faster slow phase needs more force: shorter step
-    assert v70 < 0.8 * v50  # tripod overlap
+    assert v70 < 0.85 * v50  # tripod overlap (the linear correction gives 0.8 at d_c = 0.7)
 
 
 # -- shapes, batching, incremental form --------------------------------------------------------
@@ -340,14 +351,14 @@ def test_measured_rule_tracks_the_linear_correction_better_than_mean(law: ForceL
     for dc in (0.55, 0.65, 0.75, 0.85, 0.95):
         v_lin = float(model.speed(1.5, -0.5, dc, OMEGA, law))
         e_meas = rel_err(ideal_speed(1.5, -0.5, dc, law, overlap_rule="measured"), v_lin)
-        e_mean = rel_err(ideal_speed(1.5, -0.5, dc, law), v_lin)
+        e_mean = rel_err(ideal_speed(1.5, -0.5, dc, law, overlap_rule="mean"), v_lin)
         assert e_meas < e_mean and e_meas <= 0.04, (dc, e_meas, e_mean)
 
 
 @pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
 def test_measured_rule_leaves_walking_gaits_below_half_duty_alone(law: ForceLaw) -> None:
     for g in WALKING[:8]:
-        v_mean = ideal_speed(*g, law)
+        v_mean = ideal_speed(*g, law, overlap_rule="mean")
         assert ideal_speed(*g, law, overlap_rule="measured") == pytest.approx(v_mean, abs=1e-12)
 
 
@@ -386,7 +397,8 @@ def test_measured_rule_incremental_equals_whole_array(window: int) -> None:
     for k in range(t.size):
         out[:, k] = integ.update(t[k], ang[:, k])
     np.testing.assert_allclose(out, whole, atol=1e-12)
-    assert not np.allclose(whole, body.integrate_body(t, ang, max_step_s=None).position_m)
+    mean = body.integrate_body(t, ang, max_step_s=None, overlap_rule="mean").position_m
+    assert not np.allclose(whole, mean)
     expected = [g[2] for g in gaits] if window > 1000 else None
     if expected is not None:  # whole turns in the window: the commanded d_c is recovered
         want = np.repeat(np.array(expected)[:, None], 2, axis=1)

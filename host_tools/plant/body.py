@@ -43,7 +43,7 @@ TRIPOD_A = (0, 3, 4)
 TRIPOD_B = (1, 2, 5)
 TWO_PI = 2.0 * np.pi
 OVERLAP_RULES = ("mean", "measured", "sum")
-DEFAULT_OVERLAP_RULE = "mean"
+DEFAULT_OVERLAP_RULE = "measured"
 #: Most sample intervals the walking-fraction window spans (a longer last turn is truncated).
 WALK_WINDOW_SAMPLES = 4096
 ANGLE_EPS = 1e-12  # [rad] smallest solid stretch counted (round-off guard)
