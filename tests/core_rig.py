@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from firmware.config import PRESETS, FirmwareConfig
+from firmware.config import PRESETS, FirmwareConfig, Gait
 from firmware.core import Firmware
 from firmware.fixedpoint import ANGLE_ONE
 from firmware.states import ModeRequest, ResultCode, State
@@ -50,6 +50,20 @@ class Rig:
             self.tick()
             refs[k + 1] = self.fw.theta_ref_q24
         return refs
+
+    def run_fed(self, gait: Gait, limit: int = 20_000) -> None:
+        """Upload ``gait``, STAND, RUN, feeding the watchdog every tick until RUN is reached."""
+        fw = self.fw
+        assert fw.stage_gait(0, gait, 1) == ResultCode.ACCEPTED
+        assert fw.stage_mode(0, ModeRequest.STAND) == ResultCode.ACCEPTED
+        self.tick()
+        assert fw.stage_mode(0, ModeRequest.RUN) == ResultCode.ACCEPTED
+        for _ in range(limit):
+            if fw.state[0] == State.RUN:
+                return
+            fw.feed_watchdog(0)
+            self.tick()
+        raise AssertionError("never reached RUN")
 
     def until(self, state: State, limit: int = 20_000) -> int:
         for k in range(limit):

@@ -255,13 +255,7 @@ def test_watchdog_in_run_stops_to_the_posture_then_faults():
     cfg = FirmwareConfig(watchdog_timeout_ms=10)
     rig = Rig(cfg)
     fw = rig.fw
-    fw.stage_gait(0, SGK, 1)
-    fw.stage_mode(0, ModeRequest.STAND)
-    rig.tick()
-    fw.stage_mode(0, ModeRequest.RUN)
-    while fw.state[0] != State.RUN:
-        fw.feed_watchdog(0)
-        rig.tick()
+    rig.run_fed(SGK)
     for _ in range(10):
         rig.tick()
     assert fw.state[0] == State.STOPPING and fw.faults[0] == Fault.WATCHDOG
@@ -355,13 +349,7 @@ def run_then_starve(cfg: FirmwareConfig, gait: Gait) -> Rig:
     """A lane in RUN with ``gait`` that stops being fed: returns on the watchdog timeout tick."""
     rig = Rig(cfg)
     fw = rig.fw
-    fw.stage_gait(0, gait, 1)
-    fw.stage_mode(0, ModeRequest.STAND)
-    rig.tick()
-    fw.stage_mode(0, ModeRequest.RUN)
-    while fw.state[0] != State.RUN:
-        fw.feed_watchdog(0)
-        rig.tick()
+    rig.run_fed(gait)
     for _ in range(200):
         fw.feed_watchdog(0)
         rig.tick()
