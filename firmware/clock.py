@@ -44,6 +44,7 @@ actual phase increment, ``shift_round(inc_leg * K_seg, 32)`` in SPEED_Q16, with 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -63,6 +64,7 @@ from firmware.fixedpoint import (
     shift_round,
     wrap_u32,
 )
+from firmware.jit import kernel
 
 N_LEGS = 6
 TRIPOD_A = (0, 3, 4)  # left front, right middle, left rear
@@ -71,7 +73,6 @@ TRIPOD_B = (1, 2, 5)  # right front, left middle, right rear
 LEG_PHASE_OFFSET_Q32 = np.array(
     [0 if leg in TRIPOD_A else PHASE_HALF for leg in range(N_LEGS)], dtype=np.int64
 )
-_OFFSET = LEG_PHASE_OFFSET_Q32[None, :]
 _ANGLE_MASK = ANGLE_ONE - 1
 _TURN_SHIFT = ANGLE.frac_bits  # ANGLE: whole turns above this bit
 _CARRY_SHIFT = PHASE.frac_bits  # PHASE: the cycle carry out of the 32-bit word
@@ -118,7 +119,7 @@ def quantize_gaits(
     # Q56 advance per tick: omega <= 20 rad/s and tick_hz >= 250 keep it below 2**50, where a
     # float64 holds every integer exactly
     inc56 = np.floor(om / TURN_RAD * float(PHASE_EXT.scale) / hz + 0.5).astype(np.int64)
-    inc = asr(inc56, PHASE_EXT_BITS)
+    inc = inc56 >> PHASE_EXT_BITS
     inc_ext = np.bitwise_and(inc56, PHASE_EXT_MASK)
     hz_i = hz.astype(np.int64)
     fast = ANGLE_ONE - s
@@ -144,230 +145,273 @@ def leg_speed_ok(q: GaitQ, max_step_q24: ArrayLike) -> np.ndarray:
     return slow_ok & fast_ok
 
 
+class ClockState(NamedTuple):
+    """The clock's state for N robots (int64 arrays; a kernel argument).
+
+    Gait constants, per robot (N,): ``a0_q24`` slow-phase start, ``s_q24`` theta_s,
+    ``pd_q32`` d_c, ``inc_q32``/``inc_ext`` the per-tick advance, ``k_slow``/``k_fast``
+    feed-forward scales (GaitQ's fields). Master, per robot (N,): ``phase_q32``,
+    ``phase_ext`` (its sub-LSB word), ``cycle_count``. Legs (N, 6): ``leg_phase_q32``,
+    ``leg_turns``, and the outputs ``angle_q24`` (commanded angle) and ``omega_q16``
+    (commanded speed) of the last step or evaluation.
+    """
+
+    a0_q24: np.ndarray
+    s_q24: np.ndarray
+    pd_q32: np.ndarray
+    inc_q32: np.ndarray
+    inc_ext: np.ndarray
+    k_slow: np.ndarray
+    k_fast: np.ndarray
+    phase_q32: np.ndarray
+    phase_ext: np.ndarray
+    cycle_count: np.ndarray
+    leg_phase_q32: np.ndarray
+    leg_turns: np.ndarray
+    angle_q24: np.ndarray
+    omega_q16: np.ndarray
+
+
+def new_clock_state(n: int) -> ClockState:
+    """Clocks of ``n`` robots with the placeholder gait (theta_s 0, d_c 1/2, omega 0)."""
+    z1 = [np.zeros(n, np.int64) for _ in range(10)]
+    z1[2] += PHASE_HALF  # pd_q32
+    legs = np.zeros((n, N_LEGS), np.int64) + LEG_PHASE_OFFSET_Q32[None, :]
+    z6 = [np.zeros((n, N_LEGS), np.int64) for _ in range(3)]
+    c = ClockState(*z1, legs, *z6)
+    for r in range(n):
+        clock_evaluate(c, r)
+    return c
+
+
+# ----- kernels: one robot ``r`` of a ClockState ---------------------------------------------
+@kernel
+def clock_rel(p: int, s: int, pd: int) -> int:
+    """Profile angle above a0 at leg phase ``p`` [ANGLE] (see the module doc)."""
+    # products < 2**32 * 2**24 = 2**56: no 64-bit overflow
+    if p < pd:
+        return (p * s) // pd
+    return s + ((p - pd) * (ANGLE_ONE - s)) // (PHASE_ONE - pd)
+
+
+@kernel
+def clock_evaluate(c: ClockState, r: int) -> None:
+    """Recompute robot ``r``'s commanded angles from its leg phases and turns."""
+    a0, s, pd = c.a0_q24[r], c.s_q24[r], c.pd_q32[r]
+    for leg in range(N_LEGS):
+        c.angle_q24[r, leg] = (
+            (c.leg_turns[r, leg] << _TURN_SHIFT) + a0 + clock_rel(c.leg_phase_q32[r, leg], s, pd)
+        )
+
+
+@kernel
+def clock_load(
+    c: ClockState,
+    r: int,
+    a0_q24: int,
+    s_q24: int,
+    pd_q32: int,
+    inc_q32: int,
+    inc_ext: int,
+    k_slow: int,
+    k_fast: int,
+) -> None:
+    """Install a quantised gait's constants for robot ``r`` (GaitQ's fields)."""
+    c.a0_q24[r] = a0_q24
+    c.s_q24[r] = s_q24
+    c.pd_q32[r] = pd_q32
+    c.inc_q32[r] = inc_q32
+    c.inc_ext[r] = inc_ext
+    c.k_slow[r] = k_slow
+    c.k_fast[r] = k_fast
+
+
+@kernel
+def clock_switch(
+    c: ClockState,
+    r: int,
+    a0_q24: int,
+    s_q24: int,
+    pd_q32: int,
+    inc_q32: int,
+    inc_ext: int,
+    k_slow: int,
+    k_fast: int,
+) -> None:
+    """Change robot ``r``'s running gait with its commanded angles unchanged.
+
+    Each leg's phase and turn count are recomputed by inverting the new profile at its
+    current ``angle_q24``; then the master phase is placed at the leg that is furthest
+    behind its desired phase (see the module doc), so no leg ever needs to speed up.
+    """
+    clock_load(c, r, a0_q24, s_q24, pd_q32, inc_q32, inc_ext, k_slow, k_fast)
+    fast = ANGLE_ONE - s_q24
+    span = PHASE_ONE - pd_q32
+    for leg in range(N_LEGS):
+        rel = c.angle_q24[r, leg] - a0_q24
+        turns = rel >> _TURN_SHIFT
+        rr = rel & _ANGLE_MASK
+        # smallest phase whose profile value is >= rr; both slopes < 1 so it is exactly rr
+        if rr <= s_q24:
+            phase = (rr * pd_q32 + s_q24 - 1) // s_q24 if s_q24 > 0 else 0
+        else:
+            phase = pd_q32 + ((rr - s_q24) * span + fast - 1) // fast
+        c.leg_phase_q32[r, leg] = phase
+        c.leg_turns[r, leg] = turns
+    # master candidates: the phase each leg implies for the master; take the one that
+    # minimises the largest lead of any leg over it (first such leg on a tie)
+    best_lead = PHASE_ONE
+    best = 0
+    for cand in range(N_LEGS):
+        d_c = wrap_u32(c.leg_phase_q32[r, cand] - LEG_PHASE_OFFSET_Q32[cand])
+        worst = 0
+        for leg in range(N_LEGS):
+            d = wrap_u32(c.leg_phase_q32[r, leg] - LEG_PHASE_OFFSET_Q32[leg])
+            lead = wrap_u32(d - d_c)
+            if lead > worst:
+                worst = lead
+        if worst < best_lead:
+            best_lead = worst
+            best = d_c
+    c.phase_q32[r] = best
+    clock_evaluate(c, r)
+
+
+@kernel
+def clock_reset_to_posture(c: ClockState, r: int, near_q24: np.ndarray) -> None:
+    """Freeze robot ``r`` at the starting posture (master phase 0), nearest to ``near_q24``.
+
+    Tripod A legs go to phase 0, B legs to phase 1/2; each leg's turn count is chosen so
+    that its posture angle is within half a turn of ``near_q24[leg]``.
+    """
+    c.phase_q32[r] = 0
+    c.phase_ext[r] = 0
+    a0, s, pd = c.a0_q24[r], c.s_q24[r], c.pd_q32[r]
+    for leg in range(N_LEGS):
+        p = LEG_PHASE_OFFSET_Q32[leg]
+        c.leg_phase_q32[r, leg] = p
+        base = a0 + clock_rel(p, s, pd)
+        turns = (near_q24[leg] - base + (ANGLE_ONE >> 1)) >> _TURN_SHIFT
+        c.leg_turns[r, leg] = turns
+        c.angle_q24[r, leg] = base + (turns << _TURN_SHIFT)
+        c.omega_q16[r, leg] = 0
+
+
+@kernel
+def clock_step(c: ClockState, r: int, running: bool, stopping: bool) -> bool:
+    """Advance robot ``r``'s clock one tick; return True when a stop is complete (``done``).
+
+    A running robot advances (legs ahead of their desired phase at reduced rate); one that
+    is also ``stopping`` clamps each leg, and the master, at its posture phase (offset,
+    master 0) and is done once all of them are there. Otherwise it stays frozen.
+    """
+    ext = c.phase_ext[r] + c.inc_ext[r]
+    inc = (ext >> PHASE_EXT_BITS) + c.inc_q32[r]  # this tick's whole-LSB advance
+    if running:
+        c.phase_ext[r] = ext & PHASE_EXT_MASK
+    master = c.phase_q32[r]
+    inc_m = inc
+    if stopping:
+        inc_m = min(inc_m, wrap_u32(-master))
+    if not running:
+        inc_m = 0
+    pd = c.pd_q32[r]
+    all_home = True
+    for leg in range(N_LEGS):
+        p = c.leg_phase_q32[r, leg]
+        off = LEG_PHASE_OFFSET_Q32[leg]
+        # lead over the desired phase, (leg - master - offset) mod 2**32: slowed by it
+        inc_leg = inc - min(wrap_u32(p - master - off), inc >> 1)
+        if stopping:  # no further than the posture phase
+            inc_leg = min(inc_leg, wrap_u32(off - p))
+        if not running:
+            inc_leg = 0
+        p += inc_leg
+        c.leg_turns[r, leg] += p >> _CARRY_SHIFT
+        p = wrap_u32(p)
+        c.leg_phase_q32[r, leg] = p
+        # feed-forward: segment slope times the leg's actual advance
+        k = c.k_slow[r] if p < pd else c.k_fast[r]
+        c.omega_q16[r, leg] = shift_round(inc_leg * k, _FF_SHIFT)
+        if p != off:
+            all_home = False
+    master += inc_m
+    c.cycle_count[r] += master >> _CARRY_SHIFT
+    c.phase_q32[r] = wrap_u32(master)
+    clock_evaluate(c, r)
+    done = all_home and stopping and c.phase_q32[r] == 0
+    if done:  # a finished stop sits exactly at phase 0: drop the sub-LSB remainder too
+        c.phase_ext[r] = 0
+    return done
+
+
+@kernel
+def clock_advance(c: ClockState, r: int, delta_q32: int) -> None:
+    """Advance robot ``r``'s master and legs by ``delta_q32`` PHASE LSB with carries."""
+    for leg in range(N_LEGS):
+        p = c.leg_phase_q32[r, leg] + delta_q32
+        c.leg_turns[r, leg] += p >> _CARRY_SHIFT
+        c.leg_phase_q32[r, leg] = wrap_u32(p)
+        c.omega_q16[r, leg] = 0
+    m = c.phase_q32[r] + delta_q32
+    c.cycle_count[r] += m >> _CARRY_SHIFT
+    c.phase_q32[r] = wrap_u32(m)
+    clock_evaluate(c, r)
+
+
+@kernel
+def clock_step_all(c: ClockState, running: np.ndarray, stopping: np.ndarray, done: np.ndarray) -> None:
+    """``clock_step`` for every robot (``done`` (N,) bool is written)."""
+    for r in range(c.phase_q32.shape[0]):
+        done[r] = clock_step(c, r, running[r], stopping[r])
+
+
 class BuehlerClock:
     """Gait clocks of ``n_robots`` robots, six legs each (all arrays int64, leading robot axis).
 
-    State: ``phase_q32`` (N,) master phase and ``phase_ext`` (N,) its sub-LSB extension,
-    ``cycle_count`` (N,) master wraps, ``leg_phase_q32`` / ``leg_turns`` (N, 6). Outputs of
-    the last ``step``/``evaluate``: ``angle_q24`` (N, 6) commanded leg angle, ``omega_q16``
-    (N, 6) commanded leg speed. A robot without a gait holds a harmless placeholder gait
-    (theta_s 0, d_c 1/2, omega 0).
+    A thin owner of a :class:`ClockState` (``self.state``) for tests, figures and set-up; the
+    firmware's tick calls the kernels on the state directly. The state's arrays are also
+    attributes (``phase_q32``, ``leg_phase_q32``, ``angle_q24``, ...). A robot without a
+    gait holds a harmless placeholder gait (theta_s 0, d_c 1/2, omega 0).
     """
 
     def __init__(self, n_robots: int):
         n = int(n_robots)
         self.n_robots = n
-        z = np.zeros(n, dtype=np.int64)
-        self.a0_q24, self.s_q24, self.inc_q32, self.inc_ext = z.copy(), z.copy(), z.copy(), z.copy()
-        self.pd_q32 = np.full(n, PHASE_HALF, dtype=np.int64)
-        self.k_slow, self.k_fast = z.copy(), z.copy()
-        self.fast_q24 = np.full(n, ANGLE_ONE, dtype=np.int64)  # F = 2**24 - S
-        self.span_q32 = np.full(n, PHASE_ONE - PHASE_HALF, dtype=np.int64)  # 2**32 - Pd
-        self.phase_q32 = z.copy()
-        self.phase_ext = z.copy()
-        self.cycle_count = z.copy()
-        shape = (n, N_LEGS)
-        # (N, 6) copies of the per-robot gait constants and of the leg offsets: numpy
-        # allocates a buffer for a ufunc that broadcasts (N, 1) against (N, 6)
-        self._off6 = np.broadcast_to(_OFFSET, shape).copy()
-        self._a06, self._s6, self._k_slow6, self._k_fast6 = (
-            np.zeros(shape, dtype=np.int64) for _ in range(4)
-        )
-        self._pd6 = np.full(shape, PHASE_HALF, dtype=np.int64)
-        self._fast6 = np.full(shape, ANGLE_ONE, dtype=np.int64)
-        self._span6 = np.full(shape, PHASE_ONE - PHASE_HALF, dtype=np.int64)
-        self.leg_phase_q32 = self._off6.copy()
-        self.leg_turns = np.zeros(shape, dtype=np.int64)
-        self.angle_q24 = np.zeros(shape, dtype=np.int64)
-        self.omega_q16 = np.zeros(shape, dtype=np.int64)
-        # scratch, preallocated so that step() allocates no array memory
-        self._inc_leg = np.zeros(shape, dtype=np.int64)
-        self._t1 = np.zeros(shape, dtype=np.int64)
-        self._t2 = np.zeros(shape, dtype=np.int64)
-        self._seg = np.zeros(shape, dtype=bool)
-        self._inc = z.copy()  # this tick's whole-LSB advance of the master
-        self._ext = z.copy()
-        self._inc_m = z.copy()
-        self._rem_m = z.copy()
-        self._half_inc = z.copy()
-        self._carry = z.copy()
-        self._frozen = np.zeros(n, dtype=bool)
-        self._b1 = np.zeros(n, dtype=bool)
+        self.state = new_clock_state(n)
+        for name, value in zip(ClockState._fields, self.state, strict=True):
+            setattr(self, name, value)
         self._done = np.zeros(n, dtype=bool)
-        self.evaluate()
 
-    # ----- gait loading (acceptance / tick boundary, not per tick) -----------------------
     def load(self, robots: np.ndarray, q: GaitQ) -> None:
         """Install gait constants for ``robots`` (index array; q arrays of the same length)."""
-        self.a0_q24[robots] = q.a0_q24
-        self.s_q24[robots] = q.s_q24
-        self.pd_q32[robots] = q.pd_q32
-        self.inc_q32[robots] = q.inc_q32
-        self.inc_ext[robots] = q.inc_ext
-        self.k_slow[robots] = q.k_slow
-        self.k_fast[robots] = q.k_fast
-        self.fast_q24[robots] = ANGLE_ONE - q.s_q24
-        self.span_q32[robots] = PHASE_ONE - q.pd_q32
-        for six, one in (
-            (self._a06, self.a0_q24),
-            (self._s6, self.s_q24),
-            (self._pd6, self.pd_q32),
-            (self._k_slow6, self.k_slow),
-            (self._k_fast6, self.k_fast),
-            (self._fast6, self.fast_q24),
-            (self._span6, self.span_q32),
-        ):
-            six[robots] = one[robots][:, None]
+        for i, r in enumerate(np.asarray(robots, dtype=np.int64).ravel()):
+            clock_load(self.state, int(r), *(int(getattr(q, f)[i]) for f in GAITQ_FIELDS))
 
     def switch(self, robots: np.ndarray, q: GaitQ) -> None:
-        """Change the gait of running ``robots`` with the commanded angles unchanged.
-
-        Each leg's phase and turn count are recomputed by inverting the new profile at its
-        current ``angle_q24``; then the master phase is placed at the leg that is furthest
-        behind its desired phase (see the module doc), so no leg ever needs to speed up.
-        """
-        robots = np.asarray(robots, dtype=np.intp)
-        theta = self.angle_q24[robots]
-        self.load(robots, q)
-        a0 = self.a0_q24[robots][:, None]
-        s = self.s_q24[robots][:, None]
-        pd = self.pd_q32[robots][:, None]
-        fast = self.fast_q24[robots][:, None]
-        span = self.span_q32[robots][:, None]
-        rel = theta - a0
-        turns = asr(rel, _TURN_SHIFT)
-        r = rel & _ANGLE_MASK
-        # smallest phase whose profile value is >= r; both slopes < 1 so the value is exactly r
-        p_slow = np.where(s > 0, (r * pd + s - 1) // np.maximum(s, 1), 0)
-        p_fast = pd + ((r - s) * span + fast - 1) // fast
-        phase = np.where(r <= s, p_slow, p_fast)
-        self.leg_phase_q32[robots] = phase
-        self.leg_turns[robots] = turns
-        # master candidates: the phase each leg implies for the master
-        d = wrap_u32(phase - _OFFSET)
-        lead = wrap_u32(d[:, None, :] - d[:, :, None])  # [robot, candidate, leg]
-        best = np.argmin(lead.max(axis=2), axis=1)
-        self.phase_q32[robots] = d[np.arange(len(robots)), best]
-        self.evaluate(robots)
+        """Change the gait of running ``robots`` with the commanded angles unchanged."""
+        for i, r in enumerate(np.asarray(robots, dtype=np.int64).ravel()):
+            clock_switch(self.state, int(r), *(int(getattr(q, f)[i]) for f in GAITQ_FIELDS))
 
     def reset_to_posture(self, robots: np.ndarray, near_q24: np.ndarray) -> None:
-        """Freeze ``robots`` at the starting posture (master phase 0), nearest to ``near_q24``.
+        """Freeze ``robots`` at the starting posture, each leg nearest its row of ``near_q24``."""
+        near = np.asarray(near_q24, dtype=np.int64).reshape(-1, N_LEGS)
+        for i, r in enumerate(np.asarray(robots, dtype=np.int64).ravel()):
+            clock_reset_to_posture(self.state, int(r), near[i])
 
-        Tripod A legs go to phase 0, B legs to phase 1/2; each leg's turn count is chosen so
-        that its posture angle is within half a turn of ``near_q24`` (its row of (len, 6)).
-        """
-        robots = np.asarray(robots, dtype=np.intp)
-        self.phase_q32[robots] = 0
-        self.phase_ext[robots] = 0
-        self.leg_phase_q32[robots] = _OFFSET
-        self.leg_turns[robots] = 0
-        self.evaluate(robots)
-        base = self.angle_q24[robots]
-        turns = asr(np.asarray(near_q24, dtype=np.int64) - base + (ANGLE_ONE >> 1), _TURN_SHIFT)
-        self.leg_turns[robots] = turns
-        self.angle_q24[robots] = base + (turns << _TURN_SHIFT)
-        self.omega_q16[robots] = 0
-
-    # ----- per tick ----------------------------------------------------------------------
     def step(self, running: np.ndarray, stopping: np.ndarray) -> np.ndarray:
-        """Advance one tick; ``running``/``stopping`` (N,) bool. Returns (N,) bool ``done``.
-
-        Running robots advance (legs ahead of their desired phase at reduced rate); a robot
-        that is also ``stopping`` clamps each leg, and the master, at its posture phase
-        (offset, master 0) and is ``done`` once all of them are there. Others stay frozen.
-        Integer only; every array written is preallocated (the returned ``done`` is a
-        scratch array overwritten by the next call).
-        """
-        inc, inc_leg, t1, t2, off = self._inc, self._inc_leg, self._t1, self._t2, self._off6
-        frozen = np.logical_not(running, out=self._frozen)
-        # this tick's whole-LSB advance: inc_q32 + the carry out of the Q56 extension word
-        np.add(self.phase_ext, self.inc_ext, out=self._ext)
-        np.right_shift(self._ext, PHASE_EXT_BITS, out=inc)
-        inc += self.inc_q32
-        np.bitwise_and(self._ext, PHASE_EXT_MASK, out=self._ext)
-        np.copyto(self.phase_ext, self._ext, where=running)
-        # lead over the desired phase: (leg - master - offset) mod 2**32, in [0, 2**31]
-        np.copyto(t1, self.phase_q32[:, None])
-        np.subtract(self.leg_phase_q32, t1, out=t1)
-        t1 -= off
-        wrap_u32(t1, out=t1)
-        np.right_shift(inc, 1, out=self._half_inc)
-        np.copyto(inc_leg, self._half_inc[:, None])
-        np.minimum(t1, inc_leg, out=t1)
-        np.copyto(inc_leg, inc[:, None])
-        inc_leg -= t1
-        np.copyto(self._inc_m, inc)
-        # stopping: no further than the posture phase
-        np.subtract(off, self.leg_phase_q32, out=t2)
-        wrap_u32(t2, out=t2)
-        np.minimum(inc_leg, t2, out=t2)
-        np.copyto(inc_leg, t2, where=stopping[:, None])
-        np.negative(self.phase_q32, out=self._rem_m)
-        wrap_u32(self._rem_m, out=self._rem_m)
-        np.minimum(self._inc_m, self._rem_m, out=self._rem_m)
-        np.copyto(self._inc_m, self._rem_m, where=stopping)
-        # frozen robots do not move
-        np.copyto(inc_leg, 0, where=frozen[:, None])
-        np.copyto(self._inc_m, 0, where=frozen)
-        self._accumulate(inc_leg, self._inc_m)
-        self.evaluate()
-        # feed-forward: segment slope times the leg's actual advance
-        np.less(self.leg_phase_q32, self._pd6, out=self._seg)
-        np.copyto(t1, self._k_fast6)
-        np.copyto(t1, self._k_slow6, where=self._seg)
-        np.multiply(inc_leg, t1, out=t1)
-        shift_round(t1, _FF_SHIFT, out=self.omega_q16)
-        np.equal(self.leg_phase_q32, off, out=self._seg)
-        done = np.all(self._seg, axis=1, out=self._done)
-        done &= stopping
-        np.equal(self.phase_q32, 0, out=self._b1)
-        done &= self._b1
-        # a finished stop sits exactly at phase 0: drop the sub-LSB remainder too
-        np.copyto(self.phase_ext, 0, where=done)
-        return done
-
-    def _accumulate(self, inc_leg: np.ndarray, inc_master: np.ndarray) -> None:
-        """Add phase increments (>= 0) with carry into the turn/cycle counters."""
-        self.leg_phase_q32 += inc_leg
-        np.right_shift(self.leg_phase_q32, _CARRY_SHIFT, out=self._t2)
-        self.leg_turns += self._t2
-        wrap_u32(self.leg_phase_q32, out=self.leg_phase_q32)
-        self.phase_q32 += inc_master
-        np.right_shift(self.phase_q32, _CARRY_SHIFT, out=self._carry)
-        self.cycle_count += self._carry
-        wrap_u32(self.phase_q32, out=self.phase_q32)
+        """Advance one tick; ``running``/``stopping`` (N,) bool. Returns (N,) bool ``done``
+        (a scratch array overwritten by the next call)."""
+        clock_step_all(
+            self.state, np.asarray(running, dtype=bool), np.asarray(stopping, dtype=bool), self._done
+        )
+        return self._done
 
     def evaluate(self, robots: np.ndarray | None = None) -> None:
         """Recompute ``angle_q24`` from phases and turns (all robots, or an index array)."""
-        if robots is None:
-            p, turns = self.leg_phase_q32, self.leg_turns
-            a0, s, pd, fast, span = self._a06, self._s6, self._pd6, self._fast6, self._span6
-            t1, t2, seg, out = self._t1, self._t2, self._seg, self.angle_q24
-            # products < 2**32 * 2**24 = 2**56: no 64-bit overflow
-            np.multiply(p, s, out=t1)
-            np.floor_divide(t1, pd, out=t1)
-            np.subtract(p, pd, out=t2)
-            t2 *= fast
-            np.floor_divide(t2, span, out=t2)
-            t2 += s
-            np.less(p, pd, out=seg)
-            np.copyto(t2, t1, where=seg)
-            np.left_shift(turns, _TURN_SHIFT, out=out)
-            out += a0
-            out += t2
-            return
-        robots = np.asarray(robots, dtype=np.intp)
-        p = self.leg_phase_q32[robots]
-        s = self.s_q24[robots][:, None]
-        pd = self.pd_q32[robots][:, None]
-        rel = np.where(
-            p < pd,
-            p * s // pd,
-            s + (p - pd) * self.fast_q24[robots][:, None] // self.span_q32[robots][:, None],
-        )
-        self.angle_q24[robots] = (
-            (self.leg_turns[robots] << _TURN_SHIFT) + self.a0_q24[robots][:, None] + rel
-        )
+        idx = range(self.n_robots) if robots is None else np.asarray(robots).ravel()
+        for r in idx:
+            clock_evaluate(self.state, int(r))
 
     def advance_phase(self, robot: int, delta_q32: int) -> None:
         """Advance one robot's master and all its legs by ``delta_q32`` PHASE LSB (>= 0).
@@ -378,10 +422,4 @@ class BuehlerClock:
         """
         if not 0 <= delta_q32 < _ADVANCE_LIMIT:
             raise ValueError(f"delta_q32 must be in [0, {_ADVANCE_LIMIT})")
-        inc_leg = np.zeros_like(self.leg_phase_q32)
-        inc_m = np.zeros_like(self.phase_q32)
-        inc_leg[robot] = delta_q32
-        inc_m[robot] = delta_q32
-        self._accumulate(inc_leg, inc_m)
-        self.evaluate()
-        self.omega_q16[robot] = 0
+        clock_advance(self.state, int(robot), int(delta_q32))

@@ -1,7 +1,8 @@
 """Every fixed-point format of the firmware, stated once, and the MCU's integer operations.
 
 A value in format ``Qf`` is an integer ``raw`` standing for ``raw / 2**f`` of its unit. All
-firmware state is held in numpy ``int64`` arrays (the leading axis is the robot); a format's
+firmware state is held in numpy ``int64`` arrays (the leading axis is the robot) that the
+compiled kernels (``firmware.jit``) loop over element by element; a format's
 *word* says how wide the MCU register is, i.e. where C would wrap or where the firmware
 saturates. The operations below reproduce what a 32-bit MCU with a 64-bit multiply-accumulate
 computes:
@@ -10,12 +11,11 @@ computes:
 - ``saturate`` / ``sat_i32``: explicit clamping, only where the firmware saturates on purpose.
 - ``asr``: arithmetic right shift, i.e. floor division by a power of two (``>>`` on a signed
   integer on every MCU compiler we target; numpy's ``>>`` on int64 does the same).
-- ``shift_round``: right shift rounding half up (add half an LSB, then floor shift);
-  ``shift_round_var`` does the same by a per-element shift count.
+- ``shift_round``: right shift rounding half up (add half an LSB, then floor shift).
 - ``mul_shift_round``: 32 x 32 -> 64-bit product, then ``shift_round``.
 - ``udiv``: division of non-negative operands (C's ``/`` and floor agree there).
 
-numpy int64 arithmetic wraps silently on overflow, like the MCU's 64-bit registers; every
+int64 arithmetic in a kernel wraps silently on overflow, like the MCU's 64-bit registers; every
 caller keeps its operands in ranges where no 64-bit overflow can happen (each use says why).
 Float conversions (``QFormat.from_real``) are for configuration time only, never the tick.
 """
@@ -26,6 +26,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from firmware.jit import kernel
 
 IntArray = np.ndarray  # numpy integer array (int64 unless stated)
 
@@ -141,92 +143,94 @@ INT32_MIN = -(1 << 31)
 INT32_MAX = (1 << 31) - 1
 
 
-# ----- operations (numpy int arrays or Python ints) --------------------------------------
-def wrap(x: IntArray, bits: int, signed: bool, out: IntArray | None = None) -> IntArray:
+# ----- operations (scalar integers; compiled into the kernels, callable from Python) --------
+# Each is an MCU integer operation on one value. Inside a kernel they inline; from Python
+# they take ints (or numpy integer scalars) and return an int.
+
+
+@kernel
+def wrap(x: int, bits: int, signed: bool) -> int:
     """Two's-complement wrap of ``x`` to a ``bits``-wide word (C cast / unsigned overflow).
 
     Unsigned: ``x mod 2**bits``; signed: into [-2**(bits-1), 2**(bits-1)). ``bits`` <= 63.
     """
     mask = (1 << bits) - 1
     if not signed:
-        return np.bitwise_and(x, mask, out=out)
+        return x & mask
     half = 1 << (bits - 1)
-    r = np.add(x, half, out=out)
-    np.bitwise_and(r, mask, out=r)
-    return np.subtract(r, half, out=r)
+    return ((x + half) & mask) - half
 
 
-def wrap_u16(x: IntArray, out: IntArray | None = None) -> IntArray:
+@kernel
+def wrap_u16(x: int) -> int:
     """``x mod 2**16`` (the encoder register)."""
-    return wrap(x, 16, False, out)
+    return x & 0xFFFF
 
 
-def wrap_i16(x: IntArray, out: IntArray | None = None) -> IntArray:
+@kernel
+def wrap_i16(x: int) -> int:
     """``x`` wrapped to int16: the wrap-safe difference of two 16-bit counter readings."""
-    return wrap(x, 16, True, out)
+    return ((x + 0x8000) & 0xFFFF) - 0x8000
 
 
-def wrap_u32(x: IntArray, out: IntArray | None = None) -> IntArray:
+@kernel
+def wrap_u32(x: int) -> int:
     """``x mod 2**32`` (the phase accumulator)."""
-    return wrap(x, 32, False, out)
+    return x & 0xFFFFFFFF
 
 
-def wrap_i32(x: IntArray, out: IntArray | None = None) -> IntArray:
+@kernel
+def wrap_i32(x: int) -> int:
     """``x`` wrapped to int32 (a C cast to ``int32_t``)."""
-    return wrap(x, 32, True, out)
+    return ((x + 0x80000000) & 0xFFFFFFFF) - 0x80000000
 
 
-def saturate(
-    x: IntArray, lo: int | IntArray, hi: int | IntArray, out: IntArray | None = None
-) -> IntArray:
+@kernel
+def saturate(x: int, lo: int, hi: int) -> int:
     """Clamp ``x`` to [lo, hi] (the firmware's deliberate saturation)."""
-    return np.clip(x, lo, hi, out=out)
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
 
 
-def sat_i32(x: IntArray, out: IntArray | None = None) -> IntArray:
+@kernel
+def sat_i32(x: int) -> int:
     """Clamp to the int32 range (a saturating narrowing, as ``__SSAT(x, 32)``)."""
-    return np.clip(x, INT32_MIN, INT32_MAX, out=out)
+    if x < -2147483648:
+        return -2147483648
+    if x > 2147483647:
+        return 2147483647
+    return x
 
 
-def asr(x: IntArray, n: int, out: IntArray | None = None) -> IntArray:
+@kernel
+def asr(x: int, n: int) -> int:
     """Arithmetic right shift by ``n`` >= 0: ``floor(x / 2**n)`` (rounds toward -inf)."""
-    return np.right_shift(x, n, out=out)
+    return x >> n
 
 
-def shift_round(x: IntArray, n: int, out: IntArray | None = None) -> IntArray:
+@kernel
+def shift_round(x: int, n: int) -> int:
     """Right shift by ``n`` >= 0 rounding half up: ``floor(x / 2**n + 1/2)``.
 
-    Implemented as add-half-then-``asr``; ties go toward +inf (-2.5 -> -2, 2.5 -> 3).
+    Implemented as add-half-then-``asr``; ties go toward +inf (-2.5 -> -2, 2.5 -> 3). The
+    half is ``(1 << n) >> 1``, 0 for ``n = 0`` (then the result is ``x``).
     """
-    if n == 0:
-        return np.add(x, 0, out=out)
-    r = np.add(x, 1 << (n - 1), out=out)
-    return np.right_shift(r, n, out=r)
+    return (x + ((1 << n) >> 1)) >> n
 
 
-def shift_round_var(
-    x: IntArray, n: IntArray, half: IntArray, out: IntArray | None = None
-) -> IntArray:
-    """``shift_round`` by a per-element shift ``n`` >= 0, with ``half = (1 << n) >> 1``.
-
-    ``half`` is passed in (precomputed when the shift is configured) so that the tick does not
-    recompute it; for ``n = 0`` it is 0 and the result is ``x``.
-    """
-    r = np.add(x, half, out=out)
-    return np.right_shift(r, n, out=r)
-
-
-def mul_shift_round(
-    a: IntArray, b: IntArray | int, n: int, out: IntArray | None = None
-) -> IntArray:
+@kernel
+def mul_shift_round(a: int, b: int, n: int) -> int:
     """``shift_round(a * b, n)`` with a 64-bit product (operands must fit int32 each)."""
-    r = np.multiply(a, b, out=out)
-    return shift_round(r, n, out=r)
+    return (a * b + ((1 << n) >> 1)) >> n
 
 
-def udiv(a: IntArray, b: IntArray | int, out: IntArray | None = None) -> IntArray:
+@kernel
+def udiv(a: int, b: int) -> int:
     """``a / b`` for ``a >= 0`` and ``b > 0``, truncated (C's ``/`` and floor agree here)."""
-    return np.floor_divide(a, b, out=out)
+    return a // b
 
 
 def round_div(a: int, b: int) -> int:

@@ -6,11 +6,14 @@ complete command against the lane's current state and configuration and returns 
 as a robot index outside the board or a sequence counter outside 0..255); accepted commands
 are parked in per-lane slots, which ``Firmware.tick()`` swaps in at its start (tick step 1).
 
-``StagingMixin`` is one half of ``firmware.core.Firmware``; it owns the slots
-(``_init_staging``) and reads the core's state arrays (``_state``, ``_has_gait``, ...).
+``StagingMixin`` is one half of ``firmware.core.Firmware``; it owns the slots, a
+:class:`Staged` of integer arrays that the compiled tick reads and clears
+(``_init_staging``), and reads the core's state arrays (``_state``, ``_has_gait``, ...).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -34,6 +37,32 @@ ALLOWED_REQUESTS = {
 SEQ_RANGE = (0, 255)  # a command's sequence counter (one byte on the bus)
 
 
+class Staged(NamedTuple):
+    """Commands validated and parked for the next tick, per robot (N,) unless stated.
+
+    ``mode`` 0 or a ModeRequest, ``from_state`` the state it was checked in; ``gait`` a
+    quantised gait is parked in ``a0_q24`` .. ``k_fast`` (GaitQ's fields) with its ``seq``
+    and ``raws`` (N, 4) (its GAIT_CMD values, for GAIT_STATUS); ``estop``; ``feed`` a
+    watchdog feed; ``config`` a configuration is parked in the staged constants.
+    """
+
+    mode: np.ndarray
+    from_state: np.ndarray
+    gait: np.ndarray
+    a0_q24: np.ndarray
+    s_q24: np.ndarray
+    pd_q32: np.ndarray
+    inc_q32: np.ndarray
+    inc_ext: np.ndarray
+    k_slow: np.ndarray
+    k_fast: np.ndarray
+    seq: np.ndarray
+    raws: np.ndarray
+    estop: np.ndarray
+    feed: np.ndarray
+    config: np.ndarray
+
+
 def _is_int(v: object) -> bool:
     return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
@@ -51,16 +80,20 @@ class StagingMixin:
     _max_step: np.ndarray
 
     def _init_staging(self, n: int) -> None:
-        self._st_mode = np.zeros(n, np.int64)  # 0 = none, else a ModeRequest
-        self._st_from = np.zeros(n, np.int64)  # the state the request was checked against
-        self._st_gait = np.zeros(n, bool)
-        self._st_q = {f: np.zeros(n, np.int64) for f in GAITQ_FIELDS}
-        self._st_seq = np.zeros(n, np.int64)
-        self._st_config: dict[int, FirmwareConfig] = {}
-        self._st_estop = np.zeros(n, bool)
-        self._st_feed = np.zeros(n, bool)
-        self._dirty = False  # something other than a watchdog feed is staged
-        self._fed = False  # a watchdog feed is staged
+        z = np.zeros(n, np.int64)
+        b = np.zeros(n, bool)
+        self.staged = Staged(
+            z.copy(), z.copy(), b.copy(), *(z.copy() for _ in GAITQ_FIELDS),
+            z.copy(), np.zeros((n, 4), np.int64), b.copy(), b.copy(), b.copy(),
+        )  # fmt: skip
+        st = self.staged
+        self._st_mode, self._st_from, self._st_gait = st.mode, st.from_state, st.gait
+        self._st_q = {f: getattr(st, f) for f in GAITQ_FIELDS}
+        self._st_seq, self._st_estop, self._st_feed = st.seq, st.estop, st.feed
+        self._st_config: dict[int, FirmwareConfig] = {}  # the configs behind st.config
+
+    def _stage_constants(self, r: int, config: FirmwareConfig) -> None:  # pragma: no cover
+        raise NotImplementedError  # Firmware provides it
 
     def _robot(self, robot: int) -> int:
         if not _is_int(robot) or not 0 <= robot < self.n_robots:
@@ -131,10 +164,12 @@ class StagingMixin:
         for f in GAITQ_FIELDS:
             self._st_q[f][lanes] = getattr(q, f)[ok]
         self._st_seq[lanes] = sq[ok]
+        scales = np.array([1000.0, 1000.0, 1000.0, 100.0])
+        values = np.stack([ts[ok], t0[ok], dc[ok], om[ok]], axis=-1).astype(np.float64)
+        self.staged.raws[lanes] = np.floor(values * scales + 0.5).astype(np.int64)
         slots = 1 - self._slot[lanes]
-        self._gait_slots[lanes, slots] = np.stack([ts[ok], t0[ok], dc[ok], om[ok]], axis=-1)
+        self._gait_slots[lanes, slots] = values
         self._st_gait[lanes] = True
-        self._dirty |= bool(lanes.size)
         return codes
 
     def stage_mode(self, robot: int, request: ModeRequest) -> ResultCode:
@@ -150,7 +185,6 @@ class StagingMixin:
             return ResultCode.WRONG_STATE
         self._st_mode[r] = int(req)
         self._st_from[r] = self._state[r]
-        self._dirty = True
         return ResultCode.ACCEPTED
 
     def stage_config(self, robot: int, config: FirmwareConfig) -> ResultCode:
@@ -171,7 +205,8 @@ class StagingMixin:
             if int(codes) != ResultCode.ACCEPTED:
                 return ResultCode(int(codes))
         self._st_config[r] = config
-        self._dirty = True
+        self._stage_constants(r, config)
+        self.staged.config[r] = True
         return ResultCode.ACCEPTED
 
     def stage_estop(self, robot: int | None = None) -> None:
@@ -180,9 +215,7 @@ class StagingMixin:
             self._st_estop[:] = True
         else:
             self._st_estop[self._robot(robot)] = True
-        self._dirty = True
 
     def feed_watchdog(self, robot: int) -> None:
         """Host heartbeat for lane ``robot``: restarts its watchdog at the next tick."""
         self._st_feed[self._robot(robot)] = True
-        self._fed = True

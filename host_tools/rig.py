@@ -24,12 +24,44 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from host_tools.plant.body import DEFAULT_OVERLAP_RULE, BodyIntegrator
+from firmware.board.board import BoardState
+from firmware.jit import kernel
+from host_tools.plant.body import (
+    DEFAULT_OVERLAP_RULE,
+    BodyConsts,
+    BodyIntegrator,
+    BodyState,
+    body_update,
+)
 from host_tools.plant.forces import ANISOTROPIC, ForceLaw
-from host_tools.plant.load import load_torque
+from host_tools.plant.load import OMEGA_EPS_RAD_S, leg_load_torque
 
 if TYPE_CHECKING:
     from firmware.emulator import Emulator
+
+
+@kernel
+def rig_pre_step(
+    body: BodyState, k: BodyConsts, board: BoardState, terrain: bool, r: int, t_s: float
+) -> None:
+    """The rig's work for robot ``r`` before the board steps (see the module doc).
+
+    The grains are judged by the legs' speed at the sample time (the board's truth speed at
+    the end of the last tick), so the interval mean of ``body_update`` is taken over that one
+    speed.
+    """
+    angle = board.leg_angle_rad[r]
+    vel = board.leg_velocity_rad_s[r]
+    if body.has_prev[r]:
+        for leg in range(angle.shape[0]):
+            body.vel_prev[r, leg] = vel[leg]
+    body_update(body, k, r, t_s, angle, vel, True)
+    if terrain:
+        for leg in range(angle.shape[0]):
+            board.load_leg_nm[r, leg] = leg_load_torque(
+                k.law, angle[leg], vel[leg], body.solid[r, leg], body.load_share[r, leg],
+                OMEGA_EPS_RAD_S,
+            )  # fmt: skip
 
 
 class TerrainRig:
@@ -67,15 +99,13 @@ class TerrainRig:
     # -- the hook ------------------------------------------------------------------------------
     def _pre_step(self, emulator: Emulator) -> None:
         board = emulator.board
-        angle = board.leg_angle_rad
-        velocity = board.leg_velocity_rad_s
-        position = self.body.update(board.now_us * 1e-6, angle, velocity)
-        if self.terrain:
-            board.load_torque_nm = load_torque(
-                angle, velocity, self.body.solid, self.law, self.body.load_share
-            )
+        t_s = board.now_us * 1e-6
+        for r in range(emulator.n_robots):
+            rig_pre_step(self.body.state, self.body.consts, board.state, self.terrain, r, t_s)
         if self.history is not None:
-            self.history.append((board.now_us, np.array(angle), np.array(position)))
+            self.history.append(
+                (board.now_us, np.array(board.leg_angle_rad), np.array(self.body.position_m))
+            )
 
     def close(self) -> None:
         """Detach from the emulator (idempotent)."""

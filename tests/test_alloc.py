@@ -50,7 +50,8 @@ def running(n: int, watchdog: bool) -> tuple[Firmware, list[np.ndarray]]:
 def tick_peak_bytes(n: int, watchdog: bool) -> int:
     """Peak traced allocation [bytes] above the start while 100 RUN ticks run."""
     fw, readings = running(n, watchdog)
-    fw.tick(readings[0])
+    for k in range(10):  # warm: the kernel's dispatcher caches its argument types
+        fw.tick(readings[k % len(readings)])
     tracemalloc.start()
     try:
         base = tracemalloc.get_traced_memory()[0]

@@ -24,14 +24,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from firmware.board.encoder import QuadratureEncoders
-from firmware.board.motor import MotorBank, MotorParams
-from firmware.board.pwm import PwmRegisters
+from firmware.board.encoder import QuadratureEncoders, encoder_position
+from firmware.board.motor import MotorBank, MotorConsts, MotorParams, motor_advance
+from firmware.board.pwm import PwmRegisters, pwm_register
 from firmware.board.timer import DEFAULT_TICK_US, Timer
+from firmware.jit import kernel
 
 N_LEGS = 6
 N_ROBOTS_MAX = 10_000_000
@@ -99,6 +101,79 @@ class BoardConfig(MotorParams):
         )
 
 
+class BoardState(NamedTuple):
+    """The board's arrays, all (N, 6), owned by its peripherals (a kernel argument):
+    ``duty_q15`` / ``voltage_v`` (PWM), ``angle_rad`` / ``velocity_rad_s`` / ``current_a``
+    (motors, motor coordinates), ``position_counts`` / ``counter`` (encoders),
+    ``load_leg_nm`` (external load, leg coordinates), ``leg_angle_rad`` /
+    ``leg_velocity_rad_s`` (truth, leg coordinates)."""
+
+    duty_q15: np.ndarray
+    voltage_v: np.ndarray
+    angle_rad: np.ndarray
+    velocity_rad_s: np.ndarray
+    current_a: np.ndarray
+    position_counts: np.ndarray
+    counter: np.ndarray
+    load_leg_nm: np.ndarray
+    leg_angle_rad: np.ndarray
+    leg_velocity_rad_s: np.ndarray
+
+
+class BoardConsts(NamedTuple):
+    """Board constants: motor integrator, volts per PWM count, encoder counts per radian,
+    and the mounting (``sign``, ``offset_rad``: (6,) floats)."""
+
+    motor: MotorConsts
+    volts_per_count: float
+    counts_per_rad: float
+    sign: np.ndarray
+    offset_rad: np.ndarray
+
+
+@kernel
+def board_publish(b: BoardState, k: BoardConsts, r: int) -> None:
+    """Latch robot ``r``'s encoders and truth angles from its motors."""
+    for leg in range(N_LEGS):
+        phi = b.angle_rad[r, leg]
+        pos = encoder_position(phi, k.counts_per_rad)
+        b.position_counts[r, leg] = pos
+        b.counter[r, leg] = pos & 0xFFFF  # the modulo-65536 wrap of the register
+        b.leg_angle_rad[r, leg] = phi * k.sign[leg] + k.offset_rad[leg]
+        b.leg_velocity_rad_s[r, leg] = b.velocity_rad_s[r, leg] * k.sign[leg]
+
+
+@kernel
+def board_step(b: BoardState, k: BoardConsts, r: int, pwm_q15: np.ndarray) -> None:
+    """One control tick of robot ``r``'s board: write the PWM registers (saturating), hold
+    voltage and load, integrate the motors, latch the encoders. ``pwm_q15`` (6,) int64."""
+    for leg in range(N_LEGS):
+        duty = pwm_register(pwm_q15[leg])
+        b.duty_q15[r, leg] = duty
+        volts = duty * k.volts_per_count
+        b.voltage_v[r, leg] = volts
+        load = b.load_leg_nm[r, leg] * k.sign[leg]  # to motor coordinates
+        phi, w, amps = motor_advance(k.motor, b.angle_rad[r, leg], b.velocity_rad_s[r, leg], volts, load)
+        b.angle_rad[r, leg] = phi
+        b.velocity_rad_s[r, leg] = w
+        b.current_a[r, leg] = amps
+    board_publish(b, k, r)
+
+
+@kernel
+def board_step_all(b: BoardState, k: BoardConsts, pwm_q15: np.ndarray) -> None:
+    """``board_step`` for every robot; ``pwm_q15`` (N, 6) int64."""
+    for r in range(b.duty_q15.shape[0]):
+        board_step(b, k, r, pwm_q15[r])
+
+
+@kernel
+def board_publish_all(b: BoardState, k: BoardConsts) -> None:
+    """``board_publish`` for every robot."""
+    for r in range(b.duty_q15.shape[0]):
+        board_publish(b, k, r)
+
+
 def _read_only(array: np.ndarray) -> np.ndarray:
     view = array.view()
     view.flags.writeable = False
@@ -149,9 +224,17 @@ class Board:
         self.motors = MotorBank(self.shape, config, self.timer.tick_us)
 
         self._load_leg = np.zeros(self.shape, dtype=np.float64)
-        self._load_motor = np.zeros(self.shape, dtype=np.float64)
         self._leg_angle = np.zeros(self.shape, dtype=np.float64)
         self._leg_velocity = np.zeros(self.shape, dtype=np.float64)
+        m, e, p = self.motors, self.encoders, self.pwm_registers
+        #: the named state and constants the compiled step runs on
+        self.state = BoardState(
+            p.duty_q15, p.voltage_v, m.angle_rad, m.velocity_rad_s, m.current_a,
+            e.position_counts, e.counter, self._load_leg, self._leg_angle, self._leg_velocity,
+        )  # fmt: skip
+        self.consts = BoardConsts(
+            m.consts, p.volts_per_count, e.counts_per_rad, self._sign.copy(), self._offset.copy()
+        )
         self._counts_ro = _read_only(self.encoders.counter)
         self._pwm_ro = _read_only(self.pwm_registers.duty_q15)
         self._angle_ro = _read_only(self._leg_angle)
@@ -213,10 +296,8 @@ class Board:
         ``pwm_q15``: integer Q15 duties broadcastable to (N, 6); values beyond +-32767
         saturate. A wrong dtype or shape raises before anything moves.
         """
-        self.pwm_registers.write(pwm_q15)
-        np.multiply(self._load_leg, self._sign, out=self._load_motor)
-        self.motors.advance(self.pwm_registers.voltage_v, self._load_motor)
-        self._publish()
+        self.pwm_registers.write(pwm_q15)  # validates; the step writes the same values again
+        board_step_all(self.state, self.consts, self.pwm_registers.duty_q15)
         self.timer.advance()
 
     def set_leg_angle(self, angle_rad: ArrayLike, velocity_rad_s: ArrayLike = 0.0) -> None:
@@ -238,10 +319,7 @@ class Board:
 
     # ----- internals -----
     def _publish(self) -> None:
-        self.encoders.update(self.motors.angle_rad)
-        np.multiply(self.motors.angle_rad, self._sign, out=self._leg_angle)
-        self._leg_angle += self._offset
-        np.multiply(self.motors.velocity_rad_s, self._sign, out=self._leg_velocity)
+        board_publish_all(self.state, self.consts)
 
     def _leg_array(self, name: str, value: ArrayLike, unit: str) -> np.ndarray:
         try:

@@ -23,6 +23,8 @@ import math
 
 import numpy as np
 
+from firmware.jit import kernel
+
 COUNTER_BITS = 16
 COUNTER_MODULUS = 1 << COUNTER_BITS  # 65536
 
@@ -40,6 +42,23 @@ def counter_delta(new: np.ndarray, old: np.ndarray) -> np.ndarray:
     """
     diff = (np.asarray(new, dtype=np.int64) - np.asarray(old, dtype=np.int64)) & 0xFFFF
     return np.where(diff >= COUNTER_MODULUS // 2, diff - COUNTER_MODULUS, diff)
+
+
+@kernel
+def encoder_position(motor_angle_rad: float, counts_per_rad: float) -> int:
+    """Multi-turn edge count of a shaft angle: ``floor(angle * counts_per_rad)``."""
+    return np.int64(math.floor(motor_angle_rad * counts_per_rad))
+
+
+@kernel
+def encoder_update_all(
+    motor_angle_rad: np.ndarray, counts_per_rad: float, position: np.ndarray, counter: np.ndarray
+) -> None:
+    """Latch every counter (same-shape arrays): multi-turn count and its 16-bit register."""
+    a, p, c = motor_angle_rad.ravel(), position.ravel(), counter.ravel()
+    for i in range(a.size):
+        p[i] = encoder_position(a[i], counts_per_rad)
+        c[i] = p[i] & 0xFFFF
 
 
 class QuadratureEncoders:
@@ -60,7 +79,6 @@ class QuadratureEncoders:
         self.counts_per_rad: float = counts_per_motor_rev * gear_ratio / (2.0 * math.pi)
         self.position_counts = np.zeros(self.shape, dtype=np.int64)
         self.counter = np.zeros(self.shape, dtype=np.uint16)
-        self._scratch = np.zeros(self.shape, dtype=np.float64)
 
     @property
     def counts_per_leg_rev(self) -> float:
@@ -69,8 +87,9 @@ class QuadratureEncoders:
 
     def update(self, motor_angle_rad: np.ndarray) -> None:
         """Latch the counters from output-shaft angles [rad, motor coordinates]."""
-        np.multiply(motor_angle_rad, self.counts_per_rad, out=self._scratch)
-        np.floor(self._scratch, out=self._scratch)
-        np.copyto(self.position_counts, self._scratch, casting="unsafe")
-        # int64 -> uint16 keeps the low 16 bits: the modulo-65536 wrap of the register
-        np.copyto(self.counter, self.position_counts, casting="unsafe")
+        encoder_update_all(
+            np.ascontiguousarray(motor_angle_rad, dtype=np.float64),
+            self.counts_per_rad,
+            self.position_counts,
+            self.counter,
+        )

@@ -34,11 +34,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from firmware.board.timer import US_PER_S, validate_tick_us
+from firmware.jit import kernel
 
 SUBSTEPS_MAX = 1000
 
@@ -128,38 +130,108 @@ class MotorParams:
         return self.inertia_kgm2 / self.damping_nm_s
 
 
+class MotorConsts(NamedTuple):
+    """Per-sub-step constants of the integrator (floats, motor coordinates; a kernel argument).
+
+    ``h`` sub-step [s]; ``decay`` exp(-h/tau); ``angle_gain`` tau (1 - exp(-h/tau)) [s];
+    ``inv_b`` 1/b [rad/(N m s)]; ``k_drive`` Kt G / R [N m/V]; ``k_emf`` Kt G [V s/rad];
+    ``inv_r`` 1/R [1/ohm]; ``fc`` Coulomb friction [N m]; ``w_eps`` its smoothing [rad/s];
+    ``substeps``.
+    """
+
+    h: float
+    decay: float
+    angle_gain: float
+    inv_b: float
+    k_drive: float
+    k_emf: float
+    inv_r: float
+    fc: float
+    w_eps: float
+    substeps: int
+
+
+def motor_consts(p: MotorParams, tick_us: int) -> MotorConsts:
+    """The integrator constants of ``p`` for a tick of ``tick_us`` [us] (configuration time)."""
+    h = validate_tick_us(tick_us) / US_PER_S / p.substeps  # [s] sub-step length
+    tau = p.time_constant_s
+    return MotorConsts(
+        h=h,
+        decay=math.exp(-h / tau),
+        angle_gain=tau * -math.expm1(-h / tau),
+        inv_b=1.0 / p.damping_nm_s,
+        k_drive=p.torque_per_volt_nm_per_v,
+        k_emf=p.output_torque_constant_nm_per_a,
+        inv_r=1.0 / p.resistance_ohm,
+        fc=p.coulomb_friction_nm,
+        w_eps=p.coulomb_smoothing_rad_s,
+        substeps=p.substeps,
+    )
+
+
+@kernel
+def motor_advance(
+    m: MotorConsts, phi: float, w: float, voltage_v: float, load_nm: float
+) -> tuple[float, float, float]:
+    """One control tick of one motor with voltage [V] and load [N m] held.
+
+    Returns ``(phi, w, current)``: angle [rad], speed [rad/s] and winding current [A] at the
+    end of the tick. Float operations in a fixed order (no fast-math), so the result is the
+    same for every lane and every batch size.
+    """
+    # constant drive torque over the tick: (Kt G / R) V + tau_load
+    drive = voltage_v * m.k_drive + load_nm
+    w_inf = drive * m.inv_b
+    for _ in range(m.substeps):
+        if m.fc != 0.0:
+            # w_inf = (drive - F_c w / (|w| + w_eps)) / b, friction frozen this sub-step
+            w_inf = ((w / (abs(w) + m.w_eps)) * -m.fc + drive) * m.inv_b
+        dw = w - w_inf
+        # exact: phi += w_inf h + (w - w_inf) tau (1 - exp(-h/tau))
+        phi = phi + dw * m.angle_gain
+        phi = phi + w_inf * m.h
+        # exact: w = w_inf + (w - w_inf) exp(-h/tau)
+        w = dw * m.decay + w_inf
+    # i = (V - Kt G w) / R at the end of the tick
+    return phi, w, (w * -m.k_emf + voltage_v) * m.inv_r
+
+
+@kernel
+def motor_advance_all(
+    m: MotorConsts,
+    phi: np.ndarray,
+    w: np.ndarray,
+    current: np.ndarray,
+    voltage_v: np.ndarray,
+    load_nm: np.ndarray,
+) -> None:
+    """``motor_advance`` for every motor of same-shape float arrays (in place)."""
+    p, v, c = phi.ravel(), w.ravel(), current.ravel()
+    vv, ll = voltage_v.ravel(), load_nm.ravel()
+    for i in range(p.size):
+        p[i], v[i], c[i] = motor_advance(m, p[i], v[i], vv[i], ll[i])
+
+
 class MotorBank:
     """State and integrator of ``shape`` motors (normally ``(n_robots, 6)``), motor coordinates.
 
     ``angle_rad`` / ``velocity_rad_s``: output-shaft angle [rad] and speed [rad/s];
     ``current_a``: winding current [A] at the end of the last tick. All float64 arrays, updated
-    in place. Call ``advance(voltage_v, load_torque_nm)`` once per control tick.
+    in place. Call ``advance(voltage_v, load_torque_nm)`` once per control tick; the board's
+    compiled step calls :func:`motor_advance` on the same arrays.
     """
 
     def __init__(self, shape: tuple[int, ...], params: MotorParams, tick_us: int):
         self.shape = tuple(shape)
         self.params = params  # frozen and validated on construction
         self.tick_us = validate_tick_us(tick_us)
-        p = self.params
-        self.substeps: int = p.substeps
-        h = self.tick_us / US_PER_S / p.substeps  # [s] sub-step length
-        tau = p.time_constant_s
-        self._h = h
-        self._decay = math.exp(-h / tau)  # speed decay factor per sub-step
-        self._angle_gain = tau * -math.expm1(-h / tau)  # integral of the decay over a sub-step
-        self._inv_b = 1.0 / p.damping_nm_s
-        self._k_drive = p.torque_per_volt_nm_per_v
-        self._k_emf = p.output_torque_constant_nm_per_a
-        self._inv_r = 1.0 / p.resistance_ohm
-        self._fc = p.coulomb_friction_nm
-        self._w_eps = p.coulomb_smoothing_rad_s
-
+        self.substeps: int = params.substeps
+        self.consts = motor_consts(params, self.tick_us)
+        self._k_emf = self.consts.k_emf
+        self._inv_r = self.consts.inv_r
         self.angle_rad = np.zeros(self.shape, dtype=np.float64)
         self.velocity_rad_s = np.zeros(self.shape, dtype=np.float64)
         self.current_a = np.zeros(self.shape, dtype=np.float64)
-        self._drive = np.zeros(self.shape, dtype=np.float64)
-        self._w_inf = np.zeros(self.shape, dtype=np.float64)
-        self._dw = np.zeros(self.shape, dtype=np.float64)
 
     def set_state(self, angle_rad: ArrayLike, velocity_rad_s: ArrayLike = 0.0) -> None:
         """Place the motors (broadcast to ``shape``); the current is recomputed at V = 0."""
@@ -173,35 +245,11 @@ class MotorBank:
         Both inputs are ``shape`` float arrays in motor coordinates (load positive = pushing
         the motor angle up). No allocation.
         """
-        w = self.velocity_rad_s
-        phi = self.angle_rad
-        w_inf = self._w_inf
-        dw = self._dw
-        drive = self._drive
-        # constant drive torque over the tick: (Kt G / R) V + tau_load
-        np.multiply(voltage_v, self._k_drive, out=drive)
-        drive += load_torque_nm
-        if self._fc == 0.0:
-            np.multiply(drive, self._inv_b, out=w_inf)
-        for _ in range(self.substeps):
-            if self._fc != 0.0:
-                # w_inf = (drive - F_c w / (|w| + w_eps)) / b, friction frozen this sub-step
-                np.abs(w, out=w_inf)
-                w_inf += self._w_eps
-                np.divide(w, w_inf, out=w_inf)
-                w_inf *= -self._fc
-                w_inf += drive
-                w_inf *= self._inv_b
-            np.subtract(w, w_inf, out=dw)
-            # exact: phi += w_inf h + (w - w_inf) tau (1 - exp(-h/tau)); w as scratch
-            np.multiply(dw, self._angle_gain, out=w)
-            phi += w
-            np.multiply(w_inf, self._h, out=w)
-            phi += w
-            # exact: w = w_inf + (w - w_inf) exp(-h/tau)
-            np.multiply(dw, self._decay, out=w)
-            w += w_inf
-        # i = (V - Kt G w) / R at the end of the tick
-        np.multiply(w, -self._k_emf, out=self.current_a)
-        self.current_a += voltage_v
-        self.current_a *= self._inv_r
+        motor_advance_all(
+            self.consts,
+            self.angle_rad,
+            self.velocity_rad_s,
+            self.current_a,
+            np.ascontiguousarray(voltage_v, dtype=np.float64),
+            np.ascontiguousarray(load_torque_nm, dtype=np.float64),
+        )

@@ -17,9 +17,32 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from firmware.jit import kernel
+
 PWM_Q15_MAX = 32767  # largest register value (duty ~ +1)
 PWM_Q15_MIN = -32767  # smallest register value (duty ~ -1)
 PWM_Q15_ONE = 1 << 15  # register value that would mean duty exactly 1.0
+
+
+@kernel
+def pwm_register(duty_q15: int) -> int:
+    """The value a compare register holds after a write of ``duty_q15`` (saturated)."""
+    if duty_q15 > PWM_Q15_MAX:
+        return PWM_Q15_MAX
+    if duty_q15 < PWM_Q15_MIN:
+        return PWM_Q15_MIN
+    return duty_q15
+
+
+@kernel
+def pwm_write_all(
+    duty_in: np.ndarray, duty_q15: np.ndarray, voltage_v: np.ndarray, volts_per_count: float
+) -> None:
+    """Write every register (same-shape int64 arrays) and its bridge voltage [V]."""
+    d_in, d, v = duty_in.ravel(), duty_q15.ravel(), voltage_v.ravel()
+    for i in range(d.size):
+        d[i] = pwm_register(d_in[i])
+        v[i] = d[i] * volts_per_count
 
 
 class PwmRegisters:
@@ -57,12 +80,12 @@ class PwmRegisters:
                 duty_q15 = np.minimum(duty_q15, PWM_Q15_MAX)
             duty_q15 = duty_q15.astype(np.int64)
         try:
-            np.clip(duty_q15, PWM_Q15_MIN, PWM_Q15_MAX, out=self.duty_q15)
+            duty = np.ascontiguousarray(np.broadcast_to(duty_q15, self.shape))
         except ValueError as exc:
             raise ValueError(
                 f"PWM array of shape {duty_q15.shape} does not fit the registers {self.shape}"
             ) from exc
-        np.multiply(self.duty_q15, self.volts_per_count, out=self.voltage_v)
+        pwm_write_all(duty, self.duty_q15, self.voltage_v, self.volts_per_count)
 
     def reset(self) -> None:
         """All duties to 0 (bridge braking)."""

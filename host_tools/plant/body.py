@@ -32,12 +32,15 @@ Ideal clock-following legs for tests and figures are in :mod:`host_tools.plant.i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+from firmware.jit import kernel
+from host_tools.plant.forces import ANISOTROPIC, ForceLaw, LawConsts, law_fluidised, law_solid_range
 
 TRIPOD_A = (0, 3, 4)
 TRIPOD_B = (1, 2, 5)
@@ -72,6 +75,46 @@ def _wrap(theta: NDArray) -> NDArray:
     return (theta + np.pi) % TWO_PI - np.pi
 
 
+@kernel
+def interval_leg(
+    k: LawConsts, theta_a: float, theta_b: float, dt_s: float, omega_rad_s: float, has_omega: bool
+) -> tuple[float, bool, bool]:
+    """Exact advance of one leg over the interval ``[theta_a, theta_b]`` (see interval_step)."""
+    d_theta = theta_b - theta_a
+    omega = omega_rad_s if has_omega else d_theta / dt_s
+    lo, hi, ok = law_solid_range(k, omega)
+    start = min(theta_a, theta_b)
+    a_w = start - TWO_PI * math.floor((start + math.pi) / TWO_PI)  # in [-pi, pi)
+    b_w = a_w + abs(d_theta)
+    advance = 0.0
+    for turn in range(2):  # an interval that crosses +pi meets the next turn's interval
+        shift = TWO_PI * turn
+        low = max(a_w, lo + shift)
+        high = min(b_w, hi + shift)
+        # overlaps below ANGLE_EPS are wrap round-off at a boundary, not a step
+        if ok and high > low + ANGLE_EPS:
+            advance += math.sin(high) - math.sin(low)
+    advance *= k.radius_m * np.sign(d_theta)
+    end = (theta_b + math.pi) % TWO_PI - math.pi
+    return advance, not law_fluidised(k, omega), ok and end >= lo and end <= hi
+
+
+@kernel
+def _interval_array(
+    k: LawConsts,
+    a: np.ndarray,
+    b: np.ndarray,
+    dt: np.ndarray,
+    om: np.ndarray,
+    has_omega: bool,
+    adv: np.ndarray,
+    slow: np.ndarray,
+    solid: np.ndarray,
+) -> None:
+    for i in range(a.size):
+        adv[i], slow[i], solid[i] = interval_leg(k, a[i], b[i], dt[i], om[i], has_omega)
+
+
 def interval_step(
     theta_a: NDArray,
     theta_b: NDArray,
@@ -86,24 +129,18 @@ def interval_step(
     alone would give [m], whether the leg turns no faster than the critical speed, and
     whether the ground under it is solid at ``theta_b``.
     """
-    d_theta = theta_b - theta_a
-    omega = d_theta / dt_s if omega_rad_s is None else omega_rad_s
-    lo, hi, ok = law.solid_range(omega)
-    start = np.minimum(theta_a, theta_b)
-    shift = TWO_PI * np.floor((start + np.pi) / TWO_PI)
-    a_w = start - shift  # in [-pi, pi)
-    b_w = a_w + np.abs(d_theta)
-    advance = np.zeros(np.broadcast(a_w, lo).shape)
-    for k in (0.0, TWO_PI):  # an interval that crosses +pi meets the next turn's interval
-        low = np.maximum(a_w, lo + k)
-        high = np.minimum(b_w, hi + k)
-        # overlaps below ANGLE_EPS are wrap round-off at a boundary, not a step
-        advance += np.where(ok & (high > low + ANGLE_EPS), np.sin(high) - np.sin(low), 0.0)
-    advance *= law.radius_m * np.sign(d_theta)
-    slow = ~law.fluidised(omega)
-    end = _wrap(theta_b)
-    solid_end = ok & (end >= lo) & (end <= hi)
-    return advance, np.broadcast_to(slow, advance.shape).copy(), solid_end
+    om = 0.0 if omega_rad_s is None else omega_rad_s
+    a, b, dt, w = (
+        np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(-1)).reshape(np.shape(x))
+        for x in np.broadcast_arrays(theta_a, theta_b, dt_s, om)
+    )
+    adv = np.empty(a.shape)
+    slow, solid = np.empty(a.shape, dtype=bool), np.empty(a.shape, dtype=bool)
+    _interval_array(
+        law.consts, a.ravel(), b.ravel(), dt.ravel(), w.ravel(), omega_rad_s is not None,
+        adv.reshape(-1), slow.reshape(-1), solid.reshape(-1),
+    )  # fmt: skip
+    return adv, slow, solid
 
 
 def tripod_slow(slow: NDArray, n_legs: int) -> NDArray:
@@ -335,6 +372,195 @@ def _first_reach(t: NDArray, env: NDArray, level: float) -> float:
 
 
 # -- incremental form for the rig ---------------------------------------------------------------
+RULE_MEAN, RULE_MEASURED, RULE_SUM = 0, 1, 2
+
+
+class BodyConsts(NamedTuple):
+    """The integrator's constants: force law, overlap rule (RULE_*), window length [samples],
+    and each leg's tripod (0 = A, 1 = B; (L,) int64)."""
+
+    law: LawConsts
+    rule: int
+    window: int
+    tripod: np.ndarray
+
+
+class BodyState(NamedTuple):
+    """The integrator's state per robot (a kernel argument). Outputs: ``position_m`` (N,),
+    ``solid`` / ``slow`` / ``load_share`` (N, L), ``walk_fraction`` (N, 2). Previous sample:
+    ``has_prev`` / ``has_vel`` (N,), ``t_prev`` (N,) [s], ``angle_prev`` / ``vel_prev`` (N, L).
+    The ``"measured"`` rule's window: travelled angle ``p`` and slow time ``s`` (N, 2) and
+    their ring buffers ``buf_p`` / ``buf_s`` (N, 2, window + 1) and ``buf_t`` (N, window + 1),
+    ``start`` (N, 2) the window start sample, ``n`` (N,) samples stored since reset."""
+
+    position_m: np.ndarray
+    solid: np.ndarray
+    slow: np.ndarray
+    load_share: np.ndarray
+    walk_fraction: np.ndarray
+    has_prev: np.ndarray
+    has_vel: np.ndarray
+    t_prev: np.ndarray
+    angle_prev: np.ndarray
+    vel_prev: np.ndarray
+    p: np.ndarray
+    s: np.ndarray
+    buf_p: np.ndarray
+    buf_s: np.ndarray
+    buf_t: np.ndarray
+    start: np.ndarray
+    n: np.ndarray
+
+
+def new_body_state(n: int, n_legs: int, window: int, measured: bool) -> BodyState:
+    """A reset integrator state for ``n`` robots (ring buffers only for ``measured``)."""
+    cap = window + 1 if measured else 1
+    return BodyState(
+        np.zeros(n), np.zeros((n, n_legs), bool), np.ones((n, n_legs), bool),
+        np.ones((n, n_legs)), np.ones((n, 2)), np.zeros(n, bool), np.zeros(n, bool),
+        np.zeros(n), np.zeros((n, n_legs)), np.zeros((n, n_legs)), np.zeros((n, 2)),
+        np.zeros((n, 2)), np.zeros((n, 2, cap)), np.zeros((n, 2, cap)), np.zeros((n, cap)),
+        np.zeros((n, 2), np.int64), np.zeros(n, np.int64),
+    )  # fmt: skip
+
+
+@kernel
+def body_reset(b: BodyState, r: int, position_m: float) -> None:
+    """Forget robot ``r``'s previous sample and set its position [m]."""
+    b.position_m[r] = position_m
+    b.has_prev[r] = False
+    b.has_vel[r] = False
+    for leg in range(b.solid.shape[1]):
+        b.solid[r, leg] = False
+        b.slow[r, leg] = True
+        b.load_share[r, leg] = 1.0
+    for t in range(2):
+        b.walk_fraction[r, t] = 1.0
+        b.p[r, t] = 0.0
+        b.s[r, t] = 0.0
+        b.start[r, t] = 0
+    b.n[r] = 0
+
+
+@kernel
+def _body_store(b: BodyState, r: int, t_s: float) -> None:
+    """Append the current (P, S, t) as sample ``n`` of robot ``r``'s ring buffers."""
+    i = b.n[r] % b.buf_t.shape[1]
+    for t in range(2):
+        b.buf_p[r, t, i] = b.p[r, t]
+        b.buf_s[r, t, i] = b.s[r, t]
+    b.buf_t[r, i] = t_s
+    b.n[r] += 1
+
+
+@kernel
+def _body_walk_fraction(b: BodyState, window: int, r: int, t_s: float) -> None:
+    """Each tripod's walking fraction at the newest sample (as :func:`walk_fractions`)."""
+    cap = window + 1
+    k = b.n[r] - 1
+    for t in range(2):
+        target = b.p[r, t] - TWO_PI
+        j = max(b.start[r, t], max(k - window, 0))
+        while j + 1 <= k and b.buf_p[r, t, (j + 1) % cap] <= target:
+            j += 1  # the last sample with P <= target (P never decreases)
+        b.start[r, t] = j
+        i0, i1 = j % cap, min(j + 1, k) % cap
+        p0, p1 = b.buf_p[r, t, i0], b.buf_p[r, t, i1]
+        dp = p1 - p0
+        frac = (target - p0) / dp if p0 <= target and dp > 0.0 else 0.0
+        t0, t1 = b.buf_t[r, i0], b.buf_t[r, i1]
+        s0, s1 = b.buf_s[r, t, i0], b.buf_s[r, t, i1]
+        t_start = t0 + frac * (t1 - t0)
+        s_start = s0 + frac * (s1 - s0)
+        b.walk_fraction[r, t] = (b.s[r, t] - s_start) / (t_s - t_start)
+
+
+@kernel
+def body_update(
+    b: BodyState,
+    k: BodyConsts,
+    r: int,
+    t_s: float,
+    angle: np.ndarray,
+    vel: np.ndarray,
+    has_vel: bool,
+) -> None:
+    """Advance robot ``r``'s body to time ``t_s`` [s] with leg angles / speeds (L,)."""
+    n_legs = angle.shape[0]
+    measured = k.rule == RULE_MEASURED
+    if not b.has_prev[r]:
+        b.has_prev[r] = True
+        b.t_prev[r] = t_s
+        b.has_vel[r] = has_vel
+        for leg in range(n_legs):
+            b.angle_prev[r, leg] = angle[leg]
+            if has_vel:
+                b.vel_prev[r, leg] = vel[leg]
+        if measured:
+            _body_store(b, r, t_s)
+        return
+    dt = t_s - b.t_prev[r]
+    adv_t = np.zeros(2)
+    n_slow = np.zeros(2)
+    travel = np.zeros(2)
+    n_t = np.zeros(2)
+    solid_t = np.zeros(2, np.bool_)
+    for leg in range(n_legs):
+        tri = k.tripod[leg]
+        omega = 0.0
+        expected = 0.0
+        if has_vel:
+            omega = vel[leg] if not b.has_vel[r] else 0.5 * (vel[leg] + b.vel_prev[r, leg])
+            expected = omega * dt
+        prev = b.angle_prev[r, leg]
+        raw = angle[leg] - prev
+        d_theta = raw - TWO_PI * np.rint((raw - expected) / TWO_PI)
+        adv, slow, solid = interval_leg(k.law, prev, prev + d_theta, dt, omega, has_vel)
+        b.solid[r, leg] = solid
+        b.slow[r, leg] = slow
+        adv_t[tri] += adv
+        n_slow[tri] += 1.0 if slow else 0.0
+        travel[tri] += abs(d_theta)
+        n_t[tri] += 1.0
+        solid_t[tri] = solid_t[tri] or solid
+    slow_a = n_slow[0] / n_t[0] > 0.5  # a tripod is slow when most of its legs are
+    slow_b = n_slow[1] / n_t[1] > 0.5
+    if measured:
+        b.p[r, 0] += travel[0] / n_t[0]
+        b.p[r, 1] += travel[1] / n_t[1]
+        b.s[r, 0] += dt * (1.0 if slow_a else 0.0)
+        b.s[r, 1] += dt * (1.0 if slow_b else 0.0)
+        _body_store(b, r, t_s)
+        _body_walk_fraction(b, k.window, r, t_s)
+    adv_a, adv_b = adv_t[0] / n_t[0], adv_t[1] / n_t[1]
+    total = adv_a + adv_b
+    body = total
+    if slow_a and slow_b:
+        if k.rule == RULE_MEAN:
+            body = 0.5 * total
+        elif measured:
+            w_a = 1.0 - 0.5 * b.walk_fraction[r, 0]
+            w_b = 1.0 - 0.5 * b.walk_fraction[r, 1]
+            body = w_a * adv_a + w_b * adv_b
+    b.position_m[r] = b.position_m[r] + body
+    share = 0.5 if solid_t[0] and solid_t[1] else 1.0
+    for leg in range(n_legs):
+        b.load_share[r, leg] = share
+        b.angle_prev[r, leg] = angle[leg]
+        if has_vel:
+            b.vel_prev[r, leg] = vel[leg]
+    b.t_prev[r] = t_s
+    b.has_vel[r] = has_vel
+
+
+@kernel
+def _body_update_all(
+    b: BodyState, k: BodyConsts, t_s: float, angle: np.ndarray, vel: np.ndarray, has_vel: bool
+) -> None:
+    for r in range(angle.shape[0]):
+        body_update(b, k, r, t_s, angle[r], vel[r], has_vel)
+
+
 class BodyIntegrator:
     """Stateful body integrator for N robots, advanced one sample (e.g. one tick) at a time.
 
@@ -346,6 +572,9 @@ class BodyIntegrator:
     ``walk_fraction`` (N, 2) is each tripod's measured walking fraction (``"measured"`` rule;
     kept in a ring buffer of the last ``window_samples`` samples, the same figures as
     :func:`walk_fractions`). No gait input: the grains are judged from the legs' motion alone.
+
+    The state is a :class:`BodyState` (``self.state``) advanced by the compiled
+    :func:`body_update`, which the HIL rig's kernel calls directly.
     """
 
     def __init__(
@@ -357,82 +586,35 @@ class BodyIntegrator:
         overlap_rule: str = DEFAULT_OVERLAP_RULE,
         window_samples: int = WALK_WINDOW_SAMPLES,
     ) -> None:
-        tripod_masks(n_legs)  # validates n_legs
+        mask_a, _ = tripod_masks(n_legs)  # validates n_legs
         self.overlap_rule = check_overlap_rule(overlap_rule)
         if int(n_robots) < 1:
             raise ValueError(f"n_robots must be >= 1, got {n_robots!r}")
+        if int(window_samples) < 1:
+            raise ValueError(f"window_samples must be >= 1, got {window_samples!r}")
         self.n_robots = int(n_robots)
         self.n_legs = n_legs
         self.law = law
-        self.position_m = np.zeros(self.n_robots)
-        self.solid = np.zeros((self.n_robots, n_legs), dtype=bool)
-        self.slow = np.ones((self.n_robots, n_legs), dtype=bool)
-        self.load_share = np.ones((self.n_robots, n_legs))
-        self._t: float | None = None
-        self._angle = np.zeros((self.n_robots, n_legs))
-        self._velocity: NDArray | None = None
-        if int(window_samples) < 1:
-            raise ValueError(f"window_samples must be >= 1, got {window_samples!r}")
         self.window_samples = int(window_samples)
-        self.walk_fraction = np.ones((self.n_robots, 2))
-        if self.overlap_rule == "measured":  # ring buffers (N, 2, window + 1) of P, S and t
-            cap = self.window_samples + 1
-            self._buf_p = np.zeros((self.n_robots, 2, cap))
-            self._buf_s = np.zeros((self.n_robots, 2, cap))
-            self._buf_t = np.zeros(cap)
-            self._p = np.zeros((self.n_robots, 2))  # travelled angle since reset [rad]
-            self._s = np.zeros((self.n_robots, 2))  # slow time since reset [s]
-            self._start = np.zeros((self.n_robots, 2), dtype=np.int64)  # window start sample
-            self._n = 0  # samples stored since reset
-            self._rows = np.arange(self.n_robots)[:, None]
-            self._cols = np.arange(2)[None, :]
+        rule = {"mean": RULE_MEAN, "measured": RULE_MEASURED, "sum": RULE_SUM}[overlap_rule]
+        tripod = np.where(mask_a, 0, 1).astype(np.int64)
+        self.consts = BodyConsts(law.consts, rule, self.window_samples, tripod)
+        self.state = new_body_state(self.n_robots, n_legs, self.window_samples, rule == RULE_MEASURED)
+        self._t: float | None = None
+        self._no_vel = np.zeros((self.n_robots, n_legs))
+
+    position_m = property(lambda self: self.state.position_m)
+    solid = property(lambda self: self.state.solid)
+    slow = property(lambda self: self.state.slow)
+    load_share = property(lambda self: self.state.load_share)
+    walk_fraction = property(lambda self: self.state.walk_fraction)
 
     def reset(self, position_m: ArrayLike = 0.0) -> None:
         """Forget the previous sample and set the body position [m]."""
-        self.position_m[:] = position_m
+        pos = np.broadcast_to(np.asarray(position_m, dtype=np.float64), (self.n_robots,))
+        for r in range(self.n_robots):
+            body_reset(self.state, r, float(pos[r]))
         self._t = None
-        self._velocity = None
-        self.solid[:] = False
-        self.slow[:] = True
-        self.load_share[:] = 1.0
-        self.walk_fraction[:] = 1.0
-        if self.overlap_rule == "measured":
-            self._p[:] = 0.0
-            self._s[:] = 0.0
-            self._start[:] = 0
-            self._n = 0
-
-    def _store(self, t_s: float) -> None:
-        """Append the current (P, S, t) as sample ``_n`` of the ring buffers."""
-        i = self._n % (self.window_samples + 1)
-        self._buf_p[:, :, i] = self._p
-        self._buf_s[:, :, i] = self._s
-        self._buf_t[i] = t_s
-        self._n += 1
-
-    def _walk_fraction(self, t_s: float) -> NDArray:
-        """Walking fraction (N, 2) at the newest sample (same as :func:`walk_fractions`)."""
-        cap = self.window_samples + 1
-        k = self._n - 1
-        target = self._p - TWO_PI
-        j = np.maximum(self._start, max(k - self.window_samples, 0))
-        rows, cols, bp = self._rows, self._cols, self._buf_p
-        while True:  # advance to the last sample with P <= target (P never decreases)
-            step = (j + 1 <= k) & (bp[rows, cols, (j + 1) % cap] <= target)
-            if not step.any():
-                break
-            j += step
-        self._start = j
-        i0, i1 = j % cap, np.minimum(j + 1, k) % cap
-        p0, p1 = bp[rows, cols, i0], bp[rows, cols, i1]
-        dp = p1 - p0
-        cross = p0 <= target
-        frac = np.where(cross & (dp > 0.0), (target - p0) / np.where(dp > 0.0, dp, 1.0), 0.0)
-        t0, t1 = self._buf_t[i0], self._buf_t[i1]
-        s0, s1 = self._buf_s[rows, cols, i0], self._buf_s[rows, cols, i1]
-        t_start = t0 + frac * (t1 - t0)
-        s_start = s0 + frac * (s1 - s0)
-        return (self._s - s_start) / (t_s - t_start)
 
     def update(
         self,
@@ -446,37 +628,15 @@ class BodyIntegrator:
         picks the 2 pi branch of a wrapped angle's change; without, the change of angle does.
         Returns the body position (N,) [m].
         """
-        angle = np.asarray(leg_angle_rad, dtype=np.float64).reshape(self.n_robots, self.n_legs)
-        vel = None
+        shape = (self.n_robots, self.n_legs)
+        angle = np.ascontiguousarray(leg_angle_rad, dtype=np.float64).reshape(shape)
+        vel = self._no_vel
         if leg_velocity_rad_s is not None:
-            vel = np.asarray(leg_velocity_rad_s, dtype=np.float64).reshape(angle.shape)
-        if self._t is None:
-            self._t, self._angle, self._velocity = float(t_s), angle.copy(), vel
-            if self.overlap_rule == "measured":
-                self._store(float(t_s))
-            return self.position_m
-        dt = float(t_s) - self._t
-        if dt <= 0.0:
-            raise ValueError(f"update times must increase (got dt = {dt} s)")
-        omega = None
-        if vel is not None:
-            omega = vel if self._velocity is None else 0.5 * (vel + self._velocity)
-            expected = omega * dt
-        else:
-            expected = np.zeros_like(angle)
-        raw = angle - self._angle
-        d_theta = raw - TWO_PI * np.round((raw - expected) / TWO_PI)
-        adv, slow, solid = interval_step(self._angle, self._angle + d_theta, dt, self.law, omega)
-        frac = None
-        if self.overlap_rule == "measured":
-            self._p += tripod_travel(d_theta, self.n_legs)
-            self._s += dt * tripod_slow(slow, self.n_legs)
-            self._store(float(t_s))
-            frac = self.walk_fraction = self._walk_fraction(float(t_s))
-        body, _ = combine_tripods(adv, slow, self.n_legs, self.overlap_rule, frac)
-        self.position_m = self.position_m + body
-        self.solid = solid
-        self.slow = slow
-        self.load_share = load_shares(solid, self.n_legs)
-        self._t, self._angle, self._velocity = float(t_s), angle.copy(), vel
-        return self.position_m
+            vel = np.ascontiguousarray(leg_velocity_rad_s, dtype=np.float64).reshape(shape)
+        if self._t is not None and float(t_s) - self._t <= 0.0:
+            raise ValueError(f"update times must increase (got dt = {float(t_s) - self._t} s)")
+        self._t = float(t_s)
+        _body_update_all(
+            self.state, self.consts, float(t_s), angle, vel, leg_velocity_rad_s is not None
+        )
+        return self.state.position_m

@@ -28,10 +28,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from firmware.jit import kernel
 
 LawKind = Literal["iso", "aniso"]
 
@@ -41,6 +43,109 @@ G_STANDARD = 9.81
 #: At omega = 8 rad/s every slow phase of the d_c = 0.5 landscape is slower (<= 5.09 rad/s)
 #: and no fast phase of a gait with theta_s <= 2, d_c >= 0.05 is (>= 5.74 rad/s).
 OMEGA_FLUID_RAD_S = 5.5
+
+
+TWO_PI = 2.0 * math.pi
+
+
+class LawConsts(NamedTuple):
+    """A ForceLaw as plain numbers for the kernels (``aniso``: the anisotropic law)."""
+
+    aniso: bool
+    k_n_m: float
+    dt_s: float
+    b: float
+    beta_0_rad: float
+    radius_m: float
+    hip_height_m: float
+    mass_kg: float
+    g_m_s2: float
+    omega_fluid_rad_s: float
+    ground_limit_rad: float
+    peak_force_n: float
+    peak_angle_rad: float
+
+
+@kernel
+def wrap_pi(theta_rad: float) -> float:
+    """``theta`` wrapped to [-pi, pi) [rad]."""
+    return (theta_rad + math.pi) % TWO_PI - math.pi
+
+
+@kernel
+def law_force(k: LawConsts, theta_rad: float) -> float:
+    """Penetration force F_p(theta) [N]; 0 out of the ground; the angle wraps."""
+    theta = wrap_pi(theta_rad)
+    if not abs(theta) < k.ground_limit_rad:
+        return 0.0
+    r = k.radius_m
+    if k.aniso:
+        f = 2.0 * r * k.k_n_m * (math.cos(k.b * (theta - k.beta_0_rad)) + 1.0)
+    else:
+        f = 2.0 * r * k.k_n_m * (math.cos(theta) - k.hip_height_m / (2.0 * r))
+    return max(f, 0.0)
+
+
+@kernel
+def law_required_force(k: LawConsts, omega_rad_s: float) -> float:
+    """W = m (g + R |omega| / dt) [N]."""
+    return k.mass_kg * (k.g_m_s2 + k.radius_m * abs(omega_rad_s) / k.dt_s)
+
+
+@kernel
+def law_rotary_range(k: LawConsts, w_n: float) -> tuple[float, float, bool]:
+    """(beta_i, beta_f, walks) for a required force ``w_n`` [N] (see ForceLaw)."""
+    r, lim = k.radius_m, k.ground_limit_rad
+    if k.aniso:
+        c = w_n / (2.0 * r * k.k_n_m) - 1.0
+        half = math.acos(min(max(c, -1.0), 1.0)) / k.b
+        lo, hi = k.beta_0_rad - half, k.beta_0_rad + half
+    else:
+        c = w_n / (2.0 * r * k.k_n_m) + k.hip_height_m / (2.0 * r)
+        half = math.acos(min(max(c, -1.0), 1.0))
+        lo, hi = -half, half
+    beta_i = max(lo, -lim)
+    beta_f = min(hi, lim)
+    if w_n <= k.peak_force_n and beta_f > beta_i:
+        return beta_i, beta_f, True
+    return k.peak_angle_rad, k.peak_angle_rad, False
+
+
+@kernel
+def law_fluidised(k: LawConsts, omega_rad_s: float) -> bool:
+    """The leg turns faster than the critical limb speed: the grains flow."""
+    return abs(omega_rad_s) > k.omega_fluid_rad_s
+
+
+@kernel
+def law_solid_range(k: LawConsts, omega_rad_s: float) -> tuple[float, float, bool]:
+    """Rotary walking range of a leg turning at ``omega_rad_s``; empty where fluidised."""
+    lo, hi, walks = law_rotary_range(k, law_required_force(k, omega_rad_s))
+    if walks and not law_fluidised(k, omega_rad_s):
+        return lo, hi, True
+    return k.peak_angle_rad, k.peak_angle_rad, False
+
+
+@kernel
+def _force_array(k: LawConsts, theta: np.ndarray, out: np.ndarray) -> None:
+    for i in range(theta.size):
+        out[i] = law_force(k, theta[i])
+
+
+@kernel
+def _range_array(
+    k: LawConsts, x: np.ndarray, is_omega: bool, lo: np.ndarray, hi: np.ndarray, ok: np.ndarray
+) -> None:
+    for i in range(x.size):
+        if is_omega:
+            lo[i], hi[i], ok[i] = law_solid_range(k, x[i])
+        else:
+            lo[i], hi[i], ok[i] = law_rotary_range(k, x[i])
+
+
+def _flat(x: ArrayLike) -> tuple[np.ndarray, tuple[int, ...]]:
+    a = np.asarray(x, dtype=np.float64)
+    return np.ascontiguousarray(a).reshape(-1), a.shape
 
 
 @dataclass(frozen=True)
@@ -111,19 +216,15 @@ class ForceLaw:
     @property
     def peak_force_n(self) -> float:
         """Largest force over all angles [N]."""
-        return float(self.force(self.peak_angle_rad))
+        return self.consts.peak_force_n
 
     # -- the law -----------------------------------------------------------------------------
     def force(self, theta_rad: ArrayLike) -> NDArray[np.float64]:
         """Penetration force F_p(theta) [N]; 0 out of the ground. Any shape; angles wrap."""
-        theta = wrap_angle(np.asarray(theta_rad, dtype=np.float64))
-        r, h = self.radius_m, self.hip_height_m
-        in_ground = np.abs(theta) < self.ground_limit_rad
-        if self.kind == "iso":
-            f = 2.0 * r * self.k_n_m * (np.cos(theta) - h / (2.0 * r))
-        else:
-            f = 2.0 * r * self.k_n_m * (np.cos(self.b * (theta - self.beta_0_rad)) + 1.0)
-        return np.where(in_ground, np.maximum(f, 0.0), 0.0)
+        x, shape = _flat(theta_rad)
+        out = np.empty_like(x)
+        _force_array(self.consts, x, out)
+        return out.reshape(shape)
 
     def acceleration(self, omega_rad_s: ArrayLike) -> NDArray[np.float64]:
         """Body acceleration a = R |omega| / dt when the ground solidifies [m/s^2]."""
@@ -142,21 +243,7 @@ class ForceLaw:
         and F >= W, and a mask that is False where F never reaches W (swimming; there
         ``beta_i = beta_f`` = the peak angle, an empty interval).
         """
-        w = np.asarray(required_force_n, dtype=np.float64)
-        r, lim = self.radius_m, self.ground_limit_rad
-        if self.kind == "iso":
-            c = w / (2.0 * r * self.k_n_m) + self.hip_height_m / (2.0 * r)
-            half = np.arccos(np.clip(c, -1.0, 1.0))
-            lo, hi = -half, half
-        else:
-            c = w / (2.0 * r * self.k_n_m) - 1.0
-            half = np.arccos(np.clip(c, -1.0, 1.0)) / self.b
-            lo, hi = self.beta_0_rad - half, self.beta_0_rad + half
-        beta_i = np.maximum(lo, -lim)
-        beta_f = np.minimum(hi, lim)
-        walks = (w <= self.peak_force_n) & (beta_f > beta_i)
-        peak = self.peak_angle_rad
-        return np.where(walks, beta_i, peak), np.where(walks, beta_f, peak), walks
+        return self._ranges(required_force_n, False)
 
     def fluidised(self, omega_rad_s: ArrayLike) -> NDArray[np.bool_]:
         """True where the leg speed exceeds the critical speed: the grains flow [bool]."""
@@ -170,14 +257,39 @@ class ForceLaw:
         As :meth:`rotary_range` for ``W = m (g + R |omega| / dt)``, and empty (``walks``
         False) where ``|omega| > omega_fluid_rad_s``: there the ground is fluidised.
         """
-        beta_i, beta_f, walks = self.rotary_range(self.required_force(omega_rad_s))
-        walks = walks & ~self.fluidised(omega_rad_s)
-        peak = self.peak_angle_rad
-        return np.where(walks, beta_i, peak), np.where(walks, beta_f, peak), walks
+        return self._ranges(omega_rad_s, True)
+
+    def _ranges(
+        self, x_in: ArrayLike, is_omega: bool
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        x, shape = _flat(x_in)
+        lo, hi, ok = np.empty_like(x), np.empty_like(x), np.empty(x.shape, dtype=bool)
+        _range_array(self.consts, x, is_omega, lo, hi, ok)
+        return lo.reshape(shape), hi.reshape(shape), ok.reshape(shape)
+
+    @property
+    def consts(self) -> LawConsts:
+        """The law as plain numbers for the kernels."""
+        c = self.__dict__.get("_consts")
+        if c is None:
+            c = LawConsts(
+                self.kind == "aniso", float(self.k_n_m), float(self.dt_s), float(self.b),
+                float(self.beta_0_rad), float(self.radius_m), float(self.hip_height_m),
+                float(self.mass_kg), float(self.g_m_s2), float(self.omega_fluid_rad_s),
+                self.ground_limit_rad, 0.0, self.peak_angle_rad,
+            )  # fmt: skip
+            c = c._replace(peak_force_n=_peak_force(c))
+            object.__setattr__(self, "_consts", c)
+        return c
 
     def to_dict(self) -> dict[str, float | str]:
         """All fields, for JSON output."""
         return dataclasses.asdict(self)
+
+
+@kernel
+def _peak_force(k: LawConsts) -> float:
+    return law_force(k, k.peak_angle_rad)
 
 
 def wrap_angle(theta_rad: NDArray[np.float64]) -> NDArray[np.float64]:

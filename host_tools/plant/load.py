@@ -20,13 +20,49 @@ which sits at ``R (-sin theta, -cos theta)`` from the axle (x forward, y up), so
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+from firmware.jit import kernel
+from host_tools.plant.forces import ANISOTROPIC, ForceLaw, LawConsts, law_force, law_required_force
 
 #: Leg speed over which the fluidised-ground torque's sign is smoothed [rad/s].
 OMEGA_EPS_RAD_S = 0.2
+
+
+@kernel
+def leg_load_torque(
+    k: LawConsts,
+    theta_rad: float,
+    omega_rad_s: float,
+    solid: bool,
+    load_share: float,
+    omega_eps_rad_s: float,
+) -> float:
+    """Terrain torque on one leg [N m], leg coordinates (see the module doc)."""
+    f_p = law_force(k, theta_rad)
+    if not f_p > 0.0:
+        return 0.0  # out of the ground
+    if solid:
+        w = law_required_force(k, omega_rad_s) * load_share
+        return w * k.radius_m * math.sin(theta_rad)
+    return -f_p * k.radius_m * math.tanh(omega_rad_s / omega_eps_rad_s)
+
+
+@kernel
+def _load_array(
+    k: LawConsts,
+    theta: np.ndarray,
+    omega: np.ndarray,
+    solid: np.ndarray,
+    share: np.ndarray,
+    eps: float,
+    out: np.ndarray,
+) -> None:
+    for i in range(theta.size):
+        out[i] = leg_load_torque(k, theta[i], omega[i], solid[i], share[i], eps)
 
 
 def load_torque(
@@ -44,16 +80,16 @@ def load_torque(
     ``W = m (g + R |omega| / dt)`` each solid leg carries (1, or 1/2 while both tripods have
     a solid leg). No gait input: ``solid`` already says where the grains hold.
     """
-    theta = np.asarray(leg_angle_rad, dtype=np.float64)
-    omega = np.asarray(leg_velocity_rad_s, dtype=np.float64)
-    is_solid = np.asarray(solid, dtype=bool)
-    r = law.radius_m
-    f_p = law.force(theta)
-    in_ground = f_p > 0.0
-    w = law.required_force(omega) * np.asarray(load_share, dtype=np.float64)
-    tau_solid = w * r * np.sin(theta)
-    tau_fluid = -f_p * r * np.tanh(omega / omega_eps_rad_s)
-    return np.where(in_ground & is_solid, tau_solid, np.where(in_ground, tau_fluid, 0.0))
+    theta, omega, is_solid, share = np.broadcast_arrays(
+        np.asarray(leg_angle_rad, dtype=np.float64),
+        np.asarray(leg_velocity_rad_s, dtype=np.float64),
+        np.asarray(solid, dtype=bool),
+        np.asarray(load_share, dtype=np.float64),
+    )
+    arrays = [np.ascontiguousarray(a.reshape(-1)) for a in (theta, omega, is_solid, share)]
+    out = np.empty(theta.shape)
+    _load_array(law.consts, *arrays, float(omega_eps_rad_s), out.reshape(-1))
+    return out
 
 
 def max_load_torque(law: ForceLaw = ANISOTROPIC, omega_max_rad_s: float = 20.0) -> float:

@@ -1,0 +1,44 @@
+"""How every control-path kernel is compiled: ``@kernel`` is numba's ``njit`` with our options.
+
+* ``cache=True``: machine code is written to ``__pycache__`` beside the source and reused by
+  later processes, so only the first run after an install (or a change) compiles.
+* ``nogil=True``: a kernel releases the GIL while it runs, so the remote-bus server threads
+  and a host client in the same process keep running during a long batch of ticks.
+* ``error_model="numpy"``: integer division by zero does not raise inside a kernel (every
+  divisor in the firmware is a validated non-zero constant; this keeps the generated code
+  free of Python exception checks).
+
+``@parallel_kernel`` adds ``parallel=True`` for the batch loop over independent robots
+(``numba.prange``). Setting ``NUMBA_DISABLE_JIT=1`` in the environment before Python starts
+makes every kernel a plain Python function with the same results, for a debugger.
+
+No float fast-math: the board and plant kernels keep IEEE semantics and the order of every
+float operation, so their results do not depend on the compiler's choices.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numba
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+#: True when NUMBA_DISABLE_JIT is set: kernels run as plain Python.
+JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+
+prange = numba.prange
+
+
+def kernel(fn: F) -> F:
+    """Compile ``fn`` as a control-path kernel (see the module doc)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[no-any-return]
+
+
+def parallel_kernel(fn: F) -> F:
+    """Compile ``fn`` as a kernel whose ``prange`` loops run on all cores."""
+    return numba.njit(  # type: ignore[no-any-return]
+        cache=True, nogil=True, error_model="numpy", parallel=True
+    )(fn)
