@@ -11,7 +11,9 @@ refused.
 
 ``after_tick()``, for each robot: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every
 100 ms of firmware ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate
-(each of the six motors staggered over the period).
+(each of the six motors staggered over the period). This half is a kernel
+(``firmware.cantx.can_after_tick``) that the emulator's compiled loop runs every tick; the
+RX half stays in Python and runs only on ticks with a frame to handle.
 
 The TX queue (:class:`~firmware.canstack_tx.TxQueue`) is bounded. Telemetry is dropped first (and counted);
 acknowledgements and status are never dropped: a command is only processed while the
@@ -28,11 +30,15 @@ from collections.abc import Sequence
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
+
+from firmware import cantx
 from firmware import fixedpoint as FX
 from firmware import protocol as P
-from firmware.board.can_controller import CanController, Frame
+from firmware.board.can_controller import BusSegment, CanController, Frame
 from firmware.canstack_tx import ACK_TYPE, STATUS_TYPES, TELEMETRY_TYPES, TxQueue
 from firmware.config import Gait
+from firmware.jit import kernel
 from firmware.states import ModeRequest, ResultCode
 
 __all__ = [
@@ -66,6 +72,8 @@ _MAP_ERR = P.int_map(_MT.signal("TrackingError"), ANGLE_LSB_RAD)
 _MAP_PHASE = P.int_map(P.CLOCK_TELEM.signal("ClockPhase"), PHASE_LSB_CYCLE, wrap=True, floor=True)
 _MOTOR_ORDER = tuple(s.name for s in _MT.signals)
 assert _MOTOR_ORDER == ("MotorIndex", "Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
+#: the layouts and maps the TX kernels pack with (order: cantx.M_* and cantx.X_*)
+TX_LAYOUT = cantx.make_layout((_MAP_PWM, _MAP_VEL, _MAP_ANGLE, _MAP_ERR, _MAP_PHASE))
 
 # Which result a DBC range violation gives, per signal (all others: the message default).
 _RANGE_CODE: dict[str, ResultCode] = {
@@ -99,26 +107,12 @@ def seq_is_fresh(last: int | None, seq: int) -> bool:
 
 
 class _RobotComm:
-    """Per-robot CAN state: counters, sequence memory, telemetry phase, TX queue."""
+    """Per-robot RX state: sequence memory; the counters and the TX queue are kernel state."""
 
-    def __init__(self, node_id: int, tx_depth: int) -> None:
+    def __init__(self, node_id: int, txq: TxQueue) -> None:
         self.node_id = node_id
-        self.txq = TxQueue(tx_depth)
+        self.txq = txq
         self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
-        self.rx_frames = 0
-        self.cmd_rejected = 0
-        self.config: object = None  # the config the cached constants below belong to
-        self.tick_hz = 1000
-        self.tick_period_us = 1000
-        self.status_period_ticks = 100
-        self.telemetry_hz = 100
-        self.motor_acc = [0] * N_MOTORS
-        self.clock_acc = 0
-        # GAIT_STATUS raws: gaits accepted from the bus keep their GAIT_CMD raws by sequence
-        # counter until the firmware switches one in; the active one's are then cached.
-        self.accepted_gaits: dict[int, tuple[int, int, int, int]] = {}
-        self.gait_key: int | None = None  # firmware active_gait_seq the cache belongs to
-        self.gait_raws: tuple[int, int, int, int] = (0, 0, 0, 0)
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
 
@@ -126,7 +120,8 @@ class _RobotComm:
 class CanStack:
     """The CAN stack of ``firmware`` (a ``firmware.core.Firmware``) for its N robots.
 
-    ``controllers[i]`` is robot ``i``'s emulated controller with node id ``node_ids[i]``.
+    ``controllers[i]`` is robot ``i``'s emulated controller with node id ``node_ids[i]``;
+    ``segment`` the bus segment that owns their TX queues and mailboxes.
     """
 
     def __init__(
@@ -134,7 +129,7 @@ class CanStack:
         firmware: Any,
         controllers: Sequence[CanController],
         node_ids: Sequence[int],
-        tx_queue_depth: int = 32,
+        segment: BusSegment,
     ) -> None:
         n = firmware.n_robots
         if len(controllers) != n or len(node_ids) != n:
@@ -147,37 +142,43 @@ class CanStack:
         self.firmware = firmware
         self.controllers = list(controllers)
         self.node_ids = list(node_ids)
-        self.robots = [_RobotComm(node, tx_queue_depth) for node in node_ids]
-        for c, rc in zip(self.controllers, self.robots, strict=True):
-            c.tx_source = rc.txq.pop
-        for r in range(n):
-            self._refresh_config(r, self.robots[r])
+        self.segment = segment
+        self.tx = segment.tx
+        self.robots = [_RobotComm(node, segment.queue(r)) for r, node in enumerate(node_ids)]
 
     # -- counters -----------------------------------------------------------------------------
     def counters(self, robot: int) -> dict[str, int]:
         """The STATUS_COUNTERS values of ``robot`` (not wrapped)."""
-        rc, c = self.robots[robot], self.controllers[robot]
+        tx = self.tx
         return {
-            "RxFrames": rc.rx_frames,
-            "CmdRejected": rc.cmd_rejected,
-            "RxOverflows": c.rx_overflows,
-            "TxDropped": rc.txq.dropped,
+            "RxFrames": int(tx.rx_frames[robot]),
+            "CmdRejected": int(tx.cmd_rejected[robot]),
+            "RxOverflows": self.controllers[robot].rx_overflows,
+            "TxDropped": int(tx.dropped[robot]),
         }
 
     # -- RX -----------------------------------------------------------------------------------
-    def before_tick(self) -> None:
-        """Drain every RX FIFO: decode, validate whole, stage, queue acknowledgements."""
+    def before_tick(self) -> bool:
+        """Drain every RX FIFO: decode, validate whole, stage, queue acknowledgements.
+
+        Returns True if a frame is still waiting (no room for its acknowledgement yet).
+        """
+        waiting = False
+        tx = self.tx
         for r, ctrl in enumerate(self.controllers):
             rc = self.robots[r]
+            tx.rx_overflows[r] = ctrl.rx_overflows
             while ctrl.rx_pending and rc.txq.room_for_ack():
                 frame = ctrl.read()
                 assert frame is not None
-                rc.rx_frames += 1
+                tx.rx_frames[r] += 1
                 self._handle(r, rc, frame)
+            waiting |= bool(ctrl.rx_pending)
+        return waiting
 
     def _ack(self, rc: _RobotComm, msg_type: int, seq: int, result: ResultCode) -> None:
         if result != ResultCode.ACCEPTED:
-            rc.cmd_rejected += 1
+            self.tx.cmd_rejected[self.robots.index(rc)] += 1
         last = rc.last_seq.get(msg_type)
         data = P.pack(P.CMD_ACK, (msg_type, seq, int(result), 0 if last is None else last))
         rc.txq.push(Frame(rc.ids["CMD_ACK"], data))
@@ -212,12 +213,6 @@ class CanStack:
         result, seq = self._validate_and_stage(r, rc, layout, data)
         if result == ResultCode.ACCEPTED:
             rc.last_seq[msg_type] = seq
-            if layout is P.GAIT_CMD:
-                lay = P.GAIT_CMD
-                raws = P.unpack(lay, data)
-                rc.accepted_gaits[seq] = tuple(  # type: ignore[assignment]
-                    raws[lay.index(n)] for n in ("ThetaS", "Theta0", "DutyCycle", "Omega")
-                )
         self._ack(rc, msg_type, seq, result)
 
     def _validate_and_stage(
@@ -270,105 +265,22 @@ class CanStack:
         return ResultCode(self.firmware.stage_config(r, config))
 
     # -- TX -----------------------------------------------------------------------------------
-    def _refresh_config(self, r: int, rc: _RobotComm) -> None:
-        cfg = self.firmware.config(r)
-        rc.config = cfg
-        rc.tick_hz = int(cfg.tick_hz)
-        rc.tick_period_us = 1_000_000 // rc.tick_hz
-        rc.status_period_ticks = max(1, rc.tick_hz * STATUS_PERIOD_MS // 1000)
-        rc.telemetry_hz = min(int(cfg.telemetry_hz), rc.tick_hz)
-        # stagger: motor i first fires i/6 of a period after the clock frame
-        rc.motor_acc = [rc.tick_hz - 1 - (i * rc.tick_hz) // N_MOTORS for i in range(N_MOTORS)]
-        rc.clock_acc = rc.tick_hz - 1
-
-    def _gait_raws(self, r: int, rc: _RobotComm, active_seq: int) -> tuple[int, int, int, int]:
-        """GAIT_STATUS raws of the active gait: integer lookups, no Gait built per cycle.
-
-        Keyed by the firmware's active gait sequence (-1: none). On a change, the raws of
-        the gait accepted from the bus with that counter are taken (after the tick, every
-        accepted gait is either active or superseded, so the rest are forgotten); a gait
-        staged through the firmware API directly (not from the bus) is converted once.
-        """
-        if rc.gait_key != active_seq:
-            rc.gait_key = active_seq
-            if active_seq < 0:  # no gait yet: all zero
-                raws: tuple[int, int, int, int] | None = (0, 0, 0, 0)
-            else:
-                raws = rc.accepted_gaits.pop(active_seq & 0xFF, None)
-            rc.accepted_gaits.clear()
-            if raws is None:
-                gait = self.firmware.active_gait(r)
-                raws = (0, 0, 0, 0) if gait is None else gait.to_protocol()
-            rc.gait_raws = raws
-        return rc.gait_raws
-
     def after_tick(self) -> None:
-        """Queue the cyclic status and telemetry frames due after this tick."""
-        fw = self.firmware
-        tick_counts = fw.tick_count
-        for r, rc in enumerate(self.robots):
-            if fw.config(r) is not rc.config:
-                self._refresh_config(r, rc)
-            tick = int(tick_counts[r])
-            txq = rc.txq
-            if tick % rc.status_period_ticks == 0:
-                self._queue_status(r, rc, tick)
-            rate = rc.telemetry_hz
-            if rate <= 0:
-                continue
-            hz = rc.tick_hz
-            tick_lo = tick & 0xFFFF
-            rc.clock_acc += rate
-            if rc.clock_acc >= hz:
-                rc.clock_acc -= hz
-                data = P.pack(
-                    P.CLOCK_TELEM,
-                    (
-                        tick_lo,
-                        _MAP_PHASE(int(fw.phase_q32[r])),
-                        int(fw.cycle_count[r]) & 0xFFFF,
-                        max(0, int(fw.active_gait_seq[r])) & 0xFF,
-                    ),
-                )
-                txq.push(Frame(rc.ids["CLOCK_TELEM"], data))
-            acc = rc.motor_acc
-            motor_id = rc.ids["MOTOR_TELEM"]
-            for i in range(N_MOTORS):
-                acc[i] += rate
-                if acc[i] >= hz:
-                    acc[i] -= hz
-                    data = P.pack(
-                        _MT,
-                        (
-                            i,
-                            _MAP_PWM(int(fw.pwm_q15[r, i])),
-                            _MAP_VEL(int(fw.omega_est_q16[r, i])),
-                            tick_lo,
-                            _MAP_ANGLE(int(fw.theta_q24[r, i])),
-                            _MAP_ERR(int(fw.error_q24[r, i])),
-                        ),
-                    )
-                    txq.push(Frame(motor_id, data))
+        """Queue the cyclic status and telemetry frames due after this tick (every robot)."""
+        _after_tick_all(
+            self.tx, TX_LAYOUT, self.firmware.fw, self.firmware.consts,
+            self.firmware.clock.phase_q32, self.firmware.clock.cycle_count,
+        )  # fmt: skip
 
-    def _queue_status(self, r: int, rc: _RobotComm, tick: int) -> None:
-        fw = self.firmware
-        active_seq = int(fw.active_gait_seq[r])  # -1 before the first gait
-        seq = max(0, active_seq) & 0xFF
-        status = (
-            int(fw.state[r]),
-            rc.tick_period_us,
-            int(fw.faults[r]) & 0xFF,
-            seq,
-            tick & 0xFFFFFFFF,
-        )
-        counters = self.counters(r)
-        txq = rc.txq
-        txq.push(Frame(rc.ids["STATUS"], P.pack(P.STATUS, status)))
-        txq.push(
-            Frame(
-                rc.ids["STATUS_COUNTERS"],
-                P.pack(P.STATUS_COUNTERS, tuple(v & 0xFFFF for v in counters.values())),
-            )
-        )
-        ts, t0, dc, om = self._gait_raws(r, rc, active_seq)
-        txq.push(Frame(rc.ids["GAIT_STATUS"], P.pack(P.GAIT_STATUS, (ts, t0, dc, om, seq))))
+
+@kernel
+def _after_tick_all(
+    tx: cantx.TxState,
+    lay: cantx.TxLayout,
+    f: Any,
+    k: Any,
+    phase_q32: np.ndarray,
+    cycle_count: np.ndarray,
+) -> None:
+    for r in range(tx.node_id.shape[0]):
+        cantx.can_after_tick(tx, lay, f, k, phase_q32, cycle_count, r)

@@ -1,21 +1,33 @@
 """The CAN stack's bounded software TX queue (lowest identifier first, telemetry dropped first).
 
 The firmware's transmit path: :class:`TxQueue` holds the frames the stack queued after a
-tick until the emulated controller's mailboxes take them (``CanController.tx_source`` is
-``TxQueue.pop``). Acknowledgements and status are never dropped; telemetry is evicted,
-oldest first, to make room for them, and counted in ``dropped`` (STATUS_COUNTERS.TxDropped).
+tick until the emulated controller's mailboxes take them. Acknowledgements and status are
+never dropped; telemetry is evicted, oldest first, to make room for them, and counted in
+``dropped`` (STATUS_COUNTERS.TxDropped). The queue is kernel state (``firmware.cantx``);
+this class is one robot's view of it, for the Python side of the stack and for tests.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import numpy as np
 
+from firmware import cantx
 from firmware import protocol as P
 from firmware.board.can_controller import Frame
 
 ACK_TYPE = P.CMD_ACK.msg_type
 STATUS_TYPES = frozenset({P.STATUS.msg_type, P.STATUS_COUNTERS.msg_type, P.GAIT_STATUS.msg_type})
 TELEMETRY_TYPES = frozenset({P.CLOCK_TELEM.msg_type, P.MOTOR_TELEM.msg_type})
+
+
+def frame_kind(can_id: int) -> int:
+    """cantx.KIND_* of a frame by its message type."""
+    msg_type = can_id >> P.NODE_BITS
+    if msg_type in TELEMETRY_TYPES:
+        return cantx.KIND_TELEMETRY
+    if msg_type in STATUS_TYPES:
+        return cantx.KIND_STATUS
+    return cantx.KIND_OTHER
 
 
 class TxQueue:
@@ -29,67 +41,52 @@ class TxQueue:
     def __init__(self, depth: int = 32, status_reserve: int = 3) -> None:
         if not isinstance(depth, int) or depth < status_reserve + 2:
             raise ValueError(f"depth must be an integer >= {status_reserve + 2} (got {depth!r})")
+        self.tx = cantx.new_tx_state([0], depth, status_reserve)
+        self.robot = 0
         self.depth = depth
         self.status_reserve = status_reserve
-        self._items: list[list[Any]] = []  # [can_id, order, is_telemetry, frame]
-        self._order = 0
-        self._non_telemetry = 0
-        self.dropped = 0  # telemetry frames dropped
+
+    @classmethod
+    def of(cls, tx: cantx.TxState, robot: int) -> TxQueue:
+        """Robot ``robot``'s queue in a shared TxState."""
+        q = cls.__new__(cls)
+        q.tx, q.robot = tx, robot
+        q.depth, q.status_reserve = int(tx.depth[robot]), int(tx.reserve[robot])
+        return q
+
+    @property
+    def dropped(self) -> int:
+        """Telemetry frames dropped."""
+        return int(self.tx.dropped[self.robot])
 
     def __len__(self) -> int:
-        return len(self._items)
+        return int(self.tx.q_len[self.robot])
 
     def room_for_ack(self) -> bool:
         """True if one more acknowledgement may be queued without risking a status frame."""
-        return self._non_telemetry < self.depth - self.status_reserve
-
-    def _evict_telemetry(self) -> bool:
-        items = self._items
-        oldest = -1
-        for i, item in enumerate(items):
-            if item[2] and (oldest < 0 or item[1] < items[oldest][1]):
-                oldest = i
-        if oldest < 0:
-            return False
-        del items[oldest]
-        self.dropped += 1
-        return True
+        return bool(cantx.tx_room_for_ack(self.tx, self.robot))
 
     def push(self, frame: Frame) -> bool:
         """Queue ``frame``; returns False if it (telemetry only) was dropped."""
-        msg_type = frame.can_id >> P.NODE_BITS
-        items = self._items
-        self._order += 1
-        if msg_type in TELEMETRY_TYPES:
-            if len(items) >= self.depth and not self._evict_telemetry():
-                self.dropped += 1
-                return False
-            items.append([frame.can_id, self._order, True, frame])
-            return True
-        if msg_type in STATUS_TYPES:
-            for item in items:  # coalesce with an older status of the same id
-                if item[0] == frame.can_id:
-                    item[3] = frame
-                    return True
-        if len(items) >= self.depth and not self._evict_telemetry():
+        data = np.zeros(8, np.int64)
+        data[: len(frame.data)] = np.frombuffer(frame.data, np.uint8)
+        kind = frame_kind(frame.can_id)
+        ok = bool(cantx.tx_push(self.tx, self.robot, frame.can_id, len(frame.data), data, kind))
+        if not ok and kind != cantx.KIND_TELEMETRY:
             raise OverflowError(
                 "TX queue full of acknowledgements and status (room_for_ack not honoured)"
             )
-        items.append([frame.can_id, self._order, False, frame])
-        self._non_telemetry += 1
-        return True
+        return ok
 
     def pop(self) -> Frame | None:
-        """Remove and return the queued frame with the lowest id (oldest first), or None."""
-        items = self._items
-        if not items:
+        """Remove and return the queued frame with the lowest id (oldest first), or None.
+
+        (Uses the robot's last mailbox as the landing slot; for a standalone queue.)
+        """
+        box = cantx.N_MAILBOXES - 1
+        if not cantx.tx_pop_into_mailbox(self.tx, self.robot, box):
             return None
-        best = 0
-        for i in range(1, len(items)):
-            a, b = items[i], items[best]
-            if a[0] < b[0] or (a[0] == b[0] and a[1] < b[1]):
-                best = i
-        item = items.pop(best)
-        if not item[2]:
-            self._non_telemetry -= 1
-        return item[3]
+        t, r = self.tx, self.robot
+        can_id, dlc = int(t.mb_id[r, box]), int(t.mb_dlc[r, box])
+        t.mb_id[r, box] = -1
+        return Frame(can_id, bytes(t.mb_data[r, box, :dlc].astype(np.uint8)))

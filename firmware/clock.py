@@ -60,7 +60,6 @@ from firmware.fixedpoint import (
     PHASE_HALF,
     PHASE_ONE,
     TURN_RAD,
-    asr,
     shift_round,
     wrap_u32,
 )
@@ -178,7 +177,7 @@ def new_clock_state(n: int) -> ClockState:
     z1[2] += PHASE_HALF  # pd_q32
     legs = np.zeros((n, N_LEGS), np.int64) + LEG_PHASE_OFFSET_Q32[None, :]
     z6 = [np.zeros((n, N_LEGS), np.int64) for _ in range(3)]
-    c = ClockState(*z1, legs, *z6)
+    c = ClockState(*z1, legs, *z6)  # type: ignore[call-arg]
     for r in range(n):
         clock_evaluate(c, r)
     return c
@@ -360,7 +359,9 @@ def clock_advance(c: ClockState, r: int, delta_q32: int) -> None:
 
 
 @kernel
-def clock_step_all(c: ClockState, running: np.ndarray, stopping: np.ndarray, done: np.ndarray) -> None:
+def clock_step_all(
+    c: ClockState, running: np.ndarray, stopping: np.ndarray, done: np.ndarray
+) -> None:
     """``clock_step`` for every robot (``done`` (N,) bool is written)."""
     for r in range(c.phase_q32.shape[0]):
         done[r] = clock_step(c, r, running[r], stopping[r])
@@ -403,7 +404,10 @@ class BuehlerClock:
         """Advance one tick; ``running``/``stopping`` (N,) bool. Returns (N,) bool ``done``
         (a scratch array overwritten by the next call)."""
         clock_step_all(
-            self.state, np.asarray(running, dtype=bool), np.asarray(stopping, dtype=bool), self._done
+            self.state,
+            np.asarray(running, dtype=bool),
+            np.asarray(stopping, dtype=bool),
+            self._done,
         )
         return self._done
 

@@ -64,13 +64,15 @@ REQ_IDLE, REQ_STAND, REQ_RUN, REQ_STOP = (
 
 class FirmwareState(NamedTuple):
     """Live firmware state. Per robot (N,): ``state`` (State), ``faults`` (Fault bits),
-    ``tick_count``, ``active_seq`` (-1: no gait), ``has_gait``, ``slot`` (active gait
-    slot), ``wd_left`` / ``wd_stop_left`` watchdog ticks left, ``run_pending`` (RUN asked,
-    waiting for the posture), ``need_posture`` / ``entered_stand`` (posture work for the
-    clock step). Per leg (N, 6): ``last16`` last encoder register, ``multi`` multi-turn
-    counts, ``theta_q24`` / ``theta_ref_q24`` measured / commanded angle, ``omega_ref_q16`` /
-    ``omega_est_q16`` commanded / estimated speed, ``error_q24``, ``pwm_q15`` output (motor
-    coordinates), ``stand_target_q24``, ``stall_count``.
+        ``tick_count``, ``active_seq`` (-1: no gait), ``has_gait``, ``slot`` (active gait
+        slot), ``wd_left`` / ``wd_stop_left`` watchdog ticks left, ``run_pending`` (RUN asked,
+        waiting for the posture), ``need_posture`` / ``entered_stand`` (posture work for the
+        clock step), ``config_gen`` (counts configurations swapped in), ``gait_raws`` (N, 4) the
+    active gait's GAIT_CMD values. Per leg (N, 6): ``counts_in`` the encoder registers as read
+    this tick, ``last16`` last encoder register, ``multi`` multi-turn
+        counts, ``theta_q24`` / ``theta_ref_q24`` measured / commanded angle, ``omega_ref_q16`` /
+        ``omega_est_q16`` commanded / estimated speed, ``error_q24``, ``pwm_q15`` output (motor
+        coordinates), ``stand_target_q24``, ``stall_count``.
     """
 
     state: np.ndarray
@@ -84,6 +86,9 @@ class FirmwareState(NamedTuple):
     run_pending: np.ndarray
     need_posture: np.ndarray
     entered_stand: np.ndarray
+    config_gen: np.ndarray
+    gait_raws: np.ndarray
+    counts_in: np.ndarray
     last16: np.ndarray
     multi: np.ndarray
     theta_q24: np.ndarray
@@ -127,16 +132,17 @@ STATUS_PERIOD_MS = 100
 
 def new_firmware_state(n: int) -> FirmwareState:
     """BOOT state of ``n`` robots."""
-    one = [np.zeros(n, np.int64) for _ in range(11)]
+    one = [np.zeros(n, np.int64) for _ in range(12)]
     one[3] -= 1  # active_seq: none
-    legs = [np.zeros((n, N_LEGS), np.int64) for _ in range(10)]
-    return FirmwareState(*one, *legs)
+    legs = [np.zeros((n, N_LEGS), np.int64) for _ in range(11)]
+    return FirmwareState(*one, np.zeros((n, 4), np.int64), *legs)  # type: ignore[call-arg]
 
 
 def new_consts(n: int) -> FirmwareConsts:
     """All-zero constants of ``n`` robots (filled by :func:`load_constants`)."""
     return FirmwareConsts(
-        *(np.zeros(n, np.int64) for _ in range(16)), *(np.zeros((n, N_LEGS), np.int64) for _ in range(2))
+        *(np.zeros(n, np.int64) for _ in range(16)),
+        *(np.zeros((n, N_LEGS), np.int64) for _ in range(2)),
     )
 
 
@@ -243,6 +249,7 @@ def apply_staged(
     """Swap in what the staging API parked: config, gait, mode request, e-stop (in order)."""
     if s.config[r]:
         copy_consts(k, sk, r)
+        f.config_gen[r] += 1
         s.config[r] = False
     if s.gait[r]:
         st = f.state[r]
@@ -259,6 +266,8 @@ def apply_staged(
         f.slot[r] = 1 - f.slot[r]
         f.has_gait[r] = True
         f.active_seq[r] = s.seq[r]
+        for j in range(4):
+            f.gait_raws[r, j] = s.raws[r, j]
         if st == STAND:
             f.need_posture[r] = True
         s.gait[r] = False
@@ -447,11 +456,10 @@ def firmware_tick_all(
     counts_in: np.ndarray,
 ) -> None:
     """``firmware_tick`` for every robot; ``counts_in`` (N, 6) integer registers."""
-    counts = np.empty(N_LEGS, np.int64)
     for r in range(f.state.shape[0]):
         for leg in range(N_LEGS):
-            counts[leg] = counts_in[r, leg]
-        firmware_tick(f, k, s, sk, c, r, counts)
+            f.counts_in[r, leg] = counts_in[r, leg]
+        firmware_tick(f, k, s, sk, c, r, f.counts_in[r])
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

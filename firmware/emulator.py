@@ -1,15 +1,25 @@
 """The emulator: firmware + emulated board + CAN stack, joined to a python-can bus.
 
-One control tick (:meth:`Emulator.step`), always in this order::
+One control tick, always in this order::
 
     bridge.receive()            frames from the python-can bus -> controller RX FIFOs
     stack.before_tick()         decode, validate whole, stage, queue acknowledgements
-    pwm = firmware.tick(counts) the control tick (applies staged commands first)
-    stack.after_tick()          queue status and telemetry
-    bridge.transmit()           frames the bit rate lets through -> python-can bus
-    pre_step_hooks(emulator)    e.g. the rig sets board.load_torque_nm
-    board.step(pwm)             motor physics for one tick
+    firmware tick               the control tick (applies staged commands first)
+    status and telemetry        queued by the CAN stack
+    bus                         frames the bit rate lets through -> wire buffer
+    plant / pre_step_hooks      e.g. the HIL rig's load torques
+    board step                  motor physics for one tick
     post_tick_hooks(emulator)
+    bridge.transmit()           the wire buffer -> python-can bus
+
+Event-driven: everything from the firmware tick to the board step is compiled
+(``firmware.ticks``), and :meth:`Emulator.step` runs one kernel call for all the ticks up to
+the next CAN event that needs Python: a frame waiting on the python-can bus or in an RX
+FIFO. Status, telemetry, acknowledgements already queued and the bus's bit budget are kernel
+state, so they need no event. Frames reach the python-can bus at the end of the call, each
+stamped (``Emulator.frame_ticks``) with the tick it left the controller in; the sequence of
+(tick, frame) is the same as when stepping one tick at a time (tests/test_event_loop.py).
+Python hooks (``pre_step_hooks`` / ``post_tick_hooks``) make every tick an event.
 
 The tick period is the firmware configuration's at construction.
 """
@@ -23,11 +33,12 @@ from collections.abc import Callable, Sequence
 import can
 import numpy as np
 
+from firmware import ticks as T
 from firmware.board.board import Board, BoardConfig
 from firmware.board.bridge import CanBridge
 from firmware.board.can_controller import BusSegment, CanController
 from firmware.board.scheduler import LockstepScheduler, RealTimeScheduler, RunReport
-from firmware.canstack import CanStack
+from firmware.canstack import TX_LAYOUT, CanStack
 from firmware.config import FirmwareConfig
 from firmware.core import Firmware
 
@@ -36,6 +47,22 @@ Hook = Callable[["Emulator"], None]
 DEFAULT_CHANNEL = "sandbot"
 #: the real-time scheduler re-anchors rather than run a backlog longer than this [us]
 MAX_LAG_US = 200_000
+#: longest kernel call of a lockstep run [ticks]: frames from other threads wait at most this
+MAX_CHUNK_TICKS = 1000
+#: the real-time scheduler warns once per episode when it falls this far behind [us]
+LATE_WARN_US = 10_000
+
+
+class Plant:
+    """What an emulator's plant provides (the HIL rig is one): its compiled tick loop."""
+
+    def run_ticks(self, emulator: Emulator, n_ticks: int) -> int:  # pragma: no cover
+        """Run up to ``n_ticks`` ticks (firmware, CAN TX, plant, board); return ticks run."""
+        raise NotImplementedError
+
+    def pre_step(self, emulator: Emulator) -> None:  # pragma: no cover
+        """The plant's work of one tick, between the bus and the board step (stepped path)."""
+        raise NotImplementedError
 
 
 def _board_config_for(cfg: FirmwareConfig) -> BoardConfig:
@@ -74,8 +101,8 @@ class Emulator:
         self.tick_us: int = 1_000_000 // cfg.tick_hz
         self.board = Board(n_robots, board_config or _board_config_for(cfg), self.tick_us)
         self.controllers = [CanController(node, rx_fifo_depth) for node in node_ids]
-        self.segment = BusSegment(self.controllers, bitrate, self.tick_us)
-        self.stack = CanStack(self.firmware, self.controllers, node_ids, tx_queue_depth)
+        self.segment = BusSegment(self.controllers, bitrate, self.tick_us, tx_queue_depth)
+        self.stack = CanStack(self.firmware, self.controllers, node_ids, self.segment)
         self._own_bus = bus is None
         self.bus: can.BusABC = (
             bus if bus is not None else can.Bus(interface="virtual", channel=channel)
@@ -87,42 +114,96 @@ class Emulator:
         self.pre_step_hooks: list[Hook] = []
         self.post_tick_hooks: list[Hook] = []
         self.stop_event = threading.Event()
-        self.last_pwm: np.ndarray | None = None  # PWM of the last tick, (N, 6)
+        self.last_pwm: np.ndarray = self.firmware.pwm_q15  # PWM of the last tick, (N, 6)
+        self.plant: Plant | None = None
+        #: largest number of ticks one kernel call may run (1: step tick by tick)
+        self.max_chunk_ticks = MAX_CHUNK_TICKS
+        self.kernel_calls = 0  # kernel calls made by step() (for the event-loop figures)
         self._closed = False
 
     # -- stepping -----------------------------------------------------------------------------
-    def _tick(self) -> None:
-        self.bridge.receive()
-        self.stack.before_tick()
-        pwm = self.firmware.tick(self.board.encoder_counts)
-        self.stack.after_tick()
-        self.bridge.transmit()
+    def _kernel_args(self) -> tuple:
+        fw = self.firmware
+        return (
+            fw.fw, fw.consts, fw.staged, fw.staged_consts, fw.clock.state, self.board.state,
+            self.board.consts, self.segment.tx, TX_LAYOUT, self.segment.wire,
+        )  # fmt: skip
+
+    def _run_chunk(self, n_ticks: int) -> int:
+        """Run up to ``n_ticks`` ticks in one kernel call (no Python work inside)."""
+        if self.plant is not None:
+            ran = self.plant.run_ticks(self, n_ticks)
+        else:
+            ran = int(T.run_ticks(n_ticks, self.board.timer.ticks, *self._kernel_args()))
+        self.board.timer.advance(ran)
+        return ran
+
+    def _step_one(self) -> None:
+        """One tick through the same kernels, with the Python hooks in their places."""
+        fw = self.firmware
+        T.step_to_plant(
+            fw.fw, fw.consts, fw.staged, fw.staged_consts, fw.clock.state, self.board.state,
+            self.segment.tx, TX_LAYOUT, self.segment.wire, self.board.timer.ticks,
+        )  # fmt: skip
+        if self.plant is not None:
+            self.plant.pre_step(self)
         for hook in self.pre_step_hooks:
             hook(self)
-        self.board.step(pwm)
-        self.last_pwm = pwm
+        T.tick_from_plant(fw.fw, self.board.state, self.board.consts)
+        self.board.timer.advance()
+        fw.sync_configs()
+        self.bridge.transmit()
         for hook in self.post_tick_hooks:
             hook(self)
 
     def step(self, n_ticks: int = 1) -> None:
-        """Run ``n_ticks`` control ticks back-to-back."""
+        """Run ``n_ticks`` control ticks back-to-back (event-driven: see the module doc)."""
         if self._closed:
             raise RuntimeError("emulator is closed")
-        tick = self._tick
-        for _ in range(n_ticks):
-            tick()
+        done = 0
+        while done < n_ticks:
+            more = self.bridge.receive() >= self.bridge.max_rx_per_tick
+            more |= self.stack.before_tick()
+            if self.pre_step_hooks or self.post_tick_hooks:
+                self._step_one()
+                done += 1
+                continue
+            chunk = 1 if more else min(n_ticks - done, self.max_chunk_ticks)
+            done += self._run_chunk(chunk)
+            self.kernel_calls += 1
+            self.firmware.sync_configs()
+            self.bridge.transmit()
+
+    def _step_batch(self, n_ticks: int) -> int:
+        self.step(n_ticks)
+        return n_ticks
 
     def run_lockstep(self, n_ticks: int) -> RunReport:
         """Run ``n_ticks`` ticks as fast as possible (stops early if ``stop_event`` is set)."""
-        return LockstepScheduler(self._tick, self.tick_us, stop_event=self.stop_event).run(n_ticks)
+        sched = LockstepScheduler(
+            self._step_batch, self.tick_us, stop_event=self.stop_event, batch=self.max_chunk_ticks
+        )
+        return sched.run(n_ticks)
 
-    def run_realtime(self, seconds: float, stop_event: threading.Event | None = None) -> RunReport:
-        """Run ``seconds`` of ticks paced to the wall clock (stops early on ``stop_event``)."""
+    def run_realtime(
+        self,
+        seconds: float,
+        stop_event: threading.Event | None = None,
+        on_late: Callable[[int], None] | None = None,
+    ) -> RunReport:
+        """Run ``seconds`` of ticks paced to the wall clock (stops early on ``stop_event``).
+
+        ``on_late(lateness_us)`` is called once each time the run falls more than
+        ``LATE_WARN_US`` behind (once per episode: again only after it has caught up).
+        """
         sched = RealTimeScheduler(
-            self._tick,
+            self._step_batch,
             self.tick_us,
             stop_event=stop_event if stop_event is not None else self.stop_event,
             max_lag_us=MAX_LAG_US,
+            batch=self.max_chunk_ticks,
+            late_warn_us=LATE_WARN_US,
+            on_late=on_late,
         )
         return sched.run_for(seconds)
 

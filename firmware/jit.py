@@ -7,6 +7,10 @@
 * ``error_model="numpy"``: integer division by zero does not raise inside a kernel (every
   divisor in the firmware is a validated non-zero constant; this keeps the generated code
   free of Python exception checks).
+* no runtime (numba's ``_nrt=False``): a kernel cannot allocate, as the MCU's loop does not;
+  every array is allocated by the component that owns it, at set-up. Without the runtime no
+  reference counting runs on every array access either, which is ~10x faster here (a
+  robot's firmware tick: 4.8 us with it, 0.5 us without).
 
 ``@parallel_kernel`` adds ``parallel=True`` for the batch loop over independent robots
 (``numba.prange``). Setting ``NUMBA_DISABLE_JIT=1`` in the environment before Python starts
@@ -32,13 +36,14 @@ JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 prange = numba.prange
 
 
+_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "_nrt": False}
+
+
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)  # type: ignore[no-any-return]
+    return numba.njit(**_OPTIONS)(fn)
 
 
 def parallel_kernel(fn: F) -> F:
     """Compile ``fn`` as a kernel whose ``prange`` loops run on all cores."""
-    return numba.njit(  # type: ignore[no-any-return]
-        cache=True, nogil=True, error_model="numpy", parallel=True
-    )(fn)
+    return numba.njit(parallel=True, **_OPTIONS)(fn)

@@ -82,7 +82,7 @@ class StagingMixin:
     def _init_staging(self, n: int) -> None:
         z = np.zeros(n, np.int64)
         b = np.zeros(n, bool)
-        self.staged = Staged(
+        self.staged = Staged(  # type: ignore[call-arg]
             z.copy(), z.copy(), b.copy(), *(z.copy() for _ in GAITQ_FIELDS),
             z.copy(), np.zeros((n, 4), np.int64), b.copy(), b.copy(), b.copy(),
         )  # fmt: skip

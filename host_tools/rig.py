@@ -1,7 +1,8 @@
 """The hardware-in-the-loop rig: the terrain plant wired to the emulated board's motors.
 
-Each control tick, in lockstep with the firmware (an :class:`~firmware.emulator.Emulator`
-pre-step hook, i.e. after the firmware has written PWM and before the board advances):
+Each control tick, in lockstep with the firmware (the :class:`~firmware.emulator.Emulator`'s
+plant: after the firmware has written PWM and the bus has run, before the board advances;
+:func:`run_ticks_with_rig` is the compiled loop, ``firmware.ticks`` around this stage):
 
 1. read the legs' true angles and speeds from the board (leg coordinates),
 2. advance the body integrator over the last tick (rotary walking where the ground holds),
@@ -24,8 +25,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from firmware.board.board import BoardState
+from firmware import cantx
+from firmware import ticks as T
+from firmware.board.board import BoardConsts, BoardState
+from firmware.clock import N_LEGS, ClockState
+from firmware.core import FirmwareConsts, FirmwareState
+from firmware.emulator import Plant
 from firmware.jit import kernel
+from firmware.staging import Staged
 from host_tools.plant.body import (
     DEFAULT_OVERLAP_RULE,
     BodyConsts,
@@ -64,7 +71,52 @@ def rig_pre_step(
             )  # fmt: skip
 
 
-class TerrainRig:
+@kernel
+def run_ticks_with_rig(
+    n_ticks: int,
+    tick0: int,
+    now0_us: int,
+    tick_us: int,
+    f: FirmwareState,
+    k: FirmwareConsts,
+    s: Staged,
+    sk: FirmwareConsts,
+    c: ClockState,
+    b: BoardState,
+    bk: BoardConsts,
+    q: cantx.TxState,
+    lay: cantx.TxLayout,
+    w: cantx.Wire,
+    body: BodyState,
+    bodyk: BodyConsts,
+    terrain: bool,
+    trace_angle: np.ndarray,
+    trace_pos: np.ndarray,
+) -> int:
+    """Up to ``n_ticks`` emulator ticks with the rig as the plant; returns the ticks run.
+
+    With a non-empty ``trace_angle`` (T, N, 6) / ``trace_pos`` (T, N), tick t's leg angles
+    and body position (as the rig saw them) are written to row t (``T >= n_ticks``).
+    """
+    n = f.state.shape[0]
+    tracing = trace_pos.shape[0] > 0
+    for t in range(n_ticks):
+        T.tick_to_plant(f, k, s, sk, c, b, q, lay, w, tick0 + t)
+        t_s = (now0_us + t * tick_us) * 1e-6
+        for r in range(n):
+            rig_pre_step(body, bodyk, b, terrain, r, t_s)
+        if tracing:
+            for r in range(n):
+                for leg in range(N_LEGS):
+                    trace_angle[t, r, leg] = b.leg_angle_rad[r, leg]
+                trace_pos[t, r] = body.position_m[r]
+        T.tick_from_plant(f, b, bk)
+        if w.n[0] > w.tick.shape[0] - T.WIRE_MARGIN:
+            return t + 1
+    return n_ticks
+
+
+class TerrainRig(Plant):
     """Granular-media terrain under every leg of ``emulator``'s robots.
 
     ``law``: the penetration force law (and its parameters). ``terrain=False`` gives the
@@ -84,7 +136,10 @@ class TerrainRig:
         n = emulator.n_robots
         self.body = BodyIntegrator(n, law=law, overlap_rule=overlap_rule)
         self.history: list[tuple[int, NDArray, NDArray]] | None = None
-        emulator.pre_step_hooks.append(self._pre_step)
+        self._no_trace = (np.zeros((0, n, N_LEGS)), np.zeros((0, n)))
+        if emulator.plant is not None:
+            raise ValueError("the emulator already has a plant attached")
+        emulator.plant = self
 
     # -- recording ------------------------------------------------------------------------------
     def record(self, on: bool = True) -> None:
@@ -96,8 +151,34 @@ class TerrainRig:
         """Body forward position (N,) [m] since the rig started."""
         return self.body.position_m
 
-    # -- the hook ------------------------------------------------------------------------------
-    def _pre_step(self, emulator: Emulator) -> None:
+    # -- the plant -----------------------------------------------------------------------------
+    def run_ticks(self, emulator: Emulator, n_ticks: int) -> int:
+        """Up to ``n_ticks`` ticks in one kernel call (the emulator's event loop calls this)."""
+        board = emulator.board
+        trace = self._no_trace
+        if self.history is not None:
+            n = emulator.n_robots
+            trace = (np.zeros((n_ticks, n, N_LEGS)), np.zeros((n_ticks, n)))
+        now0, tick_us = board.now_us, board.tick_us
+        ran = int(
+            run_ticks_with_rig(  # type: ignore[call-arg]
+                n_ticks,
+                board.timer.ticks,
+                now0,
+                tick_us,
+                *emulator._kernel_args(),
+                self.body.state,
+                self.body.consts,
+                self.terrain,
+                *trace,
+            )  # fmt: skip
+        )
+        if self.history is not None:
+            for t in range(ran):
+                self.history.append((now0 + t * tick_us, trace[0][t], trace[1][t]))
+        return ran
+
+    def pre_step(self, emulator: Emulator) -> None:
         board = emulator.board
         t_s = board.now_us * 1e-6
         for r in range(emulator.n_robots):
@@ -109,5 +190,5 @@ class TerrainRig:
 
     def close(self) -> None:
         """Detach from the emulator (idempotent)."""
-        if self._pre_step in self.emulator.pre_step_hooks:
-            self.emulator.pre_step_hooks.remove(self._pre_step)
+        if self.emulator.plant is self:
+            self.emulator.plant = None

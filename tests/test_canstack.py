@@ -335,9 +335,8 @@ def test_tx_queue_drops_telemetry_first_never_acks_or_status() -> None:
 
 def test_mailboxes_send_lowest_id_first_within_the_bit_budget() -> None:
     c = CanController(1)
-    q = TxQueue(depth=16)
-    c.tx_source = q.pop
-    seg = BusSegment([c], bitrate=125_000, tick_us=1000)  # 125 bits per tick
+    seg = BusSegment([c], bitrate=125_000, tick_us=1000, tx_queue_depth=16)  # 125 bits/tick
+    q = seg.queue(0)
     for name in ("MOTOR_TELEM", "CLOCK_TELEM", "STATUS", "CMD_ACK"):
         q.push(_frame(name))
     sent: list[Frame] = []
@@ -428,7 +427,8 @@ def test_gait_status_uses_the_accepted_raws_without_building_a_gait(
     assert all(
         (g.theta_s, g.theta_0, g.d_c, g.omega, g.seq) == (1.1, -0.5, 0.45, 7.37, 5) for g in gs
     )
-    assert rig.emu.stack.robots[0].accepted_gaits == {}  # superseded ones are forgotten
+    # the raws travel with the staged gait (Staged.raws -> FirmwareState.gait_raws)
+    assert rig.emu.firmware.fw.gait_raws[0].tolist() == [1100, -500, 450, 737]
 
 
 def test_gait_status_of_a_gait_staged_through_the_firmware_api(rig: Rig) -> None:

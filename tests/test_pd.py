@@ -6,6 +6,7 @@ import math
 from fractions import Fraction
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -49,24 +50,21 @@ def test_encoder_extension_is_wrap_safe_over_many_turns(start, steps, offsets):
 
 @settings(max_examples=200, deadline=None)
 @given(
-    multi=st.integers(-(2**40), 2**40), cpl=st.integers(64, 1 << 24), sign=st.sampled_from([-1, 1])
+    multi=st.integers(-(2**40), 2**40),
+    cpl=st.integers(64, 1 << 24),
+    sign=st.sampled_from([-1, 1]),
+    offset=st.integers(-(2**40), 2**40),
 )
-def test_counts_to_angle_is_exact_to_half_an_lsb_at_any_turn(multi, cpl, sign):
-    out, scratch = np.zeros((1, 6), np.int64), np.zeros((1, 6), np.int64)
-    m = np.full((1, 6), multi, np.int64)
-    pd.counts_to_angle_q24(
-        m, np.array([[cpl]]), np.full((1, 6), sign), np.zeros((1, 6), np.int64), out, scratch
-    )
+def test_counts_to_angle_is_exact_to_half_an_lsb_at_any_turn(multi, cpl, sign, offset):
+    got = pd.counts_to_angle_q24(multi, cpl, sign, offset)
     motor = Fraction(multi * ANGLE_ONE, cpl)
-    assert int(out[0, 0]) == sign * round_half_up(motor)
+    assert got == sign * round_half_up(motor) + offset
 
 
 @settings(max_examples=100, deadline=None)
 @given(a=st.integers(0, 65535), d=st.integers(-32767, 32767))
 def test_count_delta_recovers_the_step_across_the_wrap(a, d):
-    out = np.zeros(1, np.int64)
-    pd.count_delta(np.array([(a + d) % 65536]), np.array([a]), out)
-    assert int(out[0]) == d
+    assert pd.count_delta((a + d) % 65536, a) == d
 
 
 def velocity_reference(deltas: list[int], sign: int, vel_scale: int, k: int) -> list[int]:
@@ -83,23 +81,14 @@ def velocity_reference(deltas: list[int], sign: int, vel_scale: int, k: int) -> 
     deltas=st.lists(st.integers(-JUMP, JUMP), min_size=1, max_size=50),
     k=st.integers(0, 8),
     sign=st.sampled_from([-1, 1]),
+    vs=st.one_of(st.just(CFG.consts.vel_scale), st.integers(1, 2**40)),
 )
-def test_velocity_iir_matches_integer_reference(deltas, k, sign):
-    vs = CFG.consts.vel_scale
-    v = np.zeros((1, 6), np.int64)
-    scratch = np.zeros((1, 6), np.int64)
-    got = []
+def test_velocity_iir_matches_integer_reference(deltas, k, sign, vs):
+    """vel_scale: the configured one or any up to 2**40 (the bound that keeps the product < 2**55)."""
+    v, got = 0, []
     for d in deltas:
-        pd.velocity_update(
-            v,
-            np.full((1, 6), d),
-            np.full((1, 6), sign),
-            np.array([[vs]]),
-            np.array([[k]]),
-            np.array([[(1 << k) >> 1]]),
-            scratch,
-        )
-        got.append(int(v[0, 0]))
+        v = pd.velocity_update(v, d, sign, vs, k)
+        got.append(v)
     assert got == velocity_reference(deltas, sign, vs, k)
 
 
@@ -139,20 +128,10 @@ def pd_reference(e: int, dw: int, kp: int, kd: int, maxd: int) -> int:
 )
 def test_pd_law_matches_exact_reference(ref, theta, wref, west, kp, kd, max_duty):
     c = FirmwareConfig(kp=kp, kd=kd, max_duty=max_duty).consts
-    a = [np.full((1, 6), v, np.int64) for v in (ref, theta, wref, west)]
-    err, out, scratch = (np.zeros((1, 6), np.int64) for _ in range(3))
-    pd.pd_law(
-        *a,
-        np.array([[c.kp_q]]),
-        np.array([[c.kd_q]]),
-        np.array([[-c.max_duty_q15]]),
-        np.array([[c.max_duty_q15]]),
-        err,
-        out,
-        scratch,
-    )
-    assert int(out[0, 0]) == pd_reference(ref - theta, wref - west, c.kp_q, c.kd_q, c.max_duty_q15)
-    assert int(err[0, 0]) == min(max(ref - theta, INT32_MIN), INT32_MAX)
+    err = pd.tracking_error(ref, theta)
+    assert err == min(max(ref - theta, INT32_MIN), INT32_MAX)
+    u = pd.pd_law(err, wref, west, c.kp_q, c.kd_q, c.max_duty_q15)
+    assert u == pd_reference(ref - theta, wref - west, c.kp_q, c.kd_q, c.max_duty_q15)
 
 
 @settings(max_examples=100, deadline=None)
@@ -172,30 +151,69 @@ def test_gains_are_in_duty_per_rad_and_per_rad_per_s(e_rad, dw_rad_s, kp, kd):
 
 
 def test_output_saturates_exactly_at_max_duty():
+    big = 1 << 30
     for max_duty, q15 in ((1.0, 32767), (0.5, 16384), (0.25, 8192)):
         c = FirmwareConfig(max_duty=max_duty).consts
         assert c.max_duty_q15 == q15
-        big = np.full((1, 6), 1 << 30, np.int64)
-        zero = np.zeros((1, 6), np.int64)
-        err, out, scratch = (np.zeros((1, 6), np.int64) for _ in range(3))
-        lims = (np.array([[-q15]]), np.array([[q15]]))
-        kp, kd = np.array([[c.kp_q]]), np.array([[c.kd_q]])
-        pd.pd_law(big, zero, zero, zero, kp, kd, *lims, err, out, scratch)
-        assert np.all(out == q15)
-        pd.pd_law(zero, big, zero, zero, kp, kd, *lims, err, out, scratch)
-        assert np.all(out == -q15)
+        for e, w_ref, w_est, expected in (
+            (pd.tracking_error(big, 0), 0, 0, q15),
+            (pd.tracking_error(0, big), 0, 0, -q15),
+            (0, big, 0, q15),
+            (0, 0, big, -q15),
+        ):
+            assert pd.pd_law(e, w_ref, w_est, c.kp_q, c.kd_q, q15) == expected
 
 
 def test_stall_counter_counts_consecutive_ticks_over_the_limit():
-    count = np.zeros((1, 6), np.int64)
-    limit = np.array([[100]])
-    active = np.ones((1, 1), bool)
-    scratch, over = np.zeros((1, 6), np.int64), np.zeros((1, 6), bool)
-    errors = [150, -150, 150, 50, 150, 101]
-    seen = []
-    for e in errors:
-        pd.stall_update(count, np.full((1, 6), e), limit, active, scratch, over)
-        seen.append(int(count[0, 0]))
-    assert seen == [1, 2, 3, 0, 1, 2]
-    pd.stall_update(count, np.full((1, 6), 500), limit, np.zeros((1, 1), bool), scratch, over)
-    assert np.all(count == 0)
+    count, seen = 0, []
+    for e in (150, -150, 150, 50, 150, 101, 100, -101):
+        count = pd.stall_update(count, e, 100, True)
+        seen.append(count)
+    assert seen == [1, 2, 3, 0, 1, 2, 0, 1]  # strictly over the limit, either sign
+    assert pd.stall_update(count, 500, 100, False) == 0  # an idle motor does not stall
+    assert pd.stall_update(0, 500, 100, False) == 0
+
+
+# (kernel, Python-int arguments, the numpy types the firmware's state holds them in, result
+# by the exact references above): elements of int64 state arrays and 16-bit register values
+_V0, _VS = -1234, CFG.consts.vel_scale
+PD_KERNEL_CASES = {
+    "count_delta": (pd.count_delta, (3, 65533), (np.uint16, np.uint16), 6),
+    "counts_to_angle_q24": (
+        pd.counts_to_angle_q24,
+        (-(2**33) - 7, CPL, -1, -(2**30)),
+        (np.int64,) * 4,
+        -round_half_up(Fraction((-(2**33) - 7) * ANGLE_ONE, CPL)) - 2**30,
+    ),
+    "velocity_update": (
+        pd.velocity_update,
+        (_V0, -JUMP, -1, _VS, 3),
+        (np.int64,) * 5,
+        _V0 + round_half_up(Fraction(round_half_up(Fraction(JUMP * _VS, 1 << 16)) - _V0, 8)),
+    ),
+    "tracking_error": (pd.tracking_error, (-(2**40), 2**40), (np.int64,) * 2, INT32_MIN),
+    "pd_law": (
+        pd.pd_law,
+        (-(2**16), 5000, -5000, CFG.consts.kp_q, CFG.consts.kd_q, DUTY_MAX),
+        (np.int64,) * 6,
+        pd_reference(-(2**16), 10000, CFG.consts.kp_q, CFG.consts.kd_q, DUTY_MAX),
+    ),
+    "stall_update": (pd.stall_update, (3, -150, 100, True), (np.int64,) * 3 + (bool,), 4),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PD_KERNEL_CASES))
+@pytest.mark.parametrize("narrow", [False, True], ids=["state_types", "int32"])
+def test_pd_kernels_accept_numpy_scalars_like_python_ints(name, narrow):
+    """Python ints and numpy scalars (the state's types, or int32 where the value fits) give
+    the same Python int, the reference result."""
+    kernel, args, types, expected = PD_KERNEL_CASES[name]
+    if narrow:
+        types = tuple(
+            np.int32 if t is not bool and INT32_MIN <= a <= INT32_MAX else t
+            for a, t in zip(args, types, strict=True)
+        )
+    as_numpy = [np.bool_(a) if t is bool else t(a) for a, t in zip(args, types, strict=True)]
+    from_ints, from_numpy = kernel(*args), kernel(*as_numpy)
+    assert type(from_ints) is int and type(from_numpy) is int
+    assert from_ints == from_numpy == expected

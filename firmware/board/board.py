@@ -153,7 +153,9 @@ def board_step(b: BoardState, k: BoardConsts, r: int, pwm_q15: np.ndarray) -> No
         volts = duty * k.volts_per_count
         b.voltage_v[r, leg] = volts
         load = b.load_leg_nm[r, leg] * k.sign[leg]  # to motor coordinates
-        phi, w, amps = motor_advance(k.motor, b.angle_rad[r, leg], b.velocity_rad_s[r, leg], volts, load)
+        phi, w, amps = motor_advance(
+            k.motor, b.angle_rad[r, leg], b.velocity_rad_s[r, leg], volts, load
+        )
         b.angle_rad[r, leg] = phi
         b.velocity_rad_s[r, leg] = w
         b.current_a[r, leg] = amps

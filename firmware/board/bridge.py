@@ -37,6 +37,8 @@ class CanBridge:
         self.rx_ignored = 0  # error / FD frames not shown to the controllers
         self.tx_frames = 0
         self.tx_errors = 0
+        #: when a list, transmit() appends (tick, Frame) for every frame it sends
+        self.frame_log: list[tuple[int, Frame]] | None = None
 
     def receive(self) -> int:
         """Move waiting frames from the bus into the controllers' RX FIFOs; returns count."""
@@ -63,9 +65,13 @@ class CanBridge:
         return n
 
     def transmit(self) -> int:
-        """Send the frames the bus segment releases this tick; returns how many were sent."""
+        """Send the frames the bus segment has released since the last call (in bus order);
+        returns how many were sent."""
         sent = 0
-        for frame in self.segment.transmit_tick():
+        log = self.frame_log
+        for tick, frame in self.segment.drain():
+            if log is not None:
+                log.append((tick, frame))
             msg = can.Message(
                 arbitration_id=frame.can_id,
                 data=frame.data,

@@ -8,9 +8,10 @@ What the hardware does, and so what the emulation does:
 - **RX FIFO**: ``rx_fifo_depth`` frames. A frame arriving while the FIFO is full is lost and
   counted in ``rx_overflows``; arrival never blocks (the firmware drains the FIFO once per
   tick).
-- **TX mailboxes**: ``n_mailboxes`` (3, like bxCAN). When the bus is free the pending
-  mailbox with the lowest identifier is sent first (what arbitration would do). When a
-  mailbox empties, the driver's TX-complete handler refills it from ``tx_source`` at once.
+- **TX mailboxes**: 3, like bxCAN. When the bus is free the pending mailbox with the
+  lowest identifier is sent first (what arbitration would do). When a mailbox empties, the
+  driver's TX-complete handler refills it from the CAN stack's queue at once. The mailboxes
+  and queues are kernel state (``firmware.cantx``); :class:`BusSegment` owns them.
 - **Bit rate**: :class:`BusSegment` lets through, per control tick, only as many frames as
   the bit rate allows, counting each frame at its worst-case length with bit stuffing
   (:func:`frame_bits_worst`). Unused credit carries over while frames wait (a frame may
@@ -25,8 +26,12 @@ and shows up as RX overflows, which is the worst case for the firmware.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
+
+import numpy as np
+
+from firmware import cantx
 
 NODE_MASK = 0x00F
 MAX_STD_ID = 0x7FF
@@ -59,22 +64,16 @@ FRAME_BITS_WORST: tuple[int, ...] = tuple(frame_bits_worst(d) for d in range(9))
 class CanController:
     """One emulated CAN controller with node id ``node_id`` (1..15)."""
 
-    def __init__(self, node_id: int, rx_fifo_depth: int = 16, n_mailboxes: int = 3) -> None:
+    def __init__(self, node_id: int, rx_fifo_depth: int = 16) -> None:
         if not isinstance(node_id, int) or not 1 <= node_id <= NODE_MASK:
             raise ValueError(f"node_id must be an integer in [1, 15] (got {node_id!r})")
         if not isinstance(rx_fifo_depth, int) or not 1 <= rx_fifo_depth <= 1024:
             raise ValueError(f"rx_fifo_depth must be in [1, 1024] (got {rx_fifo_depth!r})")
-        if not isinstance(n_mailboxes, int) or not 1 <= n_mailboxes <= 32:
-            raise ValueError(f"n_mailboxes must be in [1, 32] (got {n_mailboxes!r})")
         self.node_id = node_id
         self.rx_fifo_depth = rx_fifo_depth
         self._rx: deque[Frame] = deque()
         self.rx_accepted = 0  # frames that passed the acceptance filter
         self.rx_overflows = 0  # of those, frames lost to a full FIFO
-        self.mailboxes: list[Frame | None] = [None] * n_mailboxes
-        self.tx_sent = 0
-        #: TX-complete handler: returns the next frame to load into a free mailbox, or None
-        self.tx_source: Callable[[], Frame | None] | None = None
 
     # -- receive ------------------------------------------------------------------------------
     def accepts(self, frame: Frame) -> bool:
@@ -107,98 +106,78 @@ class CanController:
     def rx_pending(self) -> int:
         return len(self._rx)
 
-    # -- transmit -----------------------------------------------------------------------------
-    def refill(self) -> None:
-        """Load free mailboxes from ``tx_source`` (the TX-complete interrupt's work)."""
-        source = self.tx_source
-        if source is None:
-            return
-        boxes = self.mailboxes
-        for i, box in enumerate(boxes):
-            if box is None:
-                frame = source()
-                if frame is None:
-                    return
-                boxes[i] = frame
-
-    def lowest_mailbox(self) -> int | None:
-        """Index of the pending mailbox with the lowest identifier, or None."""
-        best = None
-        best_id = MAX_STD_ID + 1
-        for i, box in enumerate(self.mailboxes):
-            if box is not None and box.can_id < best_id:
-                best, best_id = i, box.can_id
-        return best
-
-    def take(self, index: int) -> Frame:
-        """Mark mailbox ``index`` as sent and return its frame."""
-        frame = self.mailboxes[index]
-        if frame is None:
-            raise IndexError(f"mailbox {index} is empty")
-        self.mailboxes[index] = None
-        self.tx_sent += 1
-        return frame
-
 
 class BusSegment:
     """The wire shared by ``controllers``: arbitration by identifier, limited by ``bitrate``.
 
-    ``transmit_tick()`` is called once per control tick of ``tick_us`` microseconds; the
-    credit is kept in bit-microseconds so that it stays an exact integer.
+    Owns the kernel state of the transmit side: every controller's TX queue and mailboxes
+    (``tx``, a ``cantx.TxState``; ``queue(i)`` is controller i's :class:`TxQueue`) and the
+    wire (``wire``, a ``cantx.Wire``; the credit is kept in bit-microseconds so that it
+    stays an exact integer). ``transmit_tick()`` runs one tick of the bus from Python (the
+    emulator's compiled loop calls ``cantx.bus_transmit`` itself).
     """
 
-    def __init__(self, controllers: Sequence[CanController], bitrate: int, tick_us: int) -> None:
+    def __init__(
+        self,
+        controllers: Sequence[CanController],
+        bitrate: int,
+        tick_us: int,
+        tx_queue_depth: int = 32,
+        wire_capacity: int = 64 * cantx.MAX_FRAMES_PER_TICK,
+    ) -> None:
         if not isinstance(bitrate, int) or not 10_000 <= bitrate <= 1_000_000:
             raise ValueError(
                 f"bitrate must be an integer in [10000, 1000000] bit/s (got {bitrate!r})"
             )
         if not isinstance(tick_us, int) or tick_us <= 0:
             raise ValueError(f"tick_us must be a positive integer (got {tick_us!r})")
+        if not isinstance(tx_queue_depth, int) or tx_queue_depth < 5:
+            raise ValueError(f"tx_queue_depth must be an integer >= 5 (got {tx_queue_depth!r})")
         self.controllers = list(controllers)
         self.bitrate = bitrate
         self.tick_us = tick_us
-        self._credit = 0  # [bit * us]
-        self._per_tick = bitrate * tick_us
-        self.frames_sent = 0
-        self.bits_sent = 0
+        self.tx = cantx.new_tx_state([c.node_id for c in self.controllers], tx_queue_depth)
+        self.wire = cantx.new_wire(bitrate, tick_us, wire_capacity)
+        self._ticks = 0
+
+    def queue(self, index: int) -> cantx_queue.TxQueue:
+        """Controller ``index``'s software TX queue."""
+        return cantx_queue.TxQueue.of(self.tx, index)
+
+    @property
+    def frames_sent(self) -> int:
+        return int(self.wire.frames_sent[0])
+
+    @property
+    def bits_sent(self) -> int:
+        return int(self.wire.bits_sent[0])
 
     def set_tick_us(self, tick_us: int) -> None:
         """Change the tick period (a new firmware configuration)."""
         self.tick_us = tick_us
-        self._per_tick = self.bitrate * tick_us
+        self.wire.per_tick[0] = self.bitrate * tick_us
+
+    def drain(self) -> list[tuple[int, Frame]]:
+        """Take the frames sent since the last drain: (tick, frame) in bus order."""
+        w = self.wire
+        n = int(w.n[0])
+        out = [
+            (int(w.tick[i]), Frame(int(w.can_id[i]), bytes(w.data[i, : w.dlc[i]].astype(np.uint8))))
+            for i in range(n)
+        ]
+        w.n[0] = 0
+        return out
 
     def transmit_tick(self) -> list[Frame]:
         """Frames that go out on the bus during this tick, in bus order."""
-        self._credit += self._per_tick
-        out: list[Frame] = []
-        ctrls = self.controllers
-        while True:
-            best_ctrl: CanController | None = None
-            best_box = -1
-            best_id = MAX_STD_ID + 1
-            for ctrl in ctrls:
-                ctrl.refill()
-                i = ctrl.lowest_mailbox()
-                if i is not None:
-                    frame_id = ctrl.mailboxes[i].can_id  # type: ignore[union-attr]
-                    if frame_id < best_id:
-                        best_ctrl, best_box, best_id = ctrl, i, frame_id
-            if best_ctrl is None:
-                self._credit = 0  # idle: the bus banks no time
-                break
-            frame = best_ctrl.mailboxes[best_box]
-            assert frame is not None
-            bits = FRAME_BITS_WORST[len(frame.data)]
-            cost = bits * US_PER_S
-            if self._credit < cost:
-                break  # it goes out (partly) next tick; keep the credit
-            self._credit -= cost
-            out.append(best_ctrl.take(best_box))
-            self.frames_sent += 1
-            self.bits_sent += bits
-        return out
+        cantx.bus_transmit(self.tx, self.wire, self._ticks)
+        self._ticks += 1
+        return [f for _, f in self.drain()]
 
     @property
     def frames_per_tick_max(self) -> float:
         """Frames of 8 bytes the bit rate carries per tick, at worst-case stuffing."""
-        return self._per_tick / (FRAME_BITS_WORST[8] * US_PER_S)
+        return int(self.wire.per_tick[0]) / (FRAME_BITS_WORST[8] * US_PER_S)
+
+
+from firmware import canstack_tx as cantx_queue  # noqa: E402  (TxQueue needs Frame above)

@@ -47,15 +47,15 @@ def counter_delta(new: np.ndarray, old: np.ndarray) -> np.ndarray:
 @kernel
 def encoder_position(motor_angle_rad: float, counts_per_rad: float) -> int:
     """Multi-turn edge count of a shaft angle: ``floor(angle * counts_per_rad)``."""
-    return np.int64(math.floor(motor_angle_rad * counts_per_rad))
+    return math.floor(motor_angle_rad * counts_per_rad)
 
 
 @kernel
 def encoder_update_all(
     motor_angle_rad: np.ndarray, counts_per_rad: float, position: np.ndarray, counter: np.ndarray
 ) -> None:
-    """Latch every counter (same-shape arrays): multi-turn count and its 16-bit register."""
-    a, p, c = motor_angle_rad.ravel(), position.ravel(), counter.ravel()
+    """Latch every counter (flat arrays of one length): multi-turn count and 16-bit register."""
+    a, p, c = motor_angle_rad, position, counter
     for i in range(a.size):
         p[i] = encoder_position(a[i], counts_per_rad)
         c[i] = p[i] & 0xFFFF
@@ -88,8 +88,8 @@ class QuadratureEncoders:
     def update(self, motor_angle_rad: np.ndarray) -> None:
         """Latch the counters from output-shaft angles [rad, motor coordinates]."""
         encoder_update_all(
-            np.ascontiguousarray(motor_angle_rad, dtype=np.float64),
+            np.ascontiguousarray(motor_angle_rad, dtype=np.float64).reshape(-1),
             self.counts_per_rad,
-            self.position_counts,
-            self.counter,
+            self.position_counts.reshape(-1),
+            self.counter.reshape(-1),
         )

@@ -205,9 +205,8 @@ def motor_advance_all(
     voltage_v: np.ndarray,
     load_nm: np.ndarray,
 ) -> None:
-    """``motor_advance`` for every motor of same-shape float arrays (in place)."""
-    p, v, c = phi.ravel(), w.ravel(), current.ravel()
-    vv, ll = voltage_v.ravel(), load_nm.ravel()
+    """``motor_advance`` for every motor of flat float arrays of one length (in place)."""
+    p, v, c, vv, ll = phi, w, current, voltage_v, load_nm
     for i in range(p.size):
         p[i], v[i], c[i] = motor_advance(m, p[i], v[i], vv[i], ll[i])
 
@@ -247,9 +246,13 @@ class MotorBank:
         """
         motor_advance_all(
             self.consts,
-            self.angle_rad,
-            self.velocity_rad_s,
-            self.current_a,
-            np.ascontiguousarray(voltage_v, dtype=np.float64),
-            np.ascontiguousarray(load_torque_nm, dtype=np.float64),
+            self.angle_rad.reshape(-1),
+            self.velocity_rad_s.reshape(-1),
+            self.current_a.reshape(-1),
+            np.ascontiguousarray(np.broadcast_to(voltage_v, self.shape), dtype=np.float64).reshape(
+                -1
+            ),
+            np.ascontiguousarray(
+                np.broadcast_to(load_torque_nm, self.shape), dtype=np.float64
+            ).reshape(-1),
         )

@@ -38,8 +38,8 @@ def pwm_register(duty_q15: int) -> int:
 def pwm_write_all(
     duty_in: np.ndarray, duty_q15: np.ndarray, voltage_v: np.ndarray, volts_per_count: float
 ) -> None:
-    """Write every register (same-shape int64 arrays) and its bridge voltage [V]."""
-    d_in, d, v = duty_in.ravel(), duty_q15.ravel(), voltage_v.ravel()
+    """Write every register (flat int64 arrays of one length) and its bridge voltage [V]."""
+    d_in, d, v = duty_in, duty_q15, voltage_v
     for i in range(d.size):
         d[i] = pwm_register(d_in[i])
         v[i] = d[i] * volts_per_count
@@ -85,7 +85,10 @@ class PwmRegisters:
             raise ValueError(
                 f"PWM array of shape {duty_q15.shape} does not fit the registers {self.shape}"
             ) from exc
-        pwm_write_all(duty, self.duty_q15, self.voltage_v, self.volts_per_count)
+        pwm_write_all(
+            duty.reshape(-1), self.duty_q15.reshape(-1), self.voltage_v.reshape(-1),
+            self.volts_per_count,
+        )  # fmt: skip
 
     def reset(self) -> None:
         """All duties to 0 (bridge braking)."""

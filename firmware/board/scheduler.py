@@ -65,16 +65,23 @@ def _ticks_for(seconds: float, tick_us: int) -> int:
 
 
 class _Scheduler:
+    """``step`` runs one tick (``batch`` None) or, with ``batch`` = B, ``step(n)`` runs n <= B
+    ticks in one call (an event-driven emulator: one kernel call for many ticks)."""
+
     def __init__(
         self,
-        step: Callable[[], None],
+        step: Callable[..., object],
         tick_us: int,
         clock: Callable[[], float],
         stop_event: threading.Event | None,
+        batch: int | None = None,
     ) -> None:
         if not callable(step):
-            raise TypeError("step must be a callable taking no arguments")
+            raise TypeError("step must be a callable")
+        if batch is not None and (not isinstance(batch, int) or batch < 1):
+            raise ValueError(f"batch must be None or an integer >= 1 (got {batch!r})")
         self.step = step
+        self.batch = batch
         self.tick_us: int = validate_tick_us(tick_us)
         self.clock = clock
         self.stop_event: threading.Event = (
@@ -98,12 +105,13 @@ class LockstepScheduler(_Scheduler):
 
     def __init__(
         self,
-        step: Callable[[], None],
+        step: Callable[..., object],
         tick_us: int,
         clock: Callable[[], float] = time.perf_counter,
         stop_event: threading.Event | None = None,
+        batch: int | None = None,
     ) -> None:
-        super().__init__(step, tick_us, clock, stop_event)
+        super().__init__(step, tick_us, clock, stop_event, batch)
 
     def run(self, n_ticks: int) -> RunReport:
         """Run ``n_ticks`` ticks (fewer if stopped)."""
@@ -113,12 +121,17 @@ class LockstepScheduler(_Scheduler):
         start = self.clock()
         done = 0
         stopped = False
-        for _ in range(n_ticks):
+        while done < n_ticks:
             if is_set():
                 stopped = True
                 break
-            step()
-            done += 1
+            if self.batch is None:
+                step()
+                done += 1
+            else:
+                n = min(self.batch, n_ticks - done)
+                step(n)
+                done += n
         wall_us = round((self.clock() - start) * US_PER_S)
         return RunReport(
             ticks_run=done,
@@ -137,19 +150,29 @@ class RealTimeScheduler(_Scheduler):
 
     ``sleep(seconds)`` waits; ``max_lag_us`` (None = never) bounds the backlog: when a tick is
     found more than that late, the schedule is re-anchored at "now" (counted in ``resyncs``)
-    instead of running the whole backlog, e.g. after the process was suspended.
+    instead of running the whole backlog, e.g. after the process was suspended. With
+    ``batch``, all the ticks already due run in one ``step(n)`` call. ``on_late(late_us)`` is
+    called the moment lateness exceeds ``late_warn_us``, once per episode (again only after
+    lateness has fallen back below a tenth of it). ``lateness_us`` keeps every tick's start
+    lateness of the last run (for percentiles).
     """
 
     def __init__(
         self,
-        step: Callable[[], None],
+        step: Callable[..., object],
         tick_us: int,
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], object] = time.sleep,
         stop_event: threading.Event | None = None,
         max_lag_us: int | None = None,
+        batch: int | None = None,
+        late_warn_us: int | None = None,
+        on_late: Callable[[int], None] | None = None,
     ) -> None:
-        super().__init__(step, tick_us, clock, stop_event)
+        super().__init__(step, tick_us, clock, stop_event, batch)
+        self.late_warn_us = late_warn_us
+        self.on_late = on_late
+        self.lateness_us: list[int] = []
         if max_lag_us is not None and (
             not isinstance(max_lag_us, int) or isinstance(max_lag_us, bool) or max_lag_us < tick_us
         ):
@@ -169,7 +192,10 @@ class RealTimeScheduler(_Scheduler):
         max_late = 0
         late = 0
         stopped = False
-        for k in range(n_ticks):
+        warned = False
+        lateness = self.lateness_us = []
+        k = 0
+        while k < n_ticks:
             if is_set():
                 stopped = True
                 break
@@ -193,8 +219,24 @@ class RealTimeScheduler(_Scheduler):
             late = now_us - due_us
             if late > max_late:
                 max_late = late
-            step()
-            done += 1
+            n = 1
+            if self.batch is not None:  # every tick already due, in one call
+                n = max(1, min(self.batch, n_ticks - k, late // tick_us + 1))
+                step(n)
+            else:
+                step()
+            for j in range(n):
+                lateness.append(max(0, late - j * tick_us))
+            if self.late_warn_us is not None:
+                if late > self.late_warn_us and not warned:
+                    warned = True
+                    if self.on_late is not None:
+                        self.on_late(late)
+                elif late < self.late_warn_us // 10:
+                    warned = False
+            done += n
+            k += n
+            caught_up += n - 1
         wall_us = round((clock() - start) * US_PER_S)
         return RunReport(
             ticks_run=done,

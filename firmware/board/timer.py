@@ -84,10 +84,10 @@ class Timer:
         """Tick period [s], for the physics (never used by the firmware)."""
         return self.tick_us / US_PER_S
 
-    def advance(self) -> int:
-        """Advance by one tick; return the new time [us since boot]."""
-        self.ticks += 1
-        self.now_us += self.tick_us
+    def advance(self, n_ticks: int = 1) -> int:
+        """Advance by ``n_ticks`` ticks; return the new time [us since boot]."""
+        self.ticks += n_ticks
+        self.now_us += n_ticks * self.tick_us
         return self.now_us
 
     def reset(self) -> None:

@@ -500,13 +500,10 @@ def body_update(
             _body_store(b, r, t_s)
         return
     dt = t_s - b.t_prev[r]
-    adv_t = np.zeros(2)
-    n_slow = np.zeros(2)
-    travel = np.zeros(2)
-    n_t = np.zeros(2)
-    solid_t = np.zeros(2, np.bool_)
+    # per tripod (A, B): summed advance, slow legs, travelled angle, legs, any leg solid
+    adv_a = adv_b = slow_n_a = slow_n_b = travel_a = travel_b = legs_a = legs_b = 0.0
+    solid_a = solid_b = False
     for leg in range(n_legs):
-        tri = k.tripod[leg]
         omega = 0.0
         expected = 0.0
         if has_vel:
@@ -518,21 +515,28 @@ def body_update(
         adv, slow, solid = interval_leg(k.law, prev, prev + d_theta, dt, omega, has_vel)
         b.solid[r, leg] = solid
         b.slow[r, leg] = slow
-        adv_t[tri] += adv
-        n_slow[tri] += 1.0 if slow else 0.0
-        travel[tri] += abs(d_theta)
-        n_t[tri] += 1.0
-        solid_t[tri] = solid_t[tri] or solid
-    slow_a = n_slow[0] / n_t[0] > 0.5  # a tripod is slow when most of its legs are
-    slow_b = n_slow[1] / n_t[1] > 0.5
+        if k.tripod[leg] == 0:
+            adv_a += adv
+            slow_n_a += 1.0 if slow else 0.0
+            travel_a += abs(d_theta)
+            legs_a += 1.0
+            solid_a = solid_a or solid
+        else:
+            adv_b += adv
+            slow_n_b += 1.0 if slow else 0.0
+            travel_b += abs(d_theta)
+            legs_b += 1.0
+            solid_b = solid_b or solid
+    slow_a = slow_n_a / legs_a > 0.5  # a tripod is slow when most of its legs are
+    slow_b = slow_n_b / legs_b > 0.5
     if measured:
-        b.p[r, 0] += travel[0] / n_t[0]
-        b.p[r, 1] += travel[1] / n_t[1]
+        b.p[r, 0] += travel_a / legs_a
+        b.p[r, 1] += travel_b / legs_b
         b.s[r, 0] += dt * (1.0 if slow_a else 0.0)
         b.s[r, 1] += dt * (1.0 if slow_b else 0.0)
         _body_store(b, r, t_s)
         _body_walk_fraction(b, k.window, r, t_s)
-    adv_a, adv_b = adv_t[0] / n_t[0], adv_t[1] / n_t[1]
+    adv_a, adv_b = adv_a / legs_a, adv_b / legs_b
     total = adv_a + adv_b
     body = total
     if slow_a and slow_b:
@@ -543,7 +547,7 @@ def body_update(
             w_b = 1.0 - 0.5 * b.walk_fraction[r, 1]
             body = w_a * adv_a + w_b * adv_b
     b.position_m[r] = b.position_m[r] + body
-    share = 0.5 if solid_t[0] and solid_t[1] else 1.0
+    share = 0.5 if solid_a and solid_b else 1.0
     for leg in range(n_legs):
         b.load_share[r, leg] = share
         b.angle_prev[r, leg] = angle[leg]
@@ -599,7 +603,9 @@ class BodyIntegrator:
         rule = {"mean": RULE_MEAN, "measured": RULE_MEASURED, "sum": RULE_SUM}[overlap_rule]
         tripod = np.where(mask_a, 0, 1).astype(np.int64)
         self.consts = BodyConsts(law.consts, rule, self.window_samples, tripod)
-        self.state = new_body_state(self.n_robots, n_legs, self.window_samples, rule == RULE_MEASURED)
+        self.state = new_body_state(
+            self.n_robots, n_legs, self.window_samples, rule == RULE_MEASURED
+        )
         self._t: float | None = None
         self._no_vel = np.zeros((self.n_robots, n_legs))
 

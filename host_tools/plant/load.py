@@ -88,7 +88,7 @@ def load_torque(
     )
     arrays = [np.ascontiguousarray(a.reshape(-1)) for a in (theta, omega, is_solid, share)]
     out = np.empty(theta.shape)
-    _load_array(law.consts, *arrays, float(omega_eps_rad_s), out.reshape(-1))
+    _load_array(law.consts, *arrays, float(omega_eps_rad_s), out.reshape(-1))  # type: ignore[call-arg, arg-type]
     return out
 
 
