@@ -65,7 +65,7 @@ class Plant:
         raise NotImplementedError
 
 
-def _board_config_for(cfg: FirmwareConfig) -> BoardConfig:
+def board_config_for(cfg: FirmwareConfig) -> BoardConfig:
     """A BoardConfig whose mounting and encoder match the firmware configuration."""
     names = {f.name for f in dataclasses.fields(BoardConfig)}
     shared = ("direction_sign", "zero_offset_rad", "counts_per_motor_rev", "gear_ratio")
@@ -99,7 +99,7 @@ class Emulator:
         cfg = firmware_config if firmware_config is not None else FirmwareConfig()
         self.firmware = Firmware(cfg, n_robots)
         self.tick_us: int = 1_000_000 // cfg.tick_hz
-        self.board = Board(n_robots, board_config or _board_config_for(cfg), self.tick_us)
+        self.board = Board(n_robots, board_config or board_config_for(cfg), self.tick_us)
         self.controllers = [CanController(node, rx_fifo_depth) for node in node_ids]
         self.segment = BusSegment(self.controllers, bitrate, self.tick_us, tx_queue_depth)
         self.stack = CanStack(self.firmware, self.controllers, node_ids, self.segment)

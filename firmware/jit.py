@@ -47,3 +47,19 @@ def kernel(fn: F) -> F:
 def parallel_kernel(fn: F) -> F:
     """Compile ``fn`` as a kernel whose ``prange`` loops run on all cores."""
     return numba.njit(parallel=True, **_OPTIONS)(fn)
+
+
+def is_cached(dispatcher: Any) -> bool:
+    """True if ``dispatcher`` (a kernel) has machine code in its on-disk cache already."""
+    try:
+        index = dispatcher._cache._cache_file._index_path
+    except AttributeError:  # not compiled by numba (NUMBA_DISABLE_JIT) or a new numba
+        return True
+    return bool(os.path.exists(index))
+
+
+def announce_first_compile(dispatcher: Any, echo: Callable[[str], object]) -> None:
+    """Say once, before the first call of ``dispatcher`` on a fresh install, that the
+    firmware is being compiled (it takes tens of seconds, once: the code is then cached)."""
+    if not JIT_DISABLED and not is_cached(dispatcher):
+        echo("compiling the firmware kernels (first run only, ~20-40 s)...")

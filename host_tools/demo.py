@@ -22,6 +22,7 @@ longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 import uuid
@@ -33,13 +34,14 @@ import numpy as np
 
 from firmware.config import PRESETS, FirmwareConfig, Gait
 from firmware.emulator import Emulator
+from firmware.jit import announce_first_compile
 from firmware.states import State
 from host_tools.client import SandbotClient
 from host_tools.plant.body import whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC
 from host_tools.plant.model import MEASURED_SPEED_M_S, predict
 from host_tools.protocol import ClockSample
-from host_tools.rig import TerrainRig
+from host_tools.rig import TerrainRig, run_ticks_with_rig
 from host_tools.speed import Segment, speed_from_log
 
 GAIT_ORDER = ("hgk", "sgk", "opt")
@@ -151,6 +153,9 @@ def run_demo(
     host_bus = can.Bus(interface="virtual", channel=channel)
     writer = can.Logger(str(log_path))
     recorder = can.Notifier(rec_bus, [writer], timeout=0.05)
+    announce_first_compile(
+        run_ticks_with_rig, lambda m: print(f"sandbot demo: {m}", file=sys.stderr)
+    )
     emulator = Emulator(firmware_config=FirmwareConfig(), bus=emu_bus)
     rig = TerrainRig(emulator, law=ANISOTROPIC)
     rig.record()

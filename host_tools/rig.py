@@ -20,6 +20,8 @@ firmware, as a real test bench could not.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,10 +29,11 @@ from numpy.typing import NDArray
 
 from firmware import cantx
 from firmware import ticks as T
-from firmware.board.board import BoardConsts, BoardState
+from firmware.board.board import Board, BoardConsts, BoardState, board_step
 from firmware.clock import N_LEGS, ClockState
-from firmware.core import FirmwareConsts, FirmwareState
-from firmware.emulator import Plant
+from firmware.config import FirmwareConfig
+from firmware.core import Firmware, FirmwareConsts, FirmwareState, firmware_tick
+from firmware.emulator import Plant, board_config_for
 from firmware.jit import kernel
 from firmware.staging import Staged
 from host_tools.plant.body import (
@@ -192,3 +195,81 @@ class TerrainRig(Plant):
         """Detach from the emulator (idempotent)."""
         if self.emulator.plant is self:
             self.emulator.plant = None
+
+
+@kernel
+def run_batch_kernel(
+    r0: int,
+    r1: int,
+    n_ticks: int,
+    now0_us: int,
+    tick_us: int,
+    f: FirmwareState,
+    k: FirmwareConsts,
+    s: Staged,
+    sk: FirmwareConsts,
+    c: ClockState,
+    b: BoardState,
+    bk: BoardConsts,
+    body: BodyState,
+    bodyk: BodyConsts,
+    terrain: bool,
+) -> None:
+    """``n_ticks`` ticks of robots ``r0 .. r1 - 1`` with the rig and no CAN bus. Robots never
+    interact, so each lane's result is the same whatever the split over threads or the
+    batch size; the kernel releases the GIL, so :class:`BatchRig` runs one range per core."""
+    for r in range(r0, r1):
+        for t in range(n_ticks):
+            for leg in range(N_LEGS):
+                f.counts_in[r, leg] = b.counter[r, leg]
+            firmware_tick(f, k, s, sk, c, r, f.counts_in[r])
+            rig_pre_step(body, bodyk, b, terrain, r, (now0_us + t * tick_us) * 1e-6)
+            board_step(b, bk, r, f.pwm_q15[r])
+
+
+class BatchRig:
+    """N robots on the rig with no CAN bus: the batch path for sweeps and benchmarks.
+
+    The firmware is driven through its staging API (``self.firmware.stage_*``), exactly the
+    validation the CAN stack uses; :meth:`run` advances every robot ``n_ticks`` in one
+    parallel kernel call.
+    """
+
+    def __init__(
+        self,
+        n_robots: int,
+        firmware_config: FirmwareConfig | None = None,
+        law: ForceLaw = ANISOTROPIC,
+        terrain: bool = True,
+        overlap_rule: str = DEFAULT_OVERLAP_RULE,
+    ) -> None:
+        cfg = firmware_config if firmware_config is not None else FirmwareConfig()
+        self.firmware = Firmware(cfg, n_robots)
+        self.board = Board(n_robots, board_config_for(cfg), cfg.consts.tick_us)
+        self.body = BodyIntegrator(n_robots, law=law, overlap_rule=overlap_rule)
+        self.terrain = terrain
+        self.n_robots = n_robots
+
+    def run(self, n_ticks: int, threads: int | None = None) -> None:
+        """Advance every robot ``n_ticks`` ticks, the robots split over ``threads`` threads
+        (default: one per core)."""
+        fw, board = self.firmware, self.board
+        args = (
+            n_ticks, board.now_us, board.tick_us, fw.fw, fw.consts, fw.staged,
+            fw.staged_consts, fw.clock.state, board.state, board.consts, self.body.state,
+            self.body.consts, self.terrain,
+        )  # fmt: skip
+        n_threads = max(1, min(threads or os.cpu_count() or 1, self.n_robots))
+        bounds = [self.n_robots * i // n_threads for i in range(n_threads + 1)]
+        if n_threads == 1:
+            run_batch_kernel(0, self.n_robots, *args)
+        else:
+            with ThreadPoolExecutor(n_threads) as pool:
+                jobs = [
+                    pool.submit(run_batch_kernel, bounds[i], bounds[i + 1], *args)
+                    for i in range(n_threads)
+                ]
+                for job in jobs:
+                    job.result()
+        board.timer.advance(n_ticks)
+        fw.sync_configs()

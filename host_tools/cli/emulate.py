@@ -22,6 +22,8 @@ import time
 import can
 import click
 
+from firmware.jit import announce_first_compile
+from firmware.ticks import run_ticks
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
@@ -120,6 +122,14 @@ def cli(
     server: RemoteBusServer | None = None
     emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
     stop = threading.Event()
+    announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
+
+    def _late(late_us: int) -> None:  # once per episode, the moment it happens
+        click.echo(
+            f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock "
+            "(the machine is too busy for real time)",
+            err=True,
+        )
 
     def _stop(signum: int, frame: object) -> None:
         stop.set()
@@ -159,7 +169,7 @@ def cli(
         while not stop.is_set() and (remaining is None or remaining > 0):
             chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
             if realtime:
-                rep = emu.run_realtime(chunk, stop_event=stop)
+                rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
             else:
                 emu.stop_event = stop
                 rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
