@@ -4,13 +4,17 @@ Run: ``python benchmarks/bench_firmware.py [--seconds 1.0]``.
 
 Figures, each measured side by side in this one run:
 
-* ``Firmware.tick()`` alone in RUN (SGK), for N = 1, 100 and 10 000 robots: ticks/s and
-  robot-ticks/s (the leading robot axis at work), and the peak memory tracemalloc sees
-  during 100 ticks (numpy temporaries would show up here, growing with N);
-* one robot closed loop on the emulated board (firmware + motors), with the CAN stack
-  (the ``Emulator``), and with the terrain rig: real-time factor at 1 kHz;
-* the batch against one robot at a time: the same robot-ticks of firmware + board, as one
-  N = 1000 batch or as 1000 single-robot loops (extrapolated from a timed slice).
+* ``Firmware.tick()`` called from Python in RUN (SGK), for N = 1, 100 and 10 000 robots:
+  ticks/s and robot-ticks/s, and the peak memory tracemalloc sees during 100 ticks;
+* one robot closed loop with the CAN stack and the terrain rig (the ``Emulator``) at 1 kHz:
+  event-driven (one kernel call up to the next CAN event) and tick by tick (one call per
+  tick), ticks/s and real-time factor;
+* the batch rig (firmware + board + terrain, no CAN, a thread per core) at N = 1, 100,
+  3321 and 100 000: robot-ticks/s and the memory its state takes.
+
+The numpy tick these replace is deleted (one implementation), so its figures cannot be
+measured in the same run any more; they are printed beside, as recorded on this machine
+with the last numpy version of this script (commit ce1fb0b) and in the compiled-tick issue.
 """
 
 from __future__ import annotations
@@ -25,9 +29,9 @@ import numpy as np
 from firmware.board.board import Board
 from firmware.config import PRESETS, FirmwareConfig
 from firmware.core import Firmware
-from firmware.emulator import Emulator
+from firmware.emulator import MAX_CHUNK_TICKS, Emulator
 from firmware.states import ModeRequest
-from host_tools.rig import TerrainRig
+from host_tools.rig import BatchRig, TerrainRig
 
 CFG = FirmwareConfig(watchdog_timeout_ms=0)
 
@@ -90,14 +94,51 @@ def _emulator(rig: bool) -> Emulator:
     return emu
 
 
+#: figures of the numpy tick (commit ce1fb0b, same machine), printed beside the new ones
+BEFORE = {
+    "emulator": "~1,800 ticks/s",
+    "batch_3321": "~325,000 robot-ticks/s",
+}
+
+
+def _emulator_rate(rig: bool, chunk: int, ticks: int) -> float:
+    emu = _emulator(rig)
+    emu.max_chunk_ticks = chunk
+    t0 = time.perf_counter()
+    emu.step(ticks)
+    rate = ticks / (time.perf_counter() - t0)
+    emu.close()
+    return rate
+
+
+def _batch_rate(n: int, ticks: int) -> tuple[float, int]:
+    b = BatchRig(n, CFG)
+    fw, g = b.firmware, PRESETS["sgk"]
+    fw.stage_gait_arrays(np.arange(n), g.theta_s, g.theta_0, g.d_c, g.omega, 1)
+    b.run(2)
+    for r in range(n):
+        fw.stage_mode(r, ModeRequest.STAND)
+    b.run(1)
+    for r in range(n):
+        fw.stage_mode(r, ModeRequest.RUN)
+    b.run(200)
+    t0 = time.perf_counter()
+    b.run(ticks)
+    rate = n * ticks / (time.perf_counter() - t0)
+    arrays = [*fw.fw, *fw.consts, *fw.clock.state[1:], *fw.clock.state.gait]
+    arrays += [*b.board.state, *b.body.state]
+    return rate, sum(a.nbytes for a in arrays)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="time per figure [s]")
+    ap.add_argument("--ticks", type=int, default=100_000, help="emulator ticks per figure")
     args = ap.parse_args()
     s = args.seconds
     tick_hz = CFG.consts.tick_hz
 
-    print("Firmware.tick() in RUN (SGK):")
+    print("Firmware.tick() called from Python in RUN (SGK):")
     for n in (1, 100, 10_000):
         fw, board = _running(n)
         counts = board.encoder_counts.copy()
@@ -108,24 +149,16 @@ def main() -> None:
             f"peak alloc/100 ticks {peak:>6} B"
         )
 
-    print(f"One robot closed loop at {tick_hz} Hz (real-time factor = ticks/s / {tick_hz}):")
-    fw, board = _running(1)
-    r = _rate(lambda: board.step(fw.tick(board.encoder_counts)), s)
-    print(f"  firmware + board            {r:>8.0f} ticks/s  x{r / tick_hz:.1f} real time")
-    for rig in (False, True):
-        emu = _emulator(rig)
-        r = _rate(lambda emu=emu: emu.step(1), s)
-        label = "emulator (+ CAN stack) + rig" if rig else "emulator (+ CAN stack)"
-        print(f"  {label:<28}{r:>8.0f} ticks/s  x{r / tick_hz:.1f} real time")
-        emu.close()
+    print(f"One robot, CAN stack + terrain rig, {tick_hz} Hz (numpy tick: {BEFORE['emulator']}):")
+    for chunk, label in ((MAX_CHUNK_TICKS, "event-driven"), (1, "tick by tick")):
+        ticks = args.ticks if chunk > 1 else max(1, args.ticks // 10)
+        r = _emulator_rate(True, chunk, ticks)
+        print(f"  {label:<13}{r:>12,.0f} ticks/s  x{r / tick_hz:.1f} real time")
 
-    n = 1000
-    fw, board = _running(n)
-    batch = _rate(lambda: board.step(fw.tick(board.encoder_counts)), s) * n
-    fw1, board1 = _running(1)
-    single = _rate(lambda: board1.step(fw1.tick(board1.encoder_counts)), s)
-    print(f"Batch of {n} vs one robot at a time (firmware + board):")
-    print(f"  batch {batch:.3g} robot-ticks/s, one at a time {single:.3g}: x{batch / single:.0f}")
+    print(f"Batch rig, no CAN, both cores (numpy tick at N = 3321: {BEFORE['batch_3321']}):")
+    for n, ticks in ((1, 20_000), (100, 5_000), (3321, 1_000), (100_000, 100)):
+        rate, mem = _batch_rate(n, ticks)
+        print(f"  N = {n:>7}: {rate:>14,.0f} robot-ticks/s   state {mem / 2**20:>9.1f} MiB")
 
 
 if __name__ == "__main__":

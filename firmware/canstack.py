@@ -9,11 +9,11 @@ boundary). Every command gets a CMD_ACK with ACCEPTED or the first failed check;
 is applied unless every check passed. HOST_HEARTBEAT feeds the watchdog; ESTOP is never
 refused.
 
-``after_tick()``, for each robot: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every
+After each tick, for each robot: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every
 100 ms of firmware ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate
-(each of the six motors staggered over the period). This half is a kernel
-(``firmware.cantx.can_after_tick``) that the emulator's compiled loop runs every tick; the
-RX half stays in Python and runs only on ticks with a frame to handle.
+(each of the six motors staggered over the period). That half is a kernel
+(``firmware.cantx.can_after_tick``) that the emulator's compiled tick runs; the RX half
+here stays in Python and runs only on ticks with a frame to handle.
 
 The TX queue (:class:`~firmware.canstack_tx.TxQueue`) is bounded. Telemetry is dropped first (and counted);
 acknowledgements and status are never dropped: a command is only processed while the
@@ -30,15 +30,12 @@ from collections.abc import Sequence
 from fractions import Fraction
 from typing import Any
 
-import numpy as np
-
 from firmware import cantx
 from firmware import fixedpoint as FX
 from firmware import protocol as P
 from firmware.board.can_controller import BusSegment, CanController, Frame
 from firmware.canstack_tx import ACK_TYPE, STATUS_TYPES, TELEMETRY_TYPES, TxQueue
 from firmware.config import Gait
-from firmware.jit import kernel
 from firmware.states import ModeRequest, ResultCode
 
 __all__ = [
@@ -97,9 +94,6 @@ CONFIG_FIELDS: dict[str, tuple[str, type]] = {
     "WatchdogStop": ("watchdog_stop_s", float),
 }
 
-STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
-N_MOTORS = _MT.signal("MotorIndex").raw_max + 1
-
 
 def seq_is_fresh(last: int | None, seq: int) -> bool:
     """Sequence rule: anything first; then only (seq - last) mod 256 in 1..127."""
@@ -109,7 +103,8 @@ def seq_is_fresh(last: int | None, seq: int) -> bool:
 class _RobotComm:
     """Per-robot RX state: sequence memory; the counters and the TX queue are kernel state."""
 
-    def __init__(self, node_id: int, txq: TxQueue) -> None:
+    def __init__(self, robot: int, node_id: int, txq: TxQueue) -> None:
+        self.robot = robot
         self.node_id = node_id
         self.txq = txq
         self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
@@ -144,7 +139,7 @@ class CanStack:
         self.node_ids = list(node_ids)
         self.segment = segment
         self.tx = segment.tx
-        self.robots = [_RobotComm(node, segment.queue(r)) for r, node in enumerate(node_ids)]
+        self.robots = [_RobotComm(r, node, segment.queue(r)) for r, node in enumerate(node_ids)]
 
     # -- counters -----------------------------------------------------------------------------
     def counters(self, robot: int) -> dict[str, int]:
@@ -178,7 +173,7 @@ class CanStack:
 
     def _ack(self, rc: _RobotComm, msg_type: int, seq: int, result: ResultCode) -> None:
         if result != ResultCode.ACCEPTED:
-            self.tx.cmd_rejected[self.robots.index(rc)] += 1
+            self.tx.cmd_rejected[rc.robot] += 1
         last = rc.last_seq.get(msg_type)
         data = P.pack(P.CMD_ACK, (msg_type, seq, int(result), 0 if last is None else last))
         rc.txq.push(Frame(rc.ids["CMD_ACK"], data))
@@ -263,24 +258,3 @@ class CanStack:
         except ValueError:  # ConfigError: the firmware's validation names the field
             return ResultCode.CONFIG_OUT_OF_RANGE
         return ResultCode(self.firmware.stage_config(r, config))
-
-    # -- TX -----------------------------------------------------------------------------------
-    def after_tick(self) -> None:
-        """Queue the cyclic status and telemetry frames due after this tick (every robot)."""
-        _after_tick_all(
-            self.tx, TX_LAYOUT, self.firmware.fw, self.firmware.consts,
-            self.firmware.clock.phase_q32, self.firmware.clock.cycle_count,
-        )  # fmt: skip
-
-
-@kernel
-def _after_tick_all(
-    tx: cantx.TxState,
-    lay: cantx.TxLayout,
-    f: Any,
-    k: Any,
-    phase_q32: np.ndarray,
-    cycle_count: np.ndarray,
-) -> None:
-    for r in range(tx.node_id.shape[0]):
-        cantx.can_after_tick(tx, lay, f, k, phase_q32, cycle_count, r)

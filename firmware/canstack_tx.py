@@ -79,14 +79,9 @@ class TxQueue:
         return ok
 
     def pop(self) -> Frame | None:
-        """Remove and return the queued frame with the lowest id (oldest first), or None.
-
-        (Uses the robot's last mailbox as the landing slot; for a standalone queue.)
-        """
-        box = cantx.N_MAILBOXES - 1
-        if not cantx.tx_pop_into_mailbox(self.tx, self.robot, box):
+        """Remove and return the queued frame with the lowest id (oldest first), or None."""
+        data = np.zeros(8, np.int64)
+        can_id, dlc = cantx.tx_take(self.tx, self.robot, data)
+        if can_id < 0:
             return None
-        t, r = self.tx, self.robot
-        can_id, dlc = int(t.mb_id[r, box]), int(t.mb_dlc[r, box])
-        t.mb_id[r, box] = -1
-        return Frame(can_id, bytes(t.mb_data[r, box, :dlc].astype(np.uint8)))
+        return Frame(int(can_id), bytes(data[:dlc].astype(np.uint8)))

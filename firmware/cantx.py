@@ -48,13 +48,12 @@ X_PWM, X_VEL, X_ANGLE, X_ERR, X_PHASE = range(5)
 class TxLayout(NamedTuple):
     """The DBC's layouts of the frames the kernels build, and the integer maps into them.
 
-    ``msg_type`` / ``dlc`` / ``n_signals`` (5,), ``start`` / ``length`` (5, 8): rows in
-    M_* order. ``map_*`` (5,): IntMap fields in X_* order (firmware.protocol.int_map).
+    ``msg_type`` / ``dlc`` (5,), ``start`` / ``length`` (5, 8): rows in M_* order (unused
+    signal slots have length 0). ``map_*`` (5,): IntMap fields in X_* order (firmware.protocol.int_map).
     """
 
     msg_type: np.ndarray
     dlc: np.ndarray
-    n_signals: np.ndarray
     start: np.ndarray
     length: np.ndarray
     map_mul: np.ndarray
@@ -75,7 +74,6 @@ def make_layout(maps: tuple[P.IntMap, ...]) -> TxLayout:
     return TxLayout(  # type: ignore[call-arg]
         np.array([m.msg_type for m in _MESSAGES], np.int64),
         np.array([m.dlc for m in _MESSAGES], np.int64),
-        np.array([len(m.signals) for m in _MESSAGES], np.int64),
         start,
         length,
         *(
@@ -233,24 +231,35 @@ def tx_room_for_ack(q: TxState, r: int) -> bool:
 
 
 @kernel
-def tx_pop_into_mailbox(q: TxState, r: int, box: int) -> bool:
-    """Move the queued frame with the lowest id (oldest first) into mailbox ``box``."""
+def tx_take(q: TxState, r: int, data: np.ndarray) -> tuple[int, int]:
+    """Remove the queued frame with the lowest id (oldest first): its payload into ``data``
+    (8,), returns ``(can_id, dlc)``; ``(-1, 0)`` when the queue is empty."""
     n = q.q_len[r]
     if n == 0:
-        return False
+        return -1, 0
     best = 0
     for i in range(1, n):
         if q.q_id[r, i] < q.q_id[r, best] or (
             q.q_id[r, i] == q.q_id[r, best] and q.q_order[r, i] < q.q_order[r, best]
         ):
             best = i
-    q.mb_id[r, box] = q.q_id[r, best]
-    q.mb_dlc[r, box] = q.q_dlc[r, best]
+    can_id, dlc = q.q_id[r, best], q.q_dlc[r, best]
     for b in range(8):
-        q.mb_data[r, box, b] = q.q_data[r, best, b]
+        data[b] = q.q_data[r, best, b]
     if not q.q_tel[r, best]:
         q.non_tel[r] -= 1
     _remove(q, r, best)
+    return can_id, dlc
+
+
+@kernel
+def tx_pop_into_mailbox(q: TxState, r: int, box: int) -> bool:
+    """The TX-complete handler: load the next queued frame into mailbox ``box``."""
+    can_id, dlc = tx_take(q, r, q.mb_data[r, box])
+    if can_id < 0:
+        return False
+    q.mb_id[r, box] = can_id
+    q.mb_dlc[r, box] = dlc
     return True
 
 
@@ -300,21 +309,16 @@ def bus_transmit(q: TxState, w: Wire, tick: int) -> None:
 @kernel
 def int_map(lay: TxLayout, m: int, x: int) -> int:
     """Firmware fixed point -> signal raw through integer map ``m`` (protocol.IntMap)."""
-    raw = (x * lay.map_mul[m] + lay.map_rnd[m]) >> lay.map_shift[m]
-    lo, hi = lay.map_lo[m], lay.map_hi[m]
-    if lay.map_wrap[m]:
-        return (raw - lo) % (hi - lo + 1) + lo
-    return min(max(raw, lo), hi)
+    return P.apply_int_map(
+        x, lay.map_mul[m], lay.map_shift[m], lay.map_rnd[m], lay.map_lo[m], lay.map_hi[m],
+        lay.map_wrap[m],
+    )  # fmt: skip
 
 
 @kernel
 def pack(lay: TxLayout, m: int, raws: np.ndarray, data: np.ndarray) -> None:
-    """Little-endian payload of message row ``m`` from its signals' raws into ``data`` (8,)."""
-    word = 0
-    for j in range(lay.n_signals[m]):
-        word |= (raws[j] & ((1 << lay.length[m, j]) - 1)) << lay.start[m, j]
-    for b in range(8):
-        data[b] = (word >> (8 * b)) & 0xFF if b < lay.dlc[m] else 0
+    """Payload of message row ``m`` from its signals' raws into ``data`` (8,)."""
+    P.pack_payload(lay.start[m], lay.length[m], raws, lay.dlc[m], data)
 
 
 @kernel

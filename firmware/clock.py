@@ -43,7 +43,6 @@ actual phase increment, ``shift_round(inc_leg * K_seg, 32)`` in SPEED_Q16, with 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
@@ -79,8 +78,7 @@ _FF_SHIFT = FF_SCALE.frac_bits  # feed-forward product -> SPEED
 _ADVANCE_LIMIT = 1 << (ANGLE.word_bits - 2)  # advance_phase: the int64 sums cannot overflow
 
 
-@dataclass(frozen=True)
-class GaitQ:
+class GaitQ(NamedTuple):
     """Quantised gaits and their precomputed clock constants, int64 arrays of one shape.
 
     ``a0_q24`` slow-phase start theta_0 - theta_s/2 [ANGLE]; ``s_q24`` theta_s [ANGLE];
@@ -98,7 +96,7 @@ class GaitQ:
     k_fast: np.ndarray
 
 
-GAITQ_FIELDS = tuple(f.name for f in fields(GaitQ))
+GAITQ_FIELDS = GaitQ._fields
 
 
 def quantize_gaits(
@@ -147,21 +145,13 @@ def leg_speed_ok(q: GaitQ, max_step_q24: ArrayLike) -> np.ndarray:
 class ClockState(NamedTuple):
     """The clock's state for N robots (int64 arrays; a kernel argument).
 
-    Gait constants, per robot (N,): ``a0_q24`` slow-phase start, ``s_q24`` theta_s,
-    ``pd_q32`` d_c, ``inc_q32``/``inc_ext`` the per-tick advance, ``k_slow``/``k_fast``
-    feed-forward scales (GaitQ's fields). Master, per robot (N,): ``phase_q32``,
+    ``gait``: the gait constants, a :class:`GaitQ` of (N,) arrays. Master, per robot (N,): ``phase_q32``,
     ``phase_ext`` (its sub-LSB word), ``cycle_count``. Legs (N, 6): ``leg_phase_q32``,
     ``leg_turns``, and the outputs ``angle_q24`` (commanded angle) and ``omega_q16``
     (commanded speed) of the last step or evaluation.
     """
 
-    a0_q24: np.ndarray
-    s_q24: np.ndarray
-    pd_q32: np.ndarray
-    inc_q32: np.ndarray
-    inc_ext: np.ndarray
-    k_slow: np.ndarray
-    k_fast: np.ndarray
+    gait: GaitQ
     phase_q32: np.ndarray
     phase_ext: np.ndarray
     cycle_count: np.ndarray
@@ -173,11 +163,12 @@ class ClockState(NamedTuple):
 
 def new_clock_state(n: int) -> ClockState:
     """Clocks of ``n`` robots with the placeholder gait (theta_s 0, d_c 1/2, omega 0)."""
-    z1 = [np.zeros(n, np.int64) for _ in range(10)]
-    z1[2] += PHASE_HALF  # pd_q32
+    gait = GaitQ(*(np.zeros(n, np.int64) for _ in GaitQ._fields))
+    gait.pd_q32[:] = PHASE_HALF
+    z1 = [np.zeros(n, np.int64) for _ in range(3)]
     legs = np.zeros((n, N_LEGS), np.int64) + LEG_PHASE_OFFSET_Q32[None, :]
     z6 = [np.zeros((n, N_LEGS), np.int64) for _ in range(3)]
-    c = ClockState(*z1, legs, *z6)  # type: ignore[call-arg]
+    c = ClockState(gait, *z1, legs, *z6)  # type: ignore[call-arg]
     for r in range(n):
         clock_evaluate(c, r)
     return c
@@ -196,7 +187,7 @@ def clock_rel(p: int, s: int, pd: int) -> int:
 @kernel
 def clock_evaluate(c: ClockState, r: int) -> None:
     """Recompute robot ``r``'s commanded angles from its leg phases and turns."""
-    a0, s, pd = c.a0_q24[r], c.s_q24[r], c.pd_q32[r]
+    a0, s, pd = c.gait.a0_q24[r], c.gait.s_q24[r], c.gait.pd_q32[r]
     for leg in range(N_LEGS):
         c.angle_q24[r, leg] = (
             (c.leg_turns[r, leg] << _TURN_SHIFT) + a0 + clock_rel(c.leg_phase_q32[r, leg], s, pd)
@@ -204,46 +195,28 @@ def clock_evaluate(c: ClockState, r: int) -> None:
 
 
 @kernel
-def clock_load(
-    c: ClockState,
-    r: int,
-    a0_q24: int,
-    s_q24: int,
-    pd_q32: int,
-    inc_q32: int,
-    inc_ext: int,
-    k_slow: int,
-    k_fast: int,
-) -> None:
-    """Install a quantised gait's constants for robot ``r`` (GaitQ's fields)."""
-    c.a0_q24[r] = a0_q24
-    c.s_q24[r] = s_q24
-    c.pd_q32[r] = pd_q32
-    c.inc_q32[r] = inc_q32
-    c.inc_ext[r] = inc_ext
-    c.k_slow[r] = k_slow
-    c.k_fast[r] = k_fast
+def clock_load(c: ClockState, r: int, q: GaitQ, i: int) -> None:
+    """Install entry ``i`` of the quantised gaits ``q`` as robot ``r``'s gait."""
+    g = c.gait
+    g.a0_q24[r] = q.a0_q24[i]
+    g.s_q24[r] = q.s_q24[i]
+    g.pd_q32[r] = q.pd_q32[i]
+    g.inc_q32[r] = q.inc_q32[i]
+    g.inc_ext[r] = q.inc_ext[i]
+    g.k_slow[r] = q.k_slow[i]
+    g.k_fast[r] = q.k_fast[i]
 
 
 @kernel
-def clock_switch(
-    c: ClockState,
-    r: int,
-    a0_q24: int,
-    s_q24: int,
-    pd_q32: int,
-    inc_q32: int,
-    inc_ext: int,
-    k_slow: int,
-    k_fast: int,
-) -> None:
+def clock_switch(c: ClockState, r: int, q: GaitQ, i: int) -> None:
     """Change robot ``r``'s running gait with its commanded angles unchanged.
 
     Each leg's phase and turn count are recomputed by inverting the new profile at its
     current ``angle_q24``; then the master phase is placed at the leg that is furthest
     behind its desired phase (see the module doc), so no leg ever needs to speed up.
     """
-    clock_load(c, r, a0_q24, s_q24, pd_q32, inc_q32, inc_ext, k_slow, k_fast)
+    clock_load(c, r, q, i)
+    a0_q24, s_q24, pd_q32 = c.gait.a0_q24[r], c.gait.s_q24[r], c.gait.pd_q32[r]
     fast = ANGLE_ONE - s_q24
     span = PHASE_ONE - pd_q32
     for leg in range(N_LEGS):
@@ -285,7 +258,7 @@ def clock_reset_to_posture(c: ClockState, r: int, near_q24: np.ndarray) -> None:
     """
     c.phase_q32[r] = 0
     c.phase_ext[r] = 0
-    a0, s, pd = c.a0_q24[r], c.s_q24[r], c.pd_q32[r]
+    a0, s, pd = c.gait.a0_q24[r], c.gait.s_q24[r], c.gait.pd_q32[r]
     for leg in range(N_LEGS):
         p = LEG_PHASE_OFFSET_Q32[leg]
         c.leg_phase_q32[r, leg] = p
@@ -304,8 +277,8 @@ def clock_step(c: ClockState, r: int, running: bool, stopping: bool) -> bool:
     is also ``stopping`` clamps each leg, and the master, at its posture phase (offset,
     master 0) and is done once all of them are there. Otherwise it stays frozen.
     """
-    ext = c.phase_ext[r] + c.inc_ext[r]
-    inc = (ext >> PHASE_EXT_BITS) + c.inc_q32[r]  # this tick's whole-LSB advance
+    ext = c.phase_ext[r] + c.gait.inc_ext[r]
+    inc = (ext >> PHASE_EXT_BITS) + c.gait.inc_q32[r]  # this tick's whole-LSB advance
     if running:
         c.phase_ext[r] = ext & PHASE_EXT_MASK
     master = c.phase_q32[r]
@@ -314,7 +287,7 @@ def clock_step(c: ClockState, r: int, running: bool, stopping: bool) -> bool:
         inc_m = min(inc_m, wrap_u32(-master))
     if not running:
         inc_m = 0
-    pd = c.pd_q32[r]
+    pd = c.gait.pd_q32[r]
     all_home = True
     for leg in range(N_LEGS):
         p = c.leg_phase_q32[r, leg]
@@ -330,7 +303,7 @@ def clock_step(c: ClockState, r: int, running: bool, stopping: bool) -> bool:
         p = wrap_u32(p)
         c.leg_phase_q32[r, leg] = p
         # feed-forward: segment slope times the leg's actual advance
-        k = c.k_slow[r] if p < pd else c.k_fast[r]
+        k = c.gait.k_slow[r] if p < pd else c.gait.k_fast[r]
         c.omega_q16[r, leg] = shift_round(inc_leg * k, _FF_SHIFT)
         if p != off:
             all_home = False
@@ -367,6 +340,11 @@ def clock_step_all(
         done[r] = clock_step(c, r, running[r], stopping[r])
 
 
+def _flat_gaits(q: GaitQ) -> GaitQ:
+    """``q`` as flat contiguous int64 arrays (what the kernels index)."""
+    return GaitQ(*(np.ascontiguousarray(np.atleast_1d(a), dtype=np.int64).reshape(-1) for a in q))
+
+
 class BuehlerClock:
     """Gait clocks of ``n_robots`` robots, six legs each (all arrays int64, leading robot axis).
 
@@ -382,17 +360,21 @@ class BuehlerClock:
         self.state = new_clock_state(n)
         for name, value in zip(ClockState._fields, self.state, strict=True):
             setattr(self, name, value)
+        for name, value in zip(GaitQ._fields, self.state.gait, strict=True):
+            setattr(self, name, value)
         self._done = np.zeros(n, dtype=bool)
 
     def load(self, robots: np.ndarray, q: GaitQ) -> None:
         """Install gait constants for ``robots`` (index array; q arrays of the same length)."""
+        qa = _flat_gaits(q)
         for i, r in enumerate(np.asarray(robots, dtype=np.int64).ravel()):
-            clock_load(self.state, int(r), *(int(getattr(q, f)[i]) for f in GAITQ_FIELDS))
+            clock_load(self.state, int(r), qa, i)
 
     def switch(self, robots: np.ndarray, q: GaitQ) -> None:
         """Change the gait of running ``robots`` with the commanded angles unchanged."""
+        qa = _flat_gaits(q)
         for i, r in enumerate(np.asarray(robots, dtype=np.int64).ravel()):
-            clock_switch(self.state, int(r), *(int(getattr(q, f)[i]) for f in GAITQ_FIELDS))
+            clock_switch(self.state, int(r), qa, i)
 
     def reset_to_posture(self, robots: np.ndarray, near_q24: np.ndarray) -> None:
         """Freeze ``robots`` at the starting posture, each leg nearest its row of ``near_q24``."""

@@ -287,6 +287,16 @@ def try_config(base: FirmwareConfig, **changes: object) -> tuple[FirmwareConfig 
 
 
 # ----- gaits --------------------------------------------------------------------------------
+#: GAIT_CMD LSBs per SI unit of (theta_s, theta_0, d_c, omega): mrad, mrad, 1/1000, 0.01 rad/s
+GAIT_PROTOCOL_SCALE = (1000, 1000, 1000, 100)
+
+
+def gaits_to_protocol(values: ArrayLike) -> np.ndarray:
+    """Gaits (..., 4) in SI (theta_s, theta_0, d_c, omega) -> GAIT_CMD raws, rounded half up."""
+    scale = np.array(GAIT_PROTOCOL_SCALE, dtype=np.float64)
+    return np.floor(np.asarray(values, dtype=np.float64) * scale + 0.5).astype(np.int64)
+
+
 @dataclass(frozen=True)
 class Gait:
     """A Buehler-clock gait in SI units; checked against a config by ``validate_gait``."""
@@ -301,16 +311,17 @@ class Gait:
         cls, theta_s_mrad: int, theta_0_mrad: int, d_c_milli: int, omega_centi: int
     ) -> Gait:
         """Gait from CAN units: theta_s/theta_0 in 0.001 rad, d_c in 0.001, omega 0.01 rad/s."""
-        return cls(theta_s_mrad / 1000, theta_0_mrad / 1000, d_c_milli / 1000, omega_centi / 100)
+        sc = GAIT_PROTOCOL_SCALE
+        return cls(
+            theta_s_mrad / sc[0], theta_0_mrad / sc[1], d_c_milli / sc[2], omega_centi / sc[3]
+        )
 
     def to_protocol(self) -> tuple[int, int, int, int]:
         """(theta_s_mrad, theta_0_mrad, d_c_milli, omega_centi), rounded half up."""
-        return (
-            math.floor(self.theta_s * 1000 + 0.5),
-            math.floor(self.theta_0 * 1000 + 0.5),
-            math.floor(self.d_c * 1000 + 0.5),
-            math.floor(self.omega * 100 + 0.5),
+        ts, t0, dc, om = (
+            int(v) for v in gaits_to_protocol([self.theta_s, self.theta_0, self.d_c, self.omega])
         )
+        return ts, t0, dc, om
 
     @property
     def omega_s(self) -> float:

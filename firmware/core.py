@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from firmware import protocol as P
 from firmware.clock import (
     GAITQ_FIELDS,
     N_LEGS,
@@ -127,7 +128,7 @@ class FirmwareConsts(NamedTuple):
 
 
 #: STATUS, STATUS_COUNTERS and GAIT_STATUS period [ms] (the DBC's GenMsgCycleTime)
-STATUS_PERIOD_MS = 100
+STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
 
 
 def new_firmware_state(n: int) -> FirmwareState:
@@ -254,15 +255,9 @@ def apply_staged(
     if s.gait[r]:
         st = f.state[r]
         if st == RUN or st == STOPPING:  # running lanes switch with continuity
-            clock_switch(
-                c, r, s.a0_q24[r], s.s_q24[r], s.pd_q32[r], s.inc_q32[r], s.inc_ext[r],
-                s.k_slow[r], s.k_fast[r],
-            )  # fmt: skip
+            clock_switch(c, r, s.gait_q, r)
         else:
-            clock_load(
-                c, r, s.a0_q24[r], s.s_q24[r], s.pd_q32[r], s.inc_q32[r], s.inc_ext[r],
-                s.k_slow[r], s.k_fast[r],
-            )  # fmt: skip
+            clock_load(c, r, s.gait_q, r)
         f.slot[r] = 1 - f.slot[r]
         f.has_gait[r] = True
         f.active_seq[r] = s.seq[r]

@@ -16,9 +16,10 @@ Event-driven: everything from the firmware tick to the board step is compiled
 (``firmware.ticks``), and :meth:`Emulator.step` runs one kernel call for all the ticks up to
 the next CAN event that needs Python: a frame waiting on the python-can bus or in an RX
 FIFO. Status, telemetry, acknowledgements already queued and the bus's bit budget are kernel
-state, so they need no event. Frames reach the python-can bus at the end of the call, each
-stamped (``Emulator.frame_ticks``) with the tick it left the controller in; the sequence of
-(tick, frame) is the same as when stepping one tick at a time (tests/test_event_loop.py).
+state, so they need no event. Frames reach the python-can bus at the end of the call, in
+bus order, each with the tick it left the controller in (``bridge.frame_log`` keeps them
+when set to a list); the sequence of (tick, frame) is the same as when stepping one tick
+at a time (tests/test_event_loop.py).
 Python hooks (``pre_step_hooks`` / ``post_tick_hooks``) make every tick an event.
 
 The tick period is the firmware configuration's at construction.
@@ -29,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import can
 import numpy as np
@@ -53,16 +55,16 @@ MAX_CHUNK_TICKS = 1000
 LATE_WARN_US = 10_000
 
 
-class Plant:
+class Plant(Protocol):
     """What an emulator's plant provides (the HIL rig is one): its compiled tick loop."""
 
-    def run_ticks(self, emulator: Emulator, n_ticks: int) -> int:  # pragma: no cover
+    def run_ticks(self, emulator: Emulator, n_ticks: int) -> int:
         """Run up to ``n_ticks`` ticks (firmware, CAN TX, plant, board); return ticks run."""
-        raise NotImplementedError
+        ...
 
-    def pre_step(self, emulator: Emulator) -> None:  # pragma: no cover
+    def pre_step(self, emulator: Emulator) -> None:
         """The plant's work of one tick, between the bus and the board step (stepped path)."""
-        raise NotImplementedError
+        ...
 
 
 def board_config_for(cfg: FirmwareConfig) -> BoardConfig:
@@ -141,7 +143,7 @@ class Emulator:
     def _step_one(self) -> None:
         """One tick through the same kernels, with the Python hooks in their places."""
         fw = self.firmware
-        T.step_to_plant(
+        T.tick_to_plant(
             fw.fw, fw.consts, fw.staged, fw.staged_consts, fw.clock.state, self.board.state,
             self.segment.tx, TX_LAYOUT, self.segment.wire, self.board.timer.ticks,
         )  # fmt: skip
@@ -174,14 +176,10 @@ class Emulator:
             self.firmware.sync_configs()
             self.bridge.transmit()
 
-    def _step_batch(self, n_ticks: int) -> int:
-        self.step(n_ticks)
-        return n_ticks
-
     def run_lockstep(self, n_ticks: int) -> RunReport:
         """Run ``n_ticks`` ticks as fast as possible (stops early if ``stop_event`` is set)."""
         sched = LockstepScheduler(
-            self._step_batch, self.tick_us, stop_event=self.stop_event, batch=self.max_chunk_ticks
+            self.step, self.tick_us, stop_event=self.stop_event, batch=self.max_chunk_ticks
         )
         return sched.run(n_ticks)
 
@@ -197,7 +195,7 @@ class Emulator:
         ``LATE_WARN_US`` behind (once per episode: again only after it has caught up).
         """
         sched = RealTimeScheduler(
-            self._step_batch,
+            self.step,
             self.tick_us,
             stop_event=stop_event if stop_event is not None else self.stop_event,
             max_lag_us=MAX_LAG_US,

@@ -12,9 +12,10 @@
   reference counting runs on every array access either, which is ~10x faster here (a
   robot's firmware tick: 4.8 us with it, 0.5 us without).
 
-``@parallel_kernel`` adds ``parallel=True`` for the batch loop over independent robots
-(``numba.prange``). Setting ``NUMBA_DISABLE_JIT=1`` in the environment before Python starts
-makes every kernel a plain Python function with the same results, for a debugger.
+Setting ``NUMBA_DISABLE_JIT=1`` in the environment before Python starts makes every kernel
+a plain Python function, for a debugger: on the firmware's int64 and float64 state it gives
+the same bits (tests/test_event_loop.py). Called by hand with narrow numpy scalars (int8,
+uint16) the plain functions compute in that width, where compiled ones widen to int64.
 
 No float fast-math: the board and plant kernels keep IEEE semantics and the order of every
 float operation, so their results do not depend on the compiler's choices.
@@ -33,8 +34,6 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: True when NUMBA_DISABLE_JIT is set: kernels run as plain Python.
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
-prange = numba.prange
-
 
 _OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "_nrt": False}
 
@@ -42,11 +41,6 @@ _OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
     return numba.njit(**_OPTIONS)(fn)
-
-
-def parallel_kernel(fn: F) -> F:
-    """Compile ``fn`` as a kernel whose ``prange`` loops run on all cores."""
-    return numba.njit(parallel=True, **_OPTIONS)(fn)
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -22,6 +22,9 @@ from fractions import Fraction
 from pathlib import Path
 
 import cantools
+import numpy as np
+
+from firmware.jit import kernel
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
 
@@ -221,20 +224,40 @@ BOARD_TYPES = frozenset(t for t in BY_TYPE if t >= 8)
 # ---------------------------------------------------------------------------------------------
 # Integer pack / unpack
 # ---------------------------------------------------------------------------------------------
+@kernel
+def pack_payload(
+    start: np.ndarray, length: np.ndarray, raws: np.ndarray, dlc: int, out: np.ndarray
+) -> None:
+    """Little-endian payload into ``out`` (8,): raw ``raws[j]`` in bits ``start[j]`` ..
+    ``start[j] + length[j] - 1`` (rows of length 0 carry nothing); bytes past ``dlc`` are 0.
+    The one packer: :func:`pack` and the firmware's TX kernels (``firmware.cantx``) use it."""
+    word = 0
+    for j in range(start.shape[0]):
+        word |= (raws[j] & ((1 << length[j]) - 1)) << start[j]
+    for b in range(8):
+        out[b] = (word >> (8 * b)) & 0xFF if b < dlc else 0
+
+
 def pack(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:
     """Payload bytes for raw signal values given in ``layout.signals`` order.
 
     Each raw value must fit its bit field (``bits_min..bits_max``); a value that does not is
     a programming error (``OverflowError``), never silently wrapped. Unused bits are 0.
     """
-    word = 0
     for sig, raw in zip(layout.signals, raws, strict=True):
         if raw < sig.bits_min or raw > sig.bits_max:
             raise OverflowError(
                 f"{layout.name}.{sig.name}: raw {raw} outside [{sig.bits_min}, {sig.bits_max}]"
             )
-        word |= (raw & sig.mask) << sig.start
-    return word.to_bytes(layout.dlc, "little")
+    out = np.zeros(8, np.int64)
+    pack_payload(
+        np.array([sig.start for sig in layout.signals], np.int64),
+        np.array([sig.length for sig in layout.signals], np.int64),
+        np.array(raws, np.int64),
+        layout.dlc,
+        out,
+    )
+    return bytes(out[: layout.dlc].astype(np.uint8))
 
 
 def unpack(layout: MessageLayout, data: bytes | bytearray) -> tuple[int, ...]:
@@ -285,11 +308,16 @@ class IntMap:
     wrap: bool
 
     def __call__(self, x: int) -> int:
-        raw = (x * self.mul + self.rnd) >> self.shift
-        if self.wrap:
-            span = self.hi - self.lo + 1
-            return (raw - self.lo) % span + self.lo
-        return self.lo if raw < self.lo else self.hi if raw > self.hi else raw
+        return int(apply_int_map(x, self.mul, self.shift, self.rnd, self.lo, self.hi, self.wrap))
+
+
+@kernel
+def apply_int_map(x: int, mul: int, shift: int, rnd: int, lo: int, hi: int, wrap: bool) -> int:
+    """``IntMap``'s map on an int64 ``x`` (the kernels call it with the map's fields)."""
+    raw = (x * mul + rnd) >> shift
+    if wrap:
+        return (raw - lo) % (hi - lo + 1) + lo
+    return lo if raw < lo else hi if raw > hi else raw
 
 
 def int_map(

@@ -18,8 +18,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from firmware.clock import GAITQ_FIELDS
-from firmware.config import FirmwareConfig, Gait, check_gait_arrays
+from firmware.clock import GAITQ_FIELDS, GaitQ
+from firmware.config import FirmwareConfig, Gait, check_gait_arrays, gaits_to_protocol
 from firmware.states import ModeRequest, ResultCode, State
 
 _IDLE, _STAND, _RUN, _STOPPING, _FAULT = (
@@ -41,7 +41,7 @@ class Staged(NamedTuple):
     """Commands validated and parked for the next tick, per robot (N,) unless stated.
 
     ``mode`` 0 or a ModeRequest, ``from_state`` the state it was checked in; ``gait`` a
-    quantised gait is parked in ``a0_q24`` .. ``k_fast`` (GaitQ's fields) with its ``seq``
+    quantised gait is parked in ``gait_q`` (a GaitQ of (N,) arrays) with its ``seq``
     and ``raws`` (N, 4) (its GAIT_CMD values, for GAIT_STATUS); ``estop``; ``feed`` a
     watchdog feed; ``config`` a configuration is parked in the staged constants.
     """
@@ -49,13 +49,7 @@ class Staged(NamedTuple):
     mode: np.ndarray
     from_state: np.ndarray
     gait: np.ndarray
-    a0_q24: np.ndarray
-    s_q24: np.ndarray
-    pd_q32: np.ndarray
-    inc_q32: np.ndarray
-    inc_ext: np.ndarray
-    k_slow: np.ndarray
-    k_fast: np.ndarray
+    gait_q: GaitQ
     seq: np.ndarray
     raws: np.ndarray
     estop: np.ndarray
@@ -82,13 +76,13 @@ class StagingMixin:
     def _init_staging(self, n: int) -> None:
         z = np.zeros(n, np.int64)
         b = np.zeros(n, bool)
-        self.staged = Staged(  # type: ignore[call-arg]
-            z.copy(), z.copy(), b.copy(), *(z.copy() for _ in GAITQ_FIELDS),
+        self.staged = Staged(
+            z.copy(), z.copy(), b.copy(), GaitQ(*(z.copy() for _ in GAITQ_FIELDS)),
             z.copy(), np.zeros((n, 4), np.int64), b.copy(), b.copy(), b.copy(),
         )  # fmt: skip
         st = self.staged
         self._st_mode, self._st_from, self._st_gait = st.mode, st.from_state, st.gait
-        self._st_q = {f: getattr(st, f) for f in GAITQ_FIELDS}
+        self._st_q = st.gait_q._asdict()
         self._st_seq, self._st_estop, self._st_feed = st.seq, st.estop, st.feed
         self._st_config: dict[int, FirmwareConfig] = {}  # the configs behind st.config
 
@@ -164,9 +158,8 @@ class StagingMixin:
         for f in GAITQ_FIELDS:
             self._st_q[f][lanes] = getattr(q, f)[ok]
         self._st_seq[lanes] = sq[ok]
-        scales = np.array([1000.0, 1000.0, 1000.0, 100.0])
         values = np.stack([ts[ok], t0[ok], dc[ok], om[ok]], axis=-1).astype(np.float64)
-        self.staged.raws[lanes] = np.floor(values * scales + 0.5).astype(np.int64)
+        self.staged.raws[lanes] = gaits_to_protocol(values)
         slots = 1 - self._slot[lanes]
         self._gait_slots[lanes, slots] = values
         self._st_gait[lanes] = True

@@ -80,20 +80,3 @@ def run_ticks(
         if w.n[0] > w.tick.shape[0] - WIRE_MARGIN:
             return t + 1
     return n_ticks
-
-
-@kernel
-def step_to_plant(
-    f: FirmwareState,
-    k: FirmwareConsts,
-    s: Staged,
-    sk: FirmwareConsts,
-    c: ClockState,
-    b: BoardState,
-    q: cantx.TxState,
-    lay: cantx.TxLayout,
-    w: cantx.Wire,
-    tick: int,
-) -> None:
-    """``tick_to_plant`` for one tick called from Python (the stepped path)."""
-    tick_to_plant(f, k, s, sk, c, b, q, lay, w, tick)

@@ -33,7 +33,7 @@ from firmware.board.board import Board, BoardConsts, BoardState, board_step
 from firmware.clock import N_LEGS, ClockState
 from firmware.config import FirmwareConfig
 from firmware.core import Firmware, FirmwareConsts, FirmwareState, firmware_tick
-from firmware.emulator import Plant, board_config_for
+from firmware.emulator import board_config_for
 from firmware.jit import kernel
 from firmware.staging import Staged
 from host_tools.plant.body import (
@@ -119,7 +119,7 @@ def run_ticks_with_rig(
     return n_ticks
 
 
-class TerrainRig(Plant):
+class TerrainRig:
     """Granular-media terrain under every leg of ``emulator``'s robots.
 
     ``law``: the penetration force law (and its parameters). ``terrain=False`` gives the

@@ -174,3 +174,39 @@ def test_scheduler_arguments_are_validated() -> None:
         RealTimeScheduler(lambda: None, 1000).run_for(-1.0)
     with pytest.raises(TypeError, match="callable"):
         LockstepScheduler(None, 1000)  # type: ignore[arg-type]
+
+
+class ScriptedBatch:
+    """A batch step ``step(n)``: records (start, n) and costs ``cost_us(call)`` of fake time."""
+
+    def __init__(self, fake: FakeClock, cost_us: dict[int, int]) -> None:
+        self.fake = fake
+        self.cost_us = cost_us
+        self.calls: list[tuple[int, int]] = []
+
+    def __call__(self, n: int) -> None:
+        self.fake.now_us += self.cost_us.get(len(self.calls), 0)
+        self.calls.append((self.fake.now_us, n))
+
+
+def test_batch_runs_every_overdue_tick_in_one_call_and_warns_once_per_episode() -> None:
+    fake = FakeClock()
+    # calls 5 and 20 stall the loop 25 ms each: two episodes of being > 10 ms behind
+    step = ScriptedBatch(fake, cost_us={5: 25_000, 20: 25_000})
+    warnings: list[int] = []
+    sched = RealTimeScheduler(
+        step, 1000, clock=fake.clock, sleep=fake.sleep, batch=100,
+        late_warn_us=10_000, on_late=warnings.append,
+    )  # fmt: skip
+    report = sched.run(200)
+    assert sum(n for _, n in step.calls) == report.ticks_run == 200
+    # after each stall the ~25 overdue ticks go in one call, not one call per tick
+    assert max(n for _, n in step.calls) >= 20
+    assert len(warnings) == 2 and all(w > 10_000 for w in warnings)
+    assert report.final_drift_us == 0 and report.resyncs == 0
+
+
+def test_lockstep_batch_splits_the_run_into_calls_of_at_most_batch_ticks() -> None:
+    calls: list[int] = []
+    report = LockstepScheduler(calls.append, 1000, batch=64).run(200)
+    assert calls == [64, 64, 64, 8] and report.ticks_run == 200

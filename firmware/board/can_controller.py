@@ -27,11 +27,14 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from firmware import cantx
+
+if TYPE_CHECKING:
+    from firmware.canstack_tx import TxQueue
 
 NODE_MASK = 0x00F
 MAX_STD_ID = 0x7FF
@@ -140,9 +143,11 @@ class BusSegment:
         self.wire = cantx.new_wire(bitrate, tick_us, wire_capacity)
         self._ticks = 0
 
-    def queue(self, index: int) -> cantx_queue.TxQueue:
+    def queue(self, index: int) -> TxQueue:
         """Controller ``index``'s software TX queue."""
-        return cantx_queue.TxQueue.of(self.tx, index)
+        from firmware.canstack_tx import TxQueue  # it builds on Frame, defined here
+
+        return TxQueue.of(self.tx, index)
 
     @property
     def frames_sent(self) -> int:
@@ -178,6 +183,3 @@ class BusSegment:
     def frames_per_tick_max(self) -> float:
         """Frames of 8 bytes the bit rate carries per tick, at worst-case stuffing."""
         return int(self.wire.per_tick[0]) / (FRAME_BITS_WORST[8] * US_PER_S)
-
-
-from firmware import canstack_tx as cantx_queue  # noqa: E402  (TxQueue needs Frame above)

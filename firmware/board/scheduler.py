@@ -153,8 +153,7 @@ class RealTimeScheduler(_Scheduler):
     instead of running the whole backlog, e.g. after the process was suspended. With
     ``batch``, all the ticks already due run in one ``step(n)`` call. ``on_late(late_us)`` is
     called the moment lateness exceeds ``late_warn_us``, once per episode (again only after
-    lateness has fallen back below a tenth of it). ``lateness_us`` keeps every tick's start
-    lateness of the last run (for percentiles).
+    lateness has fallen back below a tenth of it).
     """
 
     def __init__(
@@ -172,7 +171,6 @@ class RealTimeScheduler(_Scheduler):
         super().__init__(step, tick_us, clock, stop_event, batch)
         self.late_warn_us = late_warn_us
         self.on_late = on_late
-        self.lateness_us: list[int] = []
         if max_lag_us is not None and (
             not isinstance(max_lag_us, int) or isinstance(max_lag_us, bool) or max_lag_us < tick_us
         ):
@@ -193,7 +191,6 @@ class RealTimeScheduler(_Scheduler):
         late = 0
         stopped = False
         warned = False
-        lateness = self.lateness_us = []
         k = 0
         while k < n_ticks:
             if is_set():
@@ -225,8 +222,6 @@ class RealTimeScheduler(_Scheduler):
                 step(n)
             else:
                 step()
-            for j in range(n):
-                lateness.append(max(0, late - j * tick_us))
             if self.late_warn_us is not None:
                 if late > self.late_warn_us and not warned:
                     warned = True

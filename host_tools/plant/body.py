@@ -40,7 +40,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from firmware.jit import kernel
-from host_tools.plant.forces import ANISOTROPIC, ForceLaw, LawConsts, law_fluidised, law_solid_range
+from host_tools.plant.forces import (
+    ANISOTROPIC,
+    ForceLaw,
+    LawConsts,
+    law_fluidised,
+    law_solid_range,
+    wrap_pi,
+)
 
 TRIPOD_A = (0, 3, 4)
 TRIPOD_B = (1, 2, 5)
@@ -71,10 +78,6 @@ def tripod_masks(n_legs: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
 
 
 # -- the per-interval kernel -----------------------------------------------------------------
-def _wrap(theta: NDArray) -> NDArray:
-    return (theta + np.pi) % TWO_PI - np.pi
-
-
 @kernel
 def interval_leg(
     k: LawConsts, theta_a: float, theta_b: float, dt_s: float, omega_rad_s: float, has_omega: bool
@@ -95,7 +98,7 @@ def interval_leg(
         if ok and high > low + ANGLE_EPS:
             advance += math.sin(high) - math.sin(low)
     advance *= k.radius_m * np.sign(d_theta)
-    end = (theta_b + math.pi) % TWO_PI - math.pi
+    end = wrap_pi(theta_b)
     return advance, not law_fluidised(k, omega), ok and end >= lo and end <= hi
 
 
@@ -606,7 +609,6 @@ class BodyIntegrator:
         self.state = new_body_state(
             self.n_robots, n_legs, self.window_samples, rule == RULE_MEASURED
         )
-        self._t: float | None = None
         self._no_vel = np.zeros((self.n_robots, n_legs))
 
     position_m = property(lambda self: self.state.position_m)
@@ -620,7 +622,6 @@ class BodyIntegrator:
         pos = np.broadcast_to(np.asarray(position_m, dtype=np.float64), (self.n_robots,))
         for r in range(self.n_robots):
             body_reset(self.state, r, float(pos[r]))
-        self._t = None
 
     def update(
         self,
@@ -639,9 +640,9 @@ class BodyIntegrator:
         vel = self._no_vel
         if leg_velocity_rad_s is not None:
             vel = np.ascontiguousarray(leg_velocity_rad_s, dtype=np.float64).reshape(shape)
-        if self._t is not None and float(t_s) - self._t <= 0.0:
-            raise ValueError(f"update times must increase (got dt = {float(t_s) - self._t} s)")
-        self._t = float(t_s)
+        st = self.state
+        if st.has_prev[0] and float(t_s) - st.t_prev[0] <= 0.0:
+            raise ValueError(f"update times must increase (got dt = {float(t_s) - st.t_prev[0]} s)")
         _body_update_all(
             self.state, self.consts, float(t_s), angle, vel, leg_velocity_rad_s is not None
         )

@@ -87,9 +87,15 @@ def law_force(k: LawConsts, theta_rad: float) -> float:
 
 
 @kernel
+def law_acceleration(k: LawConsts, omega_rad_s: float) -> float:
+    """a = R |omega| / dt [m/s^2]."""
+    return k.radius_m * abs(omega_rad_s) / k.dt_s
+
+
+@kernel
 def law_required_force(k: LawConsts, omega_rad_s: float) -> float:
-    """W = m (g + R |omega| / dt) [N]."""
-    return k.mass_kg * (k.g_m_s2 + k.radius_m * abs(omega_rad_s) / k.dt_s)
+    """W = m (g + a) [N]."""
+    return k.mass_kg * (k.g_m_s2 + law_acceleration(k, omega_rad_s))
 
 
 @kernel
@@ -130,6 +136,17 @@ def law_solid_range(k: LawConsts, omega_rad_s: float) -> tuple[float, float, boo
 def _force_array(k: LawConsts, theta: np.ndarray, out: np.ndarray) -> None:
     for i in range(theta.size):
         out[i] = law_force(k, theta[i])
+
+
+@kernel
+def _speed_array(k: LawConsts, omega: np.ndarray, what: int, out: np.ndarray) -> None:
+    for i in range(omega.size):
+        if what == 0:
+            out[i] = law_acceleration(k, omega[i])
+        elif what == 1:
+            out[i] = law_required_force(k, omega[i])
+        else:
+            out[i] = 1.0 if law_fluidised(k, omega[i]) else 0.0
 
 
 @kernel
@@ -228,11 +245,11 @@ class ForceLaw:
 
     def acceleration(self, omega_rad_s: ArrayLike) -> NDArray[np.float64]:
         """Body acceleration a = R |omega| / dt when the ground solidifies [m/s^2]."""
-        return self.radius_m * np.abs(np.asarray(omega_rad_s, dtype=np.float64)) / self.dt_s
+        return self._of_speed(omega_rad_s, 0)
 
     def required_force(self, omega_rad_s: ArrayLike) -> NDArray[np.float64]:
         """Force W = m (g + a) needed to support and accelerate the body [N]."""
-        return self.mass_kg * (self.g_m_s2 + self.acceleration(omega_rad_s))
+        return self._of_speed(omega_rad_s, 1)
 
     def rotary_range(
         self, required_force_n: ArrayLike
@@ -247,7 +264,13 @@ class ForceLaw:
 
     def fluidised(self, omega_rad_s: ArrayLike) -> NDArray[np.bool_]:
         """True where the leg speed exceeds the critical speed: the grains flow [bool]."""
-        return np.abs(np.asarray(omega_rad_s, dtype=np.float64)) > self.omega_fluid_rad_s
+        return self._of_speed(omega_rad_s, 2) > 0.5
+
+    def _of_speed(self, omega_rad_s: ArrayLike, what: int) -> NDArray[np.float64]:
+        x, shape = _flat(omega_rad_s)
+        out = np.empty_like(x)
+        _speed_array(self.consts, x, what, out)
+        return out.reshape(shape)
 
     def solid_range(
         self, omega_rad_s: ArrayLike
@@ -290,11 +313,6 @@ class ForceLaw:
 @kernel
 def _peak_force(k: LawConsts) -> float:
     return law_force(k, k.peak_angle_rad)
-
-
-def wrap_angle(theta_rad: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Wrap angles to [-pi, pi) [rad]."""
-    return (theta_rad + np.pi) % (2.0 * np.pi) - np.pi
 
 
 #: The paper's isotropic fit (Sec. 2.2 and 4.1): k = 210 N/m, Delta t = 0.37 s.
