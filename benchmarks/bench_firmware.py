@@ -30,7 +30,7 @@ from firmware.board.board import Board
 from firmware.config import PRESETS, FirmwareConfig
 from firmware.core import Firmware
 from firmware.emulator import MAX_CHUNK_TICKS, Emulator
-from firmware.states import ModeRequest
+from firmware.states import ModeRequest, State
 from host_tools.rig import BatchRig, TerrainRig
 
 CFG = FirmwareConfig(watchdog_timeout_ms=0)
@@ -121,7 +121,12 @@ def _batch_rate(n: int, ticks: int) -> tuple[float, int]:
     b.run(1)
     for r in range(n):
         fw.stage_mode(r, ModeRequest.RUN)
-    b.run(200)
+    for _ in range(100):  # RUN starts once the legs reach the posture (~0.6 s)
+        b.run(100)
+        if (fw.fw.state == int(State.RUN)).all():
+            break
+    else:
+        raise RuntimeError("the batch did not reach RUN")
     t0 = time.perf_counter()
     b.run(ticks)
     rate = n * ticks / (time.perf_counter() - t0)

@@ -11,6 +11,11 @@
   every array is allocated by the component that owns it, at set-up. Without the runtime no
   reference counting runs on every array access either, which is ~10x faster here (a
   robot's firmware tick: 4.8 us with it, 0.5 us without).
+* ``forceinline=True``: every kernel is marked always-inline for LLVM, so a step called from
+  the tick is compiled into it instead of being called. Without it LLVM keeps most steps as
+  calls, and each call passes every array of the named state (a ``FirmwareState`` is ~190
+  machine words) on the stack: the firmware tick of one robot took ~0.55 us that way and
+  ~0.11 us inlined (``benchmarks/bench_firmware.py``), the same bits either way.
 
 Setting ``NUMBA_DISABLE_JIT=1`` in the environment before Python starts makes every kernel
 a plain Python function, for a debugger: on the firmware's int64 and float64 state it gives
@@ -35,7 +40,13 @@ F = TypeVar("F", bound=Callable[..., Any])
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
 
-_OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy", "_nrt": False}
+_OPTIONS: dict[str, Any] = {
+    "cache": True,
+    "nogil": True,
+    "error_model": "numpy",
+    "_nrt": False,
+    "forceinline": True,
+}
 
 
 def kernel(fn: F) -> F:

@@ -98,8 +98,11 @@ def interval_leg(
         if ok and high > low + ANGLE_EPS:
             advance += math.sin(high) - math.sin(low)
     advance *= k.radius_m * np.sign(d_theta)
-    end = wrap_pi(theta_b)
-    return advance, not law_fluidised(k, omega), ok and end >= lo and end <= hi
+    solid = False
+    if ok:  # where the range is empty the end angle does not matter (and costs an fmod)
+        end = wrap_pi(theta_b)
+        solid = end >= lo and end <= hi
+    return advance, not law_fluidised(k, omega), solid
 
 
 @kernel

@@ -125,9 +125,18 @@ def law_fluidised(k: LawConsts, omega_rad_s: float) -> bool:
 
 @kernel
 def law_solid_range(k: LawConsts, omega_rad_s: float) -> tuple[float, float, bool]:
-    """Rotary walking range of a leg turning at ``omega_rad_s``; empty where fluidised."""
-    lo, hi, walks = law_rotary_range(k, law_required_force(k, omega_rad_s))
-    if walks and not law_fluidised(k, omega_rad_s):
+    """Rotary walking range of a leg turning at ``omega_rad_s``; empty where fluidised.
+
+    Both early outs give exactly what the full evaluation would (the ``acos`` is the
+    expensive part of the rig's tick, and most legs in a fast phase swim).
+    """
+    if law_fluidised(k, omega_rad_s):
+        return k.peak_angle_rad, k.peak_angle_rad, False
+    w_n = law_required_force(k, omega_rad_s)
+    if not w_n <= k.peak_force_n:  # no angle gives that force (NaN too)
+        return k.peak_angle_rad, k.peak_angle_rad, False
+    lo, hi, walks = law_rotary_range(k, w_n)
+    if walks:
         return lo, hi, True
     return k.peak_angle_rad, k.peak_angle_rad, False
 
