@@ -48,7 +48,10 @@ def leg_load_torque(
     if solid:
         w = law_required_force(k, omega_rad_s) * load_share
         return w * k.radius_m * math.sin(theta_rad)
-    return -f_p * k.radius_m * math.tanh(omega_rad_s / omega_eps_rad_s)
+    z = omega_rad_s / omega_eps_rad_s
+    # tanh is exactly +-1.0 in float64 for |z| >= 22 (1 - tanh(22) < 1e-18): skip the call
+    smooth = math.copysign(1.0, z) if abs(z) >= 22.0 else math.tanh(z)
+    return -f_p * k.radius_m * smooth
 
 
 @kernel
