@@ -20,9 +20,11 @@ firmware, as a real test bench could not.
 
 from __future__ import annotations
 
+import math
 import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,8 +34,9 @@ from firmware import ticks as T
 from firmware.board.board import Board, BoardConsts, BoardState, board_step
 from firmware.clock import N_LEGS, ClockState
 from firmware.config import FirmwareConfig
-from firmware.core import Firmware, FirmwareConsts, FirmwareState, firmware_tick
+from firmware.core import FAULT, RUN, Firmware, FirmwareConsts, FirmwareState, firmware_tick
 from firmware.emulator import board_config_for
+from firmware.fixedpoint import ANGLE
 from firmware.jit import kernel
 from firmware.staging import Staged
 from host_tools.plant.body import (
@@ -198,12 +201,7 @@ class TerrainRig:
 
 
 @kernel
-def run_batch_kernel(
-    r0: int,
-    r1: int,
-    n_ticks: int,
-    now0_us: int,
-    tick_us: int,
+def batch_tick(
     f: FirmwareState,
     k: FirmwareConsts,
     s: Staged,
@@ -214,17 +212,158 @@ def run_batch_kernel(
     body: BodyState,
     bodyk: BodyConsts,
     terrain: bool,
+    r: int,
+    t_s: float,
 ) -> None:
-    """``n_ticks`` ticks of robots ``r0 .. r1 - 1`` with the rig and no CAN bus. Robots never
-    interact, so each lane's result is the same whatever the split over threads or the
-    batch size; the kernel releases the GIL, so :class:`BatchRig` runs one range per core."""
+    """One tick of robot ``r`` on the rig without a bus, at time ``t_s`` [s]: the firmware
+    reads its encoders and writes PWM, the rig loads the legs, the board steps."""
+    for leg in range(N_LEGS):
+        f.counts_in[r, leg] = b.counter[r, leg]
+    firmware_tick(f, k, s, sk, c, r, f.counts_in[r])
+    rig_pre_step(body, bodyk, b, terrain, r, t_s)
+    board_step(b, bk, r, f.pwm_q15[r])
+
+
+#: lane phases of a metered run (``Meter.phase``); lanes at DONE or beyond no longer tick
+WAITING, SETTLING, MEASURING, DONE, FAULTED, TIMED_OUT, REJECTED = range(7)
+_RAD_PER_LSB = 2.0 * math.pi / ANGLE.scale
+
+
+class Meter(NamedTuple):
+    """Per-lane measurement state, (N,) each: ``phase`` (WAITING .. REJECTED), ``budget`` /
+    ``ticks`` (tick budget and ticks run), ``cc0`` (clock cycle count when RUN began),
+    ``t0``/``t1`` (tick of the measured window's start and end), ``x0``/``x1`` (body position
+    then [m]), ``e2_sum`` (sum of squared tracking error [rad^2]), ``e_peak`` [ANGLE LSB],
+    ``pwm_peak`` [Q15], ``sat`` (leg-ticks at the PD limit), ``samples`` (leg-ticks
+    measured), ``faults`` (every fault bit seen)."""
+
+    phase: np.ndarray
+    budget: np.ndarray
+    ticks: np.ndarray
+    cc0: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+    e2_sum: np.ndarray
+    e_peak: np.ndarray
+    pwm_peak: np.ndarray
+    sat: np.ndarray
+    samples: np.ndarray
+    faults: np.ndarray
+
+
+def new_meter(n: int) -> Meter:
+    ints = {
+        "phase",
+        "budget",
+        "ticks",
+        "cc0",
+        "t0",
+        "t1",
+        "e_peak",
+        "pwm_peak",
+        "sat",
+        "samples",
+        "faults",
+    }
+    return Meter(*(np.zeros(n, np.int64 if f in ints else np.float64) for f in Meter._fields))
+
+
+@kernel
+def meter_tick(
+    m: Meter, f: FirmwareState, k: FirmwareConsts, c: ClockState, body: BodyState, r: int,
+    settle: int, measure: int,
+) -> None:  # fmt: skip
+    """Advance lane ``r``'s measurement after its tick ``m.ticks[r]`` (already counted)."""
+    m.faults[r] |= f.faults[r]
+    ph = m.phase[r]
+    if f.state[r] == FAULT:
+        m.phase[r] = FAULTED
+        return
+    if ph == WAITING and f.state[r] == RUN:
+        m.cc0[r] = c.cycle_count[r]
+        ph = SETTLING
+    cycles = c.cycle_count[r] - m.cc0[r]
+    if ph == MEASURING:
+        lim = k.max_duty[r]
+        for leg in range(N_LEGS):
+            e = f.error_q24[r, leg]
+            m.e2_sum[r] += (e * _RAD_PER_LSB) ** 2
+            m.e_peak[r] = max(m.e_peak[r], abs(e))
+            p = abs(f.pwm_q15[r, leg])
+            m.pwm_peak[r] = max(m.pwm_peak[r], p)
+            if p >= lim:
+                m.sat[r] += 1
+        m.samples[r] += N_LEGS
+        if cycles >= settle + measure:
+            m.t1[r] = m.ticks[r]
+            m.x1[r] = body.position_m[r]
+            ph = DONE
+    if ph == SETTLING and cycles >= settle:
+        m.t0[r] = m.ticks[r]
+        m.x0[r] = body.position_m[r]
+        ph = MEASURING
+    if ph < DONE and m.ticks[r] >= m.budget[r]:
+        ph = TIMED_OUT
+    m.phase[r] = ph
+
+
+@kernel
+def run_batch_kernel(
+    r0: int,
+    r1: int,
+    n_ticks: int,
+    tick_us: int,
+    metering: bool,
+    settle: int,
+    measure: int,
+    f: FirmwareState,
+    k: FirmwareConsts,
+    s: Staged,
+    sk: FirmwareConsts,
+    c: ClockState,
+    b: BoardState,
+    bk: BoardConsts,
+    body: BodyState,
+    bodyk: BodyConsts,
+    terrain: bool,
+    m: Meter,
+) -> None:
+    """``n_ticks`` ticks of robots ``r0 .. r1 - 1`` with the rig and no CAN bus.
+
+    Each lane's time is its own tick count ``m.ticks``. With ``metering`` the meter follows
+    each lane (``meter_tick``) and a lane that is done, faulted, out of budget or rejected
+    stops ticking. Robots never interact, so each lane's result is the same whatever the
+    split over threads or the batch size; the kernel releases the GIL, so :func:`run_split`
+    runs one range per core."""
     for r in range(r0, r1):
-        for t in range(n_ticks):
-            for leg in range(N_LEGS):
-                f.counts_in[r, leg] = b.counter[r, leg]
-            firmware_tick(f, k, s, sk, c, r, f.counts_in[r])
-            rig_pre_step(body, bodyk, b, terrain, r, (now0_us + t * tick_us) * 1e-6)
-            board_step(b, bk, r, f.pwm_q15[r])
+        for _ in range(n_ticks):
+            if metering and m.phase[r] >= DONE:
+                break
+            batch_tick(f, k, s, sk, c, b, bk, body, bodyk, terrain, r, m.ticks[r] * tick_us * 1e-6)
+            m.ticks[r] += 1
+            if metering:
+                meter_tick(m, f, k, c, body, r, settle, measure)
+
+
+def run_split(
+    batch_kernel: Callable[..., None], n_robots: int, args: tuple, threads: int | None = None
+) -> None:
+    """``batch_kernel(r0, r1, *args)`` over robots ``0 .. n_robots - 1``, split in equal
+    ranges over ``threads`` threads (default: one per core). The kernels release the GIL, and
+    robots never interact, so the split never changes a result."""
+    n_threads = max(1, min(threads or os.cpu_count() or 1, n_robots))
+    bounds = [n_robots * i // n_threads for i in range(n_threads + 1)]
+    if n_threads == 1:
+        batch_kernel(0, n_robots, *args)
+        return
+    with ThreadPoolExecutor(n_threads) as pool:
+        jobs = [
+            pool.submit(batch_kernel, bounds[i], bounds[i + 1], *args) for i in range(n_threads)
+        ]
+        for job in jobs:
+            job.result()
 
 
 class BatchRig:
@@ -249,27 +388,31 @@ class BatchRig:
         self.body = BodyIntegrator(n_robots, law=law, overlap_rule=overlap_rule)
         self.terrain = terrain
         self.n_robots = n_robots
+        self.meter = new_meter(n_robots)
 
     def run(self, n_ticks: int, threads: int | None = None) -> None:
         """Advance every robot ``n_ticks`` ticks, the robots split over ``threads`` threads
         (default: one per core)."""
+        self._run(n_ticks, False, 0, 0, threads)
+
+    def run_metered(
+        self, n_ticks: int, settle_cycles: int, measure_cycles: int, threads: int | None = None
+    ) -> None:
+        """Up to ``n_ticks`` ticks of every lane the meter (``self.meter``) still follows:
+        ``settle_cycles`` clock cycles after RUN are skipped, the next ``measure_cycles`` are
+        measured (see :class:`Meter`)."""
+        self._run(n_ticks, True, settle_cycles, measure_cycles, threads)
+
+    def _run(
+        self, n_ticks: int, metering: bool, settle: int, measure: int, threads: int | None
+    ) -> None:
         fw, board = self.firmware, self.board
         args = (
-            n_ticks, board.now_us, board.tick_us, fw.fw, fw.consts, fw.staged,
+            n_ticks, board.tick_us, metering, settle, measure, fw.fw, fw.consts, fw.staged,
             fw.staged_consts, fw.clock.state, board.state, board.consts, self.body.state,
-            self.body.consts, self.terrain,
+            self.body.consts, self.terrain, self.meter,
         )  # fmt: skip
-        n_threads = max(1, min(threads or os.cpu_count() or 1, self.n_robots))
-        bounds = [self.n_robots * i // n_threads for i in range(n_threads + 1)]
-        if n_threads == 1:
-            run_batch_kernel(0, self.n_robots, *args)
-        else:
-            with ThreadPoolExecutor(n_threads) as pool:
-                jobs = [
-                    pool.submit(run_batch_kernel, bounds[i], bounds[i + 1], *args)
-                    for i in range(n_threads)
-                ]
-                for job in jobs:
-                    job.result()
-        board.timer.advance(n_ticks)
+        run_split(run_batch_kernel, self.n_robots, args, threads)
+        if not metering:
+            board.timer.advance(n_ticks)
         fw.sync_configs()

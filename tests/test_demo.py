@@ -47,3 +47,17 @@ def test_demo_rejects_bad_cycles() -> None:
     result = CliRunner().invoke(main, ["demo", "--cycles", "0"])
     assert result.exit_code == 2
     assert "1<=x<=1000" in result.output or "range" in result.output
+
+
+@pytest.mark.slow
+def test_sweep_speeds_match_the_demo_rig_within_2_percent(demo_json: dict) -> None:
+    """The batch rig of `sandbot sweep` and the CAN-driven rig of the demo are one plant."""
+    from firmware.config import PRESETS
+    from host_tools.sweep import SweepSpec, run_chunk
+
+    for g in demo_json["gaits"]:
+        p = PRESETS[g["name"].lower()]
+        spec = SweepSpec((p.theta_s,), (p.theta_0,), (p.d_c,), (p.omega,), settle_cycles=1,
+                         measure_cycles=g["cycles"])  # fmt: skip
+        swept = 100 * float(run_chunk(spec, 0, 1).speed_m_s[0])
+        assert swept == pytest.approx(g["rig_speed_cm_s"], rel=0.02), g["name"]

@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "estop": ("host_tools.cli.ops", "Emergency stop (PWM 0 on the next tick)."),
     "clear": ("host_tools.cli.ops", "Clear a latched fault (to IDLE)."),
     "status": ("host_tools.cli.ops", "Print the board's status."),
+    "sweep": ("host_tools.cli.sweep", "Closed-loop gait sweep on the batched HIL rig."),
 }
 
 

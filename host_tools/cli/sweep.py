@@ -1,0 +1,153 @@
+"""``sandbot sweep``: a closed-loop gait sweep on the batched HIL rig.
+
+Examples::
+
+    sandbot sweep --theta-s 0:2:41 --theta-0 -2:2:81 --dc 0.5 --out sweep/
+    sandbot sweep --theta-s 1.1 --theta-0 -0.5 --dc 0.3:0.7:9 --law iso --set k_n_m=200
+    sandbot sweep ... --workers 2                      # a Dask LocalCluster on 127.0.0.1
+    sandbot sweep ... --scheduler tcp://10.0.0.5:8786  # an existing Dask cluster
+    sandbot sweep ... --resume                         # continue an interrupted sweep
+
+Each axis is ``START:STOP:COUNT`` (inclusive), one value, or a comma list. Every gait runs on
+its own robot lane: staged through the firmware's validation (rejected gaits are rows with
+the reason), STAND, RUN, ``--settle-cycles`` discarded, ``--cycles`` measured. Output in
+``--out``: sweep.csv (columns in docs/sweep.md), sweep.json (settings, engine, wall time),
+landscape_closed_loop.png, landscape_model.png, landscape_difference.png.
+
+Ctrl-C keeps every finished chunk; run the same command with ``--resume`` to continue.
+
+Exit codes: 0 ok, 1 failure (e.g. a Dask scheduler that cannot be reached), 2 usage error or
+a bad grid (the message names the accepted form or range), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from host_tools.cli.law_options import law_from_options, law_options
+
+AXIS_HELP = "START:STOP:COUNT, a value, or V1,V2,..."
+
+
+def _axis(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, ...]:
+    """An axis option's values (exit 2 naming the accepted forms)."""
+    from host_tools.sweep import parse_axis
+
+    flag = (param.opts or [str(param.name)])[0]
+    try:
+        return parse_axis(flag, value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
+def _positive(lo: int, hi: int) -> click.IntRange:
+    return click.IntRange(lo, hi)
+
+
+@click.command(name="sweep")
+@click.option("--theta-s", "theta_s", default="1.1", show_default=True, callback=_axis,
+              help=f"Slow-phase extent [rad] ({AXIS_HELP}); the firmware allows [0, 2].")  # fmt: skip
+@click.option("--theta-0", "theta_0", default="-0.5", show_default=True, callback=_axis,
+              help=f"Slow-phase centre [rad] ({AXIS_HELP}); allowed [-2, 2].")  # fmt: skip
+@click.option("--dc", "d_c", default="0.5", show_default=True, callback=_axis,
+              help=f"Duty cycle [-] ({AXIS_HELP}); allowed [0.05, 0.95].")  # fmt: skip
+@click.option("--omega", default="8.0", show_default=True, callback=_axis,
+              help=f"Cycle-averaged leg frequency [rad/s] ({AXIS_HELP}); allowed (0, 20].")  # fmt: skip
+@law_options
+@click.option("--settle-cycles", type=_positive(0, 1000), default=2, show_default=True,
+              help="Whole clock cycles after RUN that are not measured.")  # fmt: skip
+@click.option("--cycles", "measure_cycles", type=_positive(1, 1000), default=10, show_default=True,
+              help="Whole clock cycles measured per gait.")  # fmt: skip
+@click.option("--no-terrain", is_flag=True, help="Legs in the air (the no-load bench).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("sweep"),
+              show_default=True, help="Output folder.")  # fmt: skip
+@click.option("--resume", is_flag=True, help="Continue the sweep already in --out.")
+@click.option("--chunk", type=_positive(1, 1_000_000), default=2048, show_default=True,
+              help="Gaits per chunk (memory ~170 kB per gait of a running chunk).")  # fmt: skip
+@click.option("--threads", type=_positive(1, 1024), default=None,
+              help="Threads of the in-process engine [default: one per core].")  # fmt: skip
+@click.option("--workers", type=_positive(1, 1024), default=None,
+              help="Run on a Dask LocalCluster of this many worker processes (127.0.0.1).")  # fmt: skip
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run on an existing Dask distributed cluster.")  # fmt: skip
+@click.option("--dashboard", is_flag=True, help="With --workers: serve Dask's dashboard.")
+@click.option("--no-plots", is_flag=True, help="Write no PNGs.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
+def cli(
+    theta_s: tuple[float, ...],
+    theta_0: tuple[float, ...],
+    d_c: tuple[float, ...],
+    omega: tuple[float, ...],
+    law_name: str,
+    settings: tuple[str, ...],
+    settle_cycles: int,
+    measure_cycles: int,
+    no_terrain: bool,
+    out: Path,
+    resume: bool,
+    chunk: int,
+    threads: int | None,
+    workers: int | None,
+    scheduler: str | None,
+    dashboard: bool,
+    no_plots: bool,
+    no_progress: bool,
+    as_json: bool,
+) -> None:
+    from host_tools import sweep_run as R
+    from host_tools.sweep import SweepSpec
+
+    law_from_options(law_name, settings)  # validates (exit 2 naming the range)
+    params = {k.strip(): float(v) for k, _, v in (s.partition("=") for s in settings)}
+    if workers is not None and scheduler is not None:
+        raise click.UsageError("give --workers or --scheduler, not both")
+    if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://")):
+        raise click.BadParameter(
+            f"expected tcp://HOST:PORT (got {scheduler!r})", param_hint="--scheduler"
+        )
+    try:
+        spec = SweepSpec(theta_s, theta_0, d_c, omega, law_name, params, settle_cycles,
+                         measure_cycles, terrain=not no_terrain)  # fmt: skip
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    engine: R.InProcess | R.DaskEngine
+    try:
+        if workers is not None or scheduler is not None:
+            engine = R.DaskEngine(workers, scheduler, dashboard)
+        else:
+            engine = R.InProcess(threads)
+    except R.SweepError as exc:
+        if "not installed" in str(exc):
+            raise click.UsageError(str(exc)) from None
+        raise click.ClickException(str(exc)) from None
+    try:
+        outcome = R.run_sweep(spec, out, engine, chunk=chunk, resume=resume,
+                              progress=not no_progress, plots=not no_plots)  # fmt: skip
+    except R.SweepError as exc:
+        raise click.UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        kept = len(list((out / "chunks").glob("chunk_*[0-9].npz")))
+        click.echo(f"sandbot sweep: interrupted; {kept} finished chunk(s) kept in {out}. "
+                   "Run the same command with --resume to continue.", err=True)  # fmt: skip
+        sys.exit(130)
+    summary = {
+        "out": str(outcome.out),
+        "n_gaits": outcome.n_gaits,
+        "n_chunks": outcome.n_chunks,
+        "chunks_run": outcome.chunks_run,
+        "wall_s": round(outcome.wall_s, 3),
+        "engine": engine.name,
+        "csv": str(out / "sweep.csv"),
+    }
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        click.echo(
+            f"sandbot sweep: {outcome.n_gaits} gaits in {outcome.wall_s:.1f} s on {engine.name}; "
+            f"rows in {out / 'sweep.csv'}"
+        )
