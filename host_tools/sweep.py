@@ -160,6 +160,7 @@ class ChunkResult(NamedTuple):
     saturated_frac: np.ndarray
     faults: np.ndarray
     measured_s: np.ndarray
+    ticks: np.ndarray  # ticks the lane ran (its share of the work)
 
 
 def _budget_ticks(gaits: NDArray, spec: SweepSpec, tick_hz: int) -> NDArray[np.int64]:
@@ -180,7 +181,19 @@ def run_chunk(
 
     ``on_progress(fraction)``, if given, is called between slices of ``slice_ticks`` ticks.
     """
-    gaits = spec.gaits(start, stop)
+    return run_gaits(spec, spec.gaits(start, stop), threads, slice_ticks, on_progress)
+
+
+def run_gaits(
+    spec: SweepSpec,
+    gaits: NDArray[np.float64],
+    threads: int | None = None,
+    slice_ticks: int = 2000,
+    on_progress: object = None,
+) -> ChunkResult:
+    """Run any (n, 4) gaits (theta_s, theta_0, d_c, omega) closed loop with ``spec``'s law,
+    firmware and cycle counts (its grid is not used); see the module doc."""
+    gaits = np.ascontiguousarray(gaits, dtype=np.float64).reshape(-1, 4)
     n = gaits.shape[0]
     cfg = spec.firmware
     rig = BatchRig(n, cfg, law=spec.law, terrain=spec.terrain)
@@ -227,6 +240,7 @@ def run_chunk(
         saturated_frac=sat,
         faults=m.faults.copy(),
         measured_s=dt,
+        ticks=m.ticks.copy(),
     )
 
 

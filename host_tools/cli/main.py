@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "clear": ("host_tools.cli.ops", "Clear a latched fault (to IDLE)."),
     "status": ("host_tools.cli.ops", "Print the board's status."),
     "sweep": ("host_tools.cli.sweep", "Closed-loop gait sweep on the batched HIL rig."),
+    "optimize": ("host_tools.cli.optimize", "Fastest gait closed loop on the batched HIL rig."),
 }
 
 
