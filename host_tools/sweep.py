@@ -101,6 +101,7 @@ class SweepSpec:
     settle_cycles: int = 2
     measure_cycles: int = 10
     terrain: bool = True
+    paper_model: bool = False  # the model column as published (no critical limb speed)
     firmware: FirmwareConfig = field(default_factory=lambda: FirmwareConfig(watchdog_timeout_ms=0))
 
     def __post_init__(self) -> None:
@@ -141,6 +142,7 @@ class SweepSpec:
             settle_cycles=self.settle_cycles,
             measure_cycles=self.measure_cycles,
             terrain=self.terrain,
+            model="paper" if self.paper_model else "project",
             firmware=asdict(self.firmware),
         )
         return d
@@ -227,7 +229,7 @@ def run_gaits(
         speed = np.where(ok, (m.x1 - m.x0) / dt, np.nan)
         rms = np.where(ok, np.sqrt(m.e2_sum / m.samples), np.nan)
         sat = np.where(ok, m.sat / m.samples, np.nan)
-    model = predict(ts, t0, dc, om, law=spec.law).speed_m_s
+    model = predict(ts, t0, dc, om, law=spec.law, paper=spec.paper_model).speed_m_s
     return ChunkResult(
         gaits=gaits,
         status=m.phase.copy(),

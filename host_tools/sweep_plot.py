@@ -34,6 +34,7 @@ def plot_landscapes(out: Path, spec: S.SweepSpec, results: list[S.ChunkResult]) 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    variant = "as published" if spec.paper_model else "project's, critical limb speed"
     rows = merged(results)
     closed = rows.speed_m_s.reshape(spec.shape) * 100.0
     model = rows.model_speed_m_s.reshape(spec.shape) * 100.0
@@ -44,7 +45,7 @@ def plot_landscapes(out: Path, spec: S.SweepSpec, results: list[S.ChunkResult]) 
     ]
     panels = [
         ("closed loop (firmware + motors + terrain)", closed[index], "viridis"),
-        ("model (closed form)", model[index], "viridis"),
+        (f"model (closed form, {variant})", model[index], "viridis"),
         ("closed loop - model", closed[index] - model[index], "RdBu_r"),
     ]
     paths = []

@@ -193,3 +193,19 @@ def test_validate_gait_names_the_range(args, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         model.validate_gait(*args)
     model.validate_gait(1.0, 0.0, 0.5, 8.0)
+
+
+def test_paper_variant_rises_smoothly_where_the_project_model_jumps() -> None:
+    """As published: no critical limb speed, only the slow phase steps (v zero only at very
+    small d_c); the project's model is 0 until the slow phase drops below 5.5 rad/s."""
+    dc = np.linspace(0.05, 0.5, 91)
+    paper = model.speed(1.5, -0.5, dc, paper=True)
+    project = model.speed(1.5, -0.5, dc)
+    assert paper[0] == 0.0 and np.all(paper[dc >= 0.08] > 0)
+    assert np.all(np.diff(paper) >= 0)  # rising, then flat
+    # steepest change between neighbours 0.005 apart: < 4 cm/s, against a 10 cm/s jump
+    assert np.max(np.diff(paper)) < 0.04 < 0.1 < np.max(np.diff(project))
+    jump = np.flatnonzero(project > 0)[0]
+    assert 0.3 < dc[jump] < 0.4 and project[jump - 1] == 0.0
+    # once the slow phase is below the critical speed the two agree
+    assert np.allclose(paper[dc >= 0.36], project[dc >= 0.36])

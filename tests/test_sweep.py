@@ -256,3 +256,13 @@ def test_workers_without_dask_say_how_to_install(
     r = CliRunner().invoke(main, ["sweep", "--out", str(tmp_path / "s"), "--workers", "2"])
     assert r.exit_code == 2, r.output
     assert "pip install -e '.[cluster]'" in r.output
+
+
+def test_paper_switch_gives_the_published_model_column() -> None:
+    project = S.run_gaits(_spec(), np.array([[1.5, -0.5, 0.2, 8.0]]))
+    spec = S.SweepSpec((1.1,), (-0.5,), (0.5,), (8.0,), paper_model=True, **FAST)
+    paper = S.run_gaits(spec, np.array([[1.5, -0.5, 0.2, 8.0]]))
+    assert project.model_speed_m_s[0] == 0.0  # slow phase above the critical limb speed
+    assert paper.model_speed_m_s[0] > 0.05  # as published it walks
+    assert np.array_equal(paper.speed_m_s, project.speed_m_s, equal_nan=True)  # same rig
+    assert spec.to_dict()["model"] == "paper"

@@ -63,6 +63,8 @@ def _positive(lo: int, hi: int) -> click.IntRange:
 @click.option("--cycles", "measure_cycles", type=_positive(1, 1000), default=10, show_default=True,
               help="Whole clock cycles measured per gait.")  # fmt: skip
 @click.option("--no-terrain", is_flag=True, help="Legs in the air (the no-load bench).")
+@click.option("--paper", "paper_model", is_flag=True,
+              help="Model column as published (no critical limb speed) [default: project's].")  # fmt: skip
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("sweep"),
               show_default=True, help="Output folder.")  # fmt: skip
 @click.option("--resume", is_flag=True, help="Continue the sweep already in --out.")
@@ -88,6 +90,7 @@ def cli(
     settle_cycles: int,
     measure_cycles: int,
     no_terrain: bool,
+    paper_model: bool,
     out: Path,
     resume: bool,
     chunk: int,
@@ -112,7 +115,7 @@ def cli(
         )
     try:
         spec = SweepSpec(theta_s, theta_0, d_c, omega, law_name, params, settle_cycles,
-                         measure_cycles, terrain=not no_terrain)  # fmt: skip
+                         measure_cycles, terrain=not no_terrain, paper_model=paper_model)  # fmt: skip
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     engine: R.InProcess | R.DaskEngine

@@ -153,15 +153,25 @@ def predict(
     omega: ArrayLike = OMEGA_RAD_S,
     law: ForceLaw = ANISOTROPIC,
     overlap: bool = True,
+    paper: bool = False,
 ) -> Prediction:
-    """Evaluate the closed-form model; all arguments broadcast together. No validation."""
+    """Evaluate the closed-form model; all arguments broadcast together. No validation.
+
+    ``paper=True`` is the model as published: only the slow phase can step and there is no
+    critical limb speed (the slow phase walks wherever the penetration force reaches W).
+    The default is the project's model (steps 2 and 4 of the module doc), which the plant
+    follows.
+    """
     ts = np.asarray(theta_s, dtype=np.float64)
     t0 = np.asarray(theta_0, dtype=np.float64)
     dc = np.asarray(duty, dtype=np.float64)
     om = np.asarray(omega, dtype=np.float64)
     omega_s = slow_phase_speed(ts, dc, om)
     w = law.required_force(omega_s)
-    beta_i, beta_f, walks = law.solid_range(omega_s)
+    if paper:
+        beta_i, beta_f, walks = law.rotary_range(w)
+    else:
+        beta_i, beta_f, walks = law.solid_range(omega_s)
     theta_i = t0 - 0.5 * ts
     theta_f = t0 + 0.5 * ts
     psi_i = np.maximum(beta_i, theta_i)
@@ -171,7 +181,7 @@ def predict(
     )
     omega_f = fast_phase_speed(ts, dc, om)
     fbeta_i, fbeta_f, fast_walks = law.solid_range(np.where(dc < 1.0, omega_f, np.inf))
-    fast_walks = fast_walks & (dc < 1.0)
+    fast_walks = fast_walks & (dc < 1.0) & (not paper)
     fast_step = np.where(
         fast_walks, _fast_phase_step(fbeta_i, fbeta_f, theta_i, theta_f, law.radius_m), 0.0
     )
@@ -210,9 +220,11 @@ def speed(
     omega: ArrayLike = OMEGA_RAD_S,
     law: ForceLaw = ANISOTROPIC,
     overlap: bool = True,
+    paper: bool = False,
 ) -> NDArray:
-    """Average forward speed v(theta_s, theta_0, d_c, omega) [m/s]; broadcasts."""
-    return predict(theta_s, theta_0, duty, omega, law, overlap).speed_m_s
+    """Average forward speed v(theta_s, theta_0, d_c, omega) [m/s]; broadcasts (``paper``:
+    the model as published, see :func:`predict`)."""
+    return predict(theta_s, theta_0, duty, omega, law, overlap, paper).speed_m_s
 
 
 @dataclass(frozen=True)
