@@ -8,7 +8,11 @@
   correction, and the time-domain plant with ideal legs (Fig. 6b);
 * ``speed_vs_theta_s.png`` -- v(theta_s) at theta_0 = -0.5, d_c = 0.5 (Fig. 6a);
 * ``body_ideal.png`` -- body position of the time-domain plant for HGK, SGK and OPT with
-  ideal clock-following legs, beside the closed-form model's slope.
+  ideal clock-following legs, beside the closed-form model's slope;
+* ``closed_loop_landscape.png`` -- the closed-loop landscape on the batched HIL rig (41 x 81
+  at d_c = 0.5) beside the model's;
+* ``closed_loop_cuts.png`` -- v(d_c) and v(theta_s) closed loop against the model as
+  published and the project's model.
 """
 
 from __future__ import annotations
@@ -118,6 +122,13 @@ def duty_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
         color="tab:blue",
         label="model, linear overlap correction",
     )
+    ax.plot(
+        dc,
+        model.speed(1.5, -0.5, dc, law=law, paper=True) * 100,
+        "-.",
+        color="tab:purple",
+        label="model as published (no critical limb speed)",
+    )
     pts = np.array([0.05, 0.1, 0.2, 0.3, 0.36, 0.4, 0.45, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95])
     td = [ideal_speed(1.5, -0.5, d, law=law)[1] * 100 for d in pts]
     ax.plot(
@@ -158,13 +169,16 @@ def theta_s_figure(out: Path | str) -> None:
             style,
             label=f"{'anisotropic' if law.kind == 'aniso' else 'isotropic'} law",
         )
-    ax.axvline(1.5, color="0.6", lw=0.8)
+    ax.axvline(1.5, color="0.6", lw=0.8, label=r"OPT's $\theta_s$ = 1.5")
     ax.set_xlabel(r"$\theta_s$ [rad]")
     ax.set_ylabel("speed [cm/s]")
     bound = float(model.theta_s_bound(0.5, 8.0))
-    ax.set_title(
-        rf"$\theta_0$ = -0.5, $d_c$ = 0.5 (aniso walking stops at $\theta_s$ = {bound:.1f})"
+    note = (
+        rf"aniso walking stops at $\theta_s$ = {bound:.2f}"
+        if bound <= 2.0
+        else r"aniso walks over the whole controller range $\theta_s \leq$ 2"
     )
+    ax.set_title(rf"$\theta_0$ = -0.5, $d_c$ = 0.5 ({note})", fontsize=9)
     ax.set_xlim(0, 2)
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=8)
@@ -196,6 +210,89 @@ def body_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
     plt.close(fig)
 
 
+#: (theta_s, theta_0) points of the closed-loop landscape (the paper's Fig. 3 grid)
+CLOSED_LOOP_GRID = (41, 81)
+
+
+def _closed_loop(gaits: np.ndarray, law: ForceLaw) -> np.ndarray:
+    """Closed-loop speeds [cm/s] of (n, 4) gaits on the batch rig (NaN where not run)."""
+    from host_tools.sweep import SweepSpec, run_gaits
+
+    spec = SweepSpec((1.1,), (-0.5,), (0.5,), (8.0,), law.kind, _law_params(law), 2, 4)
+    return run_gaits(spec, gaits).speed_m_s * 100.0
+
+
+def _law_params(law: ForceLaw) -> dict[str, float]:
+    preset = ANISOTROPIC if law.kind == "aniso" else ISOTROPIC
+    return {
+        k: float(v) for k, v in law.to_dict().items() if k != "kind" and v != getattr(preset, k)
+    }
+
+
+def closed_loop_landscape_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
+    """The closed-loop landscape (``CLOSED_LOOP_GRID``, d_c = 0.5) beside the model's."""
+    n_s, n_0 = CLOSED_LOOP_GRID
+    ts, t0 = np.linspace(0.0, 2.0, n_s), np.linspace(-2.0, 2.0, n_0)
+    g = np.stack(np.meshgrid(ts, t0, indexing="ij"), axis=-1).reshape(-1, 2)
+    gaits = np.column_stack([g, np.full(len(g), 0.5), np.full(len(g), model.OMEGA_RAD_S)])
+    closed = _closed_loop(gaits, law).reshape(n_s, n_0)
+    modelled = model.speed(ts[:, None], t0[None, :], 0.5, law=law) * 100.0
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2), dpi=110, sharey=True)
+    top = float(np.nanmax([np.nanmax(closed), np.nanmax(modelled)]))
+    for ax, data, title in (
+        (axes[0], closed, "closed loop: firmware PD + motors + terrain (2 + 4 cycles)"),
+        (axes[1], modelled, "closed-form model (project's)"),
+    ):
+        mesh = ax.pcolormesh(t0, ts, data, shading="nearest", cmap="viridis", vmin=0, vmax=top)
+        for name, (label, color, marker) in _MARKS.items():
+            gts, gt0, _ = model.GAITS[name]
+            ax.plot(gt0, gts, marker=marker, color=color, mec="white", ms=8, ls="none", label=label)
+        ax.set_xlabel(r"$\theta_0$ [rad]")
+        ax.set_title(title, fontsize=9)
+    axes[0].set_ylabel(r"$\theta_s$ [rad]")
+    axes[0].legend(loc="lower left", fontsize=7)
+    fig.colorbar(mesh, ax=axes, label="speed [cm/s]")
+    fig.suptitle(f"{law.kind} law, $d_c$ = 0.5, $\\omega$ = 8 rad/s", fontsize=10)
+    fig.savefig(out)
+    plt.close(fig)
+
+
+def closed_loop_cuts_figure(out: Path | str, law: ForceLaw = ANISOTROPIC) -> None:
+    """v(d_c) at {1.5, -0.5} and v(theta_s) at theta_0 = -0.5, d_c = 0.5: closed loop
+    against the model as published and the project's model."""
+    dc = np.linspace(0.05, 0.95, 37)
+    ts = np.linspace(0.05, 2.0, 40)
+    om = model.OMEGA_RAD_S
+    g_dc = np.column_stack(
+        [np.full(dc.size, 1.5), np.full(dc.size, -0.5), dc, np.full(dc.size, om)]
+    )
+    g_ts = np.column_stack(
+        [ts, np.full(ts.size, -0.5), np.full(ts.size, 0.5), np.full(ts.size, om)]
+    )
+    closed = _closed_loop(np.vstack([g_dc, g_ts]), law)
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 3.8), dpi=110)
+    for ax, x, c, g, xlabel in (
+        (axes[0], dc, closed[: dc.size], g_dc, "$d_c$"),
+        (axes[1], ts, closed[dc.size :], g_ts, r"$\theta_s$ [rad]"),
+    ):
+        a = (g[:, 0], g[:, 1], g[:, 2], g[:, 3])
+        ax.plot(
+            x, model.speed(*a, law=law) * 100, "--", color="tab:blue", label="model (project's)"
+        )
+        ax.plot(x, model.speed(*a, law=law, paper=True) * 100, "-.", color="tab:purple",
+                label="model as published")  # fmt: skip
+        ax.plot(x, c, "o-", color="tab:orange", ms=3, label="closed loop (HIL rig)")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("speed [cm/s]")
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=7)
+    axes[0].set_title(r"$\{\theta_s, \theta_0\}$ = {1.5, -0.5}", fontsize=9)
+    axes[1].set_title(r"$\theta_0$ = -0.5, $d_c$ = 0.5", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+
+
 def make_all(out_dir: Path | str = "docs") -> list[Path]:
     """Write every figure into ``out_dir``; returns the paths."""
     out = Path(out_dir)
@@ -208,6 +305,8 @@ def make_all(out_dir: Path | str = "docs") -> list[Path]:
             "speed_vs_duty.png",
             "speed_vs_theta_s.png",
             "body_ideal.png",
+            "closed_loop_landscape.png",
+            "closed_loop_cuts.png",
         )
     ]
     landscape_figure(paths[0], ANISOTROPIC)
@@ -215,4 +314,6 @@ def make_all(out_dir: Path | str = "docs") -> list[Path]:
     duty_figure(paths[2])
     theta_s_figure(paths[3])
     body_figure(paths[4])
+    closed_loop_landscape_figure(paths[5])
+    closed_loop_cuts_figure(paths[6])
     return paths

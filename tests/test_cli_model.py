@@ -107,7 +107,12 @@ def test_landscape_writes_png_and_reports_peak(tmp_path: Path) -> None:
     assert bad.exit_code == 1 and "cannot write" in bad.output
 
 
-def test_figures_command_writes_every_figure(tmp_path: Path) -> None:
+def test_figures_command_writes_every_figure(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from host_tools import figures
+
+    monkeypatch.setattr(figures, "CLOSED_LOOP_GRID", (5, 9))  # the code path, not the detail
     res = CliRunner().invoke(main, ["figures", "--out", str(tmp_path / "figs")])
     assert res.exit_code == 0, res.output
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
@@ -118,6 +123,8 @@ def test_figures_command_writes_every_figure(tmp_path: Path) -> None:
             "speed_vs_duty.png",
             "speed_vs_theta_s.png",
             "body_ideal.png",
+            "closed_loop_landscape.png",
+            "closed_loop_cuts.png",
         ]
     )
     for n in names:
