@@ -47,7 +47,7 @@ def _timed(spec: S.SweepSpec, engine: object, chunk: int) -> tuple[float, int]:
         t0 = time.perf_counter()
         R.run_sweep(spec, out, engine, chunk=chunk, progress=False, plots=False)
         wall = time.perf_counter() - t0
-        n_chunks = len(R.chunk_bounds(spec.n_gaits, chunk))
+        n_chunks = len(R.chunk_bounds(spec, chunk))
         rows = R.merged([R.load_chunk(out, i) for i in range(n_chunks)])
         return wall, int(rows.ticks.sum())
     finally:
@@ -121,7 +121,7 @@ def _optimize_vs_grid() -> None:
         t0 = time.perf_counter()
         R.run_sweep(grid, out, R.InProcess(), progress=True, plots=False)
         wall = time.perf_counter() - t0
-        n_chunks = len(R.chunk_bounds(grid.n_gaits, R.DEFAULT_CHUNK))
+        n_chunks = len(R.chunk_bounds(grid, R.DEFAULT_CHUNK))
         rows = R.merged([R.load_chunk(out, i) for i in range(n_chunks)])
     finally:
         shutil.rmtree(out.parent, ignore_errors=True)

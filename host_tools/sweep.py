@@ -20,6 +20,8 @@ ran on (the engine of :mod:`host_tools.sweep_run`).
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
@@ -100,6 +102,8 @@ class SweepSpec:
     law_params: dict[str, float] = field(default_factory=dict)
     settle_cycles: int = 2
     measure_cycles: int = 10
+    #: force-law parameters swept as outer axes: ((name, values), ...), slowest first
+    law_grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
     terrain: bool = True
     paper_model: bool = False  # the model column as published (no critical limb speed)
     firmware: FirmwareConfig = field(default_factory=lambda: FirmwareConfig(watchdog_timeout_ms=0))
@@ -111,24 +115,52 @@ class SweepSpec:
             raise ValueError(f"measure_cycles must be in [1, 1000] (got {self.measure_cycles})")
         if self.n_gaits > MAX_GAITS:
             raise ValueError(f"the grid has {self.n_gaits} gaits; at most {MAX_GAITS} per sweep")
-        self.law  # noqa: B018 - validates the law name and parameters now
+        names = [n for n, _ in self.law_grid]
+        if len(set(names)) != len(names) or set(names) & set(self.law_params):
+            raise ValueError(f"each force-law parameter may be set once (got {names})")
+        if not self.law_grid:
+            self.law  # noqa: B018 - validates the law name and parameters now
+        for c in range(len(self.law_combos) if self.law_grid else 0):
+            self.sub_spec(c)  # validates every combination
 
     @property
     def law(self) -> ForceLaw:
+        """The force law (of a spec without ``law_grid``; see :meth:`sub_spec`)."""
+        if self.law_grid:
+            raise ValueError("a spec with a law grid has one law per combination: use sub_spec")
         return make_law(self.law_name, **self.law_params)
 
     @property
+    def law_combos(self) -> list[dict[str, float]]:
+        """The law grid's combinations in order (one empty dict without a law grid)."""
+        names = [n for n, _ in self.law_grid]
+        values = [v for _, v in self.law_grid]
+        return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*values)]
+
+    def sub_spec(self, combo: int) -> SweepSpec:
+        """The sweep of law combination ``combo``: the same gait grid, one force law."""
+        params = {**self.law_params, **self.law_combos[combo]}
+        return dataclasses.replace(self, law_params=params, law_grid=())
+
+    @property
     def shape(self) -> tuple[int, ...]:
+        """Gait grid shape (theta_s, theta_0, d_c, omega), per law combination."""
         return tuple(len(getattr(self, a)) for a in AXES)
 
     @property
-    def n_gaits(self) -> int:
+    def n_grid(self) -> int:
+        """Gaits per law combination."""
         return int(np.prod(self.shape))
+
+    @property
+    def n_gaits(self) -> int:
+        """Gaits in the whole sweep (every law combination)."""
+        return self.n_grid * len(self.law_combos)
 
     def gaits(self, start: int = 0, stop: int | None = None) -> NDArray[np.float64]:
         """Gaits ``start .. stop - 1`` of the grid as (n, 4) rows (theta_s, theta_0, d_c,
         omega), theta_s varying slowest."""
-        stop = self.n_gaits if stop is None else stop
+        stop = self.n_grid if stop is None else stop
         idx = np.unravel_index(np.arange(start, stop), self.shape)
         axes = [np.asarray(getattr(self, a)) for a in AXES]
         return np.stack([ax[i] for ax, i in zip(axes, idx, strict=True)], axis=-1)
@@ -136,9 +168,10 @@ class SweepSpec:
     def to_dict(self) -> dict:
         d: dict[str, object] = {a: list(getattr(self, a)) for a in AXES}
         d.update(
-            law=self.law.to_dict(),
+            law=self.sub_spec(0).law.to_dict(),
             law_name=self.law_name,
             law_params=dict(self.law_params),
+            law_grid={n: list(v) for n, v in self.law_grid},
             settle_cycles=self.settle_cycles,
             measure_cycles=self.measure_cycles,
             terrain=self.terrain,

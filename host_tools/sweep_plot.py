@@ -36,13 +36,15 @@ def plot_landscapes(out: Path, spec: S.SweepSpec, results: list[S.ChunkResult]) 
 
     variant = "as published" if spec.paper_model else "project's, critical limb speed"
     rows = merged(results)
-    closed = rows.speed_m_s.reshape(spec.shape) * 100.0
-    model = rows.model_speed_m_s.reshape(spec.shape) * 100.0
+    first = slice(0, spec.n_grid)  # with a law grid: its first combination
+    closed = rows.speed_m_s[first].reshape(spec.shape) * 100.0
+    model = rows.model_speed_m_s[first].reshape(spec.shape) * 100.0
     # the slice: the first two varying axes, every other axis at its first value
     index = tuple(slice(None) if i in varying[:2] else 0 for i in range(4))
     fixed = [
         f"{S.AXES[i]} = {getattr(spec, S.AXES[i])[0]:g}" for i in range(4) if i not in varying[:2]
     ]
+    fixed += [f"{n} = {v:g}" for n, v in spec.law_combos[0].items()]
     panels = [
         ("closed loop (firmware + motors + terrain)", closed[index], "viridis"),
         (f"model (closed form, {variant})", model[index], "viridis"),

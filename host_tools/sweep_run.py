@@ -58,8 +58,13 @@ def spec_hash(spec: S.SweepSpec) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def chunk_bounds(n_gaits: int, chunk: int) -> list[tuple[int, int]]:
-    return [(a, min(a + chunk, n_gaits)) for a in range(0, n_gaits, chunk)]
+def chunk_bounds(spec: S.SweepSpec, chunk: int) -> list[tuple[int, int, int]]:
+    """The chunks in order: (law combination, first gait, end) within that combination's
+    grid; a chunk never mixes force laws (the batch kernels take one law)."""
+    n = spec.n_grid
+    return [
+        (c, a, min(a + chunk, n)) for c in range(len(spec.law_combos)) for a in range(0, n, chunk)
+    ]
 
 
 def _chunk_path(out: Path, i: int) -> Path:
@@ -79,6 +84,10 @@ def load_chunk(out: Path, i: int) -> S.ChunkResult:
 
 
 # -- engines -----------------------------------------------------------------------------------
+#: a chunk to run: (index, law combination, first gait, end)
+Todo = tuple[int, int, int, int]
+
+
 class InProcess:
     """Chunks one after another in this process, each on the batch kernels' threads."""
 
@@ -88,16 +97,16 @@ class InProcess:
         self.threads = threads
 
     def run(
-        self, spec: S.SweepSpec, todo: list[tuple[int, int, int]], on_part: Callable[[float], None]
+        self, spec: S.SweepSpec, todo: list[Todo], on_part: Callable[[float], None]
     ) -> Iterator[tuple[int, S.ChunkResult]]:
-        for i, a, b in todo:
+        for i, c, a, b in todo:
             done = [0.0]
 
             def part(frac: float, n: int = b - a, done: list[float] = done) -> None:
                 on_part((frac - done[0]) * n)
                 done[0] = frac
 
-            res = S.run_chunk(spec, a, b, threads=self.threads, on_progress=part)
+            res = S.run_chunk(spec.sub_spec(c), a, b, threads=self.threads, on_progress=part)
             on_part((1.0 - done[0]) * (b - a))
             yield i, res
 
@@ -105,8 +114,8 @@ class InProcess:
         pass
 
 
-def _chunk_task(spec: S.SweepSpec, a: int, b: int) -> S.ChunkResult:
-    return S.run_chunk(spec, a, b, threads=1)
+def _chunk_task(spec: S.SweepSpec, combo: int, a: int, b: int) -> S.ChunkResult:
+    return S.run_chunk(spec.sub_spec(combo), a, b, threads=1)
 
 
 class DaskEngine:
@@ -140,12 +149,13 @@ class DaskEngine:
             self.name = f"dask:{scheduler}"
 
     def run(
-        self, spec: S.SweepSpec, todo: list[tuple[int, int, int]], on_part: Callable[[float], None]
+        self, spec: S.SweepSpec, todo: list[Todo], on_part: Callable[[float], None]
     ) -> Iterator[tuple[int, S.ChunkResult]]:
         from distributed import as_completed
 
         futures = {
-            self.client.submit(_chunk_task, spec, a, b, pure=False): (i, a, b) for i, a, b in todo
+            self.client.submit(_chunk_task, spec, c, a, b, pure=False): (i, a, b)
+            for i, c, a, b in todo
         }
         try:
             for fut in as_completed(futures):
@@ -189,7 +199,7 @@ def run_sweep(
         raise SweepError(f"chunk must be in [1, 1000000] gaits (got {chunk})")
     meta_path = out / "sweep.json"
     h = spec_hash(spec)
-    bounds = chunk_bounds(spec.n_gaits, chunk)
+    bounds = chunk_bounds(spec, chunk)
     if meta_path.exists():
         if not resume:
             raise SweepError(f"{out} already holds a sweep: use --resume, or another --out")
@@ -208,7 +218,7 @@ def run_sweep(
             raise SweepError(f"{out} holds no sweep to resume (no sweep.json)")
         wall_before = 0.0
     (out / "chunks").mkdir(parents=True, exist_ok=True)
-    todo = [(i, a, b) for i, (a, b) in enumerate(bounds) if not _chunk_path(out, i).exists()]
+    todo = [(i, *cab) for i, cab in enumerate(bounds) if not _chunk_path(out, i).exists()]
     engine = engine or InProcess()
     meta = {
         "format": SWEEP_FORMAT,
@@ -236,7 +246,7 @@ def run_sweep(
     if progress:
         from tqdm import tqdm
 
-        finished = spec.n_gaits - sum(b - a for _, a, b in todo)
+        finished = spec.n_gaits - sum(b - a for _, _, a, b in todo)
         bar = tqdm(total=spec.n_gaits, initial=finished, unit="gait", smoothing=0.1)
     ran = 0
     try:
@@ -255,7 +265,7 @@ def run_sweep(
         meta["complete"] = all(_chunk_path(out, i).exists() for i in range(len(bounds)))
         write_meta()
     results = [load_chunk(out, i) for i in range(len(bounds))]
-    write_csv(out / "sweep.csv", spec, results)
+    write_csv(out / "sweep.csv", spec, results, chunk)
     if plots:
         from host_tools.sweep_plot import plot_landscapes
 
@@ -267,17 +277,25 @@ def _num(x: float, scale: float = 1.0) -> str:
     return "" if not math.isfinite(x) else f"{x * scale:.9g}"
 
 
-def write_csv(path: Path, spec: S.SweepSpec, results: list[S.ChunkResult]) -> None:
+def write_csv(
+    path: Path, spec: S.SweepSpec, results: list[S.ChunkResult], chunk: int = DEFAULT_CHUNK
+) -> None:
+    """One row per gait in grid order; a law grid adds its parameters as columns after
+    ``omega`` (every law combination in turn, the gait grid inside each)."""
+    law_names = [n for n, _ in spec.law_grid]
+    combos = spec.law_combos
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(CSV_COLUMNS)
-        for res in results:
+        w.writerow([*CSV_COLUMNS[:4], *law_names, *CSV_COLUMNS[4:]])
+        for res, (c, _, _) in zip(results, chunk_bounds(spec, chunk), strict=True):
+            law_values = [f"{combos[c][n]:.9g}" for n in law_names]
             for j in range(res.gaits.shape[0]):
                 st, code, faults = int(res.status[j]), int(res.result_code[j]), int(res.faults[j])
                 w.writerow(
                     [
                         *(f"{v:.9g}" for v in res.gaits[j]),
+                        *law_values,
                         S.STATUS[st],
                         S.reason(st, code, faults, spec),
                         _num(res.speed_m_s[j], 100.0),

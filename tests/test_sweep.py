@@ -266,3 +266,32 @@ def test_paper_switch_gives_the_published_model_column() -> None:
     assert paper.model_speed_m_s[0] > 0.05  # as published it walks
     assert np.array_equal(paper.speed_m_s, project.speed_m_s, equal_nan=True)  # same rig
     assert spec.to_dict()["model"] == "paper"
+
+
+def test_force_law_parameters_are_outer_axes(tmp_path: Path) -> None:
+    out = tmp_path / "s"
+    args = ["sweep", "--theta-s", "1.1", "--theta-0", "-0.5", "--dc", "0.45,0.5",
+            "--set", "k_n_m=50,80", "--set", "dt_s=0.4", "--settle-cycles", "1", "--cycles", "2",
+            "--chunk", "1", "--out", str(out), "--no-progress", "--no-plots"]  # fmt: skip
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    rows = _rows(out)
+    assert list(rows[0])[:5] == ["theta_s", "theta_0", "d_c", "omega", "k_n_m"]
+    assert [(row["k_n_m"], row["d_c"]) for row in rows] == [
+        ("50", "0.45"), ("50", "0.5"), ("80", "0.45"), ("80", "0.5"),
+    ]  # fmt: skip
+    # each row is the single-law run of its combination
+    for row in rows:
+        law = dict(k_n_m=float(row["k_n_m"]), dt_s=0.4)
+        spec = S.SweepSpec((1.1,), (-0.5,), (float(row["d_c"]),), (8.0,), law_params=law, **FAST)
+        alone = S.run_chunk(spec, 0, 1)
+        assert float(row["speed_cm_s"]) == pytest.approx(100 * alone.speed_m_s[0], rel=1e-8)
+        assert float(row["model_speed_cm_s"]) == pytest.approx(
+            100 * alone.model_speed_m_s[0], rel=1e-8
+        )
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["spec"]["law_grid"] == {"k_n_m": [50.0, 80.0]} and meta["n_gaits"] == 4
+    bad = CliRunner().invoke(
+        main, [*args[:-4], "--set", "k_n_m=-1,5", "--out", str(tmp_path / "b")]
+    )
+    assert bad.exit_code == 2 and "k_n_m" in bad.output

@@ -4,11 +4,13 @@ Examples::
 
     sandbot sweep --theta-s 0:2:41 --theta-0 -2:2:81 --dc 0.5 --out sweep/
     sandbot sweep --theta-s 1.1 --theta-0 -0.5 --dc 0.3:0.7:9 --law iso --set k_n_m=200
+    sandbot sweep --theta-s 0.5:2:7 --set k_n_m=40:90:6 --set dt_s=0.3,0.4   # law axes too
     sandbot sweep ... --workers 2                      # a Dask LocalCluster on 127.0.0.1
     sandbot sweep ... --scheduler tcp://10.0.0.5:8786  # an existing Dask cluster
     sandbot sweep ... --resume                         # continue an interrupted sweep
 
-Each axis is ``START:STOP:COUNT`` (inclusive), one value, or a comma list. Every gait runs on
+Each axis is ``START:STOP:COUNT`` (inclusive), one value, or a comma list; so is each
+``--set NAME=...`` force-law parameter (more than one value makes it an outer axis). Every gait runs on
 its own robot lane: staged through the firmware's validation (rejected gaits are rows with
 the reason), STAND, RUN, ``--settle-cycles`` discarded, ``--cycles`` measured. Output in
 ``--out``: sweep.csv (columns in docs/sweep.md), sweep.json (settings, engine, wall time),
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import click
 
-from host_tools.cli.law_options import law_from_options, law_options
+from host_tools.cli.law_options import law_options
 
 AXIS_HELP = "START:STOP:COUNT, a value, or V1,V2,..."
 
@@ -103,10 +105,22 @@ def cli(
     as_json: bool,
 ) -> None:
     from host_tools import sweep_run as R
-    from host_tools.sweep import SweepSpec
+    from host_tools.sweep import SweepSpec, parse_axis
 
-    law_from_options(law_name, settings)  # validates (exit 2 naming the range)
-    params = {k.strip(): float(v) for k, _, v in (s.partition("=") for s in settings)}
+    params: dict[str, float] = {}
+    law_grid: list[tuple[str, tuple[float, ...]]] = []
+    for item in settings:  # NAME=VALUE or NAME=START:STOP:COUNT / V1,V2: a law axis
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise click.BadParameter(f"{item!r} is not NAME=VALUE", param_hint="--set")
+        try:
+            values = parse_axis(f"--set {key.strip()}", value)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--set") from None
+        if len(values) == 1:
+            params[key.strip()] = values[0]
+        else:
+            law_grid.append((key.strip(), values))
     if workers is not None and scheduler is not None:
         raise click.UsageError("give --workers or --scheduler, not both")
     if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://")):
@@ -115,7 +129,8 @@ def cli(
         )
     try:
         spec = SweepSpec(theta_s, theta_0, d_c, omega, law_name, params, settle_cycles,
-                         measure_cycles, terrain=not no_terrain, paper_model=paper_model)  # fmt: skip
+                         measure_cycles, tuple(law_grid), terrain=not no_terrain,
+                         paper_model=paper_model)  # fmt: skip
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     engine: R.InProcess | R.DaskEngine
