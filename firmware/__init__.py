@@ -3,7 +3,10 @@
 This package is the device under test. It never imports ``host_tools``.
 """
 
-from pathlib import Path
+from firmware.dbc import DBC_PATH
 
-#: The CAN protocol definition shared by firmware and host (the single source of truth).
-DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "sandbot.dbc"
+#: Firmware version (major, minor, patch), reported in BOARD_INFO page DEVICE_INFO; the
+#: package version in pyproject.toml is the same (a test checks it).
+FIRMWARE_VERSION = (0, 2, 0)
+
+__all__ = ["DBC_PATH", "FIRMWARE_VERSION"]

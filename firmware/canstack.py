@@ -5,9 +5,13 @@ Per control tick (the emulator calls these around ``Firmware.tick``):
 ``before_tick()``, for each robot: drain the controller's RX FIFO; for each frame check, in
 this order, DLC, CRC, sequence counter, DBC value ranges, then hand the complete command to
 the firmware's staging API (which checks values and state and applies at the tick
-boundary). Every command gets a CMD_ACK with ACCEPTED or the first failed check; nothing
-is applied unless every check passed. HOST_HEARTBEAT feeds the watchdog; ESTOP is never
-refused.
+boundary). Every command gets a CMD_ACK with ACCEPTED or the first failed check, the
+board's state, its sequence memory for that type and, for some reasons, the limit or the
+signal refused; nothing is applied unless every check passed. The exact frame last accepted
+for a type, sent again (a host's retransmission after a lost CMD_ACK), is acknowledged
+ACCEPTED again and not applied twice. HOST_HEARTBEAT feeds the watchdog; ESTOP is never
+refused; BOARD_QUERY is answered with the BOARD_INFO pages it asks for
+(``firmware.canstack_info``).
 
 After each tick, for each robot: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every
 100 ms of firmware ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate
@@ -31,11 +35,12 @@ from fractions import Fraction
 from typing import Any
 
 from firmware import cantx
+from firmware import canstack_info as INFO
 from firmware import fixedpoint as FX
 from firmware import protocol as P
 from firmware.board.can_controller import BusSegment, CanController, Frame
 from firmware.canstack_tx import ACK_TYPE, STATUS_TYPES, TELEMETRY_TYPES, TxQueue
-from firmware.config import Gait
+from firmware.config import ConfigError, Gait
 from firmware.states import ModeRequest, ResultCode
 
 __all__ = [
@@ -62,13 +67,23 @@ P.exact_lsb(P.GAIT_CMD.signal("DutyCycle"), Fraction(1, 1000))
 P.exact_lsb(P.GAIT_CMD.signal("Omega"), Fraction(1, 100))
 
 _MT = P.MOTOR_TELEM
-_MAP_PWM = P.int_map(_MT.signal("Pwm"), DUTY_LSB)
-_MAP_VEL = P.int_map(_MT.signal("LegVelocity"), SPEED_LSB_RAD_S)
-_MAP_ANGLE = P.int_map(_MT.signal("LegAngle"), ANGLE_LSB_RAD, wrap=True)
-_MAP_ERR = P.int_map(_MT.signal("TrackingError"), ANGLE_LSB_RAD)
+_MAP_PWM = P.int_map(_MT.signal("Pwm0"), DUTY_LSB)
+_MAP_VEL = P.int_map(_MT.signal("LegVelocity0"), SPEED_LSB_RAD_S)
+_MAP_ANGLE = P.int_map(_MT.signal("LegAngle0"), ANGLE_LSB_RAD, wrap=True)
+_MAP_ERR = P.int_map(_MT.signal("TrackingError0"), ANGLE_LSB_RAD)
 _MAP_PHASE = P.int_map(P.CLOCK_TELEM.signal("ClockPhase"), PHASE_LSB_CYCLE, wrap=True, floor=True)
-_MOTOR_ORDER = tuple(s.name for s in _MT.signals)
-assert _MOTOR_ORDER == ("MotorIndex", "Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
+# codegen-time checks of the kernels' signal order (firmware.cantx.can_after_tick)
+_MOTOR = ("MotorIndex", "Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
+for _i in range(6):
+    _names = tuple(s.name for s in _MT.variant(_i))
+    assert _names == (_MOTOR[0], *(f"{n}{_i}" for n in _MOTOR[1:])), _names
+    assert [(s.start, s.length) for s in _MT.variant(_i)] == [
+        (s.start, s.length) for s in _MT.variant(0)
+    ]
+assert tuple(s.name for s in P.STATUS.signals) == (
+    "State", "TickPeriodUs", "FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog",
+    "StatusGaitSeq", "Tick",
+)  # fmt: skip
 #: the layouts and maps the TX kernels pack with (order: cantx.M_* and cantx.X_*)
 TX_LAYOUT = cantx.make_layout((_MAP_PWM, _MAP_VEL, _MAP_ANGLE, _MAP_ERR, _MAP_PHASE))
 
@@ -93,6 +108,10 @@ CONFIG_FIELDS: dict[str, tuple[str, type]] = {
     "WatchdogTimeout": ("watchdog_timeout_ms", int),
     "WatchdogStop": ("watchdog_stop_s", float),
 }
+_FIELD_SIGNAL = {field: sig for sig, (field, _) in CONFIG_FIELDS.items()}
+_ACK = P.CMD_ACK
+#: CMD_ACK.AckMaxLegSpeed LSB [rad/s]
+_ACK_SPEED_LSB = _ACK.signal("AckMaxLegSpeed").scale
 
 
 def seq_is_fresh(last: int | None, seq: int) -> bool:
@@ -101,15 +120,30 @@ def seq_is_fresh(last: int | None, seq: int) -> bool:
 
 
 class _RobotComm:
-    """Per-robot RX state: sequence memory; the counters and the TX queue are kernel state."""
+    """Per-robot RX state: sequence memory (last accepted counter and frame per type); the
+    counters and the TX queue are kernel state."""
 
     def __init__(self, robot: int, node_id: int, txq: TxQueue) -> None:
         self.robot = robot
         self.node_id = node_id
         self.txq = txq
         self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
+        self.last_frame: dict[int, bytes] = {}
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
+
+
+class _Outcome:
+    """A command's result and the details its CMD_ACK carries."""
+
+    __slots__ = ("result", "signal", "max_leg_speed")
+
+    def __init__(
+        self, result: ResultCode, signal: str | None = None, max_leg_speed: float | None = None
+    ) -> None:
+        self.result = result
+        self.signal = signal  # the refused signal (CONFIG_/VALUE_OUT_OF_RANGE)
+        self.max_leg_speed = max_leg_speed  # [rad/s] the limit (LEG_SPEED_TOO_HIGH)
 
 
 class CanStack:
@@ -163,7 +197,7 @@ class CanStack:
         for r, ctrl in enumerate(self.controllers):
             rc = self.robots[r]
             tx.rx_overflows[r] = ctrl.rx_overflows
-            while ctrl.rx_pending and rc.txq.room_for_ack():
+            while ctrl.rx_pending and self._room_for(rc, ctrl.peek()):
                 frame = ctrl.read()
                 assert frame is not None
                 tx.rx_frames[r] += 1
@@ -171,12 +205,57 @@ class CanStack:
             waiting |= bool(ctrl.rx_pending)
         return waiting
 
-    def _ack(self, rc: _RobotComm, msg_type: int, seq: int, result: ResultCode) -> None:
-        if result != ResultCode.ACCEPTED:
+    @staticmethod
+    def _room_for(rc: _RobotComm, frame: Frame | None) -> bool:
+        """Room in the TX queue for every answer ``frame`` may need (one per query page)."""
+        answers = 1
+        if frame is not None and P.msg_type_of(frame.can_id) == P.BOARD_QUERY.msg_type:
+            answers = len(INFO.QUERY_FLAGS)
+        q = rc.txq  # non-telemetry frames queued + answers must leave the status reserve
+        return int(q.tx.non_tel[q.robot]) + answers <= q.depth - q.status_reserve
+
+    def _ack(
+        self, rc: _RobotComm, msg_type: int, seq: int, outcome: _Outcome | ResultCode
+    ) -> None:
+        out = outcome if isinstance(outcome, _Outcome) else _Outcome(outcome)
+        if out.result != ResultCode.ACCEPTED:
             self.tx.cmd_rejected[rc.robot] += 1
         last = rc.last_seq.get(msg_type)
-        data = P.pack(P.CMD_ACK, (msg_type, seq, int(result), 0 if last is None else last))
-        rc.txq.push(Frame(rc.ids["CMD_ACK"], data))
+        r = rc.robot
+        raws = {
+            "AckedMsgType": msg_type & 0xFF,
+            "AckedSeq": seq,
+            "Result": int(out.result),
+            "LastAcceptedSeq": 0 if last is None else last,
+            "AckState": int(self.firmware.state[r]),
+            "AckSeqValid": int(last is not None),
+            "AckHasGait": int(self.firmware.holds_gait(r)),
+        }
+        layout = P.BY_TYPE.get(msg_type)
+        if out.signal is not None and layout is not None:
+            raws["AckSignalStart"] = layout.signal(out.signal).start
+            raws["AckSignalValid"] = 1
+        if out.max_leg_speed is not None:
+            speed = _ACK.signal("AckMaxLegSpeed")
+            raw = int(Fraction(out.max_leg_speed) / _ACK_SPEED_LSB)  # floor: the limit holds
+            raws["AckMaxLegSpeed"] = min(raw, speed.raw_max)
+        rc.txq.push(Frame(rc.ids["CMD_ACK"], P.pack_named(_ACK, raws)))
+
+    def _answer_query(self, r: int, rc: _RobotComm, data: bytes) -> None:
+        layout = P.BOARD_QUERY
+        if len(data) != layout.dlc:
+            self._ack(rc, layout.msg_type, 0, ResultCode.BAD_DLC)
+            return
+        pages = INFO.query_pages(data[0])
+        if pages is None:
+            self._ack(rc, layout.msg_type, 0, _Outcome(ResultCode.VALUE_OUT_OF_RANGE))
+            return
+        config = self.firmware.config(r)
+        has_gait = self.firmware.holds_gait(r)
+        for page in pages:
+            state = int(self.firmware.state[r])
+            payload = INFO.page_frame(page, config, rc.last_seq, has_gait, state)
+            rc.txq.push(Frame(rc.ids["BOARD_INFO"], payload))
 
     def _handle(self, r: int, rc: _RobotComm, frame: Frame) -> None:
         msg_type, node = P.split_id(frame.can_id)
@@ -196,8 +275,11 @@ class CanStack:
             else:
                 fw.feed_watchdog(r)
             return
+        if msg_type == P.BOARD_QUERY.msg_type:
+            self._answer_query(r, rc, data)
+            return
         layout = P.BY_TYPE.get(msg_type)
-        if layout is None or msg_type not in P.COMMAND_TYPES:
+        if layout is None or msg_type not in P.SEQUENCED_TYPES:
             self._ack(
                 rc,
                 msg_type,
@@ -205,48 +287,58 @@ class CanStack:
                 ResultCode.UNKNOWN_COMMAND,
             )
             return
-        result, seq = self._validate_and_stage(r, rc, layout, data)
-        if result == ResultCode.ACCEPTED:
+        seq = data[P.SEQ_BYTE] if len(data) > P.SEQ_BYTE else 0
+        if rc.last_seq[msg_type] == seq and rc.last_frame.get(msg_type) == data:
+            self._ack(rc, msg_type, seq, ResultCode.ACCEPTED)  # a retransmission: applied once
+            return
+        outcome = self._validate_and_stage(r, rc, layout, data, seq)
+        if outcome.result == ResultCode.ACCEPTED:
             rc.last_seq[msg_type] = seq
-        self._ack(rc, msg_type, seq, result)
+            rc.last_frame[msg_type] = bytes(data)
+        self._ack(rc, msg_type, seq, outcome)
 
     def _validate_and_stage(
-        self, r: int, rc: _RobotComm, layout: P.MessageLayout, data: bytes
-    ) -> tuple[ResultCode, int]:
-        seq = data[P.SEQ_BYTE] if len(data) > P.SEQ_BYTE else 0
+        self, r: int, rc: _RobotComm, layout: P.MessageLayout, data: bytes, seq: int
+    ) -> _Outcome:
         if len(data) != layout.dlc:
-            return ResultCode.BAD_DLC, seq
+            return _Outcome(ResultCode.BAD_DLC)
         if P.crc8(data[: P.CRC_BYTE]) != data[P.CRC_BYTE]:
-            return ResultCode.BAD_CRC, seq
+            return _Outcome(ResultCode.BAD_CRC)
         if not seq_is_fresh(rc.last_seq[layout.msg_type], seq):
-            return ResultCode.BAD_SEQUENCE, seq
+            return _Outcome(ResultCode.BAD_SEQUENCE)
         raws = P.unpack(layout, data)
         bad = P.out_of_range(layout, raws)
         fw = self.firmware
         if layout is P.GAIT_CMD:
             if bad is not None:
-                return _RANGE_CODE.get(bad, ResultCode.VALUE_OUT_OF_RANGE), seq
-            return self._stage_gait(r, raws, seq), seq
+                return _Outcome(_RANGE_CODE.get(bad, ResultCode.VALUE_OUT_OF_RANGE), bad)
+            return self._stage_gait(r, raws, seq)
         if layout is P.MODE_CMD:
             if bad is not None:
-                return ResultCode.VALUE_OUT_OF_RANGE, seq
-            return ResultCode(fw.stage_mode(r, ModeRequest(raws[0]))), seq
+                return _Outcome(ResultCode.VALUE_OUT_OF_RANGE, bad)
+            return _Outcome(ResultCode(fw.stage_mode(r, ModeRequest(raws[0]))))
         if layout.msg_type in _CONFIG_TYPES:
             if bad is not None:
-                return ResultCode.CONFIG_OUT_OF_RANGE, seq
-            return self._stage_config(r, layout, raws), seq
-        return ResultCode.UNKNOWN_COMMAND, seq  # pragma: no cover - every command type is above
+                return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE, bad)
+            return self._stage_config(r, layout, raws)
+        return _Outcome(ResultCode.UNKNOWN_COMMAND)  # pragma: no cover - all types are above
 
-    def _stage_gait(self, r: int, raws: tuple[int, ...], seq: int) -> ResultCode:
+    def _speed_limit(self, code: ResultCode, max_leg_speed: float) -> _Outcome:
+        if code == ResultCode.LEG_SPEED_TOO_HIGH:
+            return _Outcome(code, max_leg_speed=max_leg_speed)
+        return _Outcome(code)
+
+    def _stage_gait(self, r: int, raws: tuple[int, ...], seq: int) -> _Outcome:
         lay = P.GAIT_CMD
         ts, t0, dc, om = (raws[lay.index(n)] for n in ("ThetaS", "Theta0", "DutyCycle", "Omega"))
         try:
             gait = Gait.from_protocol(ts, t0, dc, om)
         except ValueError:
-            return ResultCode.VALUE_OUT_OF_RANGE
-        return ResultCode(self.firmware.stage_gait(r, gait, seq))
+            return _Outcome(ResultCode.VALUE_OUT_OF_RANGE)
+        code = ResultCode(self.firmware.stage_gait(r, gait, seq))
+        return self._speed_limit(code, self.firmware.config(r).max_leg_speed)
 
-    def _stage_config(self, r: int, layout: P.MessageLayout, raws: tuple[int, ...]) -> ResultCode:
+    def _stage_config(self, r: int, layout: P.MessageLayout, raws: tuple[int, ...]) -> _Outcome:
         changes: dict[str, Any] = {}
         for sig, raw in zip(layout.signals, raws, strict=True):
             if sig.name in CONFIG_FIELDS:
@@ -255,6 +347,12 @@ class CanStack:
                 changes[field] = int(value) if kind is int else float(value)
         try:
             config = dataclasses.replace(self.firmware.config(r), **changes)
-        except ValueError:  # ConfigError: the firmware's validation names the field
-            return ResultCode.CONFIG_OUT_OF_RANGE
-        return ResultCode(self.firmware.stage_config(r, config))
+        except ConfigError as exc:  # the firmware's validation names the field
+            signal = _FIELD_SIGNAL.get(exc.field)
+            if signal is None or signal not in {s.name for s in layout.signals}:
+                signal = None
+            return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE, signal)
+        except ValueError:
+            return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE)
+        code = ResultCode(self.firmware.stage_config(r, config))
+        return self._speed_limit(code, config.max_leg_speed)

@@ -69,7 +69,9 @@ def make_layout(maps: tuple[P.IntMap, ...]) -> TxLayout:
     start = np.zeros((len(_MESSAGES), 8), np.int64)
     length = np.zeros((len(_MESSAGES), 8), np.int64)
     for i, m in enumerate(_MESSAGES):
-        for j, sig in enumerate(m.signals):
+        # a multiplexed message (MOTOR_TELEM on its motor index) has one layout for every
+        # value of its multiplexer: the table holds variant 0's, the kernel sets the index
+        for j, sig in enumerate(m.variant(0)):
             start[i, j], length[i, j] = sig.start, sig.length
     return TxLayout(  # type: ignore[call-arg]
         np.array([m.msg_type for m in _MESSAGES], np.int64),
@@ -359,8 +361,10 @@ def can_after_tick(
     hz = k.tick_hz[r]
     seq = max(0, f.active_seq[r]) & 0xFF
     if tick % k.status_ticks[r] == 0:
-        raws[0], raws[1], raws[2] = f.state[r], US_PER_S // hz, f.faults[r] & 0xFF
-        raws[3], raws[4] = seq, tick & 0xFFFFFFFF
+        raws[0], raws[1] = f.state[r], US_PER_S // hz
+        for j in range(4):  # FaultStall, FaultEncoderJump, FaultEstop, FaultWatchdog
+            raws[2 + j] = (f.faults[r] >> j) & 1
+        raws[6], raws[7] = seq, tick & 0xFFFFFFFF
         _push_message(q, lay, r, M_STATUS, raws, data, KIND_STATUS)
         raws[0], raws[1] = q.rx_frames[r] & 0xFFFF, q.cmd_rejected[r] & 0xFFFF
         raws[2], raws[3] = q.rx_overflows[r] & 0xFFFF, q.dropped[r] & 0xFFFF

@@ -73,7 +73,12 @@ def default_gains(tick_hz: int) -> tuple[float, float]:
 
 
 class ConfigError(ValueError):
-    """A configuration value outside its allowed range; the message names field and range."""
+    """A configuration value outside its allowed range; the message names field and range,
+    ``field`` is the FirmwareConfig field's name."""
+
+    def __init__(self, message: str, field: str = "") -> None:
+        super().__init__(message)
+        self.field = field
 
 
 def _is_int(v: object) -> TypeGuard[int | np.integer]:
@@ -160,7 +165,9 @@ class FirmwareConfig:
 
 
 def _bad(name: str, value: object, allowed: str) -> ConfigError:
-    return ConfigError(f"FirmwareConfig.{name} = {value!r} is outside the allowed range {allowed}")
+    return ConfigError(
+        f"FirmwareConfig.{name} = {value!r} is outside the allowed range {allowed}", name
+    )
 
 
 def _int_in(cfg: FirmwareConfig, name: str, lo: int, hi: int, unit: str = "") -> int:

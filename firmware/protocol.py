@@ -1,13 +1,11 @@
-"""CAN frame layouts derived from ``dbc/sandbot.dbc``, with integer-only pack and unpack.
+"""CAN frame layouts derived from the DBC (``firmware.dbc``), with integer-only pack and unpack.
 
 The DBC is the one definition of the protocol. This module reads it once at import, the way
 a code generator would at build time, and turns every message into an integer table (start
 bit, bit length, signedness, raw range, exact scale). At run time the firmware only shifts
 and masks Python ints: no float, no cantools call in the control path.
 
-Identifier scheme (see the DBC's database comment): ``can_id = (msg_type << 4) | node_id``
-with 11-bit standard identifiers, ``node_id`` 1..15 and node 0 for broadcast (ESTOP_ALL).
-All signals are little-endian (Intel): signal bit ``k`` of a frame is bit ``k % 8`` of data
+Identifiers: ``firmware.dbc`` (``make_id``, ``split_id``; node 0 is broadcast). All signals are little-endian (Intel): signal bit ``k`` of a frame is bit ``k % 8`` of data
 byte ``k // 8``, so the whole payload is one little-endian integer.
 
 CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, not reflected, xorout 0xFF) over data bytes
@@ -16,6 +14,7 @@ CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, not reflected, xorout 0xFF) over dat
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from fractions import Fraction
@@ -24,25 +23,31 @@ from pathlib import Path
 import cantools
 import numpy as np
 
+from firmware.dbc import (
+    BROADCAST_NODE,
+    DBC_PATH,
+    MAX_NODE,
+    MAX_STD_ID,
+    NODE_BITS,
+    NODE_MASK,
+    load_database,
+    make_id,
+    msg_type_of,
+    split_id,
+)
 from firmware.jit import kernel
 
-DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
-
-NODE_BITS = 4
-NODE_MASK = (1 << NODE_BITS) - 1  # 0x00F
-BROADCAST_NODE = 0
-MAX_NODE = NODE_MASK  # 15
-MAX_STD_ID = 0x7FF
-
-
-def make_id(msg_type: int, node_id: int) -> int:
-    """Arbitration id of ``msg_type`` (0..15) for ``node_id`` (0..15)."""
-    return (msg_type << NODE_BITS) | node_id
-
-
-def split_id(can_id: int) -> tuple[int, int]:
-    """``(msg_type, node_id)`` of an 11-bit arbitration id."""
-    return can_id >> NODE_BITS, can_id & NODE_MASK
+__all__ = [
+    "BROADCAST_NODE",
+    "DBC_PATH",
+    "MAX_NODE",
+    "MAX_STD_ID",
+    "NODE_BITS",
+    "NODE_MASK",
+    "make_id",
+    "msg_type_of",
+    "split_id",
+]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -102,11 +107,13 @@ class SignalLayout:
     mask: int  # (1 << length) - 1
     bits_min: int  # smallest raw value the bit field can carry
     bits_max: int  # largest raw value the bit field can carry
+    mux: int | None = None  # the multiplexer value the signal is sent with (None: always)
 
 
 @dataclass(frozen=True)
 class MessageLayout:
-    """One message: its type (``id >> 4``), DLC, signals in DBC order, cycle time [ms]."""
+    """One message: its type (``msg_type_of(id)``), DLC, signals in DBC order, cycle time
+    [ms], sender (``HOST`` or ``SANDBOT``) and multiplexer signal (None if not multiplexed)."""
 
     name: str
     frame_id: int  # as written in the DBC (node 1, or node 0 for ESTOP_ALL)
@@ -114,6 +121,16 @@ class MessageLayout:
     dlc: int
     signals: tuple[SignalLayout, ...]
     cycle_time_ms: int | None
+    sender: str = ""
+    multiplexer: str | None = None
+
+    def variant(self, mux: int) -> tuple[SignalLayout, ...]:
+        """The signals a frame with multiplexer value ``mux`` carries (multiplexer first)."""
+        return tuple(s for s in self.signals if s.mux is None or s.mux == mux)
+
+    def mux_values(self) -> tuple[int, ...]:
+        """The multiplexer values the DBC defines (empty if not multiplexed)."""
+        return tuple(sorted({s.mux for s in self.signals if s.mux is not None}))
 
     def index(self, signal_name: str) -> int:
         """Position of ``signal_name`` in ``signals`` (and in pack/unpack tuples)."""
@@ -153,8 +170,14 @@ def _raw_bound(limit: float | None, scale: Fraction, inward_up: bool, default: i
 
 def _layout_of(message: cantools.database.Message) -> MessageLayout:
     signals = []
+    multiplexer = None
     for sig in message.signals:
-        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer:
+        if sig.is_multiplexer:
+            multiplexer = sig.name
+        ids = sig.multiplexer_ids or []
+        if len(ids) > 1 or (ids and sig.multiplexer_signal != multiplexer):
+            raise ValueError(f"{message.name}.{sig.name}: one value of the message's multiplexer")
+        if sig.byte_order != "little_endian" or sig.is_float:
             raise ValueError(f"{message.name}.{sig.name}: only little-endian integers are used")
         if sig.offset != 0:
             raise ValueError(f"{message.name}.{sig.name}: offsets are not used in this protocol")
@@ -176,25 +199,24 @@ def _layout_of(message: cantools.database.Message) -> MessageLayout:
                 mask=(1 << sig.length) - 1,
                 bits_min=bits_min,
                 bits_max=bits_max,
+                mux=ids[0] if ids else None,
             )
         )
-    msg_type, _ = split_id(message.frame_id)
     return MessageLayout(
         name=message.name,
         frame_id=message.frame_id,
-        msg_type=msg_type,
+        msg_type=msg_type_of(message.frame_id),
         dlc=message.length,
         signals=tuple(signals),
         cycle_time_ms=message.cycle_time,
+        sender=message.senders[0] if message.senders else "",
+        multiplexer=multiplexer,
     )
 
 
 def load_layouts(path: Path = DBC_PATH) -> dict[str, MessageLayout]:
     """Integer layout tables of every message in the DBC at ``path``, by message name."""
-    db = cantools.database.load_file(str(path), strict=True)
-    if not isinstance(db, cantools.database.can.Database):
-        raise TypeError(f"{path} is not a CAN database")
-    return {m.name: _layout_of(m) for m in db.messages}
+    return {m.name: _layout_of(m) for m in load_database(path).messages}
 
 
 LAYOUTS: dict[str, MessageLayout] = load_layouts()
@@ -213,12 +235,16 @@ STATUS_COUNTERS = LAYOUTS["STATUS_COUNTERS"]
 GAIT_STATUS = LAYOUTS["GAIT_STATUS"]
 CLOCK_TELEM = LAYOUTS["CLOCK_TELEM"]
 MOTOR_TELEM = LAYOUTS["MOTOR_TELEM"]
+BOARD_QUERY = LAYOUTS["BOARD_QUERY"]
+BOARD_INFO = LAYOUTS["BOARD_INFO"]
 
 #: node-addressed messages by msg_type (ESTOP_ALL shares type 0 with ESTOP)
 BY_TYPE: dict[int, MessageLayout] = {m.msg_type: m for m in LAYOUTS.values() if m is not ESTOP_ALL}
-#: types 0..7 travel host -> board, 8..15 board -> host (see the DBC's database comment)
-COMMAND_TYPES = frozenset(t for t in BY_TYPE if t < 8)
-BOARD_TYPES = frozenset(t for t in BY_TYPE if t >= 8)
+#: message types the host sends and the board sends (the DBC's transmitter of each message)
+COMMAND_TYPES = frozenset(t for t, m in BY_TYPE.items() if m.sender == "HOST")
+BOARD_TYPES = frozenset(t for t, m in BY_TYPE.items() if m.sender == "SANDBOT")
+#: the commands with a sequence counter and a CRC (bytes 6 and 7)
+SEQUENCED_TYPES = frozenset(t for t in COMMAND_TYPES if BY_TYPE[t].has_crc)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -270,6 +296,40 @@ def unpack(layout: MessageLayout, data: bytes | bytearray) -> tuple[int, ...]:
             raw -= 1 << sig.length
         out.append(raw)
     return tuple(out)
+
+
+def _variant_of(layout: MessageLayout, names: set[str]) -> tuple[SignalLayout, ...]:
+    """The signals of the one variant of ``layout`` that holds every signal in ``names``."""
+    known = {sig.name for sig in layout.signals}
+    if names - known:
+        raise KeyError(f"{layout.name} has no signals {sorted(names - known)}")
+    if layout.multiplexer is None:
+        return layout.signals
+    muxes = {layout.signal(n).mux for n in names} - {None}
+    if len(muxes) > 1:
+        raise ValueError(f"{layout.name}: signals of several multiplexer values {sorted(muxes)}")
+    return layout.variant(muxes.pop() if muxes else 0)
+
+
+def pack_named(layout: MessageLayout, raws: dict[str, int]) -> bytes:
+    """Like :func:`pack`, with raw values by signal name (signals not named are 0). For a
+    multiplexed message the named signals pick the variant, and the multiplexer is set."""
+    signals = _variant_of(layout, set(raws))
+    values = dict(raws)
+    if layout.multiplexer is not None:
+        values[layout.multiplexer] = next((s.mux for s in signals if s.mux is not None), 0)
+    sub = dataclasses.replace(layout, signals=signals)
+    return pack(sub, [values.get(sig.name, 0) for sig in signals])
+
+
+def unpack_named(layout: MessageLayout, data: bytes | bytearray) -> dict[str, int]:
+    """Raw values by signal name of a payload; for a multiplexed message only the signals of
+    the frame's multiplexer value (the multiplexer included)."""
+    values = dict(zip((s.name for s in layout.signals), unpack(layout, data), strict=True))
+    if layout.multiplexer is None:
+        return values
+    mux = values[layout.multiplexer]
+    return {s.name: values[s.name] for s in layout.variant(mux)}
 
 
 def pack_command(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:

@@ -202,6 +202,11 @@ class StagingMixin:
         self.staged.config[r] = True
         return ResultCode.ACCEPTED
 
+    def holds_gait(self, robot: int) -> bool:
+        """True if lane ``robot`` has a gait accepted (active, or staged for the next tick)."""
+        r = self._robot(robot)
+        return bool(self._has_gait[r] or self._st_gait[r])
+
     def stage_estop(self, robot: int | None = None) -> None:
         """Emergency stop of one lane (or all with None): FAULT and PWM 0 on the next tick."""
         if robot is None:

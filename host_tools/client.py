@@ -2,11 +2,19 @@
 
 - Commands (``set_gait``, ``set_mode``, ``start``, ``stop``, ``estop``, ``clear``,
   ``configure``) block until the board's CMD_ACK with the same message type and sequence
-  counter arrives; they return the :class:`~host_tools.protocol.Ack` or raise
-  :class:`CommandRejected` (naming the reason) or :class:`CommandTimeout`.
-- Sequence counters: one per message type, starting at 1. The first command of each type
-  that the board answers BAD_SEQUENCE (because an earlier host session used the counter)
-  is re-sent once with the board's ``LastAcceptedSeq + 1``; later BAD_SEQUENCE answers raise.
+  counter arrives; they return the :class:`~host_tools.protocol.Ack` (its ``values``: the
+  command's values as the board holds them, quantised) or raise :class:`CommandRejected`
+  (the reason, the board's state and the allowed range or next step) or
+  :class:`CommandTimeout`. Every error is a :class:`~host_tools.errors.SandbotError`.
+- Sequence counters (docs/protocol.md, "Sequence design"): before each sequenced command the
+  client reads the board's last accepted counter of that type (BOARD_QUERY -> BOARD_INFO
+  page SEQUENCES) and sends the next one, so it never needs a rejection to learn it; a
+  rejected command consumes no counter. A command whose CMD_ACK does not come is sent again,
+  the same frame, up to ``retries`` times (the board acknowledges a repeat of the frame it
+  accepted last without applying it twice); a BAD_SEQUENCE (another host got in between)
+  is sent once more with the counter the ack names. Nothing else is retried: a WRONG_STATE
+  is raised at once.
+- ``read_device_info()`` and ``read_config()`` ask the board what it is and what it holds.
 - A background thread sends HOST_HEARTBEAT every ``heartbeat_period_s`` while connected
   (``heartbeat=False`` disables it, e.g. to test the watchdog).
 - Telemetry (MOTOR_TELEM, CLOCK_TELEM) arrives as :class:`TelemetrySample` records with the
@@ -18,6 +26,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -27,47 +36,50 @@ import can
 from firmware.config import FirmwareConfig, Gait
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
-from host_tools.protocol import Ack, ClockSample, Counters, GaitStatus, MotorSample, Status
+from host_tools.errors import ClientClosed, CommandTimeout, NotReady, SandbotError
+from host_tools.protocol import (
+    Ack,
+    ClockSample,
+    ConfigPage,
+    Counters,
+    DeviceInfo,
+    GaitStatus,
+    MotorSample,
+    Sequences,
+    Status,
+)
+from host_tools.rejection import CommandRejected
 from host_tools.telemetry_stream import SampleStream, TelemetrySample, TickUnwrapper
 
 __all__ = [
     "DEFAULT_HEARTBEAT_PERIOD_S",
+    "ClientClosed",
     "CommandRejected",
     "CommandTimeout",
+    "NotReady",
     "SampleStream",
     "SandbotClient",
+    "SandbotError",
     "TelemetrySample",
 ]
 
 MT = hp.MSG_TYPE
+_PAGE_OF: dict[type, str] = {DeviceInfo: "DEVICE_INFO", Sequences: "SEQUENCES"}
 #: [s] the client's heartbeat period by default: the DBC's HOST_HEARTBEAT cycle time
 DEFAULT_HEARTBEAT_PERIOD_S = hp.HEARTBEAT_PERIOD_S
-#: [s] how long ``start()`` waits for a first STATUS before deciding whether to send STAND
-START_STATUS_WAIT_S = 0.3
+#: transport losses a command or query survives: it is sent at most 1 + this many times
+DEFAULT_RETRIES = 2
 
-
-class CommandRejected(Exception):
-    """The board answered a command with a result other than ACCEPTED."""
-
-    def __init__(self, message_name: str, ack: Ack) -> None:
-        self.message_name = message_name
-        self.ack = ack
-        self.reason: ResultCode = ack.result
-        super().__init__(
-            f"{message_name} (seq {ack.seq}) rejected by node {ack.node_id}: {ack.result.name}"
-        )
-
-
-class CommandTimeout(TimeoutError):
-    """No CMD_ACK arrived within the timeout."""
+InfoRecord = DeviceInfo | Sequences | ConfigPage
 
 
 class _Waiter:
-    __slots__ = ("event", "ack")
+    __slots__ = ("event", "ack", "info")
 
     def __init__(self) -> None:
         self.event = threading.Event()
         self.ack: Ack | None = None
+        self.info: InfoRecord | None = None
 
 
 class SandbotClient:
@@ -83,6 +95,7 @@ class SandbotClient:
         telemetry_buffer: int = 100_000,
         resync: bool = True,
         own_bus: bool = False,
+        retries: int = DEFAULT_RETRIES,
     ) -> None:
         hp.check_node(node_id)
         if not 0.001 <= heartbeat_period_s <= 10.0:
@@ -93,14 +106,19 @@ class SandbotClient:
         self.node_id = node_id
         self.heartbeat_period_s = heartbeat_period_s
         self.ack_timeout_s = ack_timeout_s
-        self.resync = resync
+        self.resync = resync  # read the board's counters before each command
+        if not isinstance(retries, int) or not 0 <= retries <= 10:
+            raise ValueError(f"retries must be an integer in [0, 10] (got {retries!r})")
+        self.retries = retries
+        #: frames sent for the last command (1: no retry); for tests and diagnostics
+        self.last_attempts = 0
         self._own_bus = own_bus
         self._send_lock = threading.Lock()
         self._cmd_lock = threading.Lock()
         self._pending: dict[tuple[int, int], _Waiter] = {}
         self._pending_lock = threading.Lock()
         self._next_seq: dict[int, int] = {}
-        self._synced: set[int] = set()
+        self._info_waiters: dict[str, list[_Waiter]] = {}
         self._status_cond = threading.Condition()
         self.status: Status | None = None
         self.counters: Counters | None = None
@@ -151,6 +169,13 @@ class SandbotClient:
             if waiter is not None:
                 waiter.ack = rec
                 waiter.event.set()
+        elif isinstance(rec, DeviceInfo | Sequences | ConfigPage):
+            page = rec.page if isinstance(rec, ConfigPage) else _PAGE_OF[type(rec)]
+            with self._pending_lock:
+                waiters = self._info_waiters.pop(page, [])
+            for w in waiters:
+                w.info = rec
+                w.event.set()
         elif isinstance(rec, MotorSample | ClockSample):
             tick = self._ticks.unwrap(rec.tick_lo)
             self.telemetry.put(
@@ -220,23 +245,84 @@ class SandbotClient:
         assert waiter.ack is not None
         return waiter.ack
 
+    # -- board information ----------------------------------------------------------------
+    def _query(self, *pages: str) -> list[InfoRecord]:
+        """Ask for BOARD_INFO ``pages``; the records in that order (CommandTimeout after
+        ``1 + retries`` tries without every answer)."""
+        if self._closed:
+            raise ClientClosed("client is closed")
+        msg = hp.build_query(*pages, node_id=self.node_id)
+        for _ in range(1 + self.retries):
+            waiters = {p: _Waiter() for p in pages}
+            with self._pending_lock:
+                for p, w in waiters.items():
+                    self._info_waiters.setdefault(p, []).append(w)
+            try:
+                self.send(msg)
+                deadline = time.monotonic() + self.ack_timeout_s
+                if all(w.event.wait(max(0.0, deadline - time.monotonic())) for w in waiters.values()):
+                    return [w.info for w in waiters.values() if w.info is not None]
+            finally:
+                with self._pending_lock:
+                    for p, w in waiters.items():
+                        if w in self._info_waiters.get(p, []):
+                            self._info_waiters[p].remove(w)
+        raise CommandTimeout(
+            f"no BOARD_INFO {', '.join(pages)} from node {self.node_id} within "
+            f"{self.ack_timeout_s} s ({1 + self.retries} tries)"
+        )
+
+    def read_sequences(self) -> Sequences:
+        """The board's last accepted sequence counter per command type, and its state."""
+        (rec,) = self._query("SEQUENCES")
+        assert isinstance(rec, Sequences)
+        return rec
+
+    def read_device_info(self) -> DeviceInfo:
+        """Firmware version, DBC version and tick rate of the board."""
+        (rec,) = self._query("DEVICE_INFO")
+        assert isinstance(rec, DeviceInfo)
+        return rec
+
+    def read_config(self) -> dict[str, float]:
+        """The configuration the board holds (FirmwareConfig field -> value; SI, Hz, ms)."""
+        values: dict[str, float] = {}
+        for rec in self._query("CONFIG_PD", "CONFIG_LIMITS", "CONFIG_COMM"):
+            assert isinstance(rec, ConfigPage)
+            values |= rec.values
+        return values
+
+    # -- commands -------------------------------------------------------------------------
     def _command(self, name: str, build: Callable[[int], can.Message]) -> Ack:
         if self._closed:
-            raise RuntimeError("client is closed")
+            raise ClientClosed("client is closed")
         msg_type = MT[name]
+        build(0)  # raises ProtocolError before anything is sent
         with self._cmd_lock:
-            seq = self._next_seq.get(msg_type, 1)
-            msg = build(seq)  # raises ProtocolError before anything is sent
-            ack = self._transact(msg_type, seq, msg, name)
-            if (
-                ack.result == ResultCode.BAD_SEQUENCE
-                and self.resync
-                and msg_type not in self._synced
-            ):
-                seq = (ack.last_accepted_seq + 1) & 0xFF
-                ack = self._transact(msg_type, seq, build(seq), name)
-            self._synced.add(msg_type)
-            self._next_seq[msg_type] = (seq + 1) & 0xFF
+            if self.resync:
+                seq = self.read_sequences().next_seq(msg_type)
+            else:
+                seq = self._next_seq.get(msg_type, 1)
+            msg = build(seq)
+            attempts, resent = 0, False
+            while True:
+                attempts += 1
+                try:
+                    ack = self._transact(msg_type, seq, msg, name)
+                except CommandTimeout:
+                    if attempts > self.retries:
+                        self.last_attempts = attempts
+                        raise
+                    continue  # transport loss: the same frame again (applied once)
+                if ack.result == ResultCode.BAD_SEQUENCE and self.resync and not resent:
+                    resent = True  # another host got in between: once, at its counter
+                    seq = ack.next_seq
+                    msg = build(seq)
+                    continue
+                break
+            self.last_attempts = attempts
+            self._next_seq[msg_type] = ack.next_seq
+        ack = dataclasses.replace(ack, values=hp.sent_values(msg))
         if not ack.accepted:
             raise CommandRejected(name, ack)
         return ack
@@ -265,41 +351,23 @@ class SandbotClient:
         req = int(request)
         return self._command("MODE_CMD", lambda seq: hp.build_mode(req, seq, self.node_id))
 
-    def start(self, timeout: float = 5.0) -> Ack:
-        """STAND, then RUN once the board accepts it (within ``timeout`` s); returns RUN's ack.
+    def start(self) -> Ack:
+        """STAND (unless the board stands already), then RUN; returns RUN's ack.
 
-        A client that has not heard the board yet waits up to ``START_STATUS_WAIT_S`` for a
-        STATUS first, so a board already standing is sent RUN only; if STAND is still
-        refused WRONG_STATE while the board reports STAND, the request is moot and RUN
-        follows.
+        Reads the board first: with no gait accepted it raises :class:`NotReady` (run
+        ``sandbot gait set``) before sending anything; in FAULT the STAND request is
+        rejected with the next step (``sandbot clear``). Nothing is retried on WRONG_STATE:
+        the board takes RUN as soon as it has entered STAND, which it has when STAND's
+        CMD_ACK arrives.
         """
-        deadline = time.monotonic() + timeout
-        st = self.status
-        if st is None:
-            try:
-                st = self.wait_status(timeout=START_STATUS_WAIT_S)
-            except CommandTimeout:
-                st = None  # no STATUS yet: ask for STAND and let the ack decide
-        if st is None or st.state != State.STAND:
-            try:
-                self.set_mode(ModeRequest.STAND)
-            except CommandRejected as exc:
-                if exc.reason != ResultCode.WRONG_STATE or not self._reports_stand():
-                    raise
-        while True:
-            try:
-                return self.set_mode(ModeRequest.RUN)
-            except CommandRejected as exc:
-                if exc.reason != ResultCode.WRONG_STATE or time.monotonic() > deadline:
-                    raise
-                time.sleep(0.02)  # still driving to the starting posture
-
-    def _reports_stand(self) -> bool:
-        """True if the next STATUS (within START_STATUS_WAIT_S) reports STAND."""
-        try:
-            return self.wait_status(timeout=START_STATUS_WAIT_S).state == State.STAND
-        except CommandTimeout:
-            return False
+        board = self.read_sequences()
+        if not board.has_gait:
+            raise NotReady(
+                f"node {self.node_id} holds no accepted gait: run `sandbot gait set` first"
+            )
+        if board.state != State.STAND:
+            self.set_mode(ModeRequest.STAND)
+        return self.set_mode(ModeRequest.RUN)
 
     def stop(self) -> Ack:
         """Finish the current cycle, then stand (STOP)."""
@@ -310,14 +378,21 @@ class SandbotClient:
         return self.set_mode(ModeRequest.IDLE)
 
     def estop(self, broadcast: bool = False) -> Ack:
-        """Emergency stop (ESTOP, or ESTOP_ALL with ``broadcast``); returns this node's ack."""
+        """Emergency stop (ESTOP, or ESTOP_ALL with ``broadcast``); returns this node's ack.
+        Sent again, up to ``retries`` times, while no CMD_ACK comes (stopping is idempotent)."""
         if self._closed:
-            raise RuntimeError("client is closed")
+            raise ClientClosed("client is closed")
         with self._cmd_lock:
             seq = self._next_seq.get(MT["ESTOP"], 1)
             self._next_seq[MT["ESTOP"]] = (seq + 1) & 0xFF
         msg = hp.build_estop(seq, hp.BROADCAST if broadcast else self.node_id)
-        return self._transact(MT["ESTOP"], seq, msg, "ESTOP")
+        for attempt in range(1 + self.retries):
+            try:
+                return self._transact(MT["ESTOP"], seq, msg, "ESTOP")
+            except CommandTimeout:
+                if attempt == self.retries:
+                    raise
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def configure_pd(self, kp: float, kd: float, max_duty: float) -> Ack:
         """CONFIG_PD (IDLE only): kp [duty/rad], kd [duty/(rad/s)], max_duty [fraction]."""

@@ -1,45 +1,36 @@
-"""Sans-IO SandBot frames for the host, built with cantools from ``dbc/sandbot.dbc``.
+"""Sans-IO SandBot frames for the host, built with cantools from the DBC (``firmware.dbc``).
 
 ``build_*`` functions return a ready :class:`can.Message` (sequence counter and CRC filled
 in); nothing here touches a bus. :func:`parse` turns any received frame into a typed record
 (or None for frames that are not SandBot's). Physical values are SI (rad, rad/s, s) unless
 the name says otherwise.
 
-Identifiers: ``(msg_type << 4) | node_id`` (see the DBC's database comment); the DBC holds
-node 1's ids, other nodes are derived here.
+Identifiers: ``firmware.dbc`` (one id arithmetic and one strict loader for firmware and
+host); the DBC holds node 1's ids, other nodes are derived with it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Any, cast
 
 import can
 import cantools
 from crccheck.crc import Crc8SaeJ1850
 
+from firmware import dbc
+from firmware.dbc import DBC_PATH, DEFAULT_NODE, NODE_MASK, msg_type_of, node_of
 from firmware.states import Fault, ModeRequest, ResultCode, State
+from host_tools.errors import ProtocolError
 
-DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
+__all__ = ["DBC_PATH", "DEFAULT_NODE", "NODE_MASK", "ProtocolError"]
 
+DB = dbc.database()
 
-def _load_can_db(path: Path) -> cantools.database.can.Database:
-    """The CAN database in the DBC file at ``path`` (TypeError for a diagnostics database)."""
-    db = cantools.database.load_file(str(path), strict=True)
-    if not isinstance(db, cantools.database.can.Database):
-        raise TypeError(f"{path} is not a CAN database")
-    return db
-
-
-DB = _load_can_db(DBC_PATH)
-
-NODE_MASK = 0x00F
-BROADCAST = 0
-DEFAULT_NODE = 1
-_BY_TYPE = {m.frame_id >> 4: m for m in DB.messages if m.name != "ESTOP_ALL"}
-MSG_TYPE: dict[str, int] = {m.name: m.frame_id >> 4 for m in DB.messages}
+BROADCAST = dbc.BROADCAST_NODE
+_BY_TYPE = {msg_type_of(m.frame_id): m for m in DB.messages if m.name != "ESTOP_ALL"}
+MSG_TYPE: dict[str, int] = {m.name: msg_type_of(m.frame_id) for m in DB.messages}
 #: [s] HOST_HEARTBEAT period: the DBC's GenMsgCycleTime (the client's default, and busload's)
 _HEARTBEAT_CYCLE_MS = DB.get_message_by_name("HOST_HEARTBEAT").cycle_time
 if _HEARTBEAT_CYCLE_MS is None:
@@ -47,20 +38,16 @@ if _HEARTBEAT_CYCLE_MS is None:
 HEARTBEAT_PERIOD_S: float = _HEARTBEAT_CYCLE_MS / 1000
 
 
-class ProtocolError(ValueError):
-    """A value that cannot be sent (the message names the allowed range)."""
-
-
 def frame_id(name: str, node_id: int = DEFAULT_NODE) -> int:
     """Arbitration id of message ``name`` for ``node_id`` (0 = broadcast, ESTOP only)."""
     check_node(node_id, allow_broadcast=name in ("ESTOP", "ESTOP_ALL"))
-    return (MSG_TYPE[name] << 4) | node_id
+    return dbc.make_id(MSG_TYPE[name], node_id)
 
 
 def check_node(node_id: int, allow_broadcast: bool = False) -> int:
-    lo = 0 if allow_broadcast else 1
-    if not isinstance(node_id, int) or not lo <= node_id <= 15:
-        raise ProtocolError(f"node id must be an integer in [{lo}, 15] (got {node_id!r})")
+    lo, hi = (0 if allow_broadcast else 1), dbc.MAX_NODE
+    if not isinstance(node_id, int) or not lo <= node_id <= hi:
+        raise ProtocolError(f"node id must be an integer in [{lo}, {hi}] (got {node_id!r})")
     return node_id
 
 
@@ -132,8 +119,8 @@ def _seq(seq: int) -> int:
 # ---------------------------------------------------------------------------------------------
 def build_estop(seq: int = 0, node_id: int = DEFAULT_NODE) -> can.Message:
     """ESTOP for ``node_id``, or ESTOP_ALL (id 0x000) when ``node_id`` is 0."""
-    name = "ESTOP_ALL" if node_id == BROADCAST else "ESTOP"
-    return _encode(name, node_id, {"EstopSeq": _seq(seq)}, True, {})
+    name, signal = ("ESTOP_ALL", "EstopAllSeq") if node_id == BROADCAST else ("ESTOP", "EstopSeq")
+    return _encode(name, node_id, {signal: _seq(seq)}, True, {})
 
 
 def build_mode(
@@ -252,20 +239,60 @@ def build_heartbeat(counter: int, node_id: int = DEFAULT_NODE) -> can.Message:
     return _encode("HOST_HEARTBEAT", node_id, {"HeartbeatCounter": counter & 0xFF}, True, {})
 
 
+#: BOARD_INFO pages (the DBC's InfoPage table) and the BOARD_QUERY flag asking for each
+PAGES: dict[str, int] = {
+    "DEVICE_INFO": 0,
+    "SEQUENCES": 1,
+    "CONFIG_PD": 2,
+    "CONFIG_LIMITS": 3,
+    "CONFIG_COMM": 4,
+}
+_QUERY_FLAG = {
+    "DEVICE_INFO": "QueryDeviceInfo",
+    "SEQUENCES": "QuerySequences",
+    "CONFIG_PD": "QueryConfigPd",
+    "CONFIG_LIMITS": "QueryConfigLimits",
+    "CONFIG_COMM": "QueryConfigComm",
+}
+
+
+def build_query(*pages: str, node_id: int = DEFAULT_NODE) -> can.Message:
+    """BOARD_QUERY asking for the BOARD_INFO ``pages`` (names of :data:`PAGES`)."""
+    unknown = set(pages) - set(PAGES)
+    if not pages or unknown:
+        raise ProtocolError(f"pages must be some of {sorted(PAGES)} (got {pages!r})")
+    flags = {flag: int(page in pages) for page, flag in _QUERY_FLAG.items()}
+    return _encode("BOARD_QUERY", node_id, flags, True, {})
+
+
 # ---------------------------------------------------------------------------------------------
 # Records
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Ack:
+    """CMD_ACK. ``values``: filled in by the client, the command's signals as the board
+    holds them (the sent frame decoded: SI values quantised to the DBC's resolution)."""
+
     node_id: int
     msg_type: int  # AckedMsgType
     seq: int
     result: ResultCode
     last_accepted_seq: int
+    state: State = State.BOOT  # the board's state when it handled the command
+    seq_valid: bool = False  # the board has accepted a command of this type since boot
+    has_gait: bool = False  # the board holds an accepted gait
+    signal: str | None = None  # the refused signal (CONFIG_/VALUE_OUT_OF_RANGE)
+    max_leg_speed: float | None = None  # [rad/s] the limit (LEG_SPEED_TOO_HIGH)
+    values: dict[str, float] = field(default_factory=dict, compare=False)
 
     @property
     def accepted(self) -> bool:
         return self.result == ResultCode.ACCEPTED
+
+    @property
+    def next_seq(self) -> int:
+        """The counter the next command of this type should carry."""
+        return (self.last_accepted_seq + 1) & 0xFF if self.seq_valid else 1
 
 
 @dataclass(frozen=True)
@@ -318,6 +345,59 @@ class MotorSample:
 
 
 @dataclass(frozen=True)
+class DeviceInfo:
+    """BOARD_INFO page DEVICE_INFO."""
+
+    node_id: int
+    firmware_version: tuple[int, int, int]
+    dbc_version: int
+    tick_hz: int
+
+
+@dataclass(frozen=True)
+class Sequences:
+    """BOARD_INFO page SEQUENCES: per sequenced message type, the last accepted counter
+    (None before the first since boot)."""
+
+    node_id: int
+    last: dict[int, int | None]
+    has_gait: bool
+    state: State
+
+    def next_seq(self, msg_type: int) -> int:
+        last = self.last.get(msg_type)
+        return 1 if last is None else (last + 1) & 0xFF
+
+
+@dataclass(frozen=True)
+class ConfigPage:
+    """BOARD_INFO page CONFIG_PD, CONFIG_LIMITS or CONFIG_COMM: FirmwareConfig field ->
+    value the board holds (SI, or the field's unit: Hz, ms)."""
+
+    node_id: int
+    page: str
+    values: dict[str, float]
+
+
+_SEQ_SUFFIX = {"MODE_CMD": "Mode", "GAIT_CMD": "Gait", "CONFIG_PD": "Pd"}
+_SEQ_SUFFIX |= {"CONFIG_LIMITS": "Limits", "CONFIG_COMM": "Comm"}
+#: BOARD_INFO config signal -> FirmwareConfig field
+CONFIG_READBACK: dict[str, str] = {
+    "CfgKp": "kp",
+    "CfgKd": "kd",
+    "CfgMaxDuty": "max_duty",
+    "CfgMaxLegSpeed": "max_leg_speed",
+    "CfgStallError": "stall_error_rad",
+    "CfgStallTime": "stall_time_s",
+    "CfgStandSpeed": "stand_speed",
+    "CfgTelemetryRate": "telemetry_hz",
+    "CfgWatchdogTimeout": "watchdog_timeout_ms",
+    "CfgWatchdogStop": "watchdog_stop_s",
+}
+_INT_FIELDS = {"telemetry_hz", "watchdog_timeout_ms"}
+
+
+@dataclass(frozen=True)
 class Command:
     """A host-to-board frame seen on the bus (for monitors and tests)."""
 
@@ -326,14 +406,75 @@ class Command:
     signals: dict[str, Any]
 
 
-Record = Ack | Status | Counters | GaitStatus | ClockSample | MotorSample | Command
+Record = (
+    Ack
+    | Status
+    | Counters
+    | GaitStatus
+    | ClockSample
+    | MotorSample
+    | DeviceInfo
+    | Sequences
+    | ConfigPage
+    | Command
+)
+
+#: multiplexed and per-message signal names -> the name without the message prefix or the
+#: motor suffix (LegAngle3 -> LegAngle, ClockTickLo -> TickLo), for code that reads one
+#: kind of signal from several messages or motors
+_GENERIC = {"ClockTickLo": "TickLo", "ClockGaitSeq": "ActiveGaitSeq"}
+_GENERIC |= {"StatusGaitSeq": "ActiveGaitSeq", "EstopAllSeq": "EstopSeq"}
+_MOTOR_SIGNALS = ("Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
+_GENERIC |= {f"{n}{i}": n for n in _MOTOR_SIGNALS for i in range(6)}
+
+
+def generic_names(decoded: Mapping[str, Any]) -> dict[str, Any]:
+    """``decoded`` (a cantools decode of one frame) with generic signal names: the motor
+    suffix of MOTOR_TELEM's multiplexed signals dropped (LegAngle3 -> LegAngle), TickLo and
+    ActiveGaitSeq under one name in every message that carries them."""
+    return {_GENERIC.get(k, k): v for k, v in decoded.items()}
+
+
+def faults_of(v: Mapping[str, int | float]) -> Fault:
+    """The fault bits of a decoded STATUS (one signal per bit)."""
+    bits = ("FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog")
+    flags = (Fault.STALL, Fault.ENCODER_JUMP, Fault.ESTOP, Fault.WATCHDOG)
+    out = Fault.NONE
+    for name, flag in zip(bits, flags, strict=True):
+        if int(v[name]):
+            out |= flag
+    return out
+
+
+def sent_values(msg: can.Message) -> dict[str, float]:
+    """The values a command frame carries as the board reads them (SI, quantised to the
+    DBC's resolution), by the builders' argument names; counters and CRCs left out."""
+    message = _BY_TYPE.get(msg_type_of(msg.arbitration_id))
+    if message is None:
+        return {}
+    decoded = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
+    labels = GAIT_LABELS | PD_LABELS | LIMITS_LABELS | COMM_LABELS
+    out: dict[str, float] = {}
+    for name, value in cast(Mapping[str, float], decoded).items():
+        if name in labels:
+            out[labels[name]] = round(float(value), 6)  # the DBC's decimal steps, exactly
+        elif name == "RequestedState":
+            out["requested_state"] = float(value)
+    return out
+
+
+def _signal_at(msg_type: int, start: int) -> str | None:
+    message = _BY_TYPE.get(msg_type)
+    if message is None:
+        return None
+    return next((s.name for s in message.signals if s.start == start), None)
 
 
 def parse(msg: can.Message) -> Record | None:
     """Decode ``msg`` into a record; None if it is not a well-formed SandBot frame."""
     if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
         return None
-    msg_type, node = msg.arbitration_id >> 4, msg.arbitration_id & NODE_MASK
+    msg_type, node = msg_type_of(msg.arbitration_id), node_of(msg.arbitration_id)
     message = (
         DB.get_message_by_name("ESTOP_ALL") if msg.arbitration_id == 0 else _BY_TYPE.get(msg_type)
     )
@@ -348,16 +489,28 @@ def parse(msg: can.Message) -> Record | None:
     if not isinstance(decoded, Mapping):  # a container message's list (none in this DBC)
         return None
     # decode_choices=False: every value is a number (int, or float where scaled)
-    v = cast(Mapping[str, int | float], decoded)
+    v = cast(Mapping[str, int | float], generic_names(decoded))
     name = message.name
     if name == "CMD_ACK":
         try:
-            result = ResultCode(int(v["Result"]))
+            result, state = ResultCode(int(v["Result"])), State(int(v["AckState"]))
         except ValueError:
             return None
+        acked = int(v["AckedMsgType"])
         return Ack(
-            node, int(v["AckedMsgType"]), int(v["AckedSeq"]), result, int(v["LastAcceptedSeq"])
+            node,
+            acked,
+            int(v["AckedSeq"]),
+            result,
+            int(v["LastAcceptedSeq"]),
+            state,
+            bool(v["AckSeqValid"]),
+            bool(v["AckHasGait"]),
+            _signal_at(acked, int(v["AckSignalStart"])) if v["AckSignalValid"] else None,
+            float(v["AckMaxLegSpeed"]) if result == ResultCode.LEG_SPEED_TOO_HIGH else None,
         )
+    if name == "BOARD_INFO":
+        return _board_info(node, v)
     if name == "STATUS":
         try:
             state = State(int(v["State"]))
@@ -366,7 +519,7 @@ def parse(msg: can.Message) -> Record | None:
         return Status(
             node,
             state,
-            Fault(int(v["Faults"])),
+            faults_of(v),
             int(v["ActiveGaitSeq"]),
             int(v["TickPeriodUs"]),
             int(v["Tick"]),
@@ -407,3 +560,29 @@ def parse(msg: can.Message) -> Record | None:
             float(v["TrackingError"]),
         )
     return Command(node, name, dict(v))
+
+
+def _board_info(node: int, v: Mapping[str, int | float]) -> Record | None:
+    page = int(v["InfoPage"])
+    if page == PAGES["DEVICE_INFO"]:
+        version = (int(v["FirmwareMajor"]), int(v["FirmwareMinor"]), int(v["FirmwarePatch"]))
+        return DeviceInfo(node, version, int(v["DbcVersion"]), int(v["BoardTickRate"]))
+    if page == PAGES["SEQUENCES"]:
+        last: dict[int, int | None] = {}
+        for name, suffix in _SEQ_SUFFIX.items():
+            valid = bool(v[f"SeqValid{suffix}"])
+            last[MSG_TYPE[name]] = int(v[f"Seq{suffix}"]) if valid else None
+        try:
+            state = State(int(v["BoardState"]))
+        except ValueError:
+            return None
+        return Sequences(node, last, bool(v["BoardHasGait"]), state)
+    names = {n: p for n, p in PAGES.items() if p == page}
+    if not names:
+        return None
+    values: dict[str, float] = {}
+    for sig, field_name in CONFIG_READBACK.items():
+        if sig in v:
+            x = v[sig]
+            values[field_name] = int(round(x)) if field_name in _INT_FIELDS else float(x)
+    return ConfigPage(node, next(iter(names)), values)

@@ -216,10 +216,77 @@ def test_state_rules_and_value_range(rig: Rig) -> None:
 
 
 def test_unknown_command_and_board_frames(rig: Rig) -> None:
-    for msg_type in (7, 14, 15):
-        a = rig.raw(P.make_id(msg_type, 1), bytes([0, 0, 0, 0, 0, 0, 33, 0]))
-        assert [(x.msg_type, x.seq, x.result) for x in a] == [(msg_type, 33, RC.UNKNOWN_COMMAND)]
-    assert rig.raw(P.make_id(9, 1), bytes(8)) == []  # a STATUS-typed frame is not a command
+    a = rig.raw(P.make_id(15, 1), bytes([0, 0, 0, 0, 0, 0, 33, 0]))
+    assert [(x.msg_type, x.seq, x.result) for x in a] == [(15, 33, RC.UNKNOWN_COMMAND)]
+    for board_type in (9, P.BOARD_INFO.msg_type):  # board-to-host frames are not commands
+        assert rig.raw(P.make_id(board_type, 1), bytes(8)) == []
+
+
+def _info(rig: Rig, *pages: str) -> list[hp.Record]:
+    rig.drain()
+    rig.host.send(hp.build_query(*pages))
+    rig.emu.step(2)
+    recs = [hp.parse(m) for m in rig.drain()]
+    return [r for r in recs if isinstance(r, hp.DeviceInfo | hp.Sequences | hp.ConfigPage | hp.Ack)]
+
+
+def test_board_query_answers_device_info_sequences_and_config(rig: Rig) -> None:
+    import firmware
+
+    dev, seqs = _info(rig, "DEVICE_INFO", "SEQUENCES")
+    assert isinstance(dev, hp.DeviceInfo) and dev.firmware_version == firmware.FIRMWARE_VERSION
+    assert (dev.dbc_version, dev.tick_hz) == (2, 1000)
+    assert isinstance(seqs, hp.Sequences) and not seqs.has_gait
+    assert set(seqs.last.values()) == {None}  # nothing accepted since boot
+    assert rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=42)).accepted
+    assert rig.one(hp.build_config_pd(12.0, 0.05, 0.9, seq=7)).accepted
+    (seqs,) = _info(rig, "SEQUENCES")
+    assert isinstance(seqs, hp.Sequences) and seqs.has_gait
+    assert seqs.last[P.GAIT_CMD.msg_type] == 42 and seqs.next_seq(P.GAIT_CMD.msg_type) == 43
+    assert seqs.last[P.CONFIG_PD.msg_type] == 7 and seqs.last[P.MODE_CMD.msg_type] is None
+    pages = _info(rig, "CONFIG_PD", "CONFIG_LIMITS", "CONFIG_COMM")
+    values = {k: v for p in pages if isinstance(p, hp.ConfigPage) for k, v in p.values.items()}
+    assert values == {
+        "kp": 12.0, "kd": 0.05, "max_duty": 0.9, "max_leg_speed": 30.0, "stall_error_rad": 0.5,
+        "stall_time_s": 0.5, "stand_speed": 2.0, "telemetry_hz": 100,
+        "watchdog_timeout_ms": 250, "watchdog_stop_s": 2.0,
+    }  # fmt: skip
+    assert rig.emu.stack.counters(0)["CmdRejected"] == 0  # queries are never rejections
+    # malformed queries are answered and counted
+    (bad,) = rig.raw(P.BOARD_QUERY.frame_id, b"\x00")
+    assert (bad.msg_type, bad.result) == (P.BOARD_QUERY.msg_type, RC.VALUE_OUT_OF_RANGE)
+    assert rig.raw(P.BOARD_QUERY.frame_id, b"\x01\x00")[0].result == RC.BAD_DLC
+
+
+def test_a_retransmitted_command_is_acknowledged_again_and_applied_once(rig: Rig) -> None:
+    gait = hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=5)
+    assert rig.one(gait).accepted
+    again = rig.one(gait)  # the host lost the first CMD_ACK and sends the same frame
+    assert (again.result, again.seq, again.last_accepted_seq) == (RC.ACCEPTED, 5, 5)
+    assert rig.one(hp.build_mode(ModeRequest.STAND, seq=1)).accepted
+    stand_again = rig.one(hp.build_mode(ModeRequest.STAND, seq=1))
+    assert stand_again.accepted and rig.state == State.STAND  # not a second transition
+    other = rig.one(hp.build_gait(1.0, -0.5, 0.45, 8.0, seq=5))  # same counter, new content
+    assert other.result == RC.BAD_SEQUENCE
+    assert rig.emu.stack.counters(0)["CmdRejected"] == 1
+
+
+def test_acks_carry_state_sequence_memory_and_the_limit(rig: Rig) -> None:
+    first = rig.one(hp.build_mode(ModeRequest.RUN, seq=9))  # RUN from IDLE, nothing accepted
+    assert (first.result, first.state, first.seq_valid, first.has_gait) == (
+        RC.WRONG_STATE, State.IDLE, False, False,
+    )  # fmt: skip
+    assert first.next_seq == 1
+    fast = rig.one(hp.build_gait(0.0, 0.0, 0.95, 20.0, seq=1))
+    assert (fast.result, fast.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, 30.0)
+    ok = rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
+    assert ok.accepted and ok.seq_valid and ok.has_gait and ok.next_seq == 2
+    pd = rig.one(hp.build_config_pd(12.0, 0.05, 0.0, seq=1, strict=False))
+    assert (pd.result, pd.signal) == (RC.CONFIG_OUT_OF_RANGE, "MaxDuty")
+    limits = rig.one(hp.build_config_limits(5.0, 0.5, 0.5, 6.0, seq=1))  # stand > max
+    assert (limits.result, limits.signal) == (RC.CONFIG_OUT_OF_RANGE, "StandSpeed")
+    slow = rig.one(hp.build_config_limits(5.0, 0.5, 0.5, 2.0, seq=1))  # the gait needs more
+    assert (slow.result, slow.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, 5.0)
 
 
 def test_frames_for_other_nodes_are_ignored(rig: Rig) -> None:

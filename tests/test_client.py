@@ -13,7 +13,13 @@ from firmware.config import PRESETS
 from firmware.emulator import Emulator
 from firmware.states import Fault, ModeRequest, ResultCode, State
 from host_tools import protocol as hp
-from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
+from host_tools.client import (
+    CommandRejected,
+    CommandTimeout,
+    NotReady,
+    SandbotClient,
+    SandbotError,
+)
 
 _channels = itertools.count()
 
@@ -86,8 +92,8 @@ def test_a_second_host_session_resyncs_its_counters(running: Running) -> None:
         c1.set_gait(PRESETS["sgk"])
         c1.set_gait(PRESETS["hgk"])
     with SandbotClient(running.bus()) as c2:
-        a = c2.set_gait(PRESETS["opt"])  # seq 1 is stale for the board: resync to 3
-        assert a.seq == 3 and a.accepted
+        a = c2.set_gait(PRESETS["opt"])  # read from the board before sending: 3
+        assert a.seq == 3 and a.accepted and c2.last_attempts == 1
         assert c2.set_gait(PRESETS["sgk"]).seq == 4
     with SandbotClient(running.bus(), resync=False) as c3:
         with pytest.raises(CommandRejected, match="BAD_SEQUENCE"):
@@ -130,28 +136,89 @@ def test_start_from_a_fresh_client_on_a_standing_board(running: Running) -> None
             assert c2.wait_state(State.RUN, timeout=3.0).state == State.RUN
 
 
-def test_start_accepts_a_moot_stand_refusal(running: Running) -> None:
+def test_start_on_a_standing_board_sends_run_only(running: Running) -> None:
     with SandbotClient(running.bus()) as c1:
         c1.set_gait(PRESETS["sgk"])
         c1.set_mode(ModeRequest.STAND)
-        c1.wait_state(State.STAND)
         with SandbotClient(running.bus()) as c2:
-            # as if no STATUS had come in time: STAND is sent and refused WRONG_STATE
-            c2.wait_status = _no_status_first(c2)  # type: ignore[method-assign]
             assert c2.start().accepted
             assert c2.wait_state(State.RUN, timeout=3.0).state == State.RUN
+    assert running.emu.stack.counters(0)["CmdRejected"] == 0  # no moot STAND was sent
 
 
-def _no_status_first(client: SandbotClient):
-    real = client.wait_status
-    calls = itertools.count()
+def _rejected(running: Running) -> int:
+    return running.emu.stack.counters(0)["CmdRejected"]
 
-    def wait_status(predicate=None, timeout: float = 1.0):
-        if next(calls) == 0:
-            raise CommandTimeout("simulated: no STATUS yet")
-        return real(predicate, timeout)
 
-    return wait_status
+def test_start_without_a_gait_refuses_before_sending_anything(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        with pytest.raises(NotReady, match="sandbot gait set") as info:
+            c.start()
+        assert isinstance(info.value, SandbotError) and isinstance(info.value, RuntimeError)
+        c.wait_status()
+        assert c.status is not None and c.status.state == State.IDLE
+    assert _rejected(running) == 0
+
+
+def test_new_sessions_never_learn_counters_from_a_rejection(running: Running) -> None:
+    for _ in range(4):  # four CLI processes, one after another
+        with SandbotClient(running.bus()) as c:
+            assert c.set_gait(PRESETS["sgk"]).accepted and c.last_attempts == 1
+            assert c.configure_comm(100, 250).accepted and c.last_attempts == 1
+    assert _rejected(running) == 0
+
+
+def test_a_long_run_of_rejections_never_wedges_the_client(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        for _ in range(300):  # more than the 127-counter window
+            with pytest.raises(CommandRejected, match="LEG_SPEED_TOO_HIGH"):
+                c.set_gait(0.0, 0.0, 0.95, 20.0)
+        assert c.set_gait(PRESETS["hgk"]).accepted and c.last_attempts == 1
+    assert _rejected(running) == 300  # the real rejections, nothing else
+
+
+def test_rejections_carry_the_state_the_limit_and_the_next_step(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        with pytest.raises(CommandRejected) as fast:
+            c.set_gait(0.0, 0.0, 0.95, 20.0)
+        assert fast.value.limit == 30.0 and "max_leg_speed 30 rad/s" in str(fast.value)
+        assert fast.value.state == State.IDLE and "in IDLE" in str(fast.value)
+        c.estop()
+        c.wait_state(State.FAULT)
+        with pytest.raises(CommandRejected, match="run `sandbot clear` first") as fault:
+            c.set_gait(PRESETS["sgk"])
+        assert (fault.value.reason, fault.value.state) == (ResultCode.WRONG_STATE, State.FAULT)
+        assert isinstance(fault.value, SandbotError) and isinstance(fault.value, RuntimeError)
+        c.clear()
+        with pytest.raises(CommandRejected, match="no gait accepted yet"):
+            c.set_mode(ModeRequest.STAND)
+            c.set_mode(ModeRequest.RUN)
+        with pytest.raises(CommandRejected, match=r"max_duty must be in \[0.001, 1\]"):
+            c._command(  # a value the builder would refuse, sent anyway
+                "CONFIG_PD", lambda seq: hp.build_config_pd(1.0, 0.0, 0.0, seq, strict=False)
+            )
+
+
+def test_acks_return_the_quantised_values_the_board_holds(running: Running) -> None:
+    with SandbotClient(running.bus()) as c:
+        ack = c.set_gait(1.23456, -0.4321, 0.45049, 8.0049)
+        assert ack.values == {"theta_s": 1.235, "theta_0": -0.432, "d_c": 0.45, "omega": 8.0}
+        assert c.configure_pd(12.3456, 0.05, 0.9).values["kp"] == 12.346
+
+
+def test_device_info_and_configuration_readback(running: Running) -> None:
+    import firmware
+
+    with SandbotClient(running.bus()) as c:
+        info = c.read_device_info()
+        assert (info.firmware_version, info.dbc_version, info.tick_hz) == (
+            firmware.FIRMWARE_VERSION, 2, 1000,
+        )  # fmt: skip
+        c.configure_limits(25.0, 0.4, 0.3, 1.5)
+        c.wait_status()
+        cfg = c.read_config()
+        assert (cfg["max_leg_speed"], cfg["stall_error_rad"], cfg["stand_speed"]) == (25.0, 0.4, 1.5)
+        assert cfg["watchdog_timeout_ms"] == 250 and cfg["kp"] == 10.0
 
 
 def test_without_heartbeat_the_watchdog_stops_the_robot(running: Running) -> None:

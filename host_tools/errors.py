@@ -1,0 +1,27 @@
+"""The host side's one exception hierarchy: every error the host tools raise on purpose is a
+:class:`SandbotError`, and also the matching built-in (as python-can's ``CanTimeoutError``
+is a ``CanError`` and a ``TimeoutError``), so a CLI catches one type and a library user can
+catch ``ValueError`` or ``TimeoutError`` as usual."""
+
+from __future__ import annotations
+
+
+class SandbotError(Exception):
+    """Base class of every error the SandBot host tools raise."""
+
+
+class ProtocolError(SandbotError, ValueError):
+    """A value that cannot be sent (the message names the allowed range)."""
+
+
+class CommandTimeout(SandbotError, TimeoutError):
+    """No answer from the board within the timeout (after the bounded retries)."""
+
+
+class ClientClosed(SandbotError, RuntimeError):
+    """The client was used after ``close()``."""
+
+
+class NotReady(SandbotError, RuntimeError):
+    """The board cannot do what was asked in its present state; the message says what to
+    do first (e.g. ``start`` without an accepted gait: run ``sandbot gait set``)."""

@@ -1,0 +1,199 @@
+"""The sequence design, as a hypothesis state machine (docs/protocol.md, "Sequence design").
+
+Two host clients talk to one emulated board (in-process, virtual bus, real-time thread),
+interleaved; clients and the board restart; single frames are lost on a client's link
+(its command, the board's CMD_ACK, its BOARD_QUERY or the BOARD_INFO reply); commands are
+valid or rejected for real (a gait too fast, a mode request the state does not allow).
+
+Invariants: every command gets the answer the board's state predicts, never BAD_SEQUENCE;
+it takes at most one retry (two frames) when one frame of it was lost, else one; the
+board's rejected counter counts only the real rejections (each rejected frame that reached
+it, so a rejected command whose CMD_ACK was lost counts twice, being sent twice).
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+
+import can
+import pytest
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+
+from firmware.config import PRESETS, FirmwareConfig
+from firmware.emulator import Emulator
+from firmware.states import ModeRequest, ResultCode, State
+from host_tools import protocol as hp
+from host_tools.client import CommandRejected, SandbotClient
+
+_channels = itertools.count()
+ACK_TYPE = hp.MSG_TYPE["CMD_ACK"]
+INFO_TYPE = hp.MSG_TYPE["BOARD_INFO"]
+QUERY_TYPE = hp.MSG_TYPE["BOARD_QUERY"]
+HEARTBEAT_TYPE = hp.MSG_TYPE["HOST_HEARTBEAT"]
+TIMEOUT_S = 0.1  # a lost frame costs one ack timeout
+
+
+class LossyBus(can.BusABC):
+    """A virtual bus that loses the next frame of a kind, on this client's link only."""
+
+    def __init__(self, channel: str) -> None:
+        self._inner = can.Bus(interface="virtual", channel=channel)
+        self.lose: set[str] = set()  # "command", "query", "ack", "reply"
+        self.lost: list[str] = []
+        super().__init__(channel=channel)
+
+    def _drop(self, kind: str) -> bool:
+        if kind in self.lose:
+            self.lose.discard(kind)
+            self.lost.append(kind)
+            return True
+        return False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        t = hp.msg_type_of(msg.arbitration_id)
+        kind = "query" if t == QUERY_TYPE else "command" if t != HEARTBEAT_TYPE else ""
+        if kind and self._drop(kind):
+            return
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._inner.recv(timeout)
+        if msg is not None:
+            t = hp.msg_type_of(msg.arbitration_id)
+            kind = "ack" if t == ACK_TYPE else "reply" if t == INFO_TYPE else ""
+            if kind and self._drop(kind):
+                return None, False
+        return msg, False
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+class SequenceMachine(RuleBasedStateMachine):
+    def __init__(self) -> None:
+        super().__init__()
+        self.channel = f"seqm-{next(_channels)}"
+        self.emu: Emulator | None = None
+        self.stop = threading.Event()
+        self.thread: threading.Thread | None = None
+        self._boot()
+        self.clients: list[SandbotClient | None] = [None, None]
+        self.buses: list[LossyBus | None] = [None, None]
+        for i in range(2):
+            self._open(i)
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _boot(self) -> None:
+        cfg = FirmwareConfig(watchdog_timeout_ms=0)  # no heartbeats needed in this test
+        self.emu = Emulator(channel=self.channel, firmware_config=cfg)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(
+            target=self.emu.run_realtime, args=(300.0, self.stop), name="seqm-board"
+        )
+        self.thread.start()
+        while int(self.emu.firmware.state[0]) != State.IDLE:
+            self.stop.wait(0.001)
+        self.state = State.IDLE
+        self.rejected = 0  # real rejections since the board booted
+
+    def _halt(self) -> None:
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join(5)
+        if self.emu is not None:
+            self.emu.close()
+
+    def _open(self, i: int) -> None:
+        bus = LossyBus(self.channel)
+        self.buses[i] = bus
+        self.clients[i] = SandbotClient(bus, heartbeat=False, ack_timeout_s=TIMEOUT_S)
+
+    def _close(self, i: int) -> None:
+        c, b = self.clients[i], self.buses[i]
+        if c is not None:
+            c.close()
+        if b is not None:
+            b.shutdown()
+        self.clients[i] = self.buses[i] = None
+
+    def _run(self, i: int, send, expect: ResultCode) -> None:  # type: ignore[no-untyped-def]
+        client, bus = self.clients[i], self.buses[i]
+        assert client is not None and bus is not None
+        bus.lost.clear()
+        try:
+            ack = send(client)
+            result = ack.result
+        except CommandRejected as exc:
+            result = exc.reason
+        assert result != ResultCode.BAD_SEQUENCE
+        assert result == expect, (result, expect)
+        command_lost = {"command", "ack"} & set(bus.lost)
+        assert client.last_attempts == (2 if command_lost else 1)  # within one retry
+        if result != ResultCode.ACCEPTED:
+            self.rejected += 2 if "ack" in bus.lost else 1
+
+    # -- rules ----------------------------------------------------------------------------------
+    @rule(i=st.integers(0, 1))
+    def restart_client(self, i: int) -> None:
+        self._close(i)
+        self._open(i)
+
+    @rule()
+    def restart_board(self) -> None:
+        self._halt()
+        self._boot()
+
+    @rule(i=st.integers(0, 1), kind=st.sampled_from(["command", "query", "ack", "reply"]))
+    def lose_next(self, i: int, kind: str) -> None:
+        bus = self.buses[i]
+        assert bus is not None
+        bus.lose = {kind}  # one lost frame per command at most
+
+    @rule(i=st.integers(0, 1), valid=st.booleans())
+    def gait(self, i: int, valid: bool) -> None:
+        if valid:
+            self._run(i, lambda c: c.set_gait(PRESETS["sgk"]), ResultCode.ACCEPTED)
+        else:  # fast phase 400 rad/s
+            self._run(i, lambda c: c.set_gait(0.0, 0.0, 0.95, 20.0), ResultCode.LEG_SPEED_TOO_HIGH)
+
+    @rule(i=st.integers(0, 1), request=st.sampled_from([ModeRequest.STAND, ModeRequest.IDLE]))
+    def mode(self, i: int, request: ModeRequest) -> None:
+        target = State.STAND if request == ModeRequest.STAND else State.IDLE
+        ok = self.state != target  # IDLE -> STAND and STAND -> IDLE only
+        self._run(
+            i,
+            lambda c: c.set_mode(request),
+            ResultCode.ACCEPTED if ok else ResultCode.WRONG_STATE,
+        )
+        if ok:
+            self.state = target
+
+    @rule(i=st.integers(0, 1))
+    def configure(self, i: int) -> None:
+        expect = ResultCode.ACCEPTED if self.state == State.IDLE else ResultCode.WRONG_STATE
+        self._run(i, lambda c: c.configure_comm(100, 0), expect)
+
+    @precondition(lambda self: self.emu is not None)
+    @invariant()
+    def rejected_counter_counts_only_real_rejections(self) -> None:
+        assert self.emu is not None
+        assert self.emu.stack.counters(0)["CmdRejected"] == self.rejected
+
+    def teardown(self) -> None:
+        for i in range(2):
+            self._close(i)
+        self._halt()
+
+
+SequenceMachine.TestCase.settings = settings(
+    max_examples=12,
+    stateful_step_count=12,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+test_sequence_design = SequenceMachine.TestCase
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
