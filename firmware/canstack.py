@@ -34,8 +34,8 @@ from collections.abc import Sequence
 from fractions import Fraction
 from typing import Any
 
-from firmware import cantx
 from firmware import canstack_info as INFO
+from firmware import cantx
 from firmware import fixedpoint as FX
 from firmware import protocol as P
 from firmware.board.can_controller import BusSegment, CanController, Frame
@@ -214,9 +214,7 @@ class CanStack:
         q = rc.txq  # non-telemetry frames queued + answers must leave the status reserve
         return int(q.tx.non_tel[q.robot]) + answers <= q.depth - q.status_reserve
 
-    def _ack(
-        self, rc: _RobotComm, msg_type: int, seq: int, outcome: _Outcome | ResultCode
-    ) -> None:
+    def _ack(self, rc: _RobotComm, msg_type: int, seq: int, outcome: _Outcome | ResultCode) -> None:
         out = outcome if isinstance(outcome, _Outcome) else _Outcome(outcome)
         if out.result != ResultCode.ACCEPTED:
             self.tx.cmd_rejected[rc.robot] += 1

@@ -145,7 +145,7 @@ class MessageLayout:
     @property
     def has_crc(self) -> bool:
         return self.dlc == 8 and any(
-            s.start == 8 * CRC_BYTE and s.length == 8 for s in self.signals
+            s.start == 8 * CRC_BYTE and s.length == 8 and s.unit == "crc8" for s in self.signals
         )
 
     def frame_id_for(self, node_id: int) -> int:
@@ -305,7 +305,7 @@ def _variant_of(layout: MessageLayout, names: set[str]) -> tuple[SignalLayout, .
         raise KeyError(f"{layout.name} has no signals {sorted(names - known)}")
     if layout.multiplexer is None:
         return layout.signals
-    muxes = {layout.signal(n).mux for n in names} - {None}
+    muxes = {m for m in (layout.signal(n).mux for n in names) if m is not None}
     if len(muxes) > 1:
         raise ValueError(f"{layout.name}: signals of several multiplexer values {sorted(muxes)}")
     return layout.variant(muxes.pop() if muxes else 0)

@@ -260,7 +260,9 @@ class SandbotClient:
             try:
                 self.send(msg)
                 deadline = time.monotonic() + self.ack_timeout_s
-                if all(w.event.wait(max(0.0, deadline - time.monotonic())) for w in waiters.values()):
+                if all(
+                    w.event.wait(max(0.0, deadline - time.monotonic())) for w in waiters.values()
+                ):
                     return [w.info for w in waiters.values() if w.info is not None]
             finally:
                 with self._pending_lock:
@@ -308,21 +310,21 @@ class SandbotClient:
             while True:
                 attempts += 1
                 try:
-                    ack = self._transact(msg_type, seq, msg, name)
+                    answer = self._transact(msg_type, seq, msg, name)
                 except CommandTimeout:
                     if attempts > self.retries:
                         self.last_attempts = attempts
                         raise
                     continue  # transport loss: the same frame again (applied once)
-                if ack.result == ResultCode.BAD_SEQUENCE and self.resync and not resent:
+                if answer.result == ResultCode.BAD_SEQUENCE and self.resync and not resent:
                     resent = True  # another host got in between: once, at its counter
-                    seq = ack.next_seq
+                    seq = answer.next_seq
                     msg = build(seq)
                     continue
                 break
             self.last_attempts = attempts
-            self._next_seq[msg_type] = ack.next_seq
-        ack = dataclasses.replace(ack, values=hp.sent_values(msg))
+            self._next_seq[msg_type] = answer.next_seq
+        ack = dataclasses.replace(answer, values=hp.sent_values(msg))
         if not ack.accepted:
             raise CommandRejected(name, ack)
         return ack
@@ -351,8 +353,11 @@ class SandbotClient:
         req = int(request)
         return self._command("MODE_CMD", lambda seq: hp.build_mode(req, seq, self.node_id))
 
-    def start(self) -> Ack:
+    def start(self, timeout: float | None = None) -> Ack:
         """STAND (unless the board stands already), then RUN; returns RUN's ack.
+
+        ``timeout`` [s] is accepted for older callers and not needed: every exchange is
+        bounded by ``ack_timeout_s`` and ``retries``, and nothing waits on the board's state.
 
         Reads the board first: with no gait accepted it raises :class:`NotReady` (run
         ``sandbot gait set``) before sending anything; in FAULT the STAND request is
@@ -360,6 +365,7 @@ class SandbotClient:
         the board takes RUN as soon as it has entered STAND, which it has when STAND's
         CMD_ACK arrives.
         """
+        del timeout
         board = self.read_sequences()
         if not board.has_gait:
             raise NotReady(

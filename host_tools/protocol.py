@@ -428,11 +428,33 @@ _MOTOR_SIGNALS = ("Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
 _GENERIC |= {f"{n}{i}": n for n in _MOTOR_SIGNALS for i in range(6)}
 
 
-def generic_names(decoded: Mapping[str, Any]) -> dict[str, Any]:
+def generic_names(decoded: Any) -> dict[str, Any]:
     """``decoded`` (a cantools decode of one frame) with generic signal names: the motor
     suffix of MOTOR_TELEM's multiplexed signals dropped (LegAngle3 -> LegAngle), TickLo and
     ActiveGaitSeq under one name in every message that carries them."""
-    return {_GENERIC.get(k, k): v for k, v in decoded.items()}
+    if not isinstance(decoded, Mapping):  # a container message's list (none in this DBC)
+        raise TypeError(f"a decoded frame's signals expected, got {type(decoded)}")
+    return {_GENERIC.get(str(k), str(k)): v for k, v in decoded.items()}
+
+
+def specific_names(message: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`generic_names` for ``message``: generic signal names (TickLo,
+    ActiveGaitSeq, LegAngle, and Faults as one bit field) turned into the DBC's."""
+    out = dict(values)
+    if message == "MOTOR_TELEM":
+        i = int(out["MotorIndex"])
+        out = {f"{k}{i}" if k in _MOTOR_SIGNALS else k: v for k, v in out.items()}
+    rename = {
+        "STATUS": {"ActiveGaitSeq": "StatusGaitSeq"},
+        "CLOCK_TELEM": {"TickLo": "ClockTickLo", "ActiveGaitSeq": "ClockGaitSeq"},
+        "ESTOP_ALL": {"EstopSeq": "EstopAllSeq"},
+    }.get(message, {})
+    out = {rename.get(k, k): v for k, v in out.items()}
+    if message == "STATUS" and "Faults" in out:
+        bits = int(out.pop("Faults"))
+        for j, name in enumerate(("FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog")):
+            out[name] = (bits >> j) & 1
+    return out
 
 
 def faults_of(v: Mapping[str, int | float]) -> Fault:

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware import DBC_PATH
+from host_tools.protocol import generic_names
 
 SUFFIXES = (".log", ".asc", ".blf")
 TICK_MOD = 1 << 16
@@ -144,7 +145,7 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
             except Exception:  # noqa: BLE001 - a malformed frame of a real log is skipped
                 undecodable += 1
                 continue
-            records.append((dbmsg.name, dict(values), float(msg.timestamp)))
+            records.append((dbmsg.name, generic_names(values), float(msg.timestamp)))
     except TelemetryError:
         raise
     except Exception as exc:  # noqa: BLE001 - corrupt file: report, no traceback

@@ -217,7 +217,11 @@ def test_device_info_and_configuration_readback(running: Running) -> None:
         c.configure_limits(25.0, 0.4, 0.3, 1.5)
         c.wait_status()
         cfg = c.read_config()
-        assert (cfg["max_leg_speed"], cfg["stall_error_rad"], cfg["stand_speed"]) == (25.0, 0.4, 1.5)
+        assert (cfg["max_leg_speed"], cfg["stall_error_rad"], cfg["stand_speed"]) == (
+            25.0,
+            0.4,
+            1.5,
+        )
         assert cfg["watchdog_timeout_ms"] == 250 and cfg["kp"] == 10.0
 
 

@@ -66,8 +66,8 @@ def test_id_scheme_node_bits_and_priorities() -> None:
         and max(commands) < min(acks_status)
         and max(acks_status) < min(telemetry)
     )
-    assert all(m.frame_id >> 4 < 8 for m in HOST_TO_BOARD)
-    assert all(m.frame_id >> 4 >= 8 for m in BOARD_TO_HOST)
+    assert all(P.msg_type_of(m.frame_id) < 8 for m in HOST_TO_BOARD)
+    assert all(P.msg_type_of(m.frame_id) >= 8 for m in BOARD_TO_HOST)
     assert "arbitration_id = (msg_type << 4) | node_id" in _db_comment()
 
 
@@ -83,7 +83,6 @@ def _db_comment() -> str:
         ("STATUS", "State", State),
         ("MODE_CMD", "RequestedState", ModeRequest),
         ("CMD_ACK", "Result", ResultCode),
-        ("STATUS", "Faults", Fault),
     ],
 )
 def test_value_tables_equal_firmware_enums(message: str, signal: str, enum: type) -> None:
@@ -97,13 +96,24 @@ def test_value_tables_equal_firmware_enums(message: str, signal: str, enum: type
     }
 
 
+def test_every_fault_bit_is_its_own_named_signal() -> None:
+    status = DB.get_message_by_name("STATUS")
+    names = {Fault.STALL: "FaultStall", Fault.ENCODER_JUMP: "FaultEncoderJump"}
+    names |= {Fault.ESTOP: "FaultEstop", Fault.WATCHDOG: "FaultWatchdog"}
+    assert set(names) == {f for f in Fault if f != Fault.NONE}
+    for flag, name in names.items():
+        sig = status.get_signal_by_name(name)
+        assert (sig.start, sig.length) == (16 + int(flag).bit_length() - 1, 1)
+        assert {int(k): str(v) for k, v in sig.choices.items()} == {0: "CLEAR", 1: "LATCHED"}
+
+
 def test_resolutions_meet_the_issue() -> None:
     gait = DB.get_message_by_name("GAIT_CMD")
     assert gait.get_signal_by_name("ThetaS").scale <= 0.001
     assert gait.get_signal_by_name("Theta0").scale <= 0.001
     assert gait.get_signal_by_name("DutyCycle").scale <= 0.001
     assert gait.get_signal_by_name("Omega").scale <= 0.01
-    assert DB.get_message_by_name("MOTOR_TELEM").get_signal_by_name("LegAngle").scale < 0.001
+    assert DB.get_message_by_name("MOTOR_TELEM").get_signal_by_name("LegAngle0").scale < 0.001
 
 
 def test_crc_is_named_in_the_dbc_and_matches_the_reference() -> None:
@@ -201,6 +211,6 @@ def test_dbc_gait_edges_are_the_firmware_validation_edges(signal: str) -> None:
 
 
 def test_leg_velocity_saturation_is_documented() -> None:
-    sig = DB.get_message_by_name("MOTOR_TELEM").get_signal_by_name("LegVelocity")
+    sig = DB.get_message_by_name("MOTOR_TELEM").get_signal_by_name("LegVelocity0")
     assert "saturating" in sig.comment and "40.96" in sig.comment and "40.94" in sig.comment
     assert (sig.minimum, sig.maximum) == (-40.96, 40.94)

@@ -25,19 +25,29 @@ def _raws(layout: P.MessageLayout) -> st.SearchStrategy[tuple[int, ...]]:
     return st.tuples(*(st.integers(s.bits_min, s.bits_max) for s in layout.signals))
 
 
+def _variant(layout: P.MessageLayout, data: st.DataObject) -> P.MessageLayout:
+    """``layout`` itself, or for a multiplexed message one drawn variant of it."""
+    if layout.multiplexer is None:
+        return layout
+    mux = data.draw(st.sampled_from(layout.mux_values()))
+    return P.dataclasses.replace(layout, signals=layout.variant(mux))
+
+
 # every message of the DBC, each with its own hypothesis run (none left to chance)
 @pytest.mark.parametrize("name", NAMES)
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
 def test_pack_is_bit_exact_with_cantools_encode(name: str, data: st.DataObject) -> None:
-    layout = P.LAYOUTS[name]
+    full = P.LAYOUTS[name]
+    layout = _variant(full, data)
     raws = data.draw(_raws(layout))
+    named = dict(zip((s.name for s in layout.signals), raws, strict=True))
+    if full.multiplexer is not None:  # the multiplexer's value picks the variant
+        named[full.multiplexer] = next(s.mux for s in layout.signals if s.mux is not None)
     msg = DB.get_message_by_name(name)
-    expected = msg.encode(
-        dict(zip((s.name for s in layout.signals), raws, strict=True)), scaling=False, strict=False
-    )
-    assert P.pack(layout, raws) == expected
-    assert P.unpack(layout, expected) == raws
+    expected = msg.encode(named, scaling=False, strict=False)
+    assert P.pack_named(full, named) == expected
+    assert P.unpack_named(full, expected) == named
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -45,9 +55,13 @@ def test_pack_is_bit_exact_with_cantools_encode(name: str, data: st.DataObject) 
 @given(data=st.data())
 def test_unpack_is_bit_exact_with_cantools_decode(name: str, data: st.DataObject) -> None:
     layout = P.LAYOUTS[name]
-    payload = data.draw(st.binary(min_size=layout.dlc, max_size=layout.dlc))
-    decoded = DB.get_message_by_name(name).decode(payload, scaling=False, decode_choices=False)
-    assert P.unpack(layout, payload) == tuple(decoded[s.name] for s in layout.signals)
+    payload = bytearray(data.draw(st.binary(min_size=layout.dlc, max_size=layout.dlc)))
+    if layout.multiplexer is not None:  # a multiplexer value the DBC defines
+        payload[0] = data.draw(st.sampled_from(layout.mux_values()))
+    decoded = DB.get_message_by_name(name).decode(
+        bytes(payload), scaling=False, decode_choices=False
+    )
+    assert P.unpack_named(layout, payload) == dict(decoded)
 
 
 def test_the_property_tests_cover_every_dbc_message() -> None:
@@ -57,7 +71,7 @@ def test_the_property_tests_cover_every_dbc_message() -> None:
 def test_layout_tables_follow_the_dbc() -> None:
     for msg in DB.messages:
         layout = P.LAYOUTS[msg.name]
-        assert layout.dlc == msg.length and layout.msg_type == msg.frame_id >> 4
+        assert layout.dlc == msg.length and layout.msg_type == P.msg_type_of(msg.frame_id)
         for sig, s in zip(layout.signals, msg.signals, strict=True):
             assert (sig.name, sig.start, sig.length, sig.signed) == (
                 s.name,
@@ -85,7 +99,7 @@ def test_pack_command_writes_the_crc_of_bytes_0_to_6() -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.integers(-(1 << 40), 1 << 40))
 def test_angle_map_wraps_and_rounds_like_exact_arithmetic(theta_q24: int) -> None:
-    sig = P.MOTOR_TELEM.signal("LegAngle")
+    sig = P.MOTOR_TELEM.signal("LegAngle0")
     m = P.int_map(sig, ANGLE_LSB_RAD, wrap=True)
     raw = m(theta_q24)
     assert -32768 <= raw <= 32767
@@ -101,7 +115,7 @@ def test_angle_map_wraps_and_rounds_like_exact_arithmetic(theta_q24: int) -> Non
 @settings(max_examples=300, deadline=None)
 @given(st.integers(-40000, 40000))
 def test_pwm_map_rounds_and_saturates(pwm_q15: int) -> None:
-    sig = P.MOTOR_TELEM.signal("Pwm")
+    sig = P.MOTOR_TELEM.signal("Pwm0")
     raw = P.int_map(sig, Fraction(1, 32768))(pwm_q15)
     exact = math.floor(Fraction(pwm_q15 * 255, 32768) + Fraction(1, 2))
     assert raw == max(-255, min(255, exact))
@@ -190,12 +204,23 @@ def test_parse_board_frames_into_records() -> None:
             is_extended_id=False,
         )
 
-    ack = hp.parse(frame(P.CMD_ACK, (2, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), 8), node=3))
-    assert ack == hp.Ack(3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8) and not ack.accepted
-    status = hp.parse(frame(P.STATUS, (int(State.RUN), 1000, 0b1001, 5, 123456)))
+    raws = (2, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), 8, int(State.RUN), 1, 1, 0, 0, 3000)
+    ack = hp.parse(frame(P.CMD_ACK, raws, node=3))
+    assert ack == hp.Ack(
+        3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8, State.RUN, True, True, None, 30.0
+    )
+    assert not ack.accepted and ack.next_seq == 9
+    status = hp.parse(frame(P.STATUS, (int(State.RUN), 1000, 1, 0, 0, 1, 5, 123456)))
     assert isinstance(status, hp.Status) and status.state == State.RUN and status.tick == 123456
     assert status.faults == hp.Fault.STALL | hp.Fault.WATCHDOG
-    motor = hp.parse(frame(P.MOTOR_TELEM, (4, -255, 600, 65535, -32768, 127)))
+    motor_raws = {"MotorIndex": 4, "Pwm4": -255, "LegVelocity4": 600, "TickLo4": 65535}
+    motor_raws |= {"LegAngle4": -32768, "TrackingError4": 127}
+    motor_frame = can.Message(
+        arbitration_id=P.MOTOR_TELEM.frame_id,
+        data=P.pack_named(P.MOTOR_TELEM, motor_raws),
+        is_extended_id=False,
+    )
+    motor = hp.parse(motor_frame)
     assert isinstance(motor, hp.MotorSample) and motor.motor == 4 and motor.tick_lo == 65535
     assert motor.pwm == pytest.approx(-1.0) and motor.velocity_rad_s == pytest.approx(12.0)
     assert motor.angle_rad == pytest.approx(-math.pi) and motor.tracking_error_rad == pytest.approx(

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from firmware import DBC_PATH
 from host_tools.cli.main import main
 from host_tools.plant import ideal, model
+from host_tools.protocol import specific_names
 from host_tools.speed import speed_from_log
 from host_tools.telemetry import TelemetryError, read_log, unwrap_with_velocity
 
@@ -28,7 +29,7 @@ def frame(name: str, node: int, values: dict, stamp: float) -> can.Message:
     m = DB.get_message_by_name(name)
     return can.Message(
         arbitration_id=(m.frame_id & 0x7F0) | node,
-        data=m.encode(values),
+        data=m.encode(specific_names(name, values)),
         is_extended_id=False,
         timestamp=stamp,
     )

@@ -107,7 +107,8 @@ def test_upload_sgk_start_and_read_telemetry(emulator_process) -> None:
             name = db.get_message_by_frame_id(m.arbitration_id).name
             values = db.decode_message(m.arbitration_id, m.data)
             if name == "MOTOR_TELEM":
-                angles.setdefault(int(values["MotorIndex"]), []).append(float(values["LegAngle"]))
+                i = int(values["MotorIndex"])  # multiplexed: motor i's signals end in i
+                angles.setdefault(i, []).append(float(values[f"LegAngle{i}"]))
             elif name == "STATUS":
                 state = str(values["State"])
         # a repeated sequence counter is refused, as the DBC comment says

@@ -1,0 +1,113 @@
+"""Golden frames: the exact bytes of every message for one fixed set of raw values.
+
+Both codecs read the same DBC, so they agree even when the DBC is wrong; this table does
+not move with it. A changed start bit, length, sign, id or DLC fails here, in the firmware's
+codec (``firmware.protocol``) and in cantools alike. Commands carry their real CRC-8.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from firmware import dbc
+from firmware import protocol as P
+
+DB = dbc.database()
+
+# (message, arbitration id for node 1, data bytes, raw values)
+GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
+    ("ESTOP_ALL", 0x000, "a5", {"EstopAllSeq": 165}),
+    ("ESTOP", 0x001, "07", {"EstopSeq": 7}),
+    ("MODE_CMD", 0x011, "03000000000042c4", {"RequestedState": 3, "ModeSeq": 66, "ModeCrc": 0xC4}),
+    ("GAIT_CMD", 0x021, "4c6470e14006011c",
+     {"ThetaS": 1100, "Theta0": -500, "DutyCycle": 450, "Omega": 800, "GaitSeq": 1,
+      "GaitCrc": 0x1C}),
+    ("CONFIG_PD", 0x031, "10275802e8030207",
+     {"Kp": 10000, "Kd": 600, "MaxDuty": 1000, "PdSeq": 2, "PdCrc": 0x07}),
+    ("CONFIG_LIMITS", 0x041, "2c411ff4810c03c5",
+     {"MaxLegSpeed": 300, "StallError": 500, "StallTime": 500, "StandSpeed": 200,
+      "LimitsSeq": 3, "LimitsCrc": 0xC5}),
+    ("CONFIG_COMM", 0x051, "6400fa00d00704d7",
+     {"TelemetryRate": 100, "WatchdogTimeout": 250, "WatchdogStop": 2000, "CommSeq": 4,
+      "CommCrc": 0xD7}),
+    ("HOST_HEARTBEAT", 0x061, "5a", {"HeartbeatCounter": 90}),
+    ("BOARD_QUERY", 0x071, "15",
+     {"QueryDeviceInfo": 1, "QuerySequences": 0, "QueryConfigPd": 1, "QueryConfigLimits": 0,
+      "QueryConfigComm": 1}),
+    ("CMD_ACK", 0x081, "020908083300b80b",
+     {"AckedMsgType": 2, "AckedSeq": 9, "Result": 8, "LastAcceptedSeq": 8, "AckState": 3,
+      "AckSeqValid": 1, "AckHasGait": 1, "AckSignalStart": 0, "AckSignalValid": 0,
+      "AckMaxLegSpeed": 3000}),
+    ("CMD_ACK", 0x081, "030a090121600000",
+     {"AckedMsgType": 3, "AckedSeq": 10, "Result": 9, "LastAcceptedSeq": 1, "AckState": 1,
+      "AckSeqValid": 0, "AckHasGait": 1, "AckSignalStart": 32, "AckSignalValid": 1,
+      "AckMaxLegSpeed": 0}),
+    ("STATUS", 0x091, "853e0dc878563412",
+     {"State": 5, "TickPeriodUs": 1000, "FaultStall": 1, "FaultEncoderJump": 0,
+      "FaultEstop": 1, "FaultWatchdog": 1, "StatusGaitSeq": 200, "Tick": 0x12345678}),
+    ("STATUS_COUNTERS", 0x0A1, "34120300ffff0201",
+     {"RxFrames": 0x1234, "CmdRejected": 3, "RxOverflows": 0xFFFF, "TxDropped": 0x0102}),
+    ("GAIT_STATUS", 0x0B1, "52130418410611",
+     {"ActiveThetaS": 850, "ActiveTheta0": 130, "ActiveDutyCycle": 560, "ActiveOmega": 800,
+      "ActiveGaitSeq": 17}),
+    ("CLOCK_TELEM", 0x0C1, "efbe00800c0011",
+     {"ClockTickLo": 0xBEEF, "ClockPhase": 0x8000, "CycleCount": 12, "ClockGaitSeq": 17}),
+    ("MOTOR_TELEM", 0x0D1, "0c0880efbe00807f",
+     {"MotorIndex": 4, "Pwm4": -255, "LegVelocity4": -2048, "TickLo4": 0xBEEF,
+      "LegAngle4": -32768, "TrackingError4": 127}),
+    ("MOTOR_TELEM", 0x0D1, "f8f77f0100ff7f80",
+     {"MotorIndex": 0, "Pwm0": 255, "LegVelocity0": 2047, "TickLo0": 1, "LegAngle0": 32767,
+      "TrackingError0": -128}),
+    ("BOARD_INFO", 0x0E1, "000002000200e803",
+     {"InfoPage": 0, "FirmwareMajor": 0, "FirmwareMinor": 2, "FirmwarePatch": 0,
+      "DbcVersion": 2, "BoardTickRate": 1000}),
+    ("BOARD_INFO", 0x0E1, "0105fa0001023b02",
+     {"InfoPage": 1, "SeqMode": 5, "SeqGait": 250, "SeqPd": 0, "SeqLimits": 1, "SeqComm": 2,
+      "SeqValidMode": 1, "SeqValidGait": 1, "SeqValidPd": 0, "SeqValidLimits": 1,
+      "SeqValidComm": 1, "BoardHasGait": 1, "BoardState": 2}),
+    ("BOARD_INFO", 0x0E1, "0210275802e80300",
+     {"InfoPage": 2, "CfgKp": 10000, "CfgKd": 600, "CfgMaxDuty": 1000}),
+    ("BOARD_INFO", 0x0E1, "032c411ff4810c00",
+     {"InfoPage": 3, "CfgMaxLegSpeed": 300, "CfgStallError": 500, "CfgStallTime": 500,
+      "CfgStandSpeed": 200}),
+    ("BOARD_INFO", 0x0E1, "046400fa00d00700",
+     {"InfoPage": 4, "CfgTelemetryRate": 100, "CfgWatchdogTimeout": 250,
+      "CfgWatchdogStop": 2000}),
+]  # fmt: skip
+IDS = [f"{name}-{i}" for i, (name, *_) in enumerate(GOLDEN)]
+
+
+def test_the_table_covers_every_message_and_every_variant() -> None:
+    assert {name for name, *_ in GOLDEN} == {m.name for m in DB.messages}
+    for m in DB.messages:
+        layout = P.LAYOUTS[m.name]
+        if layout.multiplexer is not None:
+            seen = {raws[layout.multiplexer] for name, _, _, raws in GOLDEN if name == m.name}
+            assert seen >= set(layout.mux_values()) - {1, 2, 3, 5}  # motors share a layout
+            if m.name == "BOARD_INFO":
+                assert seen == set(layout.mux_values())
+
+
+@pytest.mark.parametrize(("name", "can_id", "hex_data", "raws"), GOLDEN, ids=IDS)
+def test_firmware_codec_gives_the_golden_bytes(
+    name: str, can_id: int, hex_data: str, raws: dict[str, int]
+) -> None:
+    layout = P.LAYOUTS[name]
+    assert layout.frame_id_for(1 if can_id else 0) == can_id
+    data = bytes.fromhex(hex_data)
+    assert len(data) == layout.dlc
+    assert P.pack_named(layout, raws) == data
+    assert P.unpack_named(layout, data) == raws
+    if layout.has_crc:
+        assert P.crc8(data[: P.CRC_BYTE]) == data[P.CRC_BYTE]
+
+
+@pytest.mark.parametrize(("name", "can_id", "hex_data", "raws"), GOLDEN, ids=IDS)
+def test_cantools_gives_the_golden_bytes(
+    name: str, can_id: int, hex_data: str, raws: dict[str, int]
+) -> None:
+    message = DB.get_message_by_frame_id(can_id)
+    assert (message.name, message.length) == (name, len(bytes.fromhex(hex_data)))
+    data = bytes.fromhex(hex_data)
+    assert message.encode(raws, scaling=False, strict=False) == data
+    assert dict(message.decode(data, scaling=False, decode_choices=False)) == raws
