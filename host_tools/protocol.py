@@ -457,6 +457,20 @@ def specific_names(message: str, values: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+#: bits of TickLo (CLOCK_TELEM, MOTOR_TELEM): the firmware tick modulo 2**16
+TICK_LO_BITS = 16
+
+
+def unwrap_tick(tick_lo: int, ref: int | None) -> int:
+    """The full tick whose low 16 bits are ``tick_lo``, nearest to the full tick ``ref``
+    (within half a wrap, [-32768, 32768)); ``tick_lo`` itself when there is no ``ref``.
+    The one TickLo unwrapping of the host tools (client stream and log reader)."""
+    if ref is None:
+        return tick_lo
+    half, mask = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
+    return ref + (((tick_lo - ref) + half) & mask) - half
+
+
 def faults_of(v: Mapping[str, int | float]) -> Fault:
     """The fault bits of a decoded STATUS (one signal per bit)."""
     bits = ("FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog")

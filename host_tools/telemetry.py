@@ -2,7 +2,7 @@
 
 The log is read with python-can's :class:`can.LogReader` and every frame of the chosen node is
 decoded with cantools from ``dbc/sandbot.dbc`` (the ids in the DBC are node 1's; a frame
-belongs to message type ``id >> 4`` of node ``id & 0xF``). From MOTOR_TELEM, STATUS,
+belongs to message type ``msg_type_of(id)`` of node ``node_of(id)``, ``firmware.dbc``). From MOTOR_TELEM, STATUS,
 GAIT_STATUS and CLOCK_TELEM it reconstructs:
 
 * the full firmware tick of every sample: ``TickLo`` (tick mod 65536) is extended to the
@@ -31,10 +31,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware import DBC_PATH
-from host_tools.protocol import generic_names
+from firmware.dbc import msg_type_of, node_of
+from host_tools.protocol import generic_names, unwrap_tick
 
 SUFFIXES = (".log", ".asc", ".blf")
-TICK_MOD = 1 << 16
 N_LEGS = 6
 RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's State table)
 #: Tick period assumed when no STATUS frame gives TickPeriodUs [us] (the firmware's default).
@@ -113,11 +113,6 @@ def _check_path(path: Path) -> None:
         )
 
 
-def _sdiff(lo: int, ref: int) -> int:
-    """Signed difference lo - (ref mod 2^16) in [-2^15, 2^15)."""
-    return ((lo - ref) + TICK_MOD // 2) % TICK_MOD - TICK_MOD // 2
-
-
 def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -> TelemetryLog:
     """Read and decode a telemetry log of ``node`` (1..15). Raises :class:`TelemetryError`."""
     path = Path(path)
@@ -125,7 +120,7 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
         raise TelemetryError(f"node {node} out of range; allowed 1..15")
     _check_path(path)
     db = load_dbc(dbc_path)
-    by_type = {m.frame_id >> 4: m for m in db.messages}
+    by_type = {msg_type_of(m.frame_id): m for m in db.messages}
     wanted = {"MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM"}
     types = {t: m for t, m in by_type.items() if m.name in wanted}
 
@@ -137,9 +132,10 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
         for msg in reader:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 continue
-            if msg.arbitration_id & 0xF != node or (msg.arbitration_id >> 4) not in types:
+            msg_type = msg_type_of(msg.arbitration_id)
+            if node_of(msg.arbitration_id) != node or msg_type not in types:
                 continue
-            dbmsg = types[msg.arbitration_id >> 4]
+            dbmsg = types[msg_type]
             try:
                 values = dbmsg.decode(bytes(msg.data), decode_choices=False, scaling=True)
             except Exception:  # noqa: BLE001 - a malformed frame of a real log is skipped
@@ -166,7 +162,7 @@ def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:
                 first_status = i
         elif kind in ("MOTOR_TELEM", "CLOCK_TELEM"):
             lo = int(v["TickLo"])
-            ref = lo if ref is None else ref + _sdiff(lo, ref)
+            ref = unwrap_tick(lo, ref)
             full[i] = ref
     if first_status is not None:  # anchor the samples before the first STATUS backwards
         ref = full[first_status]
@@ -174,7 +170,7 @@ def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:
         for i in range(first_status - 1, -1, -1):
             kind, v, _ = records[i]
             if kind in ("MOTOR_TELEM", "CLOCK_TELEM"):
-                ref = ref + _sdiff(int(v["TickLo"]), ref)
+                ref = unwrap_tick(int(v["TickLo"]), ref)
                 full[i] = ref
     return full
 

@@ -13,9 +13,9 @@ from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from host_tools.protocol import ClockSample, MotorSample
+from host_tools.protocol import TICK_LO_BITS, ClockSample, MotorSample, unwrap_tick
 
-TICK_LO_BITS = 16
+__all__ = ["TICK_LO_BITS", "SampleStream", "TelemetrySample", "TickUnwrapper"]
 
 
 @dataclass(frozen=True)
@@ -45,9 +45,7 @@ class TickUnwrapper:
         self._ref = tick
 
     def unwrap(self, tick_lo: int) -> int:
-        ref = self._ref
-        half, mask = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
-        full = tick_lo if ref is None else ref + (((tick_lo - ref) + half) & mask) - half
+        full = unwrap_tick(tick_lo, self._ref)
         self._ref = full
         return full
 

@@ -111,9 +111,17 @@ def test_upload_sgk_start_and_read_telemetry(emulator_process) -> None:
                 angles.setdefault(i, []).append(float(values[f"LegAngle{i}"]))
             elif name == "STATUS":
                 state = str(values["State"])
-        # a repeated sequence counter is refused, as the DBC comment says
+        # the same frame again is a retransmission (acknowledged, applied once); another
+        # gait with the same counter is refused, as the DBC comment says
         bus.send(
             command(db, "GAIT_CMD", ThetaS=1.10, Theta0=-0.50, DutyCycle=0.45, Omega=8.0, GaitSeq=1)
+        )
+        assert (
+            wait_for(bus, db, "CMD_ACK", AckedMsgType="GAIT_CMD", AckedSeq=1)["Result"]
+            == "ACCEPTED"
+        )
+        bus.send(
+            command(db, "GAIT_CMD", ThetaS=1.20, Theta0=-0.50, DutyCycle=0.45, Omega=8.0, GaitSeq=1)
         )
         assert (
             wait_for(bus, db, "CMD_ACK", AckedMsgType="GAIT_CMD", AckedSeq=1)["Result"]

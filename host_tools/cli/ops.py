@@ -20,7 +20,7 @@ from typing import Any
 import click
 
 from firmware.config import PRESETS
-from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
+from host_tools.client import SandbotClient, SandbotError
 from host_tools.protocol import Ack, ProtocolError
 from host_tools.transports import TransportError, open_bus
 
@@ -80,10 +80,10 @@ def connect(
         with SandbotClient(bus, node_id=node, ack_timeout_s=timeout) as client:
             try:
                 yield client
-            except (CommandRejected, CommandTimeout) as exc:
-                raise click.ClickException(str(exc)) from None
             except ProtocolError as exc:
                 raise click.UsageError(str(exc)) from None
+            except SandbotError as exc:  # CommandRejected, CommandTimeout, NotReady, ...
+                raise click.ClickException(str(exc)) from None
     finally:
         bus.shutdown()
 
