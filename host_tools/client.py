@@ -9,7 +9,8 @@
 - Sequence counters (docs/protocol.md, "Sequence design"): before each sequenced command the
   client reads the board's last accepted counter of that type (BOARD_QUERY -> BOARD_INFO
   page SEQUENCES) and sends the next one, so it never needs a rejection to learn it; a
-  rejected command consumes no counter. A command whose CMD_ACK does not come is sent again,
+  rejected command consumes no counter on the board (the client steps past its own rejected
+  counters within the board's window, so a late CMD_ACK is never taken for a newer one). A command whose CMD_ACK does not come is sent again,
   the same frame, up to ``retries`` times (the board acknowledges a repeat of the frame it
   accepted last without applying it twice); a BAD_SEQUENCE (another host got in between)
   is sent once more with the counter the ack names. Nothing else is retried: a WRONG_STATE
@@ -67,6 +68,8 @@ MT = hp.MSG_TYPE
 _PAGE_OF: dict[type, str] = {DeviceInfo: "DEVICE_INFO", Sequences: "SEQUENCES"}
 #: [s] the client's heartbeat period by default: the DBC's HOST_HEARTBEAT cycle time
 DEFAULT_HEARTBEAT_PERIOD_S = hp.HEARTBEAT_PERIOD_S
+#: the board accepts a counter up to this far ahead of its last accepted one (1..127)
+SEQ_WINDOW = 127
 #: transport losses a command or query survives: it is sent at most 1 + this many times
 DEFAULT_RETRIES = 2
 
@@ -119,6 +122,8 @@ class SandbotClient:
         self._pending_lock = threading.Lock()
         self._next_seq: dict[int, int] = {}
         self._info_waiters: dict[str, list[_Waiter]] = {}
+        #: per type: (the board's next counter, counters skipped) while commands are rejected
+        self._rejected_run: dict[int, tuple[int, int]] = {}
         self._status_cond = threading.Condition()
         self.status: Status | None = None
         self.counters: Counters | None = None
@@ -302,9 +307,10 @@ class SandbotClient:
         build(0)  # raises ProtocolError before anything is sent
         with self._cmd_lock:
             if self.resync:
-                seq = self.read_sequences().next_seq(msg_type)
+                base = self.read_sequences().next_seq(msg_type)
+                seq = self._past_own_rejections(msg_type, base)
             else:
-                seq = self._next_seq.get(msg_type, 1)
+                base = seq = self._next_seq.get(msg_type, 1)
             msg = build(seq)
             attempts, resent = 0, False
             while True:
@@ -324,10 +330,24 @@ class SandbotClient:
                 break
             self.last_attempts = attempts
             self._next_seq[msg_type] = answer.next_seq
+            if answer.result not in (ResultCode.ACCEPTED, ResultCode.BAD_SEQUENCE):
+                skip = (seq - base) & 0xFF
+                self._rejected_run[msg_type] = (base, (skip + 1) % SEQ_WINDOW)
         ack = dataclasses.replace(answer, values=hp.sent_values(msg))
         if not ack.accepted:
             raise CommandRejected(name, ack)
         return ack
+
+    def _past_own_rejections(self, msg_type: int, base: int) -> int:
+        """The counter for the next command: the board's next (``base``), stepped past the
+        counters of this client's own commands rejected since (the board's window takes any
+        of the next 127), so a late CMD_ACK of a rejected command can never be taken for
+        the answer to the next one."""
+        run_base, skip = self._rejected_run.get(msg_type, (base, 0))
+        if run_base != base:  # the board accepted something since: a new run
+            skip = 0
+            self._rejected_run.pop(msg_type, None)
+        return (base + skip) & 0xFF
 
     # -- commands -----------------------------------------------------------------------------
     def set_gait(

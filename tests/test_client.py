@@ -299,3 +299,20 @@ def test_the_leak_fixture_fails_tests_that_leak(pytester: pytest.Pytester) -> No
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(passed=3, errors=2)  # the fixture fails the two leaky tests
     result.stdout.fnmatch_lines(["*leaked open buses*", "*leaked threads*"])
+
+
+def test_rejected_commands_consume_no_board_counter_and_never_share_one(
+    running: Running,
+) -> None:
+    with SandbotClient(running.bus()) as c:
+        assert c.set_gait(PRESETS["sgk"]).seq == 1
+        seqs = []
+        for _ in range(2):
+            with pytest.raises(CommandRejected) as info:
+                c.set_gait(0.0, 0.0, 0.95, 20.0)
+            assert info.value.ack.last_accepted_seq == 1  # the board's counter stays
+            seqs.append(info.value.ack.seq)
+        ok = c.set_gait(PRESETS["hgk"])
+        # each rejected command had its own counter, so a late CMD_ACK of one cannot be
+        # taken for the answer to the next
+        assert seqs == [2, 3] and ok.seq == 4 and ok.accepted and c.last_attempts == 1

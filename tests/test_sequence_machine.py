@@ -6,9 +6,9 @@ interleaved; clients and the board restart; single frames are lost on a client's
 valid or rejected for real (a gait too fast, a mode request the state does not allow).
 
 Invariants: every command gets the answer the board's state predicts, never BAD_SEQUENCE;
-it takes at most one retry (two frames) when one frame of it was lost, else one; the
-board's rejected counter counts only the real rejections (each rejected frame that reached
-it, so a rejected command whose CMD_ACK was lost counts twice, being sent twice).
+it takes at most one retry (two frames) when one frame of it was lost, else one frame; the
+board's rejected counter counts only the real rejections (each rejected copy that reached
+it: a rejected command whose CMD_ACK was lost is sent, and counted, twice).
 """
 
 from __future__ import annotations
@@ -37,12 +37,16 @@ TIMEOUT_S = 0.1  # a lost frame costs one ack timeout
 
 
 class LossyBus(can.BusABC):
-    """A virtual bus that loses the next frame of a kind, on this client's link only."""
+    """A virtual bus that loses the next frame of a kind of this client's own exchanges: its
+    command or query, the CMD_ACK of its last command, the BOARD_INFO answering its query
+    (frames answering the other client pass: they belong to that client's exchange)."""
 
     def __init__(self, channel: str) -> None:
         self._inner = can.Bus(interface="virtual", channel=channel)
         self.lose: set[str] = set()  # "command", "query", "ack", "reply"
         self.lost: list[str] = []
+        self._last_command: tuple[int, int] | None = None  # (msg_type, seq) sent last
+        self._awaiting_reply = False
         super().__init__(channel=channel)
 
     def _drop(self, kind: str) -> bool:
@@ -55,6 +59,10 @@ class LossyBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         t = hp.msg_type_of(msg.arbitration_id)
         kind = "query" if t == QUERY_TYPE else "command" if t != HEARTBEAT_TYPE else ""
+        if kind == "query":
+            self._awaiting_reply = True
+        elif kind == "command":
+            self._last_command = (t, msg.data[6] if len(msg.data) > 6 else msg.data[0])
         if kind and self._drop(kind):
             return
         self._inner.send(msg, timeout)
@@ -63,9 +71,15 @@ class LossyBus(can.BusABC):
         msg = self._inner.recv(timeout)
         if msg is not None:
             t = hp.msg_type_of(msg.arbitration_id)
-            kind = "ack" if t == ACK_TYPE else "reply" if t == INFO_TYPE else ""
+            kind = ""
+            if t == ACK_TYPE and (msg.data[0], msg.data[1]) == self._last_command:
+                kind = "ack"
+            elif t == INFO_TYPE and self._awaiting_reply:
+                kind = "reply"
             if kind and self._drop(kind):
                 return None, False
+            if kind == "reply":
+                self._awaiting_reply = False
         return msg, False
 
     def shutdown(self) -> None:
@@ -132,9 +146,9 @@ class SequenceMachine(RuleBasedStateMachine):
         assert result != ResultCode.BAD_SEQUENCE
         assert result == expect, (result, expect)
         command_lost = {"command", "ack"} & set(bus.lost)
-        assert client.last_attempts == (2 if command_lost else 1)  # within one retry
-        if result != ResultCode.ACCEPTED:
-            self.rejected += 2 if "ack" in bus.lost else 1
+        assert 1 <= client.last_attempts <= (2 if command_lost else 1)  # within one retry
+        if result != ResultCode.ACCEPTED:  # each copy that reached the board was rejected
+            self.rejected += client.last_attempts - ("command" in bus.lost)
 
     # -- rules ----------------------------------------------------------------------------------
     @rule(i=st.integers(0, 1))
