@@ -17,12 +17,18 @@ python-can-remote 0.3 quirks handled here: the server would bind 0.0.0.0 by defa
 always pass a loopback host); a client's ``set_filters`` is ignored, so filters are passed
 as ``can_filters`` when the bus is created (the server applies them); remote periodic
 tasks' ``modify_data`` fails (the client sends its heartbeat from its own thread instead).
+A remote channel URL is parsed and checked here (scheme, host, port 1..65535) before any
+connection, and the client bus is :class:`host_tools.remote_bus.SandbotRemoteBus`, whose
+connect, sends and shutdown are bounded by ``open_bus(timeout=...)`` and which reports a
+lost connection instead of raising from its receive thread.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
+from dataclasses import dataclass
 from typing import Any
 from urllib.parse import urlparse
 
@@ -131,28 +137,113 @@ def resolve_config(
     return cfg
 
 
+PORT_RANGE = (1, 65535)  # a client's port (0 means "any" only to a server)
+#: [s] connect/send bound of a remote bus when the caller gives none
+DEFAULT_CONNECT_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class RemoteURL:
+    """A checked ``ws://host:port/path`` (or ``wss://``) URL of a python-can-remote server."""
+
+    url: str  # as given (with ``ws://`` prepended when it had no scheme)
+    host: str
+    port: int
+    path: str
+    secure: bool
+
+
+def parse_remote_url(url: Any) -> RemoteURL:
+    """Parse and check a remote channel: scheme ws/wss, a host, a port in 1..65535.
+
+    Without a scheme ``ws://`` is assumed (as python-can-remote does); without a port, the
+    scheme's (80, 443). Raises :class:`TransportError` naming what is wrong.
+    """
+    example = "ws://127.0.0.1:54701/"
+    if not isinstance(url, str) or not url.strip():
+        raise TransportError(f"remote channel must be a URL like {example} (got {url!r})")
+    text = url.strip()
+    if "://" not in text:
+        text = "ws://" + text
+    parsed = urlparse(text)
+    if parsed.scheme not in ("ws", "wss"):
+        raise TransportError(
+            f"remote channel must be a ws:// or wss:// URL like {example} (got {url!r})"
+        )
+    if not parsed.hostname:
+        raise TransportError(f"remote channel has no host: use a URL like {example} (got {url!r})")
+    lo, hi = PORT_RANGE
+    try:
+        port = parsed.port
+    except ValueError:
+        raw = parsed.netloc.rsplit("]", 1)[-1].rpartition(":")[2]
+        shown = raw if raw.isdigit() else repr(raw)
+        raise TransportError(
+            f"port must be an integer in {lo}..{hi} (got {shown} in {url!r})"
+        ) from None
+    if port is None:
+        port = 443 if parsed.scheme == "wss" else 80
+    if not lo <= port <= hi:
+        raise TransportError(f"port must be an integer in {lo}..{hi} (got {port} in {url!r})")
+    path = parsed.path or "/"
+    if parsed.query:
+        path += "?" + parsed.query
+    return RemoteURL(text, parsed.hostname, port, path, parsed.scheme == "wss")
+
+
 def open_bus(
     interface: str | None = None,
     channel: str | None = None,
     bitrate: int | None = None,
     *,
     node_id: int | None = None,
+    timeout: float | None = None,
     **kwargs: Any,
 ) -> can.BusABC:
     """Open a python-can bus; with ``node_id``, only that node's frames are received.
 
     Filters are given at creation (``can_filters``), which is the only way python-can-remote
-    0.3 honours them.
+    0.3 honours them. A ``remote`` bus's URL is checked first (:class:`TransportError`);
+    connecting to it and each send are bounded by ``timeout`` [s] (default 5 s). A bus that
+    cannot be opened is a :class:`ConnectionError` with a one-line message.
     """
     cfg = resolve_config(interface, channel, bitrate)
     cfg.update(kwargs)
     if node_id is not None and "can_filters" not in cfg:
         cfg["can_filters"] = node_filters(node_id)
+    where = f"{cfg.get('interface')} {cfg.get('channel')}"
+    if cfg["interface"] == "remote":
+        from host_tools.remote_bus import SandbotRemoteBus
+
+        target = parse_remote_url(cfg.pop("channel"))
+        cfg.pop("interface")
+        bound = DEFAULT_CONNECT_TIMEOUT_S if timeout is None else timeout
+        if not (math.isfinite(bound) and bound > 0):
+            raise TransportError(f"timeout must be a finite number > 0 s (got {timeout!r})")
+        try:
+            return SandbotRemoteBus(
+                target.url,
+                target.host,
+                target.port,
+                target.path,
+                target.secure,
+                timeout=bound,
+                **cfg,
+            )
+        except ConnectionError as exc:
+            raise ConnectionError(f"cannot open CAN bus remote: {exc}") from None
     try:
         return can.Bus(**cfg)
     except (can.CanError, OSError, ValueError, WebsocketClosed) as exc:
-        where = f"{cfg.get('interface')} {cfg.get('channel')}"
         raise ConnectionError(f"cannot open CAN bus {where}: {exc}") from exc
+
+
+def bus_lost(bus: can.BusABC) -> str | None:
+    """Why ``bus`` was lost (a remote server that went away), or None while it is up."""
+    lost = getattr(bus, "lost", None)
+    if isinstance(lost, threading.Event) and lost.is_set():
+        return str(getattr(bus, "lost_reason", "") or "connection lost")
+    return None
 
 
 def parse_serve_url(url: str) -> tuple[str, int]:

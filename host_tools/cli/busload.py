@@ -7,6 +7,7 @@ import json
 import click
 
 from host_tools.busload import DEFAULT_LIMIT, DEFAULT_TELEMETRY_HZ, compute_busload, format_table
+from host_tools.cli.params import Real
 
 
 @click.command("busload")
@@ -29,7 +30,7 @@ from host_tools.busload import DEFAULT_LIMIT, DEFAULT_TELEMETRY_HZ, compute_busl
 )
 @click.option(
     "--events-per-s",
-    type=click.FloatRange(0, 1000),
+    type=Real(0, 1000, "1/s"),
     default=10.0,
     show_default=True,
     help="Command (and ack) allowance per node [1/s].",

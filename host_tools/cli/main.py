@@ -22,9 +22,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "speed": ("host_tools.cli.speed", "Body distance and speed from a telemetry log."),
     "figures": ("host_tools.cli.figures", "Regenerate the paper-reproduction figures in docs/."),
     "gait": ("host_tools.cli.ops", "Upload or read the gait."),
-    "start": ("host_tools.cli.ops", "Stand, then run."),
+    "start": ("host_tools.cli.start", "Stand, run, and (with --hold) stop normally."),
     "stop": ("host_tools.cli.ops", "Finish the cycle and stand."),
-    "estop": ("host_tools.cli.ops", "Emergency stop (PWM 0 on the next tick)."),
+    "estop": ("host_tools.cli.estop", "Emergency stop (PWM 0 on the next tick)."),
     "clear": ("host_tools.cli.ops", "Clear a latched fault (to IDLE)."),
     "status": ("host_tools.cli.ops", "Print the board's status."),
 }

@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 
 from host_tools.cli.law_options import law_from_options, law_options
+from host_tools.cli.params import Real
 from host_tools.plant import model
 from host_tools.plant.forces import ForceLaw
 
@@ -48,12 +49,12 @@ def _range_text(lo: float, hi: float) -> str:
 
 @click.command(name="model")
 @click.option("--gait", type=click.Choice(sorted(model.GAITS)), help="A named gait of the paper.")
-@click.option("--theta-s", type=float, help="Slow-phase extent [rad], allowed [0, 2].")
-@click.option("--theta-0", type=float, help="Slow-phase centre [rad], allowed [-2, 2].")
-@click.option("--dc", type=float, help="Duty cycle, allowed (0, 1]; landscape default 0.5.")
+@click.option("--theta-s", type=Real(unit="rad"), help="Slow-phase extent [rad], allowed [0, 2].")
+@click.option("--theta-0", type=Real(unit="rad"), help="Slow-phase centre [rad], allowed [-2, 2].")
+@click.option("--dc", type=Real(), help="Duty cycle, allowed (0, 1]; landscape default 0.5.")
 @click.option(
     "--omega",
-    type=float,
+    type=Real(unit="rad/s"),
     default=model.OMEGA_RAD_S,
     show_default=True,
     help="Cycle-averaged limb frequency [rad/s], allowed (0, 20].",

@@ -1,11 +1,14 @@
-"""Operator commands: ``gait set/get``, ``start``, ``stop``, ``estop``, ``clear``, ``status``.
+"""Operator commands: ``gait set/get``, ``stop``, ``clear``, ``status``.
 
+``start`` lives in :mod:`host_tools.cli.start`, ``estop`` in :mod:`host_tools.cli.estop`.
 Every command takes the bus options ``--interface --channel --bitrate`` (python-can's
 configuration file and ``CAN_*`` environment variables apply to what is not given; with
 nothing configured the bus is ``remote`` on ``ws://127.0.0.1:54701/``, i.e. a running
-``sandbot emulate``), ``--node``, ``--timeout`` (answer timeout, 0.01..60 s) and ``--json``.
+``sandbot emulate``), ``--node``, ``--timeout`` (bound on each bus operation, connecting
+included, 0.01..60 s) and ``--json``.
 
-Exit codes: 0 ok; 1 the board rejected the command, no answer, or no bus; 2 usage error or
+Exit codes: 0 ok; 1 the board rejected the command (the message gives the board's state
+and the next step), no answer within ``--timeout``, no bus or a lost bus; 2 usage error or
 a value outside its range (the message names the range).
 """
 
@@ -13,90 +16,31 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any
 
 import click
 
-from firmware.config import PRESETS
-from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
-from host_tools.protocol import Ack, ProtocolError
-from host_tools.transports import TransportError, open_bus
+from firmware.config import PRESETS, Gait
+from firmware.states import ResultCode
+from host_tools.cli.buslink import bus_options, connect, latest_status
+from host_tools.cli.hints import explain_rejection, fault_names
+from host_tools.cli.params import Real
+from host_tools.client import CommandRejected, SandbotClient
+from host_tools.protocol import Ack
 
 
-def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
-    """The shared bus, node, timeout and output options."""
-    options = [
-        click.option(
-            "--interface",
-            default=None,
-            help="python-can interface (default: config/env, else remote).",
-        ),
-        click.option(
-            "--channel",
-            default=None,
-            help="python-can channel (remote default ws://127.0.0.1:54701/).",
-        ),
-        click.option(
-            "--bitrate",
-            type=click.IntRange(10_000, 1_000_000),
-            default=None,
-            help="Bit rate [bit/s].",
-        ),
-        click.option(
-            "--node",
-            type=click.IntRange(1, 15),
-            default=1,
-            show_default=True,
-            help="Board node id.",
-        ),
-        click.option(
-            "--timeout",
-            type=click.FloatRange(0.01, 60),
-            default=1.0,
-            show_default=True,
-            help="Answer timeout [s].",
-        ),
-        click.option("--json", "as_json", is_flag=True, help="Print JSON."),
-    ]
-    for option in reversed(options):
-        f = option(f)
-    return f
-
-
-@contextmanager
-def connect(
-    interface: str | None, channel: str | None, bitrate: int | None, node: int, timeout: float
-) -> Iterator[SandbotClient]:
-    """A client on the chosen bus; turns every failure into a clean exit code."""
-    try:
-        bus = open_bus(interface, channel, bitrate, node_id=node)
-    except TransportError as exc:
-        raise click.UsageError(str(exc)) from None
-    except ConnectionError as exc:
-        raise click.ClickException(str(exc)) from None
-    try:
-        with SandbotClient(bus, node_id=node, ack_timeout_s=timeout) as client:
-            try:
-                yield client
-            except (CommandRejected, CommandTimeout) as exc:
-                raise click.ClickException(str(exc)) from None
-            except ProtocolError as exc:
-                raise click.UsageError(str(exc)) from None
-    finally:
-        bus.shutdown()
-
-
-def _ack_dict(ack: Ack, name: str) -> dict[str, Any]:
+def ack_dict(ack: Ack, name: str) -> dict[str, Any]:
     return {"command": name, "node": ack.node_id, "seq": ack.seq, "result": ack.result.name}
 
 
-def _report(as_json: bool, data: dict[str, Any], text: str) -> None:
+def report(as_json: bool, data: dict[str, Any], text: str) -> None:
     click.echo(json.dumps(data) if as_json else text)
 
 
-def _simple(name: str, action: Callable[[SandbotClient], Ack], done: str) -> Callable[..., None]:
+def _simple(
+    name: str, action: str, send: Callable[[SandbotClient], Ack], done: str
+) -> Callable[..., None]:
     @bus_options
     def command(
         interface: str | None,
@@ -106,9 +50,9 @@ def _simple(name: str, action: Callable[[SandbotClient], Ack], done: str) -> Cal
         timeout: float,
         as_json: bool,
     ) -> None:
-        with connect(interface, channel, bitrate, node, timeout) as client:
-            ack = action(client)
-            _report(as_json, _ack_dict(ack, name), f"node {node}: {done} ({ack.result.name})")
+        with connect(interface, channel, bitrate, node, timeout, action) as client:
+            ack = send(client)
+            report(as_json, ack_dict(ack, name), f"node {node}: {done} ({ack.result.name})")
 
     return command
 
@@ -119,6 +63,16 @@ def gait_cli() -> None:
     """Upload or read the gait."""
 
 
+def held_gait(theta_s: float, theta_0: float, d_c: float, omega: float) -> Gait:
+    """The gait the board holds for these values: GAIT_CMD's resolution (1 mrad, 0.001 and
+    0.01 rad/s), rounded as the firmware's own helper rounds (``Gait.to_protocol``)."""
+    return Gait.from_protocol(*Gait(theta_s, theta_0, d_c, omega).to_protocol())
+
+
+def _fmt_gait(g: Gait) -> str:
+    return f"{{theta_s {g.theta_s:.3f} rad, theta_0 {g.theta_0:.3f} rad, d_c {g.d_c:.3f}}} at {g.omega:.2f} rad/s"
+
+
 @gait_cli.command("set")
 @click.option(
     "--preset",
@@ -126,11 +80,18 @@ def gait_cli() -> None:
     default=None,
     help="A named gait (omega 8 rad/s unless --omega).",
 )
-@click.option("--theta-s", type=float, default=None, help="Slow-phase extent [rad], [0, 2].")
-@click.option("--theta-0", type=float, default=None, help="Slow-phase centre [rad], [-2, 2].")
-@click.option("--dc", type=float, default=None, help="Duty cycle, [0.05, 0.95].")
 @click.option(
-    "--omega", type=float, default=None, help="Limb frequency [rad/s], (0, 20] (default 8)."
+    "--theta-s", type=Real(unit="rad"), default=None, help="Slow-phase extent [rad], [0, 2]."
+)
+@click.option(
+    "--theta-0", type=Real(unit="rad"), default=None, help="Slow-phase centre [rad], [-2, 2]."
+)
+@click.option("--dc", type=Real(), default=None, help="Duty cycle, [0.05, 0.95].")
+@click.option(
+    "--omega",
+    type=Real(unit="rad/s"),
+    default=None,
+    help="Limb frequency [rad/s], (0, 20] (default 8).",
 )
 @bus_options
 def gait_set(
@@ -146,7 +107,10 @@ def gait_set(
     timeout: float,
     as_json: bool,
 ) -> None:
-    """Upload a gait: --preset NAME, or --theta-s X --theta-0 Y --dc Z [--omega W]."""
+    """Upload a gait: --preset NAME, or --theta-s X --theta-0 Y --dc Z [--omega W].
+
+    Prints the values the board holds: GAIT_CMD carries 1 mrad, 0.001 and 0.01 rad/s steps.
+    """
     given = [v is not None for v in (theta_s, theta_0, dc)]
     if preset is not None:
         if any(given):
@@ -158,22 +122,36 @@ def gait_set(
     else:
         raise click.UsageError("give --preset NAME, or all of --theta-s, --theta-0 and --dc")
     assert theta_s is not None and theta_0 is not None and dc is not None
-    with connect(interface, channel, bitrate, node, timeout) as client:
-        ack = client.set_gait(theta_s, theta_0, dc, om)
-        data = _ack_dict(ack, "GAIT_CMD") | {
-            "theta_s": theta_s,
-            "theta_0": theta_0,
-            "d_c": dc,
-            "omega": om,
+    with connect(interface, channel, bitrate, node, timeout, "gait set") as client:
+        try:
+            ack = client.set_gait(theta_s, theta_0, dc, om)
+        except CommandRejected as exc:
+            if exc.reason != ResultCode.LEG_SPEED_TOO_HIGH:
+                raise
+            q = held_gait(theta_s, theta_0, dc, om)
+            speeds = f"slow phase {q.omega_s:.2f} rad/s, fast phase {q.omega_f:.2f} rad/s"
+            raise click.ClickException(
+                f"{explain_rejection(exc, latest_status(client), 'gait set')} ({speeds})"
+            ) from None
+        q = held_gait(theta_s, theta_0, dc, om)
+        data = ack_dict(ack, "GAIT_CMD") | {
+            "theta_s": q.theta_s,
+            "theta_0": q.theta_0,
+            "d_c": q.d_c,
+            "omega": q.omega,
+            "requested": {"theta_s": theta_s, "theta_0": theta_0, "d_c": dc, "omega": om},
         }
-        _report(
+        rounded = (q.theta_s, q.theta_0, q.d_c, q.omega) != (theta_s, theta_0, dc, om)
+        note = " (rounded to the frame's resolution)" if rounded else ""
+        report(
             as_json,
             data,
-            f"node {node}: gait {{{theta_s}, {theta_0}, {dc}}} at {om} rad/s accepted (seq {ack.seq})",
+            f"node {node}: gait {_fmt_gait(q)} accepted (seq {ack.seq}){note}",
         )
 
 
-def _full_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
+def full_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
+    """STATUS, STATUS_COUNTERS and GAIT_STATUS of the client's node as one dict."""
     st = client.wait_status(timeout=max(timeout, 0.3))
     deadline = time.monotonic() + 0.3
     while (client.counters is None or client.gait_status is None) and time.monotonic() < deadline:
@@ -181,7 +159,7 @@ def _full_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
     out: dict[str, Any] = {
         "node": st.node_id,
         "state": st.state.name,
-        "faults": [f.name for f in type(st.faults) if f and f in st.faults],
+        "faults": fault_names(st.faults),
         "active_gait_seq": st.active_gait_seq,
         "tick": st.tick,
         "tick_period_us": st.tick_period_us,
@@ -207,6 +185,11 @@ def _full_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
     return out
 
 
+def no_gait(g: dict[str, Any]) -> bool:
+    """True for the GAIT_STATUS of a board that has accepted no gait (all zero)."""
+    return bool(g["seq"] == 0 and g["omega"] == 0)
+
+
 @gait_cli.command("get")
 @bus_options
 def gait_get(
@@ -218,78 +201,28 @@ def gait_get(
     as_json: bool,
 ) -> None:
     """Print the gait in use (from GAIT_STATUS)."""
-    with connect(interface, channel, bitrate, node, timeout) as client:
-        st = _full_status(client, timeout)
+    with connect(interface, channel, bitrate, node, timeout, "gait get") as client:
+        st = full_status(client, timeout)
         g = st.get("gait")
         if g is None:
             raise click.ClickException(f"no GAIT_STATUS from node {node}")
         text = (
-            f"node {node}: no gait accepted yet"
-            if g["seq"] == 0 and g["omega"] == 0
+            f"node {node}: no gait accepted yet (run `sandbot gait set`)"
+            if no_gait(g)
             else f"node {node}: {{theta_s {g['theta_s']}, theta_0 {g['theta_0']}, d_c {g['d_c']}}} at {g['omega']} rad/s (seq {g['seq']})"
         )
-        _report(as_json, g | {"node": node}, text)
+        report(as_json, g | {"node": node}, text)
 
 
 # ---- modes ------------------------------------------------------------------------------------
-@click.command("start")
-@click.option(
-    "--hold",
-    type=click.FloatRange(0, 1e6),
-    default=0.0,
-    show_default=True,
-    help="Keep sending the heartbeat this long [s] before exiting (the watchdog stops the robot once heartbeats end).",
-)
-@bus_options
-def start_cli(
-    hold: float,
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    node: int,
-    timeout: float,
-    as_json: bool,
-) -> None:
-    """Stand, then run the uploaded gait."""
-    with connect(interface, channel, bitrate, node, timeout) as client:
-        ack = client.start(timeout=max(5.0, timeout))
-        _report(
-            as_json,
-            _ack_dict(ack, "MODE_CMD") | {"requested": "RUN"},
-            f"node {node}: running (seq {ack.seq})",
-        )
-        if hold:
-            time.sleep(hold)
-
-
 stop_cli = click.command("stop")(
-    _simple("MODE_CMD", lambda c: c.stop(), "stopping at the end of the cycle")
+    _simple("MODE_CMD", "stop", lambda c: c.stop(), "stopping at the end of the cycle")
 )
 stop_cli.help = "Finish the cycle, then stand."
-clear_cli = click.command("clear")(_simple("MODE_CMD", lambda c: c.clear(), "faults cleared, IDLE"))
+clear_cli = click.command("clear")(
+    _simple("MODE_CMD", "clear", lambda c: c.clear(), "faults cleared, IDLE")
+)
 clear_cli.help = "Clear latched faults (to IDLE)."
-
-
-@click.command("estop")
-@click.option("--all", "broadcast", is_flag=True, help="Broadcast ESTOP_ALL to every node.")
-@bus_options
-def estop_cli(
-    broadcast: bool,
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    node: int,
-    timeout: float,
-    as_json: bool,
-) -> None:
-    """Emergency stop: PWM 0 on the next tick, ESTOP fault latched."""
-    with connect(interface, channel, bitrate, node, timeout) as client:
-        ack = client.estop(broadcast=broadcast)
-        _report(
-            as_json,
-            _ack_dict(ack, "ESTOP_ALL" if broadcast else "ESTOP"),
-            f"node {node}: emergency stop ({ack.result.name})",
-        )
 
 
 @click.command("status")
@@ -303,8 +236,8 @@ def status_cli(
     as_json: bool,
 ) -> None:
     """Print the board's state, faults, gait and counters."""
-    with connect(interface, channel, bitrate, node, timeout) as client:
-        st = _full_status(client, timeout)
+    with connect(interface, channel, bitrate, node, timeout, "status") as client:
+        st = full_status(client, timeout)
         if as_json:
             click.echo(json.dumps(st))
             return
@@ -314,7 +247,9 @@ def status_cli(
         if "gait" in st:
             g = st["gait"]
             lines.append(
-                f"  gait {{{g['theta_s']}, {g['theta_0']}, {g['d_c']}}} at {g['omega']} rad/s (seq {g['seq']})"
+                "  no gait accepted yet"
+                if no_gait(g)
+                else f"  gait {{{g['theta_s']}, {g['theta_0']}, {g['d_c']}}} at {g['omega']} rad/s (seq {g['seq']})"
             )
         if "counters" in st:
             c = st["counters"]

@@ -1,0 +1,140 @@
+"""The bus side of the operator commands: shared options, connecting, and error messages.
+
+:func:`connect` turns every way a bus operation can fail into one line and an exit code:
+a bad option or URL exits 2 (the message names the allowed range); a bus that cannot be
+opened, a lost connection, no answer within ``--timeout`` or a rejected command exit 1.
+A rejection is printed with the board's state and the next step (:mod:`host_tools.cli.hints`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import can
+import click
+
+from host_tools.cli.hints import explain_rejection, state_text
+from host_tools.cli.params import Real
+from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
+from host_tools.protocol import ProtocolError, Status
+from host_tools.transports import TransportError, bus_lost, open_bus
+
+TIMEOUT = Real(0.01, 60, "s")
+
+
+def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """The shared bus, node, timeout and output options."""
+    options = [
+        click.option(
+            "--interface",
+            default=None,
+            help="python-can interface (default: config/env, else remote).",
+        ),
+        click.option(
+            "--channel",
+            default=None,
+            help="python-can channel (remote default ws://127.0.0.1:54701/).",
+        ),
+        click.option(
+            "--bitrate",
+            type=click.IntRange(10_000, 1_000_000),
+            default=None,
+            help="Bit rate [bit/s].",
+        ),
+        click.option(
+            "--node",
+            type=click.IntRange(1, 15),
+            default=1,
+            show_default=True,
+            help="Board node id.",
+        ),
+        click.option(
+            "--timeout",
+            type=TIMEOUT,
+            default=1.0,
+            show_default=True,
+            help="Bound on each bus operation, connecting included [s], 0.01..60.",
+        ),
+        click.option("--json", "as_json", is_flag=True, help="Print JSON."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def open_checked(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    node: int | None,
+    timeout: float,
+    **kwargs: Any,
+) -> can.BusABC:
+    """:func:`open_bus`, with a bad option as a usage error and no bus as exit 1."""
+    try:
+        return open_bus(interface, channel, bitrate, node_id=node, timeout=timeout, **kwargs)
+    except TransportError as exc:
+        raise click.UsageError(str(exc)) from None
+    except ConnectionError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+def lost_message(bus: can.BusABC, node: int) -> str | None:
+    """``node N: lost the CAN bus (...)`` if the bus went away, else None."""
+    why = bus_lost(bus)
+    return None if why is None else f"node {node}: lost the CAN bus {bus.channel_info} ({why})"
+
+
+def latest_status(client: SandbotClient, wait_s: float = 0.3) -> Status | None:
+    """The board's latest STATUS, waiting up to ``wait_s`` for one; None if none came."""
+    if client.status is not None:
+        return client.status
+    try:
+        return client.wait_status(timeout=wait_s)
+    except CommandTimeout:
+        return None
+
+
+@contextmanager
+def connect(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    node: int,
+    timeout: float,
+    action: str = "",
+) -> Iterator[SandbotClient]:
+    """A client on the chosen bus; turns every failure into one line and an exit code.
+
+    ``action`` names the CLI command (``start``, ``gait set`` ...) for the rejection hints.
+    """
+    bus = open_checked(interface, channel, bitrate, node, timeout)
+    try:
+        with SandbotClient(bus, node_id=node, ack_timeout_s=timeout) as client:
+            try:
+                yield client
+            except CommandRejected as exc:
+                raise click.ClickException(
+                    explain_rejection(exc, latest_status(client), action)
+                ) from None
+            except CommandTimeout as exc:
+                raise click.ClickException(lost_message(bus, node) or str(exc)) from None
+            except can.CanError as exc:  # a send on a lost bus
+                raise click.ClickException(lost_message(bus, node) or str(exc)) from None
+            except ProtocolError as exc:
+                raise click.UsageError(str(exc)) from None
+    finally:
+        bus.shutdown()
+
+
+__all__ = [
+    "TIMEOUT",
+    "bus_options",
+    "connect",
+    "latest_status",
+    "lost_message",
+    "open_checked",
+    "state_text",
+]
