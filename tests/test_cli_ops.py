@@ -51,7 +51,9 @@ def test_gait_set_get_start_status_stop_estop_clear(channel: tuple[str, Emulator
     assert code == 0 and json.loads(out)["requested"] == "RUN"
     code, out = run(ch, "status", "--json")
     st = json.loads(out)
-    assert code == 0 and st["state"] != "IDLE" and st["gait"]["omega"] == 6.0  # standing or running
+    # a hold ends at rest: STOPPING -> STAND -> IDLE, no fault (the watchdog guards STAND)
+    assert code == 0 and st["state"] == "IDLE" and st["faults"] == []
+    assert st["gait"]["omega"] == 6.0
     code, out = run(ch, "status")
     assert code == 0 and "node 1:" in out and "rx" in out
     code, out = run(ch, "estop", "--json")

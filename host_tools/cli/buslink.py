@@ -84,7 +84,8 @@ def open_checked(
 def lost_message(bus: can.BusABC, node: int) -> str | None:
     """``node N: lost the CAN bus (...)`` if the bus went away, else None."""
     why = bus_lost(bus)
-    return None if why is None else f"node {node}: lost the CAN bus {bus.channel_info} ({why})"
+    where = getattr(bus, "channel", None) or bus.channel_info
+    return None if why is None else f"node {node}: lost the CAN bus {where} ({why})"
 
 
 def latest_status(client: SandbotClient, wait_s: float = 0.3) -> Status | None:

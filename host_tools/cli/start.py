@@ -7,8 +7,10 @@
   watchdog then stops the robot (controlled stop, FAULT WATCHDOG). The message says so.
 - With ``--hold S`` heartbeats continue for S seconds; every state change seen meanwhile
   (a stop or e-stop from another host, a fault, the watchdog) is printed as it happens. At
-  the end, or on Ctrl-C, STOP is sent and the command waits for STOPPING -> STAND. Exit 0
-  only if the robot ran the whole hold and stood without a fault.
+  the end, or on Ctrl-C, STOP is sent and the command waits for STOPPING -> STAND, then
+  requests IDLE (legs unpowered): the watchdog guards STAND too, so a board left standing
+  would fault as soon as the heartbeats end. Exit 0 only if the robot ran the whole hold
+  and came to rest without a fault.
 - A lost bus or a board that stops sending STATUS (frozen) ends the command (exit 1).
 """
 
@@ -47,6 +49,7 @@ class _Run:
     def __init__(self, node: int, as_json: bool) -> None:
         self.node, self.as_json = node, as_json
         self.t0 = time.monotonic()
+        self.hold_t0 = self.t0  # set when RUN is confirmed
         self.events: list[dict[str, Any]] = []
         self.last: tuple[State, int] | None = None
 
@@ -85,9 +88,15 @@ def _interruptible() -> Iterator[None]:
 
 
 def _watch(
-    client: SandbotClient, run: _Run, until: float, stale_s: float, done: Callable[[Status], bool]
+    client: SandbotClient,
+    run: _Run,
+    until: float,
+    stale_s: float,
+    done: Callable[[Status], bool],
+    explain: bool = False,
 ) -> tuple[Status | None, str]:
-    """Follow STATUS until ``until`` (monotonic) or ``done(status)``.
+    """Follow STATUS until ``until`` (monotonic) or ``done(status)``, printing changes
+    (with their likely cause if ``explain``: only during the hold, where we send nothing).
 
     Returns (last status, "") or (last status, why it ended early: "lost", "stale").
     """
@@ -103,8 +112,7 @@ def _watch(
                 return st, "stale"
             continue
         last_heard = time.monotonic()
-        external = "" if st.state == State.RUN else _cause(st)
-        run.seen(st, external)
+        run.seen(st, _cause(st) if explain else "")
         if done(st):
             return st, ""
     return st, ""
@@ -118,8 +126,9 @@ def _cause(st: Status) -> str:
     return ""
 
 
-def _end_early(run: _Run, client: SandbotClient, why: str, hold: float, stale_s: float) -> str:
-    ran = run.elapsed()
+def _end_early(
+    run: _Run, client: SandbotClient, why: str, hold: float, stale_s: float, ran: float
+) -> str:
     if why == "lost":
         return f"{lost_message(client.bus, run.node)} after {ran:.2f} s of the {hold:g} s hold; the board's watchdog stops the robot"
     if why == "stale":
@@ -129,7 +138,11 @@ def _end_early(run: _Run, client: SandbotClient, why: str, hold: float, stale_s:
 
 
 def _stop_normally(client: SandbotClient, run: _Run, stale_s: float) -> tuple[bool, str]:
-    """Send STOP and follow STOPPING -> STAND. (ok, message)."""
+    """Send STOP, follow STOPPING -> STAND, then rest in IDLE. (ok, message).
+
+    IDLE because the watchdog guards STAND too: a board left standing faults (WATCHDOG)
+    as soon as this command's heartbeats end.
+    """
     try:
         client.stop()
     except CommandRejected as exc:
@@ -147,7 +160,22 @@ def _stop_normally(client: SandbotClient, run: _Run, stale_s: float) -> tuple[bo
         return False, lost_message(client.bus, run.node) or "no STATUS while stopping"
     if st is None or st.state != State.STAND:
         return False, f"did not reach STAND after STOP; board is {state_text(st)}"
-    return True, f"stopped normally (STAND) after {run.elapsed():.2f} s"
+    took = time.monotonic() - run.hold_t0
+    try:
+        client.clear()
+    except CommandRejected as exc:
+        return (
+            False,
+            f"stood, but IDLE was refused ({exc.reason.name}); board is {state_text(latest_status(client))}",
+        )
+    except (CommandTimeout, can.CanError) as exc:
+        return False, lost_message(client.bus, run.node) or f"IDLE after STAND: {exc}"
+    st, why = _watch(
+        client, run, time.monotonic() + stale_s + 0.5, stale_s, lambda s: s.state != State.STAND
+    )
+    if why or st is None or st.state != State.IDLE:
+        return False, f"stood, but did not rest in IDLE; board is {state_text(st)}"
+    return True, f"stopped normally (STAND) after {took:.2f} s, then IDLE (at rest, no watchdog)"
 
 
 @click.command("start")
@@ -156,7 +184,8 @@ def _stop_normally(client: SandbotClient, run: _Run, stale_s: float) -> tuple[bo
     type=Real(0, 1e6, "s"),
     default=None,
     help=(
-        "Keep the robot running this long [s], then stop it normally (STOP, then STAND); "
+        "Keep the robot running this long [s], then stop it normally (STOP; STOPPING to "
+        "STAND at the end of the cycle; then IDLE, so the watchdog has nothing to guard); "
         "Ctrl-C stops it early. Without --hold the command returns at once and the "
         "board's watchdog stops the robot once the heartbeats end."
     ),
@@ -226,6 +255,7 @@ def cli(
                     "`sandbot start --hold SECONDS` (stops normally at the end, or on Ctrl-C)."
                 )
             return
+        run.hold_t0 = time.monotonic()
         run.say(f"running (seq {ack.seq}); holding {hold:g} s (Ctrl-C stops it normally)")
         ok, end, ran, interrupted = _hold(client, run, hold, stale_s)
         data |= {"ran_s": round(ran, 3), "interrupted": interrupted, "ok": ok, "end": end}
@@ -233,7 +263,7 @@ def cli(
         if as_json:
             click.echo(json.dumps(data))
         else:
-            click.echo(end if end.startswith("node ") else f"node {node}: {end}")
+            click.echo(end if end.startswith("node ") else f"node {node}: {end}", err=not ok)
         if not ok:
             raise click.exceptions.Exit(1)
 
@@ -245,15 +275,17 @@ def _hold(
     with _interruptible():
         interrupted = False
         try:
-            st, why = _watch(client, run, run.t0 + hold, stale_s, lambda s: s.state != State.RUN)
+            st, why = _watch(
+                client, run, run.hold_t0 + hold, stale_s, lambda s: s.state != State.RUN, True
+            )
         except KeyboardInterrupt:
             interrupted, st, why = True, client.status, ""
-        ran = run.elapsed()
+        ran = time.monotonic() - run.hold_t0
         if not why and st is not None and st.state != State.RUN and not interrupted:
             why = "stopped"
         try:
             if why in ("lost", "stale"):
-                return False, _end_early(run, client, why, hold, stale_s), ran, interrupted
+                return False, _end_early(run, client, why, hold, stale_s, ran), ran, interrupted
             if why == "stopped":  # by someone else: follow it to its end, then say so
                 if st is not None and st.state == State.STOPPING:
                     st, _ = _watch(
@@ -263,7 +295,7 @@ def _hold(
                         stale_s,
                         lambda s: s.state not in (State.RUN, State.STOPPING),
                     )
-                return False, _end_early(run, client, why, hold, stale_s), ran, interrupted
+                return False, _end_early(run, client, why, hold, stale_s, ran), ran, interrupted
             ok, end = _stop_normally(client, run, stale_s)
         except KeyboardInterrupt:
             return (

@@ -1,0 +1,187 @@
+"""How ``start`` begins and ends, and what rejections say (issue 9, observations 2, 5, 8).
+
+In-process: click's runner against a real-time emulator on a virtual channel; another host
+is a SandbotClient on the same channel.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import threading
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from firmware.emulator import Emulator
+from firmware.states import Fault, State
+from host_tools.cli.main import main
+from host_tools.client import SandbotClient
+
+_channels = itertools.count()
+
+
+class Bench:
+    def __init__(self, nodes: int = 1) -> None:
+        self.ch = f"cli-run-{next(_channels)}"
+        self.emu = Emulator(n_robots=nodes, channel=self.ch)
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self.emu.run_realtime, args=(60.0, self._stop))
+        self._t.start()
+
+    def run(self, *args: str) -> tuple[int, str]:
+        r = CliRunner().invoke(main, [*args, "--interface", "virtual", "--channel", self.ch])
+        assert "Traceback" not in r.output
+        assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
+        return r.exit_code, r.output
+
+    def state(self, robot: int = 0) -> State:
+        return State(int(self.emu.firmware.state[robot]))
+
+    def faults(self, robot: int = 0) -> Fault:
+        return Fault(int(self.emu.firmware.faults[robot]))
+
+    def later(self, delay_s: float, action: str) -> threading.Thread:
+        """Another host sends ``action`` (stop/estop) after ``delay_s``."""
+
+        def other() -> None:
+            time.sleep(delay_s)
+            bus = can.Bus(interface="virtual", channel=self.ch)
+            try:
+                with SandbotClient(bus, heartbeat=False) as c:
+                    c.stop() if action == "stop" else c.estop()
+            finally:
+                bus.shutdown()
+
+        t = threading.Thread(target=other)
+        t.start()
+        return t
+
+    def close(self) -> None:
+        self._stop.set()
+        self._t.join(5)
+        self.emu.close()
+
+
+@pytest.fixture
+def bench() -> Iterator[Bench]:
+    b = Bench()
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def test_start_without_a_gait_refuses_before_sending(bench: Bench) -> None:
+    code, out = bench.run("start", "--hold", "1")
+    assert code == 1 and "no gait accepted" in out and "sandbot gait set" in out
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
+    code, out = bench.run("status", "--json")
+    assert json.loads(out)["counters"]["cmd_rejected"] == 0
+
+
+def test_hold_ends_with_a_normal_stop(bench: Bench) -> None:
+    assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
+    code, out = bench.run("start", "--hold", "0.5")
+    assert code == 0, out
+    assert "holding 0.5 s" in out and "stopped normally (STAND)" in out
+    assert "then IDLE" in out
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
+    time.sleep(0.5)  # longer than the watchdog timeout: at rest, nothing to fault
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
+    code, out = bench.run("start", "--hold", "0.3", "--json")  # again
+    d = json.loads(out)
+    assert code == 0 and d["ok"] and d["final_state"] == "IDLE" and d["requested"] == "RUN"
+    assert [e["state"] for e in d["events"]][-3:] == ["STOPPING", "STAND", "IDLE"]
+
+
+def test_plain_start_says_the_watchdog_will_stop_it(bench: Bench) -> None:
+    assert bench.run("gait", "set", "--preset", "hgk")[0] == 0
+    code, out = bench.run("start")
+    assert code == 0 and "running" in out
+    assert "watchdog" in out and "--hold" in out
+
+
+def test_a_stop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
+    assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
+    other = bench.later(0.8, "stop")
+    code, out = bench.run("start", "--hold", "20")
+    other.join(5)
+    assert code == 1, out
+    assert "STOPPING" in out and "STAND" in out and "did not run the whole hold" in out
+    assert "stopped normally" not in out
+
+
+def test_an_estop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
+    assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
+    other = bench.later(0.8, "estop")
+    code, out = bench.run("start", "--hold", "20")
+    other.join(5)
+    assert code == 1, out
+    assert "FAULT (ESTOP)" in out and "did not run the whole hold" in out
+    assert "running" not in out.splitlines()[-1]
+
+
+def test_rejections_give_the_state_and_the_next_step(bench: Bench) -> None:
+    assert bench.run("estop")[0] == 0
+    code, out = bench.run("gait", "set", "--preset", "sgk")
+    assert code == 1 and "WRONG_STATE" in out and "FAULT (ESTOP)" in out
+    assert "sandbot clear" in out
+    code, out = bench.run("start")
+    assert code == 1 and "sandbot clear" in out or "sandbot gait set" in out
+    code, out = bench.run("stop")
+    assert code == 1 and "WRONG_STATE" in out and "sandbot clear" in out
+    assert bench.run("clear")[0] == 0
+    code, out = bench.run("stop")
+    assert code == 1 and "board is IDLE" in out and "nothing to stop" in out
+
+
+def test_leg_speed_rejection_gives_the_speeds_and_the_limit(bench: Bench) -> None:
+    code, out = bench.run(
+        "gait", "set", "--theta-s", "0.1", "--theta-0", "0", "--dc", "0.95", "--omega", "3"
+    )
+    assert code == 1 and "LEG_SPEED_TOO_HIGH" in out
+    assert "max_leg_speed (30 rad/s" in out and "fast phase" in out and "board is IDLE" in out
+
+
+def test_gait_set_echoes_the_values_the_board_holds(bench: Bench) -> None:
+    code, out = bench.run(
+        "gait", "set", "--theta-s", "1.23456", "--theta-0", "-0.4996", "--dc", "0.55012", "--json"
+    )
+    assert code == 0, out
+    d = json.loads(out)
+    assert (d["theta_s"], d["theta_0"], d["d_c"], d["omega"]) == (1.235, -0.5, 0.55, 8.0)
+    assert d["requested"]["theta_s"] == 1.23456
+    code, out = bench.run("gait", "get", "--json")
+    g = json.loads(out)
+    assert (g["theta_s"], g["theta_0"], g["d_c"]) == pytest.approx((1.235, -0.5, 0.55), abs=1e-9)
+    code, out = bench.run("gait", "set", "--theta-s", "1.23456", "--theta-0", "0", "--dc", "0.5")
+    assert "theta_s 1.235 rad" in out and "rounded" in out
+
+
+def test_estop_all_reports_every_node() -> None:
+    b = Bench(nodes=3)
+    try:
+        code, out = b.run("estop", "--all")
+        assert code == 0, out
+        assert [line.split(":")[0] for line in out.strip().splitlines()] == [
+            "node 1",
+            "node 2",
+            "node 3",
+        ]
+        assert all(b.state(r) == State.FAULT for r in range(3))
+        code, out = b.run("estop", "--all", "--json")
+        assert code == 0 and [n["node"] for n in json.loads(out)["nodes"]] == [1, 2, 3]
+    finally:
+        b.close()
+
+
+def test_estop_all_with_nobody_there_exits_1() -> None:
+    r = CliRunner().invoke(
+        main,
+        ["estop", "--all", "--interface", "virtual", "--channel", "t-empty", "--timeout", "0.2"],
+    )
+    assert r.exit_code == 1 and "no node answered ESTOP_ALL" in r.output
