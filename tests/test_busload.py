@@ -86,3 +86,17 @@ def test_heartbeat_period_sets_the_heartbeat_row() -> None:
     assert rows["HOST_HEARTBEAT"].frames_per_s == 3 * 5.0
     base = {m.name: m for m in compute_busload(nodes=3).messages}
     assert all(rows[n] == base[n] for n in rows if n != "HOST_HEARTBEAT")
+
+
+def test_above_100_percent_cannot_work_and_exits_1() -> None:
+    r = CliRunner().invoke(cli, ["--telemetry-hz", "1000", "--nodes", "3"])
+    assert r.exit_code == 1
+    assert "cannot work" in r.stderr and "282.8 %" in r.stderr
+    j = CliRunner().invoke(cli, ["--telemetry-hz", "1000", "--nodes", "3", "--json"])
+    assert j.exit_code == 1 and json.loads(j.stdout)["fits"] is False
+
+
+def test_above_the_design_limit_warns_but_fits() -> None:
+    r = CliRunner().invoke(cli, ["--telemetry-hz", "500"])
+    assert r.exit_code == 0 and "warning" in r.stderr and "40 % design limit" in r.stderr
+    assert "warning" not in CliRunner().invoke(cli, []).stderr

@@ -37,11 +37,32 @@ from host_tools.cli.params import Real
 )
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def cli(bitrate: int, telemetry_hz: int, nodes: int, events_per_s: float, as_json: bool) -> None:
-    """Worst-case bus load (bit stuffing included) of the SandBot protocol."""
+    """Worst-case bus load (bit stuffing included) of the SandBot protocol.
+
+    Exit codes: 0 the configuration fits on the bus (a warning on stderr above the 40 %
+    design limit); 1 above 100 %: the configuration cannot work; 2 usage error.
+    """
     load = compute_busload(bitrate, telemetry_hz, nodes, events_per_s)
+    fits = load.load <= 1.0
     if as_json:
         d = load.to_dict()
         d["limit_percent"] = 100 * DEFAULT_LIMIT
+        d["fits"] = fits
         click.echo(json.dumps(d, indent=2))
     else:
         click.echo(format_table(load))
+    percent = f"{100 * load.load:.1f} %"
+    if not fits:
+        click.echo(
+            f"error: worst-case load {percent} of {bitrate} bit/s: the bus cannot carry this "
+            "configuration, so it cannot work (lower --telemetry-hz, --nodes or "
+            "--events-per-s, or raise --bitrate)",
+            err=True,
+        )
+        raise click.exceptions.Exit(1)
+    if load.load > DEFAULT_LIMIT:
+        click.echo(
+            f"warning: worst-case load {percent} is above the {100 * DEFAULT_LIMIT:.0f} % "
+            "design limit (little room for retransmissions and other traffic)",
+            err=True,
+        )
