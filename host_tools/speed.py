@@ -39,6 +39,7 @@ class Segment:
     t_s: NDArray  # (T,) grid [s]
     position_m: NDArray  # (T,) body position, 0 at the segment start [m]
     seq: int = -1  # ActiveGaitSeq of the segment (-1: unknown)
+    whole_cycles: int = 0  # whole cycles of leg 0 in the segment, before any skipped
 
     def to_dict(self) -> dict:
         return {
@@ -50,6 +51,7 @@ class Segment:
             "distance_m": self.distance_m,
             "average_speed_m_s": self.average_speed_m_s,
             "cycles": self.cycles,
+            "whole_cycles": self.whole_cycles,
         }
 
 
@@ -137,6 +139,8 @@ def segments_from_log(
         ang = np.stack([np.interp(grid, leg.t_s, leg.angle_rad) for leg in legs], axis=-1)
         vel = np.stack([np.interp(grid, leg.t_s, leg.velocity_rad_s) for leg in legs], axis=-1)
         traj = integrate_body(grid, ang, law=law, overlap_rule=overlap_rule, leg_velocity_rad_s=vel)
+        env = np.maximum.accumulate(traj.leg_angle_rad[:, 0])
+        turns = int(np.floor((env[-1] - env[0]) / (2 * np.pi) + 1e-9))
         fig = whole_cycle_speed(traj.t_s, traj.position_m, traj.leg_angle_rad[:, 0], skip_cycles)
         segments.append(
             Segment(
@@ -149,6 +153,7 @@ def segments_from_log(
                 traj.t_s,
                 traj.position_m,
                 seq,
+                turns,
             )
         )
     return segments
@@ -167,13 +172,31 @@ def speed_from_log(
     clock state). Raises :class:`TelemetryError` for an unusable log.
     """
     log = read_log(path, node)
+    damage = "".join(f"; {d}" for d in log.damage)  # why an unusable log may be unusable
     if all(leg.tick.size == 0 for leg in log.legs):
-        raise TelemetryError(f"no MOTOR_TELEM frames of node {node} in {path}")
-    segments = segments_from_log(log, law, skip_cycles, overlap_rule)
+        raise TelemetryError(f"no MOTOR_TELEM frames of node {node} in {path}{damage}")
+    try:
+        segments = segments_from_log(log, law, skip_cycles, overlap_rule)
+    except TelemetryError as exc:
+        raise TelemetryError(f"{exc}{damage}") from None
     if not segments:
         raise TelemetryError(
-            f"no segment of {path} has enough samples with the clock running (node {node})"
+            f"no segment of {path} has enough samples with the clock running (node {node}){damage}"
         )
+    warnings = list(log.warnings)
+    if skip_cycles:
+        short = [s for s in segments if s.whole_cycles <= skip_cycles]
+        if len(short) == len(segments):
+            most = max(s.whole_cycles for s in segments)
+            raise TelemetryError(
+                f"--skip-cycles {skip_cycles} leaves no whole cycle to average over: the "
+                f"longest segment of {path} has {most} whole cycle(s)"
+            )
+        for s in short:
+            warnings.append(
+                f"segment seq {s.seq} has {s.whole_cycles} whole cycle(s), not more than "
+                f"--skip-cycles {skip_cycles}: its speed is over the whole segment"
+            )
     distance = float(sum(s.distance_m for s in segments))
     duration = float(sum(s.t_end_s - s.t_start_s for s in segments))
     return SpeedReport(
@@ -183,6 +206,6 @@ def speed_from_log(
         distance,
         duration,
         distance / duration if duration > 0 else 0.0,
-        list(log.warnings),
+        warnings,
         log.tick_period_us,
     )

@@ -1,6 +1,8 @@
 """Reading recorded telemetry logs (.log, .asc, .blf) and decoding them with the DBC.
 
-The log is read with python-can's :class:`can.LogReader` and every frame of the chosen node is
+The log is read with :func:`host_tools.logread.read_frames` (python-can's readers; a malformed
+``.log`` line is skipped and counted, a cut log is read up to the cut and reported in
+``warnings``) and every frame of the chosen node is
 decoded with cantools from ``dbc/sandbot.dbc`` (the ids in the DBC are node 1's; a frame
 belongs to message type ``id >> 4`` of node ``id & 0xF``). From MOTOR_TELEM, STATUS,
 GAIT_STATUS and CLOCK_TELEM it reconstructs:
@@ -25,12 +27,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
 import cantools
 import numpy as np
 from numpy.typing import NDArray
 
 from firmware import DBC_PATH
+from host_tools.logread import LogHealth, LogReadError, read_frames
 
 SUFFIXES = (".log", ".asc", ".blf")
 TICK_MOD = 1 << 16
@@ -90,6 +92,7 @@ class TelemetryLog:
     has_status: bool = True  # STATUS frames present (state and tick period known)
     has_gait_seq: bool = True  # some frame carried an ActiveGaitSeq
     warnings: list[str] = field(default_factory=list)  # one line each, for stderr
+    damage: list[str] = field(default_factory=list)  # truncation, malformed lines (in warnings too)
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
@@ -131,9 +134,9 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
     # one record per decoded frame, in log order: (kind, ticklo|tick|None, timestamp, values)
     records: list[tuple[str, dict, float]] = []
     undecodable = 0
+    health = LogHealth(str(path))
     try:
-        reader = can.LogReader(str(path))
-        for msg in reader:
+        for msg in read_frames(path, health):
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 continue
             if msg.arbitration_id & 0xF != node or (msg.arbitration_id >> 4) not in types:
@@ -147,9 +150,16 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
             records.append((dbmsg.name, dict(values), float(msg.timestamp)))
     except TelemetryError:
         raise
+    except LogReadError as exc:
+        raise TelemetryError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - corrupt file: report, no traceback
         raise TelemetryError(f"cannot read {path}: {exc}") from exc
-    return _reconstruct(path, node, records, undecodable)
+    log = _reconstruct(path, node, records, undecodable)
+    log.damage = health.warnings()
+    log.warnings[:0] = log.damage
+    if undecodable:
+        log.warnings.append(f"{undecodable} frame(s) of node {node} did not decode (skipped)")
+    return log
 
 
 def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:

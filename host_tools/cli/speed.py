@@ -5,7 +5,14 @@ active gait with the clock running (the whole log if it carries neither) is run 
 time-domain plant, which needs only the leg trajectories. What had to be assumed about the
 log (tick period, clock state) is printed as ``warning:`` lines on stderr.
 
-Exit codes: 0 ok, 1 the log cannot be read or holds no usable telemetry, 2 usage error.
+Damaged logs: a log cut short (a ``.log`` whose last line is cut, a ``.blf`` shorter than its
+header records, an ``.asc`` without its ``End TriggerBlock``, a ``.gz`` that ends early) is
+used up to the cut, with a warning naming the frames read (exit 0); a malformed ``.log`` line
+is skipped and counted in a warning. ``--skip-cycles`` that leaves no whole cycle in any
+segment is an error (exit 1); in some segments only, a warning.
+
+Exit codes: 0 ok (possibly with warnings), 1 the log cannot be read, holds no usable
+telemetry, or --skip-cycles leaves nothing to average, 2 usage error.
 """
 
 from __future__ import annotations
@@ -36,7 +43,8 @@ from host_tools.telemetry import TelemetryError
     type=click.IntRange(min=0),
     default=0,
     show_default=True,
-    help="Leg cycles to leave out at the start of each segment (settling).",
+    help="Leg cycles to leave out at the start of each segment (settling); more than the "
+    "log holds is an error.",
 )
 @click.option(
     "--overlap-rule",
@@ -58,7 +66,12 @@ def cli(
     overlap_rule: str,
     as_json: bool,
 ) -> None:
-    """Body distance and average speed per gait segment of a telemetry LOG."""
+    """Body distance and average speed per gait segment of a telemetry LOG.
+
+    A log cut short is used up to the cut, with a warning naming the frames read; malformed
+    .log lines are skipped and counted (warning). --skip-cycles leaving no whole cycle in
+    any segment exits 1. Exit codes: 0 ok, 1 unreadable or unusable log, 2 usage error.
+    """
     try:
         report = speed_from_log(
             log, node, law_from_options(law_name, settings), skip_cycles, overlap_rule

@@ -1,0 +1,196 @@
+"""Reading CAN logs frame by frame, counting what is wrong with them instead of failing.
+
+python-can's readers stop at the first bad line of a ``.log`` (one malformed line rejected
+the whole file) and read a ``.blf`` cut in half silently as a shorter log. Here:
+
+- ``.log`` (candump): a malformed line is skipped and counted (with its line number); a
+  last line without its newline that does not parse means the file was cut.
+- ``.blf``: the header records the file size; a file shorter than that was cut (and a
+  damaged object ends the reading); the frames before it are kept.
+- ``.asc``: python-can's writer (and Vector's tools) end the file with ``End TriggerBlock``;
+  a file without it was cut.
+- ``.gz``: a compressed stream that ends early was cut.
+
+What was found is in a :class:`LogHealth`; its :meth:`LogHealth.warnings` are one line each.
+A log that cannot be read at all raises :class:`LogReadError`.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, BinaryIO, cast
+
+import can
+
+
+class LogReadError(Exception):
+    """The log cannot be read at all (the message says why)."""
+
+
+@dataclass
+class LogHealth:
+    """What reading one log found."""
+
+    path: str
+    frames: int = 0  # frames read (every node, every message)
+    malformed_lines: int = 0  # .log lines skipped because they do not parse
+    first_malformed_line: int = 0  # 1-based line number of the first one (0: none)
+    truncated: str = ""  # why the log looks cut short ("" if it does not)
+
+    def warnings(self) -> list[str]:
+        out = []
+        if self.malformed_lines:
+            out.append(
+                f"{self.path}: skipped {self.malformed_lines} malformed line(s) "
+                f"(first: line {self.first_malformed_line})"
+            )
+        if self.truncated:
+            out.append(
+                f"{self.path} is truncated ({self.truncated}): used the {self.frames} "
+                "frame(s) read before the cut"
+            )
+        return out
+
+
+def _kind(path: Path) -> tuple[str, bool]:
+    """(suffix of the log format, gzipped)."""
+    name = path.name.lower()
+    gz = name.endswith(".gz")
+    if gz:
+        name = name[:-3]
+    return Path(name).suffix, gz
+
+
+class _Lines:
+    """A text file's lines, counted, handed out one at a time (shared by several readers)."""
+
+    def __init__(self, f: IO[str]) -> None:
+        self._f = f
+        self.lineno = 0
+        self.last = ""
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._f)
+        self.lineno += 1
+        self.last = line
+        return line
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _open_text(path: Path, gz: bool) -> IO[str]:
+    if gz:
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8", errors="replace")
+    return path.open("r", encoding="utf-8", errors="replace")
+
+
+def _read_candump(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+    lines = _Lines(_open_text(path, gz))
+    reader = can.CanutilsLogReader(lines)  # type: ignore[arg-type]  # any line iterator works
+    try:
+        while True:
+            try:
+                for msg in reader:  # every pass resumes after the line that failed
+                    health.frames += 1
+                    yield msg
+                break
+            except (EOFError, zlib.error, gzip.BadGzipFile):
+                health.truncated = "the compressed stream ends early"
+                break
+            except Exception:  # noqa: BLE001 - python-can raises ValueError, IndexError ...
+                if not lines.last.endswith("\n"):  # only the last line can lack one
+                    health.truncated = f"its last line, {lines.lineno}, is cut off"
+                    break
+                health.malformed_lines += 1
+                health.first_malformed_line = health.first_malformed_line or lines.lineno
+        if lines.last and not lines.last.endswith("\n") and not health.truncated:
+            health.truncated = f"its last line, {lines.lineno}, has no newline"
+    finally:
+        lines.close()
+
+
+def _read_blf(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+    f = cast(BinaryIO, gzip.open(path, "rb") if gz else path.open("rb"))
+    try:
+        reader = can.BLFReader(f)
+    except Exception as exc:  # noqa: BLE001 - short or foreign header
+        f.close()
+        raise LogReadError(
+            f"cannot read {path}: not a BLF file or its header is cut ({exc})"
+        ) from None
+    try:
+        for msg in reader:
+            health.frames += 1
+            yield msg
+    except (EOFError, zlib.error, gzip.BadGzipFile):
+        health.truncated = "the compressed stream ends early"
+    except (can.io.blf.BLFParseError, struct.error, ValueError) as exc:
+        health.truncated = f"damaged object after frame {health.frames} ({exc or 'bad object'})"
+    finally:
+        f.close()
+    if not gz and not health.truncated:
+        size = path.stat().st_size
+        if reader.file_size and size < reader.file_size:
+            health.truncated = f"{size} of the {reader.file_size} bytes its header records"
+    if not health.truncated and bool(getattr(reader, "_tail", b"")):
+        health.truncated = "the last container ends in the middle of an object"
+
+
+def _read_asc(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+    f = _open_text(path, gz)
+    try:
+        reader = can.ASCReader(f)  # type: ignore[arg-type]  # any text stream works
+        for msg in reader:
+            health.frames += 1
+            yield msg
+    except (EOFError, zlib.error, gzip.BadGzipFile):
+        health.truncated = "the compressed stream ends early"
+    except Exception as exc:  # noqa: BLE001 - python-can raises ValueError, IndexError ...
+        if not health.frames:
+            raise LogReadError(f"cannot read {path}: {exc}") from exc
+        health.truncated = f"unreadable after frame {health.frames} ({exc})"
+    finally:
+        f.close()
+    if not health.truncated and not _ends_with(path, gz, "end triggerblock"):
+        health.truncated = "no 'End TriggerBlock' line at the end"
+
+
+def _ends_with(path: Path, gz: bool, text: str) -> bool:
+    """True if the last non-blank line of the file starts with ``text`` (case-insensitive)."""
+    try:
+        if gz:
+            with gzip.open(path, "rb") as g:
+                tail = g.read()[-256:]
+        else:
+            with path.open("rb") as b:
+                b.seek(max(0, path.stat().st_size - 256))
+                tail = b.read()
+    except (OSError, EOFError, zlib.error):
+        return False
+    lines = [ln.strip() for ln in tail.decode("utf-8", "replace").splitlines() if ln.strip()]
+    return bool(lines) and lines[-1].lower().startswith(text)
+
+
+_READERS: dict[str, Any] = {".log": _read_candump, ".blf": _read_blf, ".asc": _read_asc}
+SUFFIXES = tuple(_READERS)
+
+
+def read_frames(path: Path | str, health: LogHealth | None = None) -> Iterator[can.Message]:
+    """Every frame of the log at ``path``, in file order; findings go to ``health``."""
+    path = Path(path)
+    suffix, gz = _kind(path)
+    if suffix not in _READERS:
+        raise LogReadError(
+            f"unknown log format {suffix!r}: use one of {', '.join(SUFFIXES)} (optionally .gz)"
+        )
+    return _READERS[suffix](path, gz, health if health is not None else LogHealth(str(path)))
