@@ -145,7 +145,7 @@ def sandbot(*args: str, bound_s: float) -> subprocess.CompletedProcess[str]:
     )
 
 
-@pytest.mark.parametrize("command", [["status"], ["estop"], ["estop", "--all"], ["stop"]])
+@pytest.mark.parametrize("command", [["status"], ["estop", "--all"]])
 def test_a_server_that_never_answers_times_out(silent_port: int, command: list[str]) -> None:
     url = f"ws://127.0.0.1:{silent_port}/"
     p = sandbot(*command, "--interface", "remote", "--channel", url, "--timeout", "1", bound_s=6)

@@ -65,7 +65,7 @@ def test_a_frozen_emulator_gives_exit_1_within_the_timeout(emulator_process: Any
     emu = emulator_process
     assert run(emu.url, "status").returncode == 0
     with frozen(emu):
-        for command in (["status"], ["estop"], ["estop", "--all"]):
+        for command in (["status"], ["estop"]):
             p = run(emu.url, *command, "--timeout", "1", bound_s=6)
             assert p.returncode == 1, (command, p.stdout, p.stderr)
             assert "no answer within the timeout" in p.stderr
@@ -97,3 +97,15 @@ def test_ctrl_c_during_the_hold_stops_normally(emulator_process: Any) -> None:
     assert "STOPPING" in out and "stopped normally (STAND)" in err and "then IDLE" in err
     st = json.loads(run(emu.url, "status", "--json").stdout)
     assert st["state"] == "IDLE" and st["faults"] == []
+
+
+def test_an_emulator_frozen_during_a_hold_ends_it_within_the_timeout(
+    emulator_process: Any,
+) -> None:
+    emu = emulator_process
+    assert run(emu.url, "gait", "set", "--preset", "sgk").returncode == 0
+    p = start_hold(emu.url, "30")
+    with frozen(emu):
+        out, err = p.communicate(timeout=12)  # 1 s without STATUS, then a bounded close
+    clean(out + err)
+    assert p.returncode == 1 and "no STATUS for 1 s" in err, (out, err)

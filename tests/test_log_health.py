@@ -34,7 +34,9 @@ def cut(path: Path, fraction: float = 0.5) -> Path:
 
 def speed(path: Path, *args: str) -> tuple[int, str, str]:
     r = CliRunner().invoke(main, ["speed", str(path), *args])
-    assert "Traceback" not in r.output and (r.exception is None or isinstance(r.exception, SystemExit))
+    assert "Traceback" not in r.output and (
+        r.exception is None or isinstance(r.exception, SystemExit)
+    )
     return r.exit_code, r.stdout, r.stderr
 
 

@@ -255,9 +255,7 @@ def cli(
                     "`sandbot start --hold SECONDS` (stops normally at the end, or on Ctrl-C)."
                 )
             return
-        run.hold_t0 = time.monotonic()
-        run.say(f"running (seq {ack.seq}); holding {hold:g} s (Ctrl-C stops it normally)")
-        ok, end, ran, interrupted = _hold(client, run, hold, stale_s)
+        ok, end, ran, interrupted = _hold(client, run, hold, stale_s, ack.seq)
         data |= {"ran_s": round(ran, 3), "interrupted": interrupted, "ok": ok, "end": end}
         data |= {"events": run.events, "final_state": run.events[-1]["state"]}
         if as_json:
@@ -269,12 +267,14 @@ def cli(
 
 
 def _hold(
-    client: SandbotClient, run: _Run, hold: float, stale_s: float
+    client: SandbotClient, run: _Run, hold: float, stale_s: float, seq: int
 ) -> tuple[bool, str, float, bool]:
     """Keep running ``hold`` s, then stop normally. (ok, last line, seconds run, interrupted)."""
     with _interruptible():
         interrupted = False
+        run.hold_t0 = time.monotonic()
         try:
+            run.say(f"running (seq {seq}); holding {hold:g} s (Ctrl-C stops it normally)")
             st, why = _watch(
                 client, run, run.hold_t0 + hold, stale_s, lambda s: s.state != State.RUN, True
             )
