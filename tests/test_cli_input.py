@@ -51,6 +51,11 @@ def test_non_finite_numbers_are_usage_errors_naming_the_range(
     assert "Traceback" not in r.output and isinstance(r.exception, SystemExit)
 
 
+#: [s] bound on a child given --timeout 1: the timeout plus time to start Python and import on
+#: a loaded shared machine; what is tested is that it ends at all, not how fast
+BOUND_S = 1 + 10
+
+
 def test_real_type_ranges() -> None:
     t = Real(0, 20, "rad/s", lo_open=True)
     assert t.describe() == "(0, 20] rad/s"
@@ -135,20 +140,26 @@ def silent_port() -> Iterator[int]:
         s.close()
 
 
-def sandbot(*args: str, bound_s: float) -> subprocess.CompletedProcess[str]:
-    """``sandbot ARGS`` in a child; fails the test if it runs longer than ``bound_s``."""
-    return subprocess.run(
-        [sys.executable, "-m", "host_tools.cli.main", *args],
-        capture_output=True,
-        text=True,
-        timeout=bound_s,
-    )
-
-
-@pytest.mark.parametrize("command", [["status"], ["estop", "--all"]])
-def test_a_server_that_never_answers_times_out(silent_port: int, command: list[str]) -> None:
-    url = f"ws://127.0.0.1:{silent_port}/"
-    p = sandbot(*command, "--interface", "remote", "--channel", url, "--timeout", "1", bound_s=6)
-    assert p.returncode == 1, p.stderr
-    assert "no answer within the timeout" in p.stderr
-    assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
+def test_a_server_that_never_answers_times_out(silent_port: int) -> None:
+    opts = [
+        "--interface",
+        "remote",
+        "--channel",
+        f"ws://127.0.0.1:{silent_port}/",
+        "--timeout",
+        "1",
+    ]
+    children = [  # side by side, each bounded (a hang is for ever)
+        subprocess.Popen(
+            [sys.executable, "-m", "host_tools.cli.main", *c, *opts],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for c in (["status"], ["estop", "--all"])
+    ]
+    for p in children:
+        out, err = p.communicate(timeout=BOUND_S)
+        assert p.returncode == 1, err
+        assert "no answer within the timeout" in err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1

@@ -6,13 +6,19 @@ Bounded time is checked with generous pytest-side timeouts on the child processe
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
+
+from host_tools.client import SandbotClient
+from host_tools.transports import open_bus
+
+#: [s] bound on a child given --timeout 1: the timeout plus time to start Python and import on
+#: a loaded shared machine; what is tested is that it ends at all, not how fast
+BOUND_S = 1 + 10
 
 
 def sandbot(*args: str) -> list[str]:
@@ -46,6 +52,24 @@ def start_hold(url: str, hold: str) -> subprocess.Popen[str]:
     raise AssertionError(f"start --hold never held: {seen} {p.stderr.read() if p.stderr else ''}")
 
 
+@contextmanager
+def board(url: str) -> Iterator[SandbotClient]:
+    """A client in this process (quicker than a CLI child for setting up and checking)."""
+    bus = open_bus("remote", url, node_id=1)
+    try:
+        with SandbotClient(bus) as c:
+            yield c
+    finally:
+        bus.shutdown()
+
+
+def upload(url: str, preset: str = "sgk") -> None:
+    from firmware.config import PRESETS
+
+    with board(url) as c:
+        c.set_gait(PRESETS[preset])
+
+
 def clean(text: str) -> None:
     assert "Traceback" not in text, text
     assert "not properly shut down" not in text, text
@@ -63,23 +87,30 @@ def frozen(emu: Any) -> Iterator[None]:
 
 def test_a_frozen_emulator_gives_exit_1_within_the_timeout(emulator_process: Any) -> None:
     emu = emulator_process
-    assert run(emu.url, "status").returncode == 0
+    opts = ["--interface", "remote", "--channel", emu.url, "--timeout", "1"]
     with frozen(emu):
-        for command in (["status"], ["estop"]):
-            p = run(emu.url, *command, "--timeout", "1", bound_s=6)
-            assert p.returncode == 1, (command, p.stdout, p.stderr)
-            assert "no answer within the timeout" in p.stderr
-            clean(p.stderr)
-    assert run(emu.url, "status").returncode == 0  # and it still works once thawed
+        children = [  # side by side, each bounded (a hang is for ever)
+            subprocess.Popen(
+                sandbot(*c, *opts), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
+            for c in (["status"], ["estop"])
+        ]
+        for p in children:
+            out, err = p.communicate(timeout=BOUND_S)
+            assert p.returncode == 1, (p.args, out, err)
+            assert "no answer within the timeout" in err
+            clean(err)
+    with board(emu.url) as c:  # and it still works once thawed
+        assert c.wait_status(timeout=2).state.name == "IDLE"
 
 
 def test_the_emulator_killed_during_a_hold_is_one_line_and_exit_1(emulator_process: Any) -> None:
     emu = emulator_process
-    assert run(emu.url, "gait", "set", "--preset", "sgk").returncode == 0
+    upload(emu.url)
     p = start_hold(emu.url, "10")
     emu.proc.kill()
     emu.proc.wait(5)
-    out, err = p.communicate(timeout=10)
+    out, err = p.communicate(timeout=BOUND_S)
     assert p.returncode == 1, (out, err)
     assert "lost the CAN bus" in err + out and "watchdog" in err + out
     clean(out + err)
@@ -88,24 +119,25 @@ def test_the_emulator_killed_during_a_hold_is_one_line_and_exit_1(emulator_proce
 
 def test_ctrl_c_during_the_hold_stops_normally(emulator_process: Any) -> None:
     emu = emulator_process
-    assert run(emu.url, "gait", "set", "--preset", "hgk").returncode == 0
+    upload(emu.url, "hgk")
     p = start_hold(emu.url, "30")
     p.send_signal(signal.SIGINT)
-    out, err = p.communicate(timeout=10)
+    out, err = p.communicate(timeout=BOUND_S)
     clean(out + err)
     assert p.returncode == 1 and "interrupted after" in err, (out, err)
     assert "STOPPING" in out and "stopped normally (STAND)" in err and "then IDLE" in err
-    st = json.loads(run(emu.url, "status", "--json").stdout)
-    assert st["state"] == "IDLE" and st["faults"] == []
+    with board(emu.url) as c:
+        st = c.wait_status(timeout=2)
+    assert st.state.name == "IDLE" and not st.faults
 
 
 def test_an_emulator_frozen_during_a_hold_ends_it_within_the_timeout(
     emulator_process: Any,
 ) -> None:
     emu = emulator_process
-    assert run(emu.url, "gait", "set", "--preset", "sgk").returncode == 0
+    upload(emu.url)
     p = start_hold(emu.url, "30")
     with frozen(emu):
-        out, err = p.communicate(timeout=12)  # 1 s without STATUS, then a bounded close
+        out, err = p.communicate(timeout=BOUND_S)  # 1 s without STATUS, then a bounded close
     clean(out + err)
     assert p.returncode == 1 and "no STATUS for 1 s" in err, (out, err)

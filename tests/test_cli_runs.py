@@ -45,9 +45,12 @@ class Bench:
         return Fault(int(self.emu.firmware.faults[robot]))
 
     def later(self, delay_s: float, action: str) -> threading.Thread:
-        """Another host sends ``action`` (stop/estop) after ``delay_s``."""
+        """Another host sends ``action`` (stop/estop) ``delay_s`` after the robot runs."""
 
         def other() -> None:
+            deadline = time.monotonic() + 20
+            while self.state() != State.RUN and time.monotonic() < deadline:
+                time.sleep(0.01)
             time.sleep(delay_s)
             bus = can.Bus(interface="virtual", channel=self.ch)
             try:
@@ -107,7 +110,7 @@ def test_plain_start_says_the_watchdog_will_stop_it(bench: Bench) -> None:
 
 def test_a_stop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
     assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
-    other = bench.later(0.8, "stop")
+    other = bench.later(0.3, "stop")
     code, out = bench.run("start", "--hold", "20")
     other.join(5)
     assert code == 1, out
@@ -117,7 +120,7 @@ def test_a_stop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None
 
 def test_an_estop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
     assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
-    other = bench.later(0.8, "estop")
+    other = bench.later(0.3, "estop")
     code, out = bench.run("start", "--hold", "20")
     other.join(5)
     assert code == 1, out

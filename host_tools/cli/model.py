@@ -49,12 +49,16 @@ def _range_text(lo: float, hi: float) -> str:
 
 @click.command(name="model")
 @click.option("--gait", type=click.Choice(sorted(model.GAITS)), help="A named gait of the paper.")
-@click.option("--theta-s", type=Real(unit="rad"), help="Slow-phase extent [rad], allowed [0, 2].")
-@click.option("--theta-0", type=Real(unit="rad"), help="Slow-phase centre [rad], allowed [-2, 2].")
-@click.option("--dc", type=Real(), help="Duty cycle, allowed (0, 1]; landscape default 0.5.")
+@click.option("--theta-s", type=Real(0, 2, "rad"), help="Slow-phase extent [rad], allowed [0, 2].")
+@click.option(
+    "--theta-0", type=Real(-2, 2, "rad"), help="Slow-phase centre [rad], allowed [-2, 2]."
+)
+@click.option(
+    "--dc", type=Real(0, 1, lo_open=True), help="Duty cycle, allowed (0, 1]; landscape default 0.5."
+)
 @click.option(
     "--omega",
-    type=Real(unit="rad/s"),
+    type=Real(0, 20, "rad/s", lo_open=True),
     default=model.OMEGA_RAD_S,
     show_default=True,
     help="Cycle-averaged limb frequency [rad/s], allowed (0, 20].",

@@ -21,7 +21,7 @@ from typing import Any
 
 import click
 
-from firmware.config import PRESETS, Gait
+from firmware.config import D_C_RANGE, OMEGA_MAX, PRESETS, THETA_0_RANGE, THETA_S_RANGE, Gait
 from firmware.states import ResultCode
 from host_tools.cli.buslink import bus_options, connect, latest_status
 from host_tools.cli.hints import explain_rejection, fault_names
@@ -81,15 +81,21 @@ def _fmt_gait(g: Gait) -> str:
     help="A named gait (omega 8 rad/s unless --omega).",
 )
 @click.option(
-    "--theta-s", type=Real(unit="rad"), default=None, help="Slow-phase extent [rad], [0, 2]."
+    "--theta-s",
+    type=Real(*THETA_S_RANGE, "rad"),
+    default=None,
+    help="Slow-phase extent [rad], [0, 2].",
 )
 @click.option(
-    "--theta-0", type=Real(unit="rad"), default=None, help="Slow-phase centre [rad], [-2, 2]."
+    "--theta-0",
+    type=Real(*THETA_0_RANGE, "rad"),
+    default=None,
+    help="Slow-phase centre [rad], [-2, 2].",
 )
-@click.option("--dc", type=Real(), default=None, help="Duty cycle, [0.05, 0.95].")
+@click.option("--dc", type=Real(*D_C_RANGE), default=None, help="Duty cycle, [0.05, 0.95].")
 @click.option(
     "--omega",
-    type=Real(unit="rad/s"),
+    type=Real(0, OMEGA_MAX, "rad/s", lo_open=True),
     default=None,
     help="Limb frequency [rad/s], (0, 20] (default 8).",
 )

@@ -68,10 +68,7 @@ class Real(click.ParamType):
         except (TypeError, ValueError):
             self.fail(f"{value!r} is not a number; allowed: {self.describe()}", param, ctx)
         if not self.contains(x):
-            where = "in " if self.lo is not None and self.hi is not None else ""
-            self.fail(
-                f"must be a finite number {where}{self.describe()} (got {value!r})", param, ctx
-            )
+            self.fail(f"must be {self.phrase()} (got {value!r})", param, ctx)
         return x
 
     def __repr__(self) -> str:
