@@ -16,6 +16,7 @@ import can
 import pytest
 from click.testing import CliRunner
 
+from firmware.config import FirmwareConfig
 from firmware.emulator import Emulator
 from firmware.states import Fault, State
 from host_tools.cli.main import main
@@ -25,9 +26,9 @@ _channels = itertools.count()
 
 
 class Bench:
-    def __init__(self, nodes: int = 1) -> None:
+    def __init__(self, nodes: int = 1, config: FirmwareConfig | None = None) -> None:
         self.ch = f"cli-run-{next(_channels)}"
-        self.emu = Emulator(n_robots=nodes, channel=self.ch)
+        self.emu = Emulator(n_robots=nodes, channel=self.ch, firmware_config=config)
         self._stop = threading.Event()
         self._t = threading.Thread(target=self.emu.run_realtime, args=(60.0, self._stop))
         self._t.start()
@@ -125,7 +126,7 @@ def test_an_estop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> No
     other.join(5)
     assert code == 1, out
     assert "FAULT (ESTOP)" in out and "did not run the whole hold" in out
-    assert "running" not in out.splitlines()[-1]
+    assert "an ESTOP" in out and "sandbot clear" in out.splitlines()[-1]
 
 
 def test_rejections_give_the_state_and_the_next_step(bench: Bench) -> None:
@@ -188,3 +189,18 @@ def test_estop_all_with_nobody_there_exits_1() -> None:
         ["estop", "--all", "--interface", "virtual", "--channel", "t-empty", "--timeout", "0.2"],
     )
     assert r.exit_code == 1 and "no node answered ESTOP_ALL" in r.output
+
+
+def test_a_watchdog_trip_during_the_hold_is_not_called_running() -> None:
+    # heartbeats every 50 ms against a 20 ms watchdog: what a too-fast emulated clock
+    # (lockstep) looks like to the board
+    b = Bench(config=FirmwareConfig().replace(watchdog_timeout_ms=20))
+    try:
+        assert b.run("gait", "set", "--preset", "sgk")[0] == 0
+        code, out = b.run("start", "--hold", "5")
+        assert code == 1, out
+        assert "WATCHDOG" in out
+        assert "stopped normally" not in out and "running (seq" not in out
+        assert "--lockstep" in out  # the likely cause, named
+    finally:
+        b.close()

@@ -29,7 +29,7 @@ import can
 import click
 
 from firmware.config import FirmwareConfig
-from firmware.states import State
+from firmware.states import Fault, State
 from host_tools.cli.buslink import bus_options, connect, latest_status, lost_message
 from host_tools.cli.hints import state_text
 from host_tools.cli.ops import ack_dict, no_gait
@@ -118,11 +118,26 @@ def _watch(
     return st, ""
 
 
+_FAULT_CAUSES = {
+    Fault.ESTOP: "an ESTOP, from this or another host",
+    Fault.WATCHDOG: (
+        "heartbeats too rare for the board's clock: a stalled host, or an emulator "
+        "running faster than real time (emulate --lockstep)"
+    ),
+    Fault.STALL: "a leg could not follow its trajectory",
+    Fault.ENCODER_JUMP: "an encoder reading jumped",
+}
+
+
 def _cause(st: Status) -> str:
+    """The likely reason for a state the hold did not ask for, as `` (...)``."""
     if st.state == State.STOPPING:
         return " (a STOP from another host, or the watchdog)"
     if st.state == State.STAND:
         return " (stopped from elsewhere)"
+    if st.state == State.FAULT:
+        causes = [text for bit, text in _FAULT_CAUSES.items() if bit in st.faults]
+        return f" ({'; '.join(causes)})" if causes else ""
     return ""
 
 
@@ -134,7 +149,8 @@ def _end_early(
     if why == "stale":
         return f"node {run.node}: no STATUS for {stale_s:g} s after {ran:.2f} s of the {hold:g} s hold (board frozen or bus down)"
     st = run.events[-1]["text"] if run.events else "unknown"
-    return f"node {run.node}: the robot did not run the whole hold ({ran:.2f} of {hold:g} s); board is {st}"
+    clear = ": run `sandbot clear`" if st.startswith("FAULT") else ""
+    return f"node {run.node}: the robot did not run the whole hold ({ran:.2f} of {hold:g} s); board is {st}{clear}"
 
 
 def _stop_normally(client: SandbotClient, run: _Run, stale_s: float) -> tuple[bool, str]:
@@ -241,6 +257,7 @@ def cli(
             raise click.ClickException(
                 lost_message(client.bus, node)
                 or f"node {node}: RUN accepted but the board reports {state_text(st)}"
+                + (_cause(st) if st is not None else "")
             )
         data = ack_dict(ack, "MODE_CMD") | {"requested": "RUN", "hold_s": hold}
         if hold is None:
