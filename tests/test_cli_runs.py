@@ -55,7 +55,7 @@ class Bench:
             time.sleep(delay_s)
             bus = can.Bus(interface="virtual", channel=self.ch)
             try:
-                with SandbotClient(bus, heartbeat=False) as c:
+                with SandbotClient(bus, heartbeat=False, ack_timeout_s=5.0) as c:
                     c.stop() if action == "stop" else c.estop()
             finally:
                 bus.shutdown()
