@@ -204,3 +204,18 @@ def test_a_watchdog_trip_during_the_hold_is_not_called_running() -> None:
         assert "--lockstep" in out  # the likely cause, named
     finally:
         b.close()
+
+
+def test_start_on_a_running_robot_joins_the_run_without_restanding(bench: Bench) -> None:
+    bus = can.Bus(interface="virtual", channel=bench.ch)
+    try:
+        with SandbotClient(bus) as other:  # another host, heartbeating
+            other.set_gait(1.1, -0.5, 0.45, 8.0)
+            other.start()
+            other.wait_state(State.RUN, timeout=5)
+            code, out = bench.run("start", "--hold", "0.3")
+            assert code == 0, out
+            assert "STAND" not in out.split("holding")[0]  # not sent back to STAND first
+            assert "running (it already was)" in out and "stopped normally" in out
+    finally:
+        bus.shutdown()

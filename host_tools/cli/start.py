@@ -129,6 +129,10 @@ _FAULT_CAUSES = {
 }
 
 
+def _label(seq: int) -> str:
+    return f"seq {seq}" if seq else "it already was"
+
+
 def _cause(st: Status) -> str:
     """The likely reason for a state the hold did not ask for, as `` (...)``."""
     if st.state == State.STOPPING:
@@ -245,34 +249,39 @@ def cli(
                 f"node {node}: board is STOPPING: wait for STAND, then retry"
             )
         run.seen(st)
-        ack = client.start(timeout=max(5.0, timeout))
-        st, why = _watch(
-            client,
-            run,
-            time.monotonic() + max(timeout, 0.5),
-            stale_s,
-            lambda s: s.state != State.STAND,
-        )
-        if why or st is None or st.state != State.RUN:
+        if st.state == State.RUN:  # already (another host's run): join it, do not restand
+            seq, data = 0, {"command": "MODE_CMD", "node": node, "seq": None}
+            data["result"] = "ALREADY_RUNNING"
+        else:
+            ack = client.start(timeout=max(5.0, timeout))
+            seq, data = ack.seq, ack_dict(ack, "MODE_CMD")
+            st, why = _watch(
+                client,
+                run,
+                time.monotonic() + max(timeout, 0.5),
+                stale_s,
+                lambda s: s.state != State.STAND,
+            )
+        if st is None or st.state != State.RUN:
             raise click.ClickException(
                 lost_message(client.bus, node)
                 or f"node {node}: RUN accepted but the board reports {state_text(st)}"
                 + (_cause(st) if st is not None else "")
             )
-        data = ack_dict(ack, "MODE_CMD") | {"requested": "RUN", "hold_s": hold}
+        data |= {"requested": "RUN", "hold_s": hold}
         if hold is None:
             data["note"] = "watchdog stops the robot"
             if as_json:
                 click.echo(json.dumps(data))
             else:
                 click.echo(
-                    f"node {node}: running (seq {ack.seq}). This command's heartbeats end now, so "
+                    f"node {node}: running ({_label(seq)}). This command's heartbeats end now, so "
                     f"the board's watchdog stops the robot within about {WATCHDOG_S:g} s "
                     "(controlled stop, then FAULT WATCHDOG). To keep it running use "
                     "`sandbot start --hold SECONDS` (stops normally at the end, or on Ctrl-C)."
                 )
             return
-        ok, end, ran, interrupted = _hold(client, run, hold, stale_s, ack.seq)
+        ok, end, ran, interrupted = _hold(client, run, hold, stale_s, seq)
         data |= {"ran_s": round(ran, 3), "interrupted": interrupted, "ok": ok, "end": end}
         data |= {"events": run.events, "final_state": run.events[-1]["state"]}
         if as_json:
@@ -291,7 +300,7 @@ def _hold(
         interrupted = False
         run.hold_t0 = time.monotonic()
         try:
-            run.say(f"running (seq {seq}); holding {hold:g} s (Ctrl-C stops it normally)")
+            run.say(f"running ({_label(seq)}); holding {hold:g} s (Ctrl-C stops it normally)")
             st, why = _watch(
                 client, run, run.hold_t0 + hold, stale_s, lambda s: s.state != State.RUN, True
             )
