@@ -15,6 +15,7 @@ from typing import Any
 import can
 import click
 
+from host_tools import client as client_module
 from host_tools.cli.hints import explain_rejection, state_text
 from host_tools.cli.params import Real
 from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
@@ -22,6 +23,11 @@ from host_tools.protocol import ProtocolError, Status
 from host_tools.transports import TransportError, bus_lost, open_bus
 
 TIMEOUT = Real(0.01, 60, "s")
+#: errors the client raises on purpose, each worth one line: its base class where the client
+#: has one (SandbotError), else the two it has always raised
+HOST_ERRORS: tuple[type[Exception], ...] = tuple(
+    {CommandTimeout, getattr(client_module, "SandbotError", CommandTimeout)}
+)
 
 
 def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -116,16 +122,16 @@ def connect(
         with SandbotClient(bus, node_id=node, ack_timeout_s=timeout) as client:
             try:
                 yield client
+            except ProtocolError as exc:
+                raise click.UsageError(str(exc)) from None
             except CommandRejected as exc:
                 raise click.ClickException(
                     explain_rejection(exc, latest_status(client), action)
                 ) from None
-            except CommandTimeout as exc:
+            except HOST_ERRORS as exc:  # no answer in time, not ready, ...
                 raise click.ClickException(lost_message(bus, node) or str(exc)) from None
             except can.CanError as exc:  # a send on a lost bus
                 raise click.ClickException(lost_message(bus, node) or str(exc)) from None
-            except ProtocolError as exc:
-                raise click.UsageError(str(exc)) from None
     finally:
         bus.shutdown()
 

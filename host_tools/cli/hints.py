@@ -79,5 +79,11 @@ def next_step(exc: CommandRejected, st: Status | None, action: str) -> str:
 
 
 def explain_rejection(exc: CommandRejected, st: Status | None, action: str) -> str:
-    """One line: the rejection, the board's state, the next step."""
+    """One line: the rejection, the board's state, the next step.
+
+    A client whose rejections already carry them (``exc.detail``, from the board's CMD_ACK)
+    is taken at its word; otherwise they are worked out here from the latest STATUS.
+    """
+    if getattr(exc, "detail", None):
+        return str(exc)
     return f"{exc}; board is {state_text(st)}: {next_step(exc, st, action)}"

@@ -69,6 +69,15 @@ def held_gait(theta_s: float, theta_0: float, d_c: float, omega: float) -> Gait:
     return Gait.from_protocol(*Gait(theta_s, theta_0, d_c, omega).to_protocol())
 
 
+def _board_holds(ack: Ack, theta_s: float, theta_0: float, d_c: float, omega: float) -> Gait:
+    """The gait as the board holds it: from the ack when the client decodes the sent frame
+    into it (``ack.values``), else by the firmware's quantisation (:func:`held_gait`)."""
+    v = getattr(ack, "values", None) or {}
+    if {"theta_s", "theta_0", "d_c", "omega"} <= set(v):
+        return Gait(v["theta_s"], v["theta_0"], v["d_c"], v["omega"])
+    return held_gait(theta_s, theta_0, d_c, omega)
+
+
 def _fmt_gait(g: Gait) -> str:
     return f"{{theta_s {g.theta_s:.3f} rad, theta_0 {g.theta_0:.3f} rad, d_c {g.d_c:.3f}}} at {g.omega:.2f} rad/s"
 
@@ -139,7 +148,7 @@ def gait_set(
             raise click.ClickException(
                 f"{explain_rejection(exc, latest_status(client), 'gait set')} ({speeds})"
             ) from None
-        q = held_gait(theta_s, theta_0, dc, om)
+        q = _board_holds(ack, theta_s, theta_0, dc, om)
         data = ack_dict(ack, "GAIT_CMD") | {
             "theta_s": q.theta_s,
             "theta_0": q.theta_0,
