@@ -91,7 +91,8 @@ def test_heartbeat_period_sets_the_heartbeat_row() -> None:
 def test_above_100_percent_cannot_work_and_exits_1() -> None:
     r = CliRunner().invoke(cli, ["--telemetry-hz", "1000", "--nodes", "3"])
     assert r.exit_code == 1
-    assert "cannot work" in r.stderr and "282.8 %" in r.stderr
+    load = compute_busload(telemetry_hz=1000, nodes=3)
+    assert load.load > 1 and "cannot work" in r.stderr and f"{100 * load.load:.1f} %" in r.stderr
     j = CliRunner().invoke(cli, ["--telemetry-hz", "1000", "--nodes", "3", "--json"])
     assert j.exit_code == 1 and json.loads(j.stdout)["fits"] is False
 

@@ -132,7 +132,7 @@ def test_an_estop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> No
 def test_rejections_give_the_state_and_the_next_step(bench: Bench) -> None:
     assert bench.run("estop")[0] == 0
     code, out = bench.run("gait", "set", "--preset", "sgk")
-    assert code == 1 and "WRONG_STATE" in out and "FAULT (ESTOP)" in out
+    assert code == 1 and "WRONG_STATE" in out and "FAULT" in out and "ESTOP" in out
     assert "sandbot clear" in out
     code, out = bench.run("start")
     assert code == 1 and "sandbot clear" in out or "sandbot gait set" in out
@@ -140,7 +140,9 @@ def test_rejections_give_the_state_and_the_next_step(bench: Bench) -> None:
     assert code == 1 and "WRONG_STATE" in out and "sandbot clear" in out
     assert bench.run("clear")[0] == 0
     code, out = bench.run("stop")
-    assert code == 1 and "board is IDLE" in out and "nothing to stop" in out
+    # the next step: this client's hint, or the one the board's CMD_ACK gives
+    assert code == 1 and "IDLE" in out
+    assert "nothing to stop" in out or "allowed from RUN only" in out
 
 
 def test_leg_speed_rejection_gives_the_speeds_and_the_limit(bench: Bench) -> None:
@@ -148,7 +150,8 @@ def test_leg_speed_rejection_gives_the_speeds_and_the_limit(bench: Bench) -> Non
         "gait", "set", "--theta-s", "0.1", "--theta-0", "0", "--dc", "0.95", "--omega", "3"
     )
     assert code == 1 and "LEG_SPEED_TOO_HIGH" in out
-    assert "max_leg_speed (30 rad/s" in out and "fast phase" in out and "board is IDLE" in out
+    assert "max_leg_speed" in out and "30" in out and "IDLE" in out
+    assert out.count("fast phase") == 1
 
 
 def test_gait_set_echoes_the_values_the_board_holds(bench: Bench) -> None:

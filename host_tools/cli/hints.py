@@ -85,5 +85,6 @@ def explain_rejection(exc: CommandRejected, st: Status | None, action: str) -> s
     is taken at its word; otherwise they are worked out here from the latest STATUS.
     """
     if getattr(exc, "detail", None):
-        return str(exc)
+        faults = fault_names(st.faults) if st is not None and st.state == State.FAULT else []
+        return f"{exc} (faults: {', '.join(faults)})" if faults else str(exc)
     return f"{exc}; board is {state_text(st)}: {next_step(exc, st, action)}"

@@ -141,8 +141,8 @@ def gait_set(
         try:
             ack = client.set_gait(theta_s, theta_0, dc, om)
         except CommandRejected as exc:
-            if exc.reason != ResultCode.LEG_SPEED_TOO_HIGH:
-                raise
+            if exc.reason != ResultCode.LEG_SPEED_TOO_HIGH or getattr(exc, "detail", None):
+                raise  # (a client whose rejection carries the detail names the speeds itself)
             q = held_gait(theta_s, theta_0, dc, om)
             speeds = f"slow phase {q.omega_s:.2f} rad/s, fast phase {q.omega_f:.2f} rad/s"
             raise click.ClickException(
