@@ -1,0 +1,50 @@
+"""SandbotRemoteBus: a lost server is a flag and a CanOperationError, never a traceback from
+the receive thread, and shutdown always completes (issue 9, observation 7)."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import can
+import pytest
+
+from host_tools.remote_bus import SandbotRemoteBus
+from host_tools.transports import RemoteBusServer, bus_lost, open_bus
+
+
+def test_a_closed_server_is_reported_as_lost(caplog: pytest.LogCaptureFixture) -> None:
+    server = RemoteBusServer("ws://127.0.0.1:0/", channel="t-remote-bus-lost")
+    try:
+        bus = open_bus("remote", server.url, timeout=2.0)
+        assert isinstance(bus, SandbotRemoteBus) and bus_lost(bus) is None
+        bus.send(can.Message(arbitration_id=0x61, data=[1], is_extended_id=False))
+        server.close()
+        deadline = time.monotonic() + 5
+        while bus_lost(bus) is None and time.monotonic() < deadline:
+            assert bus.recv(0.05) is None
+        assert bus_lost(bus) is not None
+        with pytest.raises(can.CanOperationError, match="lost"):
+            bus.send(can.Message(arbitration_id=0x61, data=[2], is_extended_id=False))
+        assert bus.recv(0.01) is None  # quietly, for a notifier still polling
+    finally:
+        server.close()
+    with caplog.at_level(logging.WARNING):
+        bus.shutdown()
+        bus.shutdown()  # idempotent
+        del bus
+    assert "not properly shut down" not in caplog.text
+
+
+def test_frames_pass_both_ways_and_shutdown_is_clean() -> None:
+    with RemoteBusServer("ws://127.0.0.1:0/", channel="t-remote-bus-ok") as server:
+        a = open_bus("remote", server.url, timeout=2.0)
+        b = open_bus("remote", server.url, timeout=2.0)
+        try:
+            a.send(can.Message(arbitration_id=0x91, data=[1, 2, 3], is_extended_id=False))
+            msg = b.recv(2.0)
+            assert msg is not None and msg.arbitration_id == 0x91 and bytes(msg.data) == b"\1\2\3"
+        finally:
+            a.shutdown()
+            b.shutdown()
+        assert bus_lost(a) is None  # shut down by us, not lost
