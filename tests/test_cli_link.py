@@ -13,6 +13,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import pytest
+
 from host_tools.client import SandbotClient
 from host_tools.transports import open_bus
 
@@ -117,11 +119,12 @@ def test_the_emulator_killed_during_a_hold_is_one_line_and_exit_1(emulator_proce
     assert len(err.strip().splitlines()) <= 1
 
 
-def test_ctrl_c_during_the_hold_stops_normally(emulator_process: Any) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_during_the_hold_stops_normally(emulator_process: Any, sig: int) -> None:
     emu = emulator_process
     upload(emu.url, "hgk")
     p = start_hold(emu.url, "30")
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     out, err = p.communicate(timeout=BOUND_S)
     clean(out + err)
     assert p.returncode == 1 and "interrupted after" in err, (out, err)

@@ -7,7 +7,7 @@
   watchdog then stops the robot (controlled stop, FAULT WATCHDOG). The message says so.
 - With ``--hold S`` heartbeats continue for S seconds; every state change seen meanwhile
   (a stop or e-stop from another host, a fault, the watchdog) is printed as it happens. At
-  the end, or on Ctrl-C, STOP is sent and the command waits for STOPPING -> STAND, then
+  the end, or on Ctrl-C or SIGTERM, STOP is sent and the command waits for STOPPING -> STAND, then
   requests IDLE (legs unpowered): the watchdog guards STAND too, so a board left standing
   would fault as soon as the heartbeats end. Exit 0 only if the robot ran the whole hold
   and came to rest without a fault.
@@ -74,17 +74,26 @@ class _Run:
         return True
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM (kill, a service manager): stop as for Ctrl-C
+
+
 @contextmanager
 def _interruptible() -> Iterator[None]:
-    """Ctrl-C raises KeyboardInterrupt here even if the shell started us ignoring SIGINT."""
+    """Ctrl-C (even if the shell started us ignoring SIGINT) and SIGTERM raise
+    KeyboardInterrupt here, so the hold ends with a normal stop."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous = (
+        signal.signal(signal.SIGINT, signal.default_int_handler),
+        signal.signal(signal.SIGTERM, _terminate),
+    )
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
 
 
 def _watch(
@@ -206,7 +215,7 @@ def _stop_normally(client: SandbotClient, run: _Run, stale_s: float) -> tuple[bo
     help=(
         "Keep the robot running this long [s], then stop it normally (STOP; STOPPING to "
         "STAND at the end of the cycle; then IDLE, so the watchdog has nothing to guard); "
-        "Ctrl-C stops it early. Without --hold the command returns at once and the "
+        "Ctrl-C (or SIGTERM) stops it early. Without --hold the command returns at once and the "
         "board's watchdog stops the robot once the heartbeats end."
     ),
 )
