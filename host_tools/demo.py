@@ -37,6 +37,7 @@ from firmware.emulator import Emulator
 from firmware.jit import announce_first_compile
 from firmware.states import State
 from host_tools.client import SandbotClient
+from host_tools.errors import SandbotError
 from host_tools.plant.body import whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC
 from host_tools.plant.model import MEASURED_SPEED_M_S, predict
@@ -49,7 +50,7 @@ GAIT_ORDER = ("hgk", "sgk", "opt")
 WATCHDOG_MS = 60_000
 
 
-class DemoError(RuntimeError):
+class DemoError(SandbotError, RuntimeError):
     """The demo could not complete (the message says which step failed)."""
 
 

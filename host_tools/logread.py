@@ -28,8 +28,10 @@ from typing import IO, Any, BinaryIO, cast
 
 import can
 
+from host_tools.errors import SandbotError
 
-class LogReadError(Exception):
+
+class LogReadError(SandbotError, ValueError):
     """The log cannot be read at all (the message says why)."""
 
 

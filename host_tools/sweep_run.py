@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from host_tools import sweep as S
+from host_tools.errors import SandbotError
 
 SWEEP_FORMAT = 1
 DEFAULT_CHUNK = 2048
@@ -40,7 +41,7 @@ DASK_HINT = (
 )
 
 
-class SweepError(RuntimeError):
+class SweepError(SandbotError, RuntimeError):
     """A sweep cannot start or continue (bad folder, settings mismatch, missing extra)."""
 
 

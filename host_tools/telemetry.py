@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from firmware import DBC_PATH
 from firmware.dbc import msg_type_of, node_of
+from host_tools.errors import SandbotError
 from host_tools.logread import LogHealth, LogReadError, read_frames
 from host_tools.protocol import generic_names, unwrap_tick
 
@@ -43,7 +44,7 @@ RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's Stat
 DEFAULT_TICK_PERIOD_US = 1000
 
 
-class TelemetryError(Exception):
+class TelemetryError(SandbotError, ValueError):
     """A log that cannot be read or holds no usable telemetry (message says why)."""
 
 

@@ -37,12 +37,14 @@ import can_remote.server as _remote_server
 from can_remote import RemoteServer
 from can_remote.websocket import WebsocketClosed
 
+from host_tools.errors import SandbotError
+
 DEFAULT_REMOTE_URL = "ws://127.0.0.1:54701/"
 DEFAULT_CHANNEL = "sandbot"
 LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost"})
 
 
-class TransportError(ValueError):
+class TransportError(SandbotError, ValueError):
     """Invalid bus options (the message says what is allowed)."""
 
 

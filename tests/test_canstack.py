@@ -16,6 +16,7 @@ from firmware import protocol as P
 from firmware.board.can_controller import BusSegment, CanController, Frame, frame_bits_worst
 from firmware.canstack import TxQueue, seq_is_fresh
 from firmware.config import FirmwareConfig
+from firmware.dbc import msg_type_of
 from firmware.emulator import Emulator
 from firmware.states import Fault, ModeRequest, ResultCode, State
 from host_tools import protocol as hp
@@ -394,7 +395,7 @@ def test_tx_queue_drops_telemetry_first_never_acks_or_status() -> None:
     q.push(_frame("STATUS", bytes([1]) * 8))  # coalesces with the queued STATUS
     assert len(q) == 8 and q.dropped == dropped + 8  # every telemetry frame evicted
     order = [q.pop() for _ in range(8)]
-    assert [f.can_id >> 4 for f in order] == [8] * 5 + [9, 10, 11]  # lowest id first
+    assert [msg_type_of(f.can_id) for f in order] == [8] * 5 + [9, 10, 11]  # lowest id first
     assert [f.data[0] for f in order[:5]] == [0, 1, 2, 3, 4]  # FIFO within an id
     assert order[5].data[0] == 1  # the newer STATUS
     assert q.pop() is None

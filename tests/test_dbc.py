@@ -9,6 +9,7 @@ from crccheck.crc import Crc8SaeJ1850
 from firmware import config as fc
 from firmware import protocol as P
 from firmware.canstack import CONFIG_FIELDS
+from firmware.dbc import node_of
 from firmware.states import Fault, ModeRequest, ResultCode, State
 
 DB = cantools.database.load_file(str(P.DBC_PATH), strict=True)
@@ -45,7 +46,7 @@ def test_cyclic_messages_carry_cycle_time_and_send_type() -> None:
 def test_id_scheme_node_bits_and_priorities() -> None:
     for m in DB.messages:
         assert m.frame_id <= 0x7FF and not m.is_extended_frame
-        assert m.frame_id & 0xF == (0 if m.name == "ESTOP_ALL" else 1), m.name
+        assert node_of(m.frame_id) == (0 if m.name == "ESTOP_ALL" else 1), m.name
     by_name = {m.name: m.frame_id for m in DB.messages}
     estop = max(by_name["ESTOP"], by_name["ESTOP_ALL"])
     commands = [

@@ -22,6 +22,8 @@ from golden import (
     run_scenario,
 )
 
+from firmware.dbc import node_of
+
 RTOL, ATOL = 1e-12, 1e-15
 NAMES = list(SCENARIOS)
 
@@ -73,7 +75,7 @@ def _lane_problems(batch: dict[str, np.ndarray], lane: int, single: dict) -> lis
             problems.append(m)
     # CAN: the lane's frames carry the same bytes in the same order; sharing the bus with the
     # other lanes can only delay them (node id = low nibble of the arbitration id)
-    mine = (batch["can_id"] & 0xF) == lane + 1
+    mine = node_of(batch["can_id"]) == lane + 1
     k = int(mine.sum())
     for f in ("can_dlc", "can_data"):
         if not np.array_equal(batch[f][mine], single[f][:k]):

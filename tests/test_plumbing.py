@@ -31,7 +31,8 @@ def test_one_dbc_path_and_one_loaded_database() -> None:
 
 def test_no_module_restates_the_id_arithmetic() -> None:
     offenders = []
-    for path in sorted([*ROOT.glob("firmware/**/*.py"), *ROOT.glob("host_tools/**/*.py")]):
+    patterns = ("firmware/**/*.py", "host_tools/**/*.py", "tests/*.py", "benchmarks/*.py")
+    for path in sorted(p for pattern in patterns for p in ROOT.glob(pattern)):
         if path == ROOT / "firmware" / "dbc.py":
             continue  # the one place
         for n, line in _code_lines(path):

@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware import DBC_PATH
+from firmware.dbc import id_for_node, msg_type_of
 from host_tools.cli.main import main
 from host_tools.plant import ideal, model
 from host_tools.protocol import specific_names
@@ -28,7 +29,7 @@ TICK_US = 1000
 def frame(name: str, node: int, values: dict, stamp: float) -> can.Message:
     m = DB.get_message_by_name(name)
     return can.Message(
-        arbitration_id=(m.frame_id & 0x7F0) | node,
+        arbitration_id=id_for_node(m.frame_id, node),
         data=m.encode(specific_names(name, values)),
         is_extended_id=False,
         timestamp=stamp,
@@ -221,7 +222,9 @@ def test_cli_speed_errors(tmp_path: Path) -> None:
     odd.write_text("x")
     bad_ext = runner.invoke(main, ["speed", str(odd)])
     assert bad_ext.exit_code == 1 and ".log, .asc, .blf" in bad_ext.output
-    status_only = [f for f in telemetry_frames(PAPER[:1], cycles=1) if f.arbitration_id >> 4 != 0xD]
+    status_only = [
+        f for f in telemetry_frames(PAPER[:1], cycles=1) if msg_type_of(f.arbitration_id) != 0xD
+    ]
     no_motor = runner.invoke(main, ["speed", str(write_log(tmp_path / "a.log", status_only))])
     assert no_motor.exit_code == 1 and "no MOTOR_TELEM" in no_motor.output
     bad_node = runner.invoke(main, ["speed", str(tmp_path / "a.log"), "--node", "16"])
@@ -240,17 +243,17 @@ def test_read_log_errors_are_telemetry_errors(tmp_path: Path) -> None:
         read_log(corrupt, node=0)
 
 
-MOTOR_TELEM_ID = 0xD  # message type (id >> 4) of MOTOR_TELEM in the DBC
+MOTOR_TELEM_ID = 0xD  # message type of MOTOR_TELEM in the DBC (msg_type_of)
 GAIT_STATUS_ID = 0xB
 
 
 def test_dbc_message_types_used_by_these_tests() -> None:
-    assert DB.get_message_by_name("MOTOR_TELEM").frame_id >> 4 == MOTOR_TELEM_ID
-    assert DB.get_message_by_name("GAIT_STATUS").frame_id >> 4 == GAIT_STATUS_ID
+    assert msg_type_of(DB.get_message_by_name("MOTOR_TELEM").frame_id) == MOTOR_TELEM_ID
+    assert msg_type_of(DB.get_message_by_name("GAIT_STATUS").frame_id) == GAIT_STATUS_ID
 
 
 def test_log_without_gait_status_is_segmented_by_seq(tmp_path: Path, paper_frames) -> None:
-    frames = [f for f in paper_frames if f.arbitration_id >> 4 != GAIT_STATUS_ID]
+    frames = [f for f in paper_frames if msg_type_of(f.arbitration_id) != GAIT_STATUS_ID]
     report = speed_from_log(write_log(tmp_path / "nogait.log", frames))
     assert [s.seq for s in report.segments] == [1, 2, 3]  # CLOCK_TELEM / STATUS carry the seq
     assert all(s.gait is None for s in report.segments)
@@ -262,7 +265,7 @@ def test_log_without_gait_status_is_segmented_by_seq(tmp_path: Path, paper_frame
 
 def test_motor_telem_only_log(tmp_path: Path) -> None:
     frames = telemetry_frames([(4, *model.GAITS["sgk"], 8.0)], cycles=5.0, tick0=70_000)
-    only = [f for f in frames if f.arbitration_id >> 4 == MOTOR_TELEM_ID]
+    only = [f for f in frames if msg_type_of(f.arbitration_id) == MOTOR_TELEM_ID]
     path = write_log(tmp_path / "motor.log", only)
     log = read_log(path)
     assert log.tick_period_us == 1000 and not log.has_status and not log.has_gait_seq
@@ -284,7 +287,7 @@ def test_motor_telem_only_log(tmp_path: Path) -> None:
 
 def test_motor_telem_only_log_through_the_cli(tmp_path: Path) -> None:
     frames = telemetry_frames([(4, *model.GAITS["opt"], 8.0)], cycles=3.0)
-    only = [f for f in frames if f.arbitration_id >> 4 == MOTOR_TELEM_ID]
+    only = [f for f in frames if msg_type_of(f.arbitration_id) == MOTOR_TELEM_ID]
     path = write_log(tmp_path / "motor.asc", only)
     res = CliRunner().invoke(main, ["speed", str(path), "--json"])
     assert res.exit_code == 0, res.output
@@ -303,8 +306,8 @@ def test_stopped_samples_are_left_out(tmp_path: Path) -> None:
     frames = telemetry_frames([(1, *model.GAITS["sgk"], 8.0)], cycles=4.0)
     stopped = []
     for f in frames:  # the second half of the run reports State IDLE (not running)
-        if f.arbitration_id >> 4 == DB.get_message_by_name("STATUS").frame_id >> 4:
-            v = DB.decode_message(f.arbitration_id & 0x7F0 | 1, f.data)
+        if msg_type_of(f.arbitration_id) == msg_type_of(DB.get_message_by_name("STATUS").frame_id):
+            v = DB.decode_message(id_for_node(f.arbitration_id, 1), f.data)
             if v["Tick"] >= 70_000 + 1571:
                 v["State"] = 1
                 f = frame("STATUS", 1, v, f.timestamp)

@@ -14,6 +14,8 @@ import can
 import cantools
 import pytest
 
+from firmware.dbc import id_for_node
+
 pytestmark = pytest.mark.slow
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "sandbot.dbc"
@@ -43,7 +45,7 @@ def command(db: cantools.database.Database, name: str, **signals: float) -> can.
     if crc_name:
         data[7] = crc8_sae_j1850(bytes(data[:7]))
     return can.Message(
-        arbitration_id=(msg.frame_id & 0x7F0) | NODE, data=bytes(data), is_extended_id=False
+        arbitration_id=id_for_node(msg.frame_id, NODE), data=bytes(data), is_extended_id=False
     )
 
 
@@ -86,7 +88,7 @@ def test_upload_sgk_start_and_read_telemetry(emulator_process) -> None:
             == "ACCEPTED"
         )
         heartbeat = db.get_message_by_name("HOST_HEARTBEAT")
-        hb_id = (heartbeat.frame_id & 0x7F0) | NODE
+        hb_id = id_for_node(heartbeat.frame_id, NODE)
         t_end = time.monotonic() + 1.5
         angles: dict[int, list[float]] = {}
         state = None

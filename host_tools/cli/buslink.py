@@ -15,19 +15,18 @@ from typing import Any
 import can
 import click
 
-from host_tools import client as client_module
 from host_tools.cli.hints import explain_rejection, state_text
 from host_tools.cli.params import Real
 from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
+from host_tools.errors import SandbotError
 from host_tools.protocol import ProtocolError, Status
 from host_tools.transports import TransportError, bus_lost, open_bus
 
 TIMEOUT = Real(0.01, 60, "s")
-#: errors the client raises on purpose, each worth one line: its base class where the client
-#: has one (SandbotError), else the two it has always raised
-HOST_ERRORS: tuple[type[Exception], ...] = tuple(
-    {CommandTimeout, getattr(client_module, "SandbotError", CommandTimeout)}
-)
+#: re-sends of a frame that got no answer (transport loss), per exchange
+CLI_RETRIES = 1
+#: errors the host tools raise on purpose, each worth one line
+HOST_ERRORS: tuple[type[Exception], ...] = (SandbotError,)
 
 
 def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
@@ -119,7 +118,11 @@ def connect(
     """
     bus = open_checked(interface, channel, bitrate, node, timeout)
     try:
-        with SandbotClient(bus, node_id=node, ack_timeout_s=timeout) as client:
+        # one try and one retry per exchange, and every command is two exchanges (the
+        # SEQUENCES query, then the command): a quarter of --timeout per wait keeps the
+        # whole operation within --timeout
+        ack_s = timeout / (2 * (1 + CLI_RETRIES))
+        with SandbotClient(bus, node_id=node, ack_timeout_s=ack_s, retries=CLI_RETRIES) as client:
             try:
                 yield client
             except ProtocolError as exc:
@@ -128,7 +131,12 @@ def connect(
                 raise click.ClickException(
                     explain_rejection(exc, latest_status(client), action)
                 ) from None
-            except HOST_ERRORS as exc:  # no answer in time, not ready, ...
+            except CommandTimeout as exc:
+                raise click.ClickException(
+                    lost_message(bus, node)
+                    or f"no answer from node {node} within {timeout:g} s ({exc})"
+                ) from None
+            except HOST_ERRORS as exc:  # not ready, ...
                 raise click.ClickException(lost_message(bus, node) or str(exc)) from None
             except can.CanError as exc:  # a send on a lost bus
                 raise click.ClickException(lost_message(bus, node) or str(exc)) from None

@@ -22,11 +22,10 @@ from typing import Any
 import click
 
 from firmware.config import D_C_RANGE, OMEGA_MAX, PRESETS, THETA_0_RANGE, THETA_S_RANGE, Gait
-from firmware.states import ResultCode
-from host_tools.cli.buslink import bus_options, connect, latest_status
-from host_tools.cli.hints import explain_rejection, fault_names
+from host_tools.cli.buslink import bus_options, connect
+from host_tools.cli.hints import fault_names
 from host_tools.cli.params import Real
-from host_tools.client import CommandRejected, SandbotClient
+from host_tools.client import SandbotClient
 from host_tools.protocol import Ack
 
 
@@ -63,19 +62,10 @@ def gait_cli() -> None:
     """Upload or read the gait."""
 
 
-def held_gait(theta_s: float, theta_0: float, d_c: float, omega: float) -> Gait:
-    """The gait the board holds for these values: GAIT_CMD's resolution (1 mrad, 0.001 and
-    0.01 rad/s), rounded as the firmware's own helper rounds (``Gait.to_protocol``)."""
-    return Gait.from_protocol(*Gait(theta_s, theta_0, d_c, omega).to_protocol())
-
-
-def _board_holds(ack: Ack, theta_s: float, theta_0: float, d_c: float, omega: float) -> Gait:
-    """The gait as the board holds it: from the ack when the client decodes the sent frame
-    into it (``ack.values``), else by the firmware's quantisation (:func:`held_gait`)."""
-    v = getattr(ack, "values", None) or {}
-    if {"theta_s", "theta_0", "d_c", "omega"} <= set(v):
-        return Gait(v["theta_s"], v["theta_0"], v["d_c"], v["omega"])
-    return held_gait(theta_s, theta_0, d_c, omega)
+def _board_holds(ack: Ack) -> Gait:
+    """The gait as the board holds it: the sent frame's values, decoded (1 mrad steps)."""
+    v = ack.values
+    return Gait(v["theta_s"], v["theta_0"], v["d_c"], v["omega"])
 
 
 def _fmt_gait(g: Gait) -> str:
@@ -138,17 +128,8 @@ def gait_set(
         raise click.UsageError("give --preset NAME, or all of --theta-s, --theta-0 and --dc")
     assert theta_s is not None and theta_0 is not None and dc is not None
     with connect(interface, channel, bitrate, node, timeout, "gait set") as client:
-        try:
-            ack = client.set_gait(theta_s, theta_0, dc, om)
-        except CommandRejected as exc:
-            if exc.reason != ResultCode.LEG_SPEED_TOO_HIGH or getattr(exc, "detail", None):
-                raise  # (a client whose rejection carries the detail names the speeds itself)
-            q = held_gait(theta_s, theta_0, dc, om)
-            speeds = f"slow phase {q.omega_s:.2f} rad/s, fast phase {q.omega_f:.2f} rad/s"
-            raise click.ClickException(
-                f"{explain_rejection(exc, latest_status(client), 'gait set')} ({speeds})"
-            ) from None
-        q = _board_holds(ack, theta_s, theta_0, dc, om)
+        ack = client.set_gait(theta_s, theta_0, dc, om)
+        q = _board_holds(ack)
         data = ack_dict(ack, "GAIT_CMD") | {
             "theta_s": q.theta_s,
             "theta_0": q.theta_0,
