@@ -42,9 +42,10 @@ def landscape_figure(
     duty: float = 0.5,
     omega: float = model.OMEGA_RAD_S,
     overlap: bool = True,
+    paper: bool = False,
 ) -> model.Landscape:
     """Draw the speed landscape (401 x 801) to ``out``; returns the landscape (its peak)."""
-    land = model.landscape(duty, omega, law, overlap)
+    land = model.landscape(duty, omega, law, overlap, paper=paper)
     ts_pk, t0_pk, v_pk = land.peak()
     fig, ax = plt.subplots(figsize=(7.0, 4.2), dpi=120)
     mesh = ax.pcolormesh(
@@ -53,7 +54,7 @@ def landscape_figure(
     fig.colorbar(mesh, ax=ax, label="model speed [cm/s]")
     for name, (label, color, marker) in _MARKS.items():
         ts, t0, dc = model.GAITS[name]
-        v = float(model.speed(ts, t0, duty, omega, law, overlap)) * 100.0
+        v = float(model.speed(ts, t0, duty, omega, law, overlap, paper)) * 100.0
         ax.plot(
             t0,
             ts,
@@ -80,6 +81,8 @@ def landscape_figure(
     ax.set_title(
         f"{name} law, $d_c$ = {duty:g}, $\\omega$ = {omega:g} rad/s"
         + ("" if overlap else " (no overlap correction)")
+        + f"\n{model.VARIANT_LABEL[paper]}",
+        fontsize=9,
     )
     ax.legend(loc="lower left", fontsize=7, framealpha=0.85)
     fig.tight_layout()

@@ -162,3 +162,15 @@ def test_fluidised_slow_phase_is_reported() -> None:
         "--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.3", "--set", "omega_fluid_rad_s=7"
     )
     assert walks["speed_cm_s"] > 9.0 and walks["law"]["omega_fluid_rad_s"] == 7.0
+
+
+def test_paper_switch_labels_and_changes_the_speed() -> None:
+    gait = ["model", "--theta-s", "1.5", "--theta-0", "-0.5", "--dc", "0.2"]
+    paper = CliRunner().invoke(main, [*gait, "--paper", "--json"])
+    project = CliRunner().invoke(main, [*gait, "--json"])
+    assert paper.exit_code == project.exit_code == 0, paper.output + project.output
+    p, q = json.loads(paper.output), json.loads(project.output)
+    assert (p["model"], q["model"]) == ("paper", "project")
+    assert q["speed_cm_s"] == 0.0 and p["speed_cm_s"] > 5.0  # fluidised vs as published
+    text = CliRunner().invoke(main, [*gait, "--paper"]).output
+    assert "model as published" in text

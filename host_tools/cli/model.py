@@ -65,6 +65,12 @@ def _range_text(lo: float, hi: float) -> str:
 )
 @law_options
 @click.option("--no-overlap", is_flag=True, help="No tripod-overlap correction for d_c > 0.5.")
+@click.option(
+    "--paper",
+    is_flag=True,
+    help="The model as published: only the slow phase steps, no critical limb speed "
+    "[default: the project's model, which the plant follows].",
+)
 @click.option("--landscape", is_flag=True, help="Draw the (theta_s, theta_0) speed landscape.")
 @click.option(
     "--out", type=click.Path(dir_okay=False, path_type=Path), help="PNG file for --landscape."
@@ -79,6 +85,7 @@ def cli(
     law_name: str,
     settings: tuple[str, ...],
     no_overlap: bool,
+    paper: bool,
     landscape: bool,
     out: Path | None,
     as_json: bool,
@@ -90,7 +97,7 @@ def cli(
             f"{omega!r} out of range; allowed (0, 20] rad/s", param_hint="--omega"
         )
     if landscape:
-        _landscape(gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json)
+        _landscape(gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json, paper)
         return
     if out is not None:
         raise click.UsageError("--out is only used with --landscape")
@@ -102,7 +109,7 @@ def cli(
     # a preset with any value overridden is no longer that preset
     custom = gait is not None and (ts, t0, duty) != model.GAITS[gait]
     label = None if gait is None else (f"{gait} (custom)" if custom else gait)
-    p = model.predict(ts, t0, duty, omega, law, overlap=not no_overlap)
+    p = model.predict(ts, t0, duty, omega, law, overlap=not no_overlap, paper=paper)
     swimming = bool(p.swimming)
     step = float(p.step_m)
     slow_step = float(p.slow_step_m)
@@ -120,6 +127,7 @@ def cli(
             "custom": custom,
             "law": law.to_dict(),
             "overlap_correction": not no_overlap,
+            "model": "paper" if paper else "project",
             "speed_cm_s": speed_cm_s,
             "step_cm": step * 100.0,
             "slow_phase_rad": list(slow),
@@ -150,7 +158,7 @@ def cli(
         f"omega {omega:g} rad/s",
         f"law             {law_text} (k {law.k_n_m:g} N/m, dt {law.dt_s:g} s{extra}, "
         f"omega_fluid {law.omega_fluid_rad_s:g} rad/s)",
-        f"speed           {speed_cm_s:.2f} cm/s",
+        f"speed           {speed_cm_s:.2f} cm/s ({model.VARIANT_LABEL[paper]})",
         f"step size       {step * 100.0:.2f} cm per tripod step",
         f"slow phase      {_range_text(*slow)} (omega_s {float(p.omega_s_rad_s):.2f} rad/s, "
         f"W = {float(p.required_force_n):.2f} N)",
@@ -212,6 +220,7 @@ def _landscape(
     overlap: bool,
     out: Path | None,
     as_json: bool,
+    paper: bool = False,
 ) -> None:
     if gait or theta_s is not None or theta_0 is not None:
         raise click.UsageError(
@@ -230,7 +239,7 @@ def _landscape(
     from host_tools.figures import landscape_figure  # matplotlib only when drawing
 
     try:
-        land = landscape_figure(out, law, duty, omega, overlap)
+        land = landscape_figure(out, law, duty, omega, overlap, paper)
     except OSError as exc:
         click.echo(f"error: cannot write {out}: {exc}", err=True)
         raise click.exceptions.Exit(1) from None
@@ -243,6 +252,7 @@ def _landscape(
                     "duty": duty,
                     "omega": omega,
                     "law": law.to_dict(),
+                    "model": "paper" if paper else "project",
                     "peak": {"theta_s": ts_pk, "theta_0": t0_pk, "speed_cm_s": v_pk * 100},
                 },
                 indent=2,

@@ -39,6 +39,11 @@ GAITS: dict[str, tuple[float, float, float]] = {
     "sgk": (1.10, -0.50, 0.45),  # soft-ground kinematics
     "opt": (1.5, -0.5, 0.55),  # optimum found on poppy seeds
 }
+#: How each variant is labelled wherever a model speed is printed (``paper`` switch).
+VARIANT_LABEL = {
+    False: "project's model (critical limb speed; either phase may step)",
+    True: "model as published (only the slow phase steps; no critical limb speed)",
+}
 #: The paper's cycle-averaged limb frequency [rad/s].
 OMEGA_RAD_S = 8.0
 #: Speeds the paper measured on poppy seeds at omega = 8 rad/s [m/s] (OPT: ~20 % above SGK).
@@ -250,9 +255,10 @@ def landscape(
     overlap: bool = True,
     n_theta_s: int = 401,
     n_theta_0: int = 801,
+    paper: bool = False,
 ) -> Landscape:
     """Speed landscape over theta_s in [0, 2] and theta_0 in [-2, 2] (Fig. 3b / 5c)."""
     ts = np.linspace(THETA_S_RANGE[0], THETA_S_RANGE[1], n_theta_s)
     t0 = np.linspace(THETA_0_RANGE[0], THETA_0_RANGE[1], n_theta_0)
-    v = speed(ts[:, None], t0[None, :], duty, omega, law, overlap)
+    v = speed(ts[:, None], t0[None, :], duty, omega, law, overlap, paper)
     return Landscape(ts, t0, v, float(duty), float(omega))
