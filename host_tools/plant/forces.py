@@ -68,8 +68,17 @@ class LawConsts(NamedTuple):
 
 @kernel
 def wrap_pi(theta_rad: float) -> float:
-    """``theta`` wrapped to [-pi, pi) [rad]."""
-    return (theta_rad + math.pi) % TWO_PI - math.pi
+    """``theta`` wrapped to [-pi, pi) [rad].
+
+    By floor rather than ``%``: numba's float ``%`` is a call to fmod (~15 ns, the largest
+    single cost of the rig's tick). The two differ by rounding only (below 1e-15 rad for
+    the leg angles of any run); the clamp keeps the result in the half-open range.
+    """
+    y = theta_rad + math.pi
+    r = y - TWO_PI * math.floor(y / TWO_PI)
+    if r >= TWO_PI:
+        r -= TWO_PI
+    return r - math.pi
 
 
 @kernel
