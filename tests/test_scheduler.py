@@ -6,9 +6,11 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware.board.board import Board
-from firmware.board.scheduler import LockstepScheduler, RealTimeScheduler
+from firmware.board.scheduler import LatenessHistogram, LockstepScheduler, RealTimeScheduler
 
 
 class FakeClock:
@@ -210,3 +212,118 @@ def test_lockstep_batch_splits_the_run_into_calls_of_at_most_batch_ticks() -> No
     calls: list[int] = []
     report = LockstepScheduler(calls.append, 1000, batch=64).run(200)
     assert calls == [64, 64, 64, 8] and report.ticks_run == 200
+
+
+class OvershootingSleep(FakeClock):
+    """A fake clock whose k-th sleep wakes ``overshoot_us[k]`` late (as a busy OS does)."""
+
+    def __init__(self, overshoot_us: list[int]) -> None:
+        super().__init__()
+        self.overshoot_us = list(overshoot_us)
+
+    def sleep(self, seconds: float) -> None:
+        super().sleep(seconds)
+        self.now_us += self.overshoot_us.pop(0) if self.overshoot_us else 0
+
+
+def test_every_tick_lateness_is_counted_and_the_percentiles_come_out_right() -> None:
+    # tick 0 is on time; tick k (1..99) wakes k us late: lateness 0, 1, ..., 99 us
+    fake = OvershootingSleep(list(range(1, 100)))
+    step = ScriptedStep(fake)
+    report = realtime(fake, step).run(100)
+    assert [s - 1000 * k for k, s in enumerate(step.starts_us)] == list(range(100))
+    assert report.lateness is not None and report.lateness.n == 100
+    assert report.lateness_p50_us == 49  # nearest rank: the 50th smallest of 0..99
+    assert report.lateness_p99_us == 98
+    assert report.max_lateness_us == 99 == report.lateness.percentile(100)
+
+
+def test_a_batch_call_counts_each_of_its_ticks_at_its_own_lateness() -> None:
+    fake = FakeClock()
+    step = ScriptedBatch(fake, cost_us={3: 5_500})  # call 3 (tick 3, due at 3 ms) takes 5.5 ms
+    report = RealTimeScheduler(step, 1000, clock=fake.clock, sleep=fake.sleep, batch=100).run(20)
+    # ticks 4..8 were due at 4..8 ms and all start at 8.5 ms, in one call of 5 ticks
+    assert step.calls[3:5] == [(8_500, 1), (8_500, 5)]
+    assert report.lateness is not None and report.lateness.n == 20
+    late = sorted([4_500, 3_500, 2_500, 1_500, 500] + [0] * 15)
+    assert report.max_lateness_us == 4_500
+    assert report.lateness_p50_us == late[9] == 0
+    assert report.lateness.percentile(80) == late[15] == 500
+    assert report.lateness.percentile(90) == late[17] + 9 == 2_509  # the 10 us bin's top
+    assert report.lateness_p99_us == late[19] == 4_500  # capped at the exact maximum
+
+
+def test_a_resync_counts_the_stall_once_and_warns() -> None:
+    fake = FakeClock()
+    step = ScriptedStep(fake, cost_us={5: 50_000})
+    warnings: list[int] = []
+    report = realtime(
+        fake, step, max_lag_us=10_000, late_warn_us=10_000, on_late=warnings.append
+    ).run(20)
+    assert report.resyncs == 1 and warnings == [49_000]
+    assert report.lateness is not None and report.lateness.n == 20
+    assert report.lateness.percentile(95) == 0 and report.max_lateness_us == 49_000
+
+
+def test_lockstep_reports_no_lateness() -> None:
+    report = LockstepScheduler(lambda: None, 1000).run(10)
+    assert report.lateness is None
+    assert report.lateness_p50_us == report.lateness_p99_us == report.max_lateness_us == 0
+
+
+def _nearest_rank(values: list[int], p: float) -> int:
+    ordered = sorted(max(0, v) for v in values)
+    rank = max(1, -(-round(p * 1000) * len(ordered) // 100_000))
+    return ordered[rank - 1]
+
+
+lateness_us = st.one_of(
+    st.integers(-100, 1_200), st.integers(900, 120_000), st.integers(0, 3_000_000)
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values=st.lists(lateness_us, min_size=1, max_size=60), p=st.floats(0, 100))
+def test_histogram_percentiles_are_exact_below_1_ms_and_within_1_percent_above(
+    values: list[int], p: float
+) -> None:
+    hist = LatenessHistogram()
+    for v in values:
+        hist.add(v)
+    exact = _nearest_rank(values, p)
+    got = hist.percentile(p)
+    assert hist.n == len(values) and hist.max_us == max(0, *values)
+    assert exact <= got <= hist.max_us
+    if exact < 1_000:
+        assert got == exact
+    elif exact < 1_000_000:
+        assert got <= exact * 1.01
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    late=st.integers(-3_000, 2_000_000),
+    n=st.integers(1, 300),
+    tick_us=st.sampled_from([100, 1000, 4000]),
+)
+def test_a_batch_is_recorded_as_its_ticks_one_by_one(late: int, n: int, tick_us: int) -> None:
+    batch, single = LatenessHistogram(), LatenessHistogram()
+    batch.add_batch(late, n, tick_us)
+    for j in range(n):
+        single.add(late - j * tick_us)
+    assert np.array_equal(batch.counts, single.counts) and batch.max_us == single.max_us
+
+
+def test_merged_histograms_equal_one_of_all_the_ticks() -> None:
+    a, b, both = LatenessHistogram(), LatenessHistogram(), LatenessHistogram()
+    for v in (5, 50, 5_000):
+        a.add(v)
+        both.add(v)
+    for v in (7, 700_000):
+        b.add(v)
+        both.add(v)
+    a.merge(b)
+    assert np.array_equal(a.counts, both.counts) and a.max_us == both.max_us == 700_000
+    assert LatenessHistogram().percentile(99) == 0  # nothing recorded
+    with pytest.raises(ValueError, match=r"\[0, 100\]"):
+        a.percentile(101)

@@ -12,7 +12,11 @@ from any thread; a stopped scheduler stays stopped until the event is cleared. T
 clock and the sleep function are injected, so tests drive them with a fake clock.
 
 Timing figures are integer microseconds relative to the start of the run:
-lateness of a tick = (wall time when it starts) - (time it was due).
+lateness of a tick = (wall time when it starts) - (time it was due). With ``batch``, the
+ticks of one ``step(n)`` call all start when the call does (tick j of the call is late by
+the call's lateness minus j periods). The real-time scheduler counts every tick's lateness in
+a :class:`LatenessHistogram` (bounded, whatever the run length), from which the report gives
+percentiles.
 """
 
 from __future__ import annotations
@@ -20,9 +24,91 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from firmware.board.timer import US_PER_S, validate_tick_us
+
+#: bins of the lateness histogram: (first value, end, bin width) [us] per decade; one more
+#: bin holds everything from 1 s up
+_DECADES = ((0, 1_000, 1), (1_000, 10_000, 10), (10_000, 100_000, 100), (100_000, 1_000_000, 1_000))
+#: lowest lateness [us] each bin holds (the overflow bin last)
+_BIN_LOW_US = np.concatenate(
+    [np.arange(lo, hi, width, dtype=np.int64) for lo, hi, width in _DECADES]
+    + [np.array([_DECADES[-1][1]], dtype=np.int64)]
+)
+#: highest lateness [us] each bin holds (the overflow bin: no bound, the recorded maximum)
+_BIN_HIGH_US = np.append(_BIN_LOW_US[1:] - 1, np.iinfo(np.int64).max)
+
+
+def _bin_of(late_us: int) -> int:
+    """Histogram bin of a lateness [us] >= 0 (scalar fast path of ``_bins``)."""
+    if late_us < 1_000:
+        return late_us
+    if late_us < 10_000:
+        return 1_000 + (late_us - 1_000) // 10
+    if late_us < 100_000:
+        return 1_900 + (late_us - 10_000) // 100
+    if late_us < 1_000_000:
+        return 2_800 + (late_us - 100_000) // 1_000
+    return 3_700
+
+
+class LatenessHistogram:
+    """Counts of tick lateness [us] in fixed bins: 1 us wide below 1 ms, 10 us to 10 ms,
+    100 us to 100 ms, 1 ms to 1 s, and one bin for 1 s and more (3,701 counters).
+
+    Percentiles are exact below 1 ms and within 1 % up to 1 s; the maximum is kept exactly.
+    Negative lateness (a tick started early) counts as 0.
+    """
+
+    __slots__ = ("counts", "max_us")
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(len(_BIN_LOW_US), dtype=np.int64)
+        self.max_us = 0  # [us] worst lateness recorded
+
+    @property
+    def n(self) -> int:
+        """Ticks recorded."""
+        return int(self.counts.sum())
+
+    def add(self, late_us: int) -> None:
+        """Record one tick that started ``late_us`` late."""
+        late_us = max(0, late_us)
+        self.counts[_bin_of(late_us)] += 1
+        if late_us > self.max_us:
+            self.max_us = late_us
+
+    def add_batch(self, late_us: int, n: int, tick_us: int) -> None:
+        """Record ``n`` ticks of one batch call started ``late_us`` after its first tick was
+        due: tick j of the call is ``late_us - j * tick_us`` late."""
+        if n == 1:
+            self.add(late_us)
+            return
+        late = np.maximum(late_us - tick_us * np.arange(n, dtype=np.int64), 0)
+        np.add.at(self.counts, np.searchsorted(_BIN_LOW_US, late, side="right") - 1, 1)
+        self.max_us = max(self.max_us, int(late[0]))
+
+    def merge(self, other: LatenessHistogram) -> None:
+        """Add ``other``'s counts to this one (e.g. the reports of consecutive runs)."""
+        self.counts += other.counts
+        self.max_us = max(self.max_us, other.max_us)
+
+    def percentile(self, p: float) -> int:
+        """The ``p``-th percentile [us] (nearest rank: the smallest lateness that at least
+        ``p`` % of the ticks did not exceed), as the highest value of its bin, at most the
+        maximum; 0 when nothing was recorded."""
+        if not 0 <= p <= 100:
+            raise ValueError(f"percentile must be in [0, 100] (got {p!r})")
+        total = self.n
+        if total == 0:
+            return 0
+        # ceil(p / 100 * total) in integers (p to 0.001), at least the first tick
+        rank = max(1, -(-round(p * 1000) * total // 100_000))
+        index = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return int(min(_BIN_HIGH_US[index], self.max_us))
 
 
 @dataclass(frozen=True)
@@ -34,7 +120,8 @@ class RunReport:
     lateness of the last tick run (how far the emulator's time trailed the wall clock at the
     end; 0 for lockstep); resyncs: times the schedule was re-anchored because the backlog
     exceeded ``max_lag_us``; wall_us / sim_us: wall time taken / simulated time covered;
-    stopped: True when the stop event ended the run early.
+    stopped: True when the stop event ended the run early; lateness: every tick's lateness
+    (real time only; None for lockstep), summarised by ``lateness_p50_us`` / ``_p99_us``.
     """
 
     ticks_run: int
@@ -45,6 +132,17 @@ class RunReport:
     wall_us: int
     sim_us: int
     stopped: bool
+    lateness: LatenessHistogram | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def lateness_p50_us(self) -> int:
+        """Median tick lateness [us] (0 for lockstep)."""
+        return self.lateness.percentile(50) if self.lateness is not None else 0
+
+    @property
+    def lateness_p99_us(self) -> int:
+        """99th-percentile tick lateness [us] (0 for lockstep)."""
+        return self.lateness.percentile(99) if self.lateness is not None else 0
 
     @property
     def realtime_factor(self) -> float:
@@ -187,7 +285,7 @@ class RealTimeScheduler(_Scheduler):
         anchor_us = 0  # wall time [us since start] at which tick `k - anchor_tick` is due
         anchor_tick = 0
         done = caught_up = resyncs = 0
-        max_late = 0
+        hist = LatenessHistogram()
         late = 0
         stopped = False
         warned = False
@@ -198,6 +296,7 @@ class RealTimeScheduler(_Scheduler):
                 break
             due_us = anchor_us + (k - anchor_tick) * tick_us
             now_us = round((clock() - start) * US_PER_S)
+            overdue = now_us > due_us  # found overdue: runs at once, without sleeping
             if now_us < due_us:
                 # a sleep may wake a microsecond early; a few retries, never an endless loop
                 for _ in range(4):
@@ -205,29 +304,27 @@ class RealTimeScheduler(_Scheduler):
                     now_us = round((clock() - start) * US_PER_S)
                     if now_us >= due_us:
                         break
-            elif now_us > due_us:
-                if self.max_lag_us is not None and now_us - due_us > self.max_lag_us:
-                    max_late = max(max_late, now_us - due_us)  # report the stall itself
-                    anchor_us, anchor_tick = now_us, k
-                    due_us = now_us
-                    resyncs += 1
-                else:
-                    caught_up += 1
+            behind = now_us - due_us  # this tick's lateness on the schedule it was due on
+            if self.max_lag_us is not None and behind > self.max_lag_us:
+                anchor_us, anchor_tick = now_us, k  # the stall is recorded, not run
+                due_us = now_us
+                resyncs += 1
+            elif overdue:
+                caught_up += 1
             late = now_us - due_us
-            if late > max_late:
-                max_late = late
             n = 1
             if self.batch is not None:  # every tick already due, in one call
                 n = max(1, min(self.batch, n_ticks - k, late // tick_us + 1))
                 step(n)
             else:
                 step()
+            hist.add_batch(behind, n, tick_us)
             if self.late_warn_us is not None:
-                if late > self.late_warn_us and not warned:
+                if behind > self.late_warn_us and not warned:
                     warned = True
                     if self.on_late is not None:
-                        self.on_late(late)
-                elif late < self.late_warn_us // 10:
+                        self.on_late(behind)
+                elif behind < self.late_warn_us // 10:
                     warned = False
             done += n
             k += n
@@ -236,10 +333,11 @@ class RealTimeScheduler(_Scheduler):
         return RunReport(
             ticks_run=done,
             ticks_caught_up=caught_up,
-            max_lateness_us=max_late,
+            max_lateness_us=hist.max_us,
             final_drift_us=late if done else 0,
             resyncs=resyncs,
             wall_us=wall_us,
             sim_us=done * tick_us,
             stopped=stopped,
+            lateness=hist,
         )
