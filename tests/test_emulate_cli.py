@@ -1,7 +1,7 @@
 """``sandbot emulate`` picks its bus the way python-can would (options, then config/env).
 
 In-process through click's runner, lockstep, a few ticks, no remote server (``--no-serve``)
-except where the refusal of a remote bus is tested.
+except where the refusal of a remote bus and the lockstep warning are tested.
 """
 
 from __future__ import annotations
@@ -80,3 +80,57 @@ def test_a_configured_remote_bus_is_refused_while_serving(
     monkeypatch.setenv("CAN_INTERFACE", "remote")
     r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--json"])
     assert r.exit_code == 2 and "--interface virtual" in r.output
+
+
+END_KEYS = {
+    "event", "ticks", "emulated_s", "wall_s", "ticks_caught_up", "max_lateness_us",
+    "final_drift_us", "resyncs", "frames_sent", "frames_received",
+}  # fmt: skip
+
+
+def test_the_end_report_gives_lateness_percentiles_in_real_time(clean_can_env: None) -> None:
+    r = CliRunner().invoke(cli, ["--realtime", "--duration", "0.02", "--no-serve", "--json"])
+    assert r.exit_code == 0, r.output
+    end = json.loads(r.stdout.splitlines()[-1])
+    assert END_KEYS <= set(end) and end["event"] == "stopped" and end["ticks"] == 20
+    p50, p99, worst = end["lateness_p50_us"], end["lateness_p99_us"], end["max_lateness_us"]
+    assert all(isinstance(v, int) for v in (p50, p99, worst)) and 0 <= p50 <= p99 <= worst
+    code, out, _ = emulate()  # lockstep: nothing is late
+    end = json.loads(out.splitlines()[-1])
+    assert code == 0 and END_KEYS <= set(end)
+    assert end["lateness_p50_us"] == end["lateness_p99_us"] == end["max_lateness_us"] == 0
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "allowed"),
+    [
+        ("--duration", "nan", "0<x<=1000000.0"),
+        ("--duration", "NaN", "0<x<=1000000.0"),
+        ("--duration", "inf", "0<x<=1000000.0"),
+        ("--duration", "-inf", "0<x<=1000000.0"),
+        ("--duration", "-1", "0<x<=1000000.0"),
+        ("--duration", "0", "0<x<=1000000.0"),
+        ("--nodes", "nan", "integer"),
+        ("--nodes", "16", "1<=x<=15"),
+        ("--bitrate", "inf", "integer"),
+        ("--bitrate", "-500000", "10000<=x<=1000000"),
+    ],
+)
+def test_bad_numbers_exit_2_naming_the_allowed_range(
+    clean_can_env: None, option: str, value: str, allowed: str
+) -> None:
+    r = CliRunner().invoke(cli, ["--lockstep", "--no-serve", "--json", option, value])
+    assert r.exit_code == 2, r.output
+    assert option in r.output and allowed in r.output
+    assert "stopped" not in r.output  # refused before any tick
+
+
+def test_lockstep_warns_that_host_heartbeats_cannot_keep_up(clean_can_env: None) -> None:
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--serve", "ws://127.0.0.1:0/", "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    assert "--lockstep" in r.stderr and "watchdog (250 ms of emulated time)" in r.stderr
+    assert json.loads(r.stdout.splitlines()[0])["mode"] == "lockstep"  # stdout stays JSON
+    code, out, _ = emulate()  # no other process can join an unserved virtual bus: no warning
+    assert code == 0 and "warning" not in out

@@ -14,6 +14,8 @@ The server binds loopback only. Ctrl-C or SIGTERM stops cleanly (exit 0).
 from __future__ import annotations
 
 import json
+import math
+import os
 import signal
 import sys
 import threading
@@ -22,8 +24,12 @@ import time
 import can
 import click
 
+from firmware.board.scheduler import LatenessHistogram
+from firmware.config import PRESETS
 from firmware.jit import announce_first_compile
+from firmware.states import ModeRequest
 from firmware.ticks import run_ticks
+from host_tools import protocol as hp
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
@@ -37,6 +43,56 @@ CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
 DEFAULT_BITRATE = 1_000_000  # [bit/s] when neither options nor python-can's config give one
 #: the emulator's own bus when nothing is configured (the remote fallback is its server)
 EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
+
+
+class FiniteFloatRange(click.FloatRange):
+    """click's FloatRange, also refusing NaN (which compares false with both bounds)."""
+
+    name = "finite float range"
+
+    def convert(
+        self, value: object, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        rv = float(super().convert(value, param, ctx))
+        if math.isnan(rv):
+            self.fail(
+                f"{value!r} is not a number; give a value in the range {self._describe_range()}.",
+                param,
+                ctx,
+            )
+        return rv
+
+
+LOCKSTEP_HOSTS_WARNING = (
+    "sandbot emulate: warning: --lockstep runs emulated time many times faster than the wall "
+    "clock, while host tools (the sandbot CLI, SandbotClient) pace their heartbeats in wall "
+    "time: between two heartbeats the board's watchdog ({watchdog_ms} ms of emulated time) "
+    "trips and stops a running robot. Use --realtime (the default) to drive it with operator "
+    "commands."
+)
+
+
+def warm_up_kernels() -> None:
+    """Call every kernel the ticks and the first host commands use, on a throwaway emulator.
+
+    numba loads a kernel's machine code from its disk cache on the first call, holding the
+    GIL for tens of milliseconds; inside the real-time loop that is a stall of as many ticks
+    (measured: ~45 ms at the first tick, ~10-30 ms at the first command).
+    """
+    from firmware.emulator import Emulator
+
+    channel = f"sandbot-warm-up-{os.getpid()}"
+    host = can.Bus(interface="virtual", channel=channel)
+    try:
+        with Emulator(channel=channel) as emu:
+            host.send(hp.build_heartbeat(1))
+            g = PRESETS["sgk"]
+            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1))
+            host.send(hp.build_mode(ModeRequest.RUN, seq=1))  # refused (IDLE): a rejection
+            host.send(hp.build_mode(ModeRequest.STAND, seq=2))
+            emu.step(20)
+    finally:
+        host.shutdown()
 
 
 @click.command("emulate")
@@ -73,7 +129,7 @@ EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 )
 @click.option(
     "--duration",
-    type=click.FloatRange(0, 1e6, min_open=True),
+    type=FiniteFloatRange(0, 1e6, min_open=True),
     default=None,
     help="Stop after this many seconds of emulated time (default: run until stopped).",
 )
@@ -123,6 +179,12 @@ def cli(
     emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
     stop = threading.Event()
     announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
+    if realtime:
+        warm_up_kernels()  # before the clock starts, not as a stall of the first ticks
+    elif not no_serve or cfg["interface"] != "virtual":  # other processes can join the bus
+        watchdog_ms = emu.firmware.config(0).watchdog_timeout_ms
+        if watchdog_ms > 0:
+            click.echo(LOCKSTEP_HOSTS_WARNING.format(watchdog_ms=watchdog_ms), err=True)
 
     def _late(late_us: int) -> None:  # once per episode, the moment it happens
         click.echo(
@@ -165,6 +227,7 @@ def cli(
         sys.stdout.flush()
         t0 = time.perf_counter()
         ticks = caught_up = max_late = resyncs = final_drift = 0
+        lateness = LatenessHistogram()  # every tick of every chunk (real time only)
         remaining = duration
         while not stop.is_set() and (remaining is None or remaining > 0):
             chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
@@ -178,6 +241,8 @@ def cli(
             max_late = max(max_late, rep.max_lateness_us)
             resyncs += rep.resyncs
             final_drift = rep.final_drift_us
+            if rep.lateness is not None:
+                lateness.merge(rep.lateness)
             if remaining is not None:
                 remaining -= chunk
         wall = time.perf_counter() - t0
@@ -188,6 +253,8 @@ def cli(
             "wall_s": round(wall, 3),
             "ticks_caught_up": caught_up,
             "max_lateness_us": max_late,
+            "lateness_p50_us": lateness.percentile(50),
+            "lateness_p99_us": lateness.percentile(99),
             "final_drift_us": final_drift,
             "resyncs": resyncs,
             "frames_sent": emu.bridge.tx_frames,
@@ -199,7 +266,8 @@ def cli(
             click.echo(
                 f"sandbot emulate: stopped after {end['emulated_s']:.3f} s emulated in {wall:.3f} s; "
                 f"{end['frames_sent']} frames sent, {end['frames_received']} received; "
-                f"max tick lateness {max_late} us, final drift {final_drift} us, "
+                f"tick lateness p50 {end['lateness_p50_us']} us, p99 {end['lateness_p99_us']} us, "
+                f"max {max_late} us; final drift {final_drift} us, "
                 f"{resyncs} resync(s)"
             )
     finally:
