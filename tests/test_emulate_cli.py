@@ -12,6 +12,7 @@ import can
 import pytest
 from click.testing import CliRunner
 
+from host_tools.cli import emulate as emulate_cli
 from host_tools.cli.emulate import cli
 
 
@@ -134,3 +135,24 @@ def test_lockstep_warns_that_host_heartbeats_cannot_keep_up(clean_can_env: None)
     assert json.loads(r.stdout.splitlines()[0])["mode"] == "lockstep"  # stdout stays JSON
     code, out, _ = emulate()  # no other process can join an unserved virtual bus: no warning
     assert code == 0 and "warning" not in out
+
+
+def test_realtime_settings_apply_while_the_loop_runs_and_are_undone() -> None:
+    import gc
+    import sys
+
+    interval, frozen = sys.getswitchinterval(), gc.get_freeze_count()
+    with emulate_cli.realtime_settings():
+        assert sys.getswitchinterval() == pytest.approx(emulate_cli.REALTIME_SWITCH_INTERVAL_S)
+        assert gc.get_freeze_count() > frozen  # what exists now is never scanned again
+    assert sys.getswitchinterval() == interval and gc.get_freeze_count() == frozen
+
+
+def test_the_thread_slice_is_set_and_restored_where_linux_offers_it() -> None:
+    previous = emulate_cli.set_thread_slice(emulate_cli.REALTIME_SLICE_NS)
+    if previous is None:
+        pytest.skip("no sched_setattr slice here (not Linux x86_64/aarch64)")
+    try:
+        assert emulate_cli.set_thread_slice(previous) == emulate_cli.REALTIME_SLICE_NS
+    finally:
+        emulate_cli.set_thread_slice(previous)

@@ -13,13 +13,19 @@ The server binds loopback only. Ctrl-C or SIGTERM stops cleanly (exit 0).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import gc
 import json
 import math
 import os
+import platform
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import can
 import click
@@ -70,6 +76,87 @@ LOCKSTEP_HOSTS_WARNING = (
     "trips and stops a running robot. Use --realtime (the default) to drive it with operator "
     "commands."
 )
+
+
+#: [s] GIL switch interval while the real-time loop runs (Python's default: 5 ms)
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+#: [ns] scheduler slice the tick thread asks Linux for (EEVDF default: ~3 ms)
+REALTIME_SLICE_NS = 100_000
+#: (sched_setattr, sched_getattr) system call numbers
+_SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
+
+
+class _SchedAttr(ctypes.Structure):
+    """Linux ``struct sched_attr`` (include/uapi/linux/sched/types.h)."""
+
+    _fields_ = [
+        ("size", ctypes.c_uint32),
+        ("sched_policy", ctypes.c_uint32),
+        ("sched_flags", ctypes.c_uint64),
+        ("sched_nice", ctypes.c_int32),
+        ("sched_priority", ctypes.c_uint32),
+        ("sched_runtime", ctypes.c_uint64),  # [ns] for a normal task: its slice (Linux >= 6.12)
+        ("sched_deadline", ctypes.c_uint64),
+        ("sched_period", ctypes.c_uint64),
+        ("sched_util_min", ctypes.c_uint32),
+        ("sched_util_max", ctypes.c_uint32),
+    ]
+
+
+def set_thread_slice(slice_ns: int) -> int | None:
+    """Ask Linux for a scheduler slice of ``slice_ns`` for the calling thread; return the
+    previous one [ns] (to restore), or None where this is not available (no error).
+
+    Under EEVDF (Linux >= 6.12) a normal, unprivileged task may request a shorter slice: it
+    then gets an earlier deadline when it wakes, so it preempts CPU-bound tasks sooner
+    instead of waiting for their slice to end. Older kernels ignore the request.
+    """
+    calls = _SCHED_ATTR_SYSCALLS.get(platform.machine())
+    if sys.platform != "linux" or calls is None:
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        attr = _SchedAttr()
+        size = ctypes.sizeof(attr)
+        if libc.syscall(calls[1], 0, ctypes.byref(attr), size, 0) != 0:
+            return None
+        if attr.sched_policy != 0:  # not SCHED_OTHER (e.g. already real-time): leave it
+            return None
+        previous = int(attr.sched_runtime)
+        attr.size, attr.sched_runtime = size, slice_ns
+        if libc.syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
+            return None
+        return previous
+    except (OSError, AttributeError):
+        return None
+
+
+@contextmanager
+def realtime_settings() -> Iterator[None]:
+    """What the real-time loop asks of the interpreter and the OS while it runs (all undone
+    after); the figures are in benchmarks/bench_realtime.py.
+
+    - GIL switch interval 0.5 ms: the tick thread gives the GIL up at every sleep and every
+      kernel call (nogil); when a remote-server thread is busy with a burst of frames, the
+      tick thread waits up to the switch interval to get it back. Measured beside a CPU
+      hog, 0.3 % of its wake-ups waited > 0.5 ms for the GIL with 5 ms; 2-6x fewer with 0.5 ms.
+    - ``gc.freeze()`` after a collection: the ~140k objects of the imports move to the
+      permanent generation, so a full collection (measured 50-100 ms holding the GIL, as
+      many late ticks) only scans what the run allocates.
+    - a short scheduler slice for the tick thread (:func:`set_thread_slice`).
+    """
+    old_interval = sys.getswitchinterval()
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    gc.collect()
+    gc.freeze()
+    old_slice = set_thread_slice(REALTIME_SLICE_NS)
+    try:
+        yield
+    finally:
+        if old_slice is not None:
+            set_thread_slice(old_slice)
+        gc.unfreeze()
+        sys.setswitchinterval(old_interval)
 
 
 def warm_up_kernels() -> None:
@@ -229,22 +316,23 @@ def cli(
         ticks = caught_up = max_late = resyncs = final_drift = 0
         lateness = LatenessHistogram()  # every tick of every chunk (real time only)
         remaining = duration
-        while not stop.is_set() and (remaining is None or remaining > 0):
-            chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
-            if realtime:
-                rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
-            else:
-                emu.stop_event = stop
-                rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
-            ticks += rep.ticks_run
-            caught_up += rep.ticks_caught_up
-            max_late = max(max_late, rep.max_lateness_us)
-            resyncs += rep.resyncs
-            final_drift = rep.final_drift_us
-            if rep.lateness is not None:
-                lateness.merge(rep.lateness)
-            if remaining is not None:
-                remaining -= chunk
+        with realtime_settings() if realtime else contextlib.nullcontext():
+            while not stop.is_set() and (remaining is None or remaining > 0):
+                chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
+                if realtime:
+                    rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
+                else:
+                    emu.stop_event = stop
+                    rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
+                ticks += rep.ticks_run
+                caught_up += rep.ticks_caught_up
+                max_late = max(max_late, rep.max_lateness_us)
+                resyncs += rep.resyncs
+                final_drift = rep.final_drift_us
+                if rep.lateness is not None:
+                    lateness.merge(rep.lateness)
+                if remaining is not None:
+                    remaining -= chunk
         wall = time.perf_counter() - t0
         end = {
             "event": "stopped",
