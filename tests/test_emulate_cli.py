@@ -7,12 +7,13 @@ except where the refusal of a remote bus and the lockstep warning are tested.
 from __future__ import annotations
 
 import json
+import os
 
 import can
 import pytest
 from click.testing import CliRunner
 
-from host_tools.cli import emulate as emulate_cli
+from host_tools.cli import emulate_realtime as emulate_rt
 from host_tools.cli.emulate import cli
 
 
@@ -137,22 +138,39 @@ def test_lockstep_warns_that_host_heartbeats_cannot_keep_up(clean_can_env: None)
     assert code == 0 and "warning" not in out
 
 
-def test_realtime_settings_apply_while_the_loop_runs_and_are_undone() -> None:
+def test_realtime_settings_freeze_what_exists_while_the_loop_runs_and_undo_it() -> None:
     import gc
-    import sys
 
-    interval, frozen = sys.getswitchinterval(), gc.get_freeze_count()
-    with emulate_cli.realtime_settings():
-        assert sys.getswitchinterval() == pytest.approx(emulate_cli.REALTIME_SWITCH_INTERVAL_S)
+    frozen = gc.get_freeze_count()
+    with emulate_rt.realtime_settings():
         assert gc.get_freeze_count() > frozen  # what exists now is never scanned again
-    assert sys.getswitchinterval() == interval and gc.get_freeze_count() == frozen
+    assert gc.get_freeze_count() == frozen
 
 
 def test_the_thread_slice_is_set_and_restored_where_linux_offers_it() -> None:
-    previous = emulate_cli.set_thread_slice(emulate_cli.REALTIME_SLICE_NS)
+    previous = emulate_rt.set_thread_slice(emulate_rt.REALTIME_SLICE_NS)
     if previous is None:
         pytest.skip("no sched_setattr slice here (not Linux x86_64/aarch64)")
     try:
-        assert emulate_cli.set_thread_slice(previous) == emulate_cli.REALTIME_SLICE_NS
+        assert emulate_rt.set_thread_slice(previous) == emulate_rt.REALTIME_SLICE_NS
     finally:
-        emulate_cli.set_thread_slice(previous)
+        emulate_rt.set_thread_slice(previous)
+
+
+def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(
+    clean_can_env: None,
+) -> None:
+    server = emulate_rt.ServerProcess("ws://127.0.0.1:0/", "virtual", "sandbot")
+    try:
+        assert server.proc.pid != os.getpid() and server.proc.poll() is None
+        bus = can.Bus(interface="remote", channel=server.url)
+        bus.shutdown()
+        with pytest.raises(OSError):  # the port is taken: the child says so, not a hang
+            emulate_rt.ServerProcess(server.url, "virtual", "sandbot")
+    finally:
+        server.close()
+    assert server.proc.returncode == 0
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--serve", server.url, "--json"]
+    )
+    assert r.exit_code == 0, r.output  # the port is free again

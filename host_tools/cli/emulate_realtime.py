@@ -1,0 +1,176 @@
+"""What a real-time ``sandbot emulate`` process does so that its control tick starts on time.
+
+Where lateness came from, measured in the emulator process (benchmarks/bench_realtime.py;
+a probe timed clock_nanosleep's wake-up apart from the moment Python had the GIL again):
+
+- numba loads each kernel's machine code from its disk cache on the first call, holding the
+  GIL: ~45 ms at the first tick, 10-30 ms at the first host command. :func:`warm_up_kernels`
+  calls them all before the clock starts.
+- python-can-remote serves each client with two Python threads. In the emulator's process
+  they compete with the tick thread for the GIL, which it gives up at every sleep and every
+  (nogil) kernel call: beside a CPU-bound process, waits of up to the 5 ms switch interval
+  to get it back. :class:`ServerProcess` runs the server in a child process; the emulator
+  joins it as one remote client, whose bus is read and written from the tick thread only, so
+  the emulator's process has no other thread.
+- a full garbage collection of the ~140k objects the imports leave holds the GIL 50-100 ms;
+  :func:`realtime_settings` freezes them first.
+- the OS: on a busy machine a woken thread waits for a CPU. :func:`set_thread_slice` asks
+  Linux (EEVDF, >= 6.12) for a short slice, so the tick thread preempts CPU-bound tasks
+  sooner; what remains is the machine's load.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import json
+import os
+import platform
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import can
+
+from firmware.config import PRESETS
+from firmware.states import ModeRequest
+from host_tools import protocol as hp
+
+#: [ns] scheduler slice the tick thread asks Linux for (EEVDF default: ~3 ms)
+REALTIME_SLICE_NS = 100_000
+#: (sched_setattr, sched_getattr) system call numbers
+_SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
+
+
+class _SchedAttr(ctypes.Structure):
+    """Linux ``struct sched_attr`` (include/uapi/linux/sched/types.h)."""
+
+    _fields_ = [
+        ("size", ctypes.c_uint32),
+        ("sched_policy", ctypes.c_uint32),
+        ("sched_flags", ctypes.c_uint64),
+        ("sched_nice", ctypes.c_int32),
+        ("sched_priority", ctypes.c_uint32),
+        ("sched_runtime", ctypes.c_uint64),  # [ns] for a normal task: its slice (Linux >= 6.12)
+        ("sched_deadline", ctypes.c_uint64),
+        ("sched_period", ctypes.c_uint64),
+        ("sched_util_min", ctypes.c_uint32),
+        ("sched_util_max", ctypes.c_uint32),
+    ]
+
+
+def set_thread_slice(slice_ns: int) -> int | None:
+    """Ask Linux for a scheduler slice of ``slice_ns`` for the calling thread; return the
+    previous one [ns] (to restore), or None where this is not available (no error).
+
+    Under EEVDF (Linux >= 6.12) a normal, unprivileged task may request a shorter slice: it
+    then gets an earlier deadline when it wakes, so it preempts CPU-bound tasks sooner
+    instead of waiting for their slice to end. Older kernels ignore the request.
+    """
+    calls = _SCHED_ATTR_SYSCALLS.get(platform.machine())
+    if sys.platform != "linux" or calls is None:
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        attr = _SchedAttr()
+        size = ctypes.sizeof(attr)
+        if libc.syscall(calls[1], 0, ctypes.byref(attr), size, 0) != 0:
+            return None
+        if attr.sched_policy != 0:  # not SCHED_OTHER (e.g. already real-time): leave it
+            return None
+        previous = int(attr.sched_runtime)
+        attr.size, attr.sched_runtime = size, slice_ns
+        if libc.syscall(calls[0], 0, ctypes.byref(attr), 0) != 0:
+            return None
+        return previous
+    except (OSError, AttributeError):
+        return None
+
+
+@contextmanager
+def realtime_settings() -> Iterator[None]:
+    """While the real-time loop runs (all undone after): the objects that exist now move to
+    the GC's permanent generation, so a full collection only scans what the run allocates;
+    and the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`)."""
+    gc.collect()
+    gc.freeze()
+    old_slice = set_thread_slice(REALTIME_SLICE_NS)
+    try:
+        yield
+    finally:
+        if old_slice is not None:
+            set_thread_slice(old_slice)
+        gc.unfreeze()
+
+
+def warm_up_kernels() -> None:
+    """Call every kernel the ticks and the first host commands use, on a throwaway emulator
+    (numba loads each from its cache on first call, holding the GIL for tens of ms)."""
+    from firmware.emulator import Emulator
+
+    channel = f"sandbot-warm-up-{os.getpid()}"
+    host = can.Bus(interface="virtual", channel=channel)
+    try:
+        with Emulator(channel=channel) as emu:
+            host.send(hp.build_heartbeat(1))
+            g = PRESETS["sgk"]
+            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1))
+            host.send(hp.build_mode(ModeRequest.RUN, seq=1))  # refused (IDLE): a rejection
+            host.send(hp.build_mode(ModeRequest.STAND, seq=2))
+            emu.step(20)
+    finally:
+        host.shutdown()
+
+
+#: run by the server's child process: argv = [url, bus config as JSON]
+_SERVER_MAIN = """
+import json, signal, sys
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the emulator decides
+from host_tools.transports import RemoteBusServer
+try:
+    server = RemoteBusServer(sys.argv[1], **json.loads(sys.argv[2]))
+except OSError as exc:
+    print(json.dumps({"error": str(exc)}), flush=True)
+    sys.exit(1)
+print(json.dumps({"url": server.url}), flush=True)
+sys.stdin.read()  # until the emulator closes it, or exits
+server.close()
+"""
+
+
+class ServerProcess:
+    """A :class:`~host_tools.transports.RemoteBusServer` on ``url`` in a child process, sharing
+    ``interface``/``channel`` (a virtual channel then lives in the child: the emulator joins
+    it as a remote client, at :attr:`url`). Stops when :meth:`close` is called or this
+    process ends (the child reads its stdin to the end). Raises OSError if it cannot serve.
+    """
+
+    def __init__(self, url: str, interface: str, channel: Any) -> None:
+        config = json.dumps({"interface": interface, "channel": channel})
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", _SERVER_MAIN, url, config],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        reply = json.loads(line) if line.startswith("{") else {"error": "the server did not start"}
+        if "url" not in reply:
+            self.close()
+            raise OSError(reply["error"])
+        self.url: str = reply["url"]
+
+    def close(self) -> None:
+        """Stop the server (idempotent)."""
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
