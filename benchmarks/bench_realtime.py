@@ -25,6 +25,11 @@ whether the robot was still running at the end (a watchdog trip means its heartb
 late). The load average is printed with each condition: on a shared machine the figures
 depend on what else runs.
 
+Right after each condition, a bare Python loop sleeping to a 1 ms schedule runs for up to
+15 s in the same condition (the hog still running): its lateness is the machine's floor,
+what any process gets from the OS at that moment, to tell the emulator's lateness apart
+from the machine's.
+
 The figures before the compiled tick (numpy tick, from the compiled-tick issue) are printed
 beside. Targets: p99 lateness <= 1 ms and 0 resyncs over 60 s.
 """
@@ -157,6 +162,28 @@ def run_logger(url: str) -> None:
     _emit({"role": "logger", "frames": lines})
 
 
+def run_floor(seconds: str) -> None:
+    """A bare Python loop sleeping to a 1 ms schedule: the lateness the machine itself gives."""
+    n = round(float(seconds) * 1000)
+    late_us = []
+    t0 = time.perf_counter()
+    for k in range(1, n + 1):
+        due = t0 + k * 1e-3
+        now = time.perf_counter()
+        if due > now:
+            time.sleep(due - now)
+        late_us.append(max(0.0, (time.perf_counter() - due) * 1e6))
+    late_us.sort()
+    _emit(
+        {
+            "role": "floor",
+            "p50_us": round(late_us[len(late_us) // 2]),
+            "p99_us": round(late_us[-(-99 * len(late_us) // 100) - 1]),
+            "max_us": round(late_us[-1]),
+        }
+    )
+
+
 ROLES = {"operator": run_operator, "monitor": run_monitor, "logger": run_logger}
 
 
@@ -211,7 +238,9 @@ class Child:
 
 
 def run_condition(seconds: float, hog: bool) -> dict[str, Any]:
-    """Emulator + 3 hosts for ``seconds`` (plus set-up), with or without a CPU hog."""
+    """Emulator + 3 hosts for ``seconds`` (plus set-up), with or without a CPU hog; then the
+    bare sleep loop (the machine's floor) for up to 15 s in the same condition."""
+    floor_s = min(seconds, 15.0)
     children: list[Child] = []
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
     try:
@@ -238,7 +267,11 @@ def run_condition(seconds: float, hog: bool) -> dict[str, Any]:
         end = emu.read_json(15.0)
         emu.proc.wait(15.0)
         warnings = [line for line in emu.stderr if "warning" in line]
+        floor = Child([sys.executable, __file__, "--role", "floor", "--url", str(floor_s)])
+        children.append(floor)
+        floor_report = floor.read_json(floor_s + 60.0)
         return {
+            "floor": floor_report,
             "end": end,
             "hosts": reports,
             "warnings": warnings,
@@ -260,7 +293,7 @@ def _print_table(results: dict[str, dict[str, Any]], seconds: float) -> None:
     head = (
         f"{'condition':<26} {'ticks':>7} {'p50 us':>7} {'p99 us':>7} {'max us':>8} "
         f"{'resyncs':>7} {'warn':>4} {'robot':>7} {'STATUS gap':>10} {'monitor':>8} "
-        f"{'logger':>7} {'load':>9}"
+        f"{'logger':>7} {'load':>9}   {'floor p50/p99/max us':>20}"
     )
     print(head)
     print("-" * len(head))
@@ -272,13 +305,19 @@ def _print_table(results: dict[str, dict[str, Any]], seconds: float) -> None:
             f"{name:<26} {e['ticks']:>7} {e['lateness_p50_us']:>7} {e['lateness_p99_us']:>7} "
             f"{e['max_lateness_us']:>8} {e['resyncs']:>7} {len(r['warnings']):>4} {robot:>7} "
             f"{h['monitor']['max_status_gap_ms']:>8.1f}ms {h['monitor']['frames']:>8} "
-            f"{h['logger']['frames']:>7} {r['load'][0]:>4.1f}/{r['load'][1]:<4.1f}"
+            f"{h['logger']['frames']:>7} {r['load'][0]:>4.1f}/{r['load'][1]:<4.1f}   "
+            f"{r['floor']['p50_us']:>6}/{r['floor']['p99_us']}/{r['floor']['max_us']}"
         )
     print(
         f"{'before (numpy tick), hog':<26} {'':>7} {'':>7} {BEFORE['p99_us']:>7} "
         f"{BEFORE['max_us']:>8} {BEFORE['resyncs']}"
     )
     print(f"target: p99 <= {TARGET['p99_us']} us, {TARGET['resyncs']} resyncs over 60 s")
+    print(
+        "floor: a bare Python loop sleeping to a 1 ms schedule, run right after in the same "
+        "condition (what this machine gives any process now); load: 1-min load average "
+        "before/after"
+    )
     for name, r in results.items():
         for line in r["warnings"]:
             print(f"  {name}: {line}")
@@ -289,9 +328,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="measured time per condition")
     ap.add_argument("--only", choices=("quiet", "hog"), default=None, help="run one condition only")
     ap.add_argument("--json", action="store_true", help="also print the raw reports as JSON")
-    ap.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
+    ap.add_argument("--role", choices=[*sorted(ROLES), "floor"], help=argparse.SUPPRESS)
     ap.add_argument("--url", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.role == "floor":
+        run_floor(args.url)  # --url carries the seconds
+        return
     if args.role:
         ROLES[args.role](args.url)
         return

@@ -208,11 +208,11 @@ def cli(
                     f"({info['mode']}, tick {emu.tick_us} us). Ctrl-C stops."
                 )
             sys.stdout.flush()
-            t0 = time.perf_counter()
             ticks = caught_up = max_late = resyncs = final_drift = 0
             lateness = LatenessHistogram()  # every tick of every chunk (real time only)
             remaining = duration
             with realtime_settings() if realtime else contextlib.nullcontext():
+                t0 = time.perf_counter()  # after the settings' GC pass, as the ticks' clock
                 while not stop.is_set() and (remaining is None or remaining > 0):
                     chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
                     if realtime:
