@@ -25,10 +25,10 @@ whether the robot was still running at the end (a watchdog trip means its heartb
 late). The load average is printed with each condition: on a shared machine the figures
 depend on what else runs.
 
-Right after each condition, a bare Python loop sleeping to a 1 ms schedule runs for up to
-15 s in the same condition (the hog still running): its lateness is the machine's floor,
-what any process gets from the OS at that moment, to tell the emulator's lateness apart
-from the machine's.
+During each condition's measured seconds a bare Python loop sleeping to a 1 ms schedule runs
+beside it (a fifth process, ~2 % of a core): its lateness is the floor, what any process
+gets from the OS on this machine at that moment (the hosts, the hog and whatever else runs
+included), to tell the emulator's own lateness apart from the machine's.
 
 The figures before the compiled tick (numpy tick, from the compiled-tick issue) are printed
 beside. Targets: p99 lateness <= 1 ms and 0 resyncs over 60 s.
@@ -238,9 +238,8 @@ class Child:
 
 
 def run_condition(seconds: float, hog: bool) -> dict[str, Any]:
-    """Emulator + 3 hosts for ``seconds`` (plus set-up), with or without a CPU hog; then the
-    bare sleep loop (the machine's floor) for up to 15 s in the same condition."""
-    floor_s = min(seconds, 15.0)
+    """Emulator + 3 hosts for ``seconds`` (plus set-up), with or without a CPU hog, and the
+    bare sleep loop (the machine's floor) beside them for the same ``seconds``."""
     children: list[Child] = []
     hog_proc = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if hog else None
     try:
@@ -260,6 +259,8 @@ def run_condition(seconds: float, hog: bool) -> dict[str, Any]:
             hosts[role] = host
             host.read_json(30.0)  # listening / running
         load_before = os.getloadavg()[0]
+        floor = Child([sys.executable, __file__, "--role", "floor", "--url", str(seconds)])
+        children.append(floor)
         time.sleep(seconds)
         load_after = os.getloadavg()[0]
         reports = {role: host.finish() for role, host in hosts.items()}
@@ -267,9 +268,7 @@ def run_condition(seconds: float, hog: bool) -> dict[str, Any]:
         end = emu.read_json(15.0)
         emu.proc.wait(15.0)
         warnings = [line for line in emu.stderr if "warning" in line]
-        floor = Child([sys.executable, __file__, "--role", "floor", "--url", str(floor_s)])
-        children.append(floor)
-        floor_report = floor.read_json(floor_s + 60.0)
+        floor_report = floor.read_json(30.0)
         return {
             "floor": floor_report,
             "end": end,
@@ -314,8 +313,8 @@ def _print_table(results: dict[str, dict[str, Any]], seconds: float) -> None:
     )
     print(f"target: p99 <= {TARGET['p99_us']} us, {TARGET['resyncs']} resyncs over 60 s")
     print(
-        "floor: a bare Python loop sleeping to a 1 ms schedule, run right after in the same "
-        "condition (what this machine gives any process now); load: 1-min load average "
+        "floor: a bare Python loop sleeping to a 1 ms schedule beside the emulator, same "
+        "seconds (what this machine gives any process now); load: 1-min load average "
         "before/after"
     )
     for name, r in results.items():

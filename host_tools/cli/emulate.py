@@ -178,8 +178,9 @@ def cli(
 
         def _late(late_us: int) -> None:  # once per episode, the moment it happens
             click.echo(
-                f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock "
-                "(the machine is too busy for real time)",
+                f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock at "
+                f"{emu.board.timer.now_us / 1e6:.3f} s emulated (the machine is too busy for "
+                "real time)",
                 err=True,
             )
 
