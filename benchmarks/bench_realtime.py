@@ -32,6 +32,23 @@ included), to tell the emulator's own lateness apart from the machine's.
 
 The figures before the compiled tick (numpy tick, from the compiled-tick issue) are printed
 beside. Targets: p99 lateness <= 1 ms and 0 resyncs over 60 s.
+
+Recorded on the 2-core machine on 2026-12-16, shared with other sessions' test runs (so
+noisy; p99 / max in us, 60 s each, floor p99 in brackets):
+
+=============================================  ===================  ====================
+emulate                                        quiet                cpu hog
+=============================================  ===================  ====================
+numpy tick (issue)                             -                    14000 / 129000
+compiled tick, in-process server, load ~0.5     305 / 40889 (371)    733 / 42566 (533)
+same, load ~2                                  1369 / 134181 (387)  4309 / 149979 (299)
++ warm-up, GC freeze, slice, server process:
+  load ~1                                       232 / 18915 (496)    605 / 11316 (743)
+  load ~2.5                                     559 / 25875 (772)   1829 / 18786 (596)
+=============================================  ===================  ====================
+
+0 resyncs in every 60 s run (one in a 5 s run before the warm-up: the first tick loads the
+kernels from numba's cache, 45 ms, or 750 ms on a busy machine).
 """
 
 from __future__ import annotations
