@@ -47,8 +47,9 @@ same, load ~2                                  1369 / 134181 (387)  4309 / 14997
   load ~2.5                                     559 / 25875 (772)   1829 / 18786 (596)
 =============================================  ===================  ====================
 
-0 resyncs in every 60 s run (one in a 5 s run before the warm-up: the first tick loads the
-kernels from numba's cache, 45 ms, or 750 ms on a busy machine).
+0 resyncs in every 60 s run; one in a 5 s run before these changes (a 750 ms stall, cause
+not isolated). The first tick alone used to stall ~45 ms loading the kernels from numba's
+cache (tens of seconds on a fresh cache, which compiles).
 """
 
 from __future__ import annotations
