@@ -8,12 +8,17 @@ A configured ``remote`` bus is refused while serving (the emulator would serve i
 client); pass ``--interface virtual`` or ``--no-serve``. With ``--serve`` (the default) a
 python-can-remote server on ``ws://127.0.0.1:54701/`` shares that bus, so the ``sandbot``
 CLI, ``can_logger -i remote -c ws://127.0.0.1:54701/`` and ``cantools monitor`` join it.
-The server binds loopback only. Ctrl-C or SIGTERM stops cleanly (exit 0).
+The server binds loopback only and runs in a child process, so that its threads never hold
+the GIL the control tick needs (a virtual bus then lives in that child, and the emulator
+joins it as one more client); see ``emulate_realtime``. Ctrl-C or SIGTERM stops cleanly
+(exit 0).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import signal
 import sys
 import threading
@@ -22,12 +27,13 @@ import time
 import can
 import click
 
+from firmware.board.scheduler import LatenessHistogram
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
+from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, warm_up_kernels
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
-    RemoteBusServer,
     TransportError,
     parse_serve_url,
     resolve_config,
@@ -37,6 +43,33 @@ CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
 DEFAULT_BITRATE = 1_000_000  # [bit/s] when neither options nor python-can's config give one
 #: the emulator's own bus when nothing is configured (the remote fallback is its server)
 EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
+
+
+class FiniteFloatRange(click.FloatRange):
+    """click's FloatRange, also refusing NaN (which compares false with both bounds)."""
+
+    name = "finite float range"
+
+    def convert(
+        self, value: object, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        rv = float(super().convert(value, param, ctx))
+        if math.isnan(rv):
+            self.fail(
+                f"{value!r} is not a number; give a value in the range {self._describe_range()}.",
+                param,
+                ctx,
+            )
+        return rv
+
+
+LOCKSTEP_HOSTS_WARNING = (
+    "sandbot emulate: warning: --lockstep runs emulated time many times faster than the wall "
+    "clock, while host tools (the sandbot CLI, SandbotClient) pace their heartbeats in wall "
+    "time: between two heartbeats the board's watchdog ({watchdog_ms} ms of emulated time) "
+    "trips and stops a running robot. Use --realtime (the default) to drive it with operator "
+    "commands."
+)
 
 
 @click.command("emulate")
@@ -73,7 +106,7 @@ EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 )
 @click.option(
     "--duration",
-    type=click.FloatRange(0, 1e6, min_open=True),
+    type=FiniteFloatRange(0, 1e6, min_open=True),
     default=None,
     help="Stop after this many seconds of emulated time (default: run until stopped).",
 )
@@ -113,99 +146,115 @@ def cli(
             "--interface virtual (or socketcan), or --no-serve"
         )
     bus_bitrate = int(cfg.get("bitrate") or DEFAULT_BITRATE)
-    try:
-        bus = can.Bus(**cfg)
-    except (can.CanError, OSError, ValueError) as exc:
-        raise click.ClickException(
-            f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
-        ) from None
-    server: RemoteBusServer | None = None
-    emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
-    stop = threading.Event()
-    announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
-
-    def _late(late_us: int) -> None:  # once per episode, the moment it happens
-        click.echo(
-            f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock "
-            "(the machine is too busy for real time)",
-            err=True,
-        )
-
-    def _stop(signum: int, frame: object) -> None:
-        stop.set()
-
-    old_int = signal.signal(signal.SIGINT, _stop)
-    old_term = signal.signal(signal.SIGTERM, _stop)
-    try:
+    with contextlib.ExitStack() as cleanup:  # undone in reverse: emulator, bus, server
+        server: ServerProcess | None = None
         if not no_serve:
             try:
-                server = RemoteBusServer(
-                    serve_url, interface=cfg["interface"], channel=cfg["channel"]
-                )
+                server = ServerProcess(serve_url, cfg["interface"], cfg["channel"])
             except OSError as exc:
                 raise click.ClickException(f"cannot serve on {serve_url}: {exc}") from None
-        info = {
-            "event": "ready",
-            "nodes": emu.node_ids,
-            "interface": cfg["interface"],
-            "channel": str(cfg["channel"]),
-            "serve": server.url if server else None,
-            "bitrate": bus_bitrate,
-            "tick_us": emu.tick_us,
-            "mode": "realtime" if realtime else "lockstep",
-        }
-        if as_json:
-            click.echo(json.dumps(info))
-        else:
-            where = f"; serving {server.url}" if server else ""
+            cleanup.callback(server.close)
+        # a virtual channel lives in the server's process: the emulator joins it as a client
+        bus_cfg = dict(cfg)
+        if server is not None and cfg["interface"] == "virtual":
+            bus_cfg = {"interface": "remote", "channel": server.url}
+        try:
+            bus = can.Bus(**bus_cfg)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise click.ClickException(
+                f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
+            ) from None
+        cleanup.callback(bus.shutdown)
+        emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
+        cleanup.callback(emu.close)
+        stop = threading.Event()
+        announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
+        if realtime:
+            warm_up_kernels()  # before the clock starts, not as a stall of the first ticks
+        elif not no_serve or cfg["interface"] != "virtual":  # other processes can join the bus
+            watchdog_ms = emu.firmware.config(0).watchdog_timeout_ms
+            if watchdog_ms > 0:
+                click.echo(LOCKSTEP_HOSTS_WARNING.format(watchdog_ms=watchdog_ms), err=True)
+
+        def _late(late_us: int) -> None:  # once per episode, the moment it happens
             click.echo(
-                f"sandbot emulate: node(s) {emu.node_ids} on {cfg['interface']} {cfg['channel']}{where} "
-                f"({info['mode']}, tick {emu.tick_us} us). Ctrl-C stops."
+                f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock at "
+                f"{emu.board.timer.now_us / 1e6:.3f} s emulated (the machine is too busy for "
+                "real time)",
+                err=True,
             )
-        sys.stdout.flush()
-        t0 = time.perf_counter()
-        ticks = caught_up = max_late = resyncs = final_drift = 0
-        remaining = duration
-        while not stop.is_set() and (remaining is None or remaining > 0):
-            chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
-            if realtime:
-                rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
+
+        def _stop(signum: int, frame: object) -> None:
+            stop.set()
+
+        old_int = signal.signal(signal.SIGINT, _stop)
+        old_term = signal.signal(signal.SIGTERM, _stop)
+        try:
+            info = {
+                "event": "ready",
+                "nodes": emu.node_ids,
+                "interface": cfg["interface"],
+                "channel": str(cfg["channel"]),
+                "serve": server.url if server else None,
+                "bitrate": bus_bitrate,
+                "tick_us": emu.tick_us,
+                "mode": "realtime" if realtime else "lockstep",
+            }
+            if as_json:
+                click.echo(json.dumps(info))
             else:
-                emu.stop_event = stop
-                rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
-            ticks += rep.ticks_run
-            caught_up += rep.ticks_caught_up
-            max_late = max(max_late, rep.max_lateness_us)
-            resyncs += rep.resyncs
-            final_drift = rep.final_drift_us
-            if remaining is not None:
-                remaining -= chunk
-        wall = time.perf_counter() - t0
-        end = {
-            "event": "stopped",
-            "ticks": ticks,
-            "emulated_s": ticks * emu.tick_us / 1e6,
-            "wall_s": round(wall, 3),
-            "ticks_caught_up": caught_up,
-            "max_lateness_us": max_late,
-            "final_drift_us": final_drift,
-            "resyncs": resyncs,
-            "frames_sent": emu.bridge.tx_frames,
-            "frames_received": emu.bridge.rx_frames,
-        }
-        if as_json:
-            click.echo(json.dumps(end))
-        else:
-            click.echo(
-                f"sandbot emulate: stopped after {end['emulated_s']:.3f} s emulated in {wall:.3f} s; "
-                f"{end['frames_sent']} frames sent, {end['frames_received']} received; "
-                f"max tick lateness {max_late} us, final drift {final_drift} us, "
-                f"{resyncs} resync(s)"
-            )
-    finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
-        if server is not None:
-            server.close()
-        emu.close()
-        bus.shutdown()
+                where = f"; serving {server.url}" if server else ""
+                click.echo(
+                    f"sandbot emulate: node(s) {emu.node_ids} on {cfg['interface']} {cfg['channel']}{where} "
+                    f"({info['mode']}, tick {emu.tick_us} us). Ctrl-C stops."
+                )
+            sys.stdout.flush()
+            ticks = caught_up = max_late = resyncs = final_drift = 0
+            lateness = LatenessHistogram()  # every tick of every chunk (real time only)
+            remaining = duration
+            with realtime_settings() if realtime else contextlib.nullcontext():
+                t0 = time.perf_counter()  # after the settings' GC pass, as the ticks' clock
+                while not stop.is_set() and (remaining is None or remaining > 0):
+                    chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
+                    if realtime:
+                        rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
+                    else:
+                        emu.stop_event = stop
+                        rep = emu.run_lockstep(max(1, round(chunk * 1e6 / emu.tick_us)))
+                    ticks += rep.ticks_run
+                    caught_up += rep.ticks_caught_up
+                    max_late = max(max_late, rep.max_lateness_us)
+                    resyncs += rep.resyncs
+                    final_drift = rep.final_drift_us
+                    if rep.lateness is not None:
+                        lateness.merge(rep.lateness)
+                    if remaining is not None:
+                        remaining -= chunk
+            wall = time.perf_counter() - t0
+            end = {
+                "event": "stopped",
+                "ticks": ticks,
+                "emulated_s": ticks * emu.tick_us / 1e6,
+                "wall_s": round(wall, 3),
+                "ticks_caught_up": caught_up,
+                "max_lateness_us": max_late,
+                "lateness_p50_us": lateness.percentile(50),
+                "lateness_p99_us": lateness.percentile(99),
+                "final_drift_us": final_drift,
+                "resyncs": resyncs,
+                "frames_sent": emu.bridge.tx_frames,
+                "frames_received": emu.bridge.rx_frames,
+            }
+            if as_json:
+                click.echo(json.dumps(end))
+            else:
+                click.echo(
+                    f"sandbot emulate: stopped after {end['emulated_s']:.3f} s emulated in {wall:.3f} s; "
+                    f"{end['frames_sent']} frames sent, {end['frames_received']} received; "
+                    f"tick lateness p50 {end['lateness_p50_us']} us, p99 {end['lateness_p99_us']} us, "
+                    f"max {max_late} us; final drift {final_drift} us, "
+                    f"{resyncs} resync(s)"
+                )
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
