@@ -52,18 +52,23 @@ def tick_peak_bytes(n: int, watchdog: bool) -> int:
     fw, readings = running(n, watchdog)
     for k in range(10):  # warm: the kernel's dispatcher caches its argument types
         fw.tick(readings[k % len(readings)])
-    tracemalloc.start()
-    try:
-        base = tracemalloc.get_traced_memory()[0]
-        for k in range(100):
-            if watchdog:
-                fw.feed_watchdog(k % n)
-            fw.tick(readings[k % len(readings)])
-        peak = tracemalloc.get_traced_memory()[1] - base
-    finally:
-        tracemalloc.stop()
+    peaks = []
+    # twice: the first traced round can include a one-time lazy allocation of the
+    # interpreter or of numba (seen as ~3 kB in a fresh process, whatever N); an
+    # allocation per tick that grows with N shows in both rounds
+    for _ in range(2):
+        tracemalloc.start()
+        try:
+            base = tracemalloc.get_traced_memory()[0]
+            for k in range(100):
+                if watchdog:
+                    fw.feed_watchdog(k % n)
+                fw.tick(readings[k % len(readings)])
+            peaks.append(tracemalloc.get_traced_memory()[1] - base)
+        finally:
+            tracemalloc.stop()
     assert np.all(fw.state == State.RUN) and np.all(fw.faults == 0)
-    return peak
+    return min(peaks)
 
 
 @pytest.mark.parametrize("watchdog", [False, True], ids=["no-watchdog", "fed-watchdog"])
