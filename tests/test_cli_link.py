@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from firmware.states import Fault
 from host_tools.client import SandbotClient
 from host_tools.transports import open_bus
 
@@ -103,7 +104,10 @@ def test_a_frozen_emulator_gives_exit_1_within_the_timeout(emulator_process: Any
             assert "no answer within the timeout" in err
             clean(err)
     with board(emu.url) as c:  # and it still works once thawed
-        assert c.wait_status(timeout=2).state.name == "IDLE"
+        st = c.wait_status(timeout=2)
+        # the bus server runs in its own process, so the e-stop sent while the board was
+        # frozen waits there and stops the board once it runs again (the safe outcome)
+        assert (st.state.name, int(st.faults)) in (("IDLE", 0), ("FAULT", int(Fault.ESTOP))), st
 
 
 def test_the_emulator_killed_during_a_hold_is_one_line_and_exit_1(emulator_process: Any) -> None:

@@ -80,4 +80,4 @@ def test_usage_errors_exit_2_naming_the_range(channel: tuple[str, Emulator]) -> 
 def test_timeout_exits_1(channel: tuple[str, Emulator]) -> None:
     ch, _ = channel
     code, out = run(ch, "gait", "set", "--preset", "hgk", "--node", "7", "--timeout", "0.1")
-    assert code == 1 and "from node 7 within 0.1 s" in out
+    assert code == 1 and "no answer within the timeout (0.1 s) from node 7" in out

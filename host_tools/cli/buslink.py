@@ -134,7 +134,7 @@ def connect(
             except CommandTimeout as exc:
                 raise click.ClickException(
                     lost_message(bus, node)
-                    or f"no answer from node {node} within {timeout:g} s ({exc})"
+                    or f"no answer within the timeout ({timeout:g} s) from node {node}: {exc}"
                 ) from None
             except HOST_ERRORS as exc:  # not ready, ...
                 raise click.ClickException(lost_message(bus, node) or str(exc)) from None
