@@ -38,7 +38,7 @@ from firmware.clock import (
 )
 from firmware.config import FirmwareConfig, Gait
 from firmware.fixedpoint import ANGLE_TO_SPEED_SHIFT, saturate, shift_round, wrap_i16, wrap_u16
-from firmware.jit import kernel
+from firmware.jit import inlined, kernel
 from firmware.pd import (
     count_delta,
     counts_to_angle_q24,
@@ -191,7 +191,7 @@ def enter_fault(f: FirmwareState, r: int, bits: int) -> None:
         f.stall_count[r, leg] = 0
 
 
-@kernel
+@inlined
 def step_watchdog(f: FirmwareState, k: FirmwareConsts, s: Staged, r: int) -> None:
     """Feeds restart the count (this tick is its tick 0); else count down and time out.
 
@@ -219,7 +219,7 @@ def step_watchdog(f: FirmwareState, k: FirmwareConsts, s: Staged, r: int) -> Non
             enter_fault(f, r, 0)
 
 
-@kernel
+@inlined
 def copy_consts(k: FirmwareConsts, sk: FirmwareConsts, r: int) -> None:
     """Row ``r`` of ``sk`` into ``k``: every constant of the lane, copied whole."""
     k.tick_hz[r] = sk.tick_hz[r]
@@ -243,7 +243,7 @@ def copy_consts(k: FirmwareConsts, sk: FirmwareConsts, r: int) -> None:
         k.offset_q24[r, leg] = sk.offset_q24[r, leg]
 
 
-@kernel
+@inlined
 def apply_staged(
     f: FirmwareState, k: FirmwareConsts, s: Staged, sk: FirmwareConsts, c: ClockState, r: int
 ) -> None:
@@ -290,7 +290,7 @@ def apply_staged(
         s.estop[r] = False
 
 
-@kernel
+@inlined
 def step_inputs(
     f: FirmwareState,
     k: FirmwareConsts,
@@ -316,7 +316,7 @@ def step_inputs(
         enter_fault(f, r, F_ENCODER_JUMP)
 
 
-@kernel
+@inlined
 def step_encoders(f: FirmwareState, k: FirmwareConsts, r: int, counts: np.ndarray) -> None:
     """Tick step 2: 16-bit -> multi-turn counts, leg angle, velocity estimate."""
     for leg in range(N_LEGS):
@@ -332,7 +332,7 @@ def step_encoders(f: FirmwareState, k: FirmwareConsts, r: int, counts: np.ndarra
         )
 
 
-@kernel
+@inlined
 def step_clock(f: FirmwareState, k: FirmwareConsts, c: ClockState, r: int) -> None:
     """Tick step 3: advance the clock (RUN, STOPPING) and take its targets; the STAND slew
     toward the posture; RUN once the posture is reached; STAND (or FAULT) after a stop."""
@@ -383,7 +383,7 @@ def step_clock(f: FirmwareState, k: FirmwareConsts, c: ClockState, r: int) -> No
             enter_fault(f, r, 0)
 
 
-@kernel
+@inlined
 def step_pd(f: FirmwareState, k: FirmwareConsts, r: int) -> None:
     """Tick step 4: u = Kp e + Kd (omega_ref - omega_est), saturated; stall check."""
     active = driven(f.state[r])
@@ -403,7 +403,7 @@ def step_pd(f: FirmwareState, k: FirmwareConsts, r: int) -> None:
         enter_fault(f, r, F_STALL)
 
 
-@kernel
+@inlined
 def step_outputs(f: FirmwareState, k: FirmwareConsts, r: int) -> None:
     """Tick step 5: PWM = sign * u (motor coordinates) while driven, else exactly 0."""
     on = driven(f.state[r])

@@ -11,6 +11,8 @@
   every array is allocated by the component that owns it, at set-up. Without the runtime no
   reference counting runs on every array access either, which is ~10x faster here (a
   robot's firmware tick: 4.8 us with it, 0.5 us without).
+* ``@inlined`` (below) for the steps called from one place: compiled as part of their
+  caller, not on their own (compile time).
 * ``forceinline=True``: every kernel is marked always-inline for LLVM, so a step called from
   the tick is compiled into it instead of being called. Without it LLVM keeps most steps as
   calls, and each call passes every array of the named state (a ``FirmwareState`` is ~190
@@ -52,6 +54,19 @@ _OPTIONS: dict[str, Any] = {
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
     return numba.njit(**_OPTIONS)(fn)
+
+
+def inlined(fn: F) -> F:
+    """A kernel that numba inlines into its caller before compiling it (``inline="always"``):
+    for the steps of the tick, each called from one place.
+
+    Every kernel compiled on its own costs a full compile, and LLVM optimises its callees'
+    code again in each caller that links them in; inlined, a step is compiled once, as part
+    of the tick. ``sandbot demo`` on a cold cache: ~45 s of compile CPU time with every step
+    a kernel of its own, ~31 s with the steps inlined. Called from Python it still works
+    (numba compiles it then).
+    """
+    return numba.njit(inline="always", **_OPTIONS)(fn)
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -19,14 +19,14 @@ from firmware import cantx
 from firmware.board.board import BoardConsts, BoardState, board_step
 from firmware.clock import N_LEGS, ClockState
 from firmware.core import FirmwareConsts, FirmwareState, firmware_tick
-from firmware.jit import kernel
+from firmware.jit import inlined, kernel
 from firmware.staging import Staged
 
 #: stop a loop early when the wire buffer has less room than one tick can fill
 WIRE_MARGIN = cantx.MAX_FRAMES_PER_TICK
 
 
-@kernel
+@inlined
 def tick_to_plant(
     f: FirmwareState,
     k: FirmwareConsts,
@@ -50,7 +50,7 @@ def tick_to_plant(
     cantx.bus_transmit(q, w, tick)
 
 
-@kernel
+@inlined
 def tick_from_plant(f: FirmwareState, b: BoardState, bk: BoardConsts) -> None:
     """The board of every robot steps one tick with the PWM the firmware wrote."""
     for r in range(f.state.shape[0]):

@@ -37,7 +37,7 @@ from firmware.config import FirmwareConfig
 from firmware.core import FAULT, RUN, Firmware, FirmwareConsts, FirmwareState, firmware_tick
 from firmware.emulator import board_config_for
 from firmware.fixedpoint import ANGLE
-from firmware.jit import kernel
+from firmware.jit import inlined, kernel
 from firmware.staging import Staged
 from host_tools.plant.body import (
     DEFAULT_OVERLAP_RULE,
@@ -53,7 +53,7 @@ if TYPE_CHECKING:
     from firmware.emulator import Emulator
 
 
-@kernel
+@inlined
 def rig_pre_step(
     body: BodyState, k: BodyConsts, board: BoardState, terrain: bool, r: int, t_s: float
 ) -> None:
@@ -200,7 +200,7 @@ class TerrainRig:
             self.emulator.plant = None
 
 
-@kernel
+@inlined
 def batch_tick(
     f: FirmwareState,
     k: FirmwareConsts,
@@ -270,7 +270,7 @@ def new_meter(n: int) -> Meter:
     return Meter(*(np.zeros(n, np.int64 if f in ints else np.float64) for f in Meter._fields))
 
 
-@kernel
+@inlined
 def meter_tick(
     m: Meter, f: FirmwareState, k: FirmwareConsts, c: ClockState, body: BodyState, r: int,
     settle: int, measure: int,
