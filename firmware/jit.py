@@ -82,4 +82,7 @@ def announce_first_compile(dispatcher: Any, echo: Callable[[str], object]) -> No
     """Say once, before the first call of ``dispatcher`` on a fresh install, that the
     firmware is being compiled (it takes tens of seconds, once: the code is then cached)."""
     if not JIT_DISABLED and not is_cached(dispatcher):
-        echo("compiling the firmware kernels (first run only, ~20-40 s)...")
+        from firmware import precompile
+
+        precompile.start()  # the CAN side on the other core meanwhile
+        echo("compiling the firmware kernels (first run only, ~20 s)...")
