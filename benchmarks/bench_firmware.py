@@ -10,7 +10,12 @@ Figures, each measured side by side in this one run:
   event-driven (one kernel call up to the next CAN event) and tick by tick (one call per
   tick), ticks/s and real-time factor;
 * the batch rig (firmware + board + terrain, no CAN, a thread per core) at N = 1, 100,
-  3321 and 100 000: robot-ticks/s and the memory its state takes.
+  3321 and 100 000: robot-ticks/s and the memory its state takes;
+* ``sandbot demo`` wall time, cold (a fresh numba cache: compiling included) and warm
+  (``--no-demo`` skips it).
+
+Real-time lateness (3 remote hosts, quiet and beside a CPU-bound process) is
+``benchmarks/bench_realtime.py``.
 
 The numpy tick these replace is deleted (one implementation), so its figures cannot be
 measured in the same run any more; they are printed beside, as recorded on this machine
@@ -20,6 +25,9 @@ with the last numpy version of this script (commit ce1fb0b) and in the compiled-
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import tempfile
 import time
 import tracemalloc
 from collections.abc import Callable
@@ -98,7 +106,21 @@ def _emulator(rig: bool) -> Emulator:
 BEFORE = {
     "emulator": "~1,800 ticks/s",
     "batch_3321": "~325,000 robot-ticks/s",
+    "demo": "18 s quiet, 37 s busy",
 }
+
+
+def _demo_walls() -> tuple[float, float]:
+    """Wall time [s] of ``sandbot demo`` with a fresh kernel cache, then again warm."""
+    d = tempfile.mkdtemp(prefix="bench-demo-")
+    env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(d, "numba-cache")}
+    walls = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        subprocess.run(["sandbot", "demo", "--out", d], env=env, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        walls.append(time.perf_counter() - t0)
+    return walls[0], walls[1]
 
 
 def _emulator_rate(rig: bool, chunk: int, ticks: int) -> float:
@@ -139,6 +161,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="time per figure [s]")
     ap.add_argument("--ticks", type=int, default=100_000, help="emulator ticks per figure")
+    ap.add_argument("--no-demo", action="store_true", help="skip the sandbot demo wall times")
     args = ap.parse_args()
     s = args.seconds
     tick_hz = CFG.consts.tick_hz
@@ -164,6 +187,11 @@ def main() -> None:
     for n, ticks in ((1, 20_000), (100, 5_000), (3321, 1_000), (100_000, 100)):
         rate, mem = _batch_rate(n, ticks)
         print(f"  N = {n:>7}: {rate:>14,.0f} robot-ticks/s   state {mem / 2**20:>9.1f} MiB")
+
+    if not args.no_demo:
+        cold, warm = _demo_walls()
+        print(f"sandbot demo (20 s emulated; numpy tick: {BEFORE['demo']}):")
+        print(f"  cold (compiling) {cold:6.1f} s   warm {warm:5.1f} s   (targets: <= 20 s, <= 3 s)")
 
 
 if __name__ == "__main__":
