@@ -12,9 +12,12 @@ What runs, and where each figure comes from:
    from that log exactly as ``sandbot speed LOG`` does: MOTOR_TELEM leg angles through the
    plant's body integrator.
 4. The table puts that speed beside the rig's own body position (the plant in the loop),
-   the paper's closed-form model and the paper's measured speeds.
+   the paper's closed-form model and the paper's measured speeds and SGK/HGK ratio, and flags
+   a gait whose speed is more than ``OVER_PREDICTION_PCT`` above the paper's measurement (HGK:
+   the closed-form model over-predicts it too; docs/physics-choices.md says why).
 
-The emulator runs unpaced, faster than real time by a factor that depends on the machine, so
+The emulator runs unpaced, as fast as the machine allows (faster or slower than real time:
+the report gives the measured ratio of emulated to wall seconds), so
 the host's wall-clock heartbeat (every 50 ms) cannot be relied on to arrive within the
 board's default 250 ms of firmware time. The demo keeps the watchdog on but sets it to its
 longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
@@ -22,6 +25,7 @@ longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -67,6 +71,27 @@ class GaitResult:
     model_speed_cm_s: float  # the paper's closed-form model (anisotropic law)
     paper_measured_cm_s: float  # the paper's measurement on poppy seeds
     hil_vs_model_pct: float  # (hil - model) / model * 100
+    hil_vs_paper_pct: float = float("nan")  # (hil - paper measured) / paper measured * 100
+    #: True where our figure is more than OVER_PREDICTION_PCT above the paper's measurement
+    over_predicted: bool = False
+
+
+#: A figure this far above the paper's measurement [%] is flagged as over-predicted.
+OVER_PREDICTION_PCT = 25.0
+#: Where our figures disagree with the paper, and why.
+DISAGREEMENT_DOC = "docs/physics-choices.md"
+
+
+def paper_ratio() -> float:
+    """The paper's measured SGK / HGK speed ratio (8 / 2 cm/s)."""
+    return MEASURED_SPEED_M_S["sgk"] / MEASURED_SPEED_M_S["hgk"]
+
+
+def pace_word(realtime_ratio: float) -> str:
+    """``faster`` or ``slower`` than real time from emulated s / wall s (``real time`` at 1)."""
+    if not np.isfinite(realtime_ratio) or realtime_ratio == 1.0:
+        return "at real time" if realtime_ratio == 1.0 else "at an unknown pace"
+    return "faster than real time" if realtime_ratio > 1.0 else "slower than real time"
 
 
 @dataclass
@@ -78,10 +103,20 @@ class DemoReport:
     ticks: int
     log_path: str
     plot_path: str | None
-    watchdog: str = f"{WATCHDOG_MS} ms (the emulator runs unpaced, faster than real time)"
+    watchdog_timeout_ms: int = WATCHDOG_MS  # the demo's CONFIG_COMM watchdog timeout [ms]
+    paper_sgk_over_hgk: float = dataclasses.field(default_factory=paper_ratio)
+
+    @property
+    def realtime_ratio(self) -> float:
+        """Emulated seconds per wall second (above 1: faster than real time)."""
+        return self.emulated_s / self.wall_s if self.wall_s > 0 else float("nan")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["realtime_ratio"] = self.realtime_ratio
+        d["faster_than_real_time"] = bool(self.realtime_ratio > 1.0)
+        d["over_predicted"] = [g.name for g in self.gaits if g.over_predicted]
+        return d
 
 
 def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
@@ -222,6 +257,7 @@ def run_demo(
         segment = _segment_for(report.segments, gait, log_path)
         model = float(predict(gait.theta_s, gait.theta_0, gait.d_c, gait.omega).speed_m_s)
         hil = segment.average_speed_m_s
+        paper = MEASURED_SPEED_M_S[name]
         spans[name] = (segment.t_start_s, segment.t_end_s)
         results.append(
             GaitResult(
@@ -235,8 +271,10 @@ def run_demo(
                 rig_speed_cm_s=100
                 * _rig_speed(rig, segment.t_start_s, segment.t_end_s, skip_cycles),
                 model_speed_cm_s=100 * model,
-                paper_measured_cm_s=100 * MEASURED_SPEED_M_S[name],
+                paper_measured_cm_s=100 * paper,
                 hil_vs_model_pct=100 * (hil - model) / model if model else float("nan"),
+                hil_vs_paper_pct=100 * (hil - paper) / paper,
+                over_predicted=bool(100 * (hil - paper) / paper > OVER_PREDICTION_PCT),
             )
         )
     plot_path = None
@@ -257,25 +295,42 @@ def run_demo(
 
 
 def format_table(report: DemoReport) -> str:
-    """The demo's table as text."""
+    """The demo's table as text: our figures beside the paper's, disagreements flagged."""
     head = (
         f"{'gait':<5} {'theta_s':>7} {'theta_0':>7} {'d_c':>5} {'cycles':>6} "
         f"{'HIL (CAN) cm/s':>14} {'rig cm/s':>9} {'model cm/s':>10} {'paper cm/s':>10} "
-        f"{'HIL vs model':>12}"
+        f"{'HIL vs model':>12} {'HIL vs paper':>12}"
     )
     lines = [head, "-" * len(head)]
     for r in report.gaits:
+        flag = "  over-predicted" if r.over_predicted else ""
         lines.append(
             f"{r.name:<5} {r.theta_s:>7.2f} {r.theta_0:>7.2f} {r.d_c:>5.2f} {r.cycles:>6d} "
             f"{r.hil_speed_cm_s:>14.2f} {r.rig_speed_cm_s:>9.2f} {r.model_speed_cm_s:>10.2f} "
-            f"{r.paper_measured_cm_s:>10.1f} {r.hil_vs_model_pct:>+11.1f}%"
+            f"{r.paper_measured_cm_s:>10.1f} {r.hil_vs_model_pct:>+11.1f}% "
+            f"{r.hil_vs_paper_pct:>+11.1f}%{flag}"
         )
     lines.append("")
     lines.append(
-        f"SGK / HGK = {report.sgk_over_hgk:.2f}   emulated {report.emulated_s:.1f} s "
-        f"({report.ticks} ticks) in {report.wall_s:.1f} s wall"
+        f"SGK / HGK = {report.sgk_over_hgk:.2f} here, {report.paper_sgk_over_hgk:.2f} "
+        "measured in the paper"
     )
-    lines.append(f"watchdog {report.watchdog}")
+    over = [r.name for r in report.gaits if r.over_predicted]
+    if over:
+        lines.append(
+            f"over-predicted against the paper's measurement (> {OVER_PREDICTION_PCT:.0f} % "
+            f"above): {', '.join(over)}; the closed-form model does the same (the paper's "
+            f"Fig. 5c); why we differ: {DISAGREEMENT_DOC}"
+        )
+    ratio = report.realtime_ratio
+    lines.append(
+        f"emulated {report.emulated_s:.1f} s ({report.ticks} ticks) in {report.wall_s:.1f} s "
+        f"wall: {ratio:.2f}x, {pace_word(ratio)}"
+    )
+    lines.append(
+        f"watchdog timeout {report.watchdog_timeout_ms} ms (set over CAN: the emulator runs "
+        "unpaced, so the host's wall-clock heartbeats cannot be timed in firmware time)"
+    )
     lines.append(
         f"bus log: {report.log_path}" + (f"   plot: {report.plot_path}" if report.plot_path else "")
     )

@@ -1,4 +1,4 @@
-"""The demo's figure: leg angles of both tripods and the body position over time."""
+"""The demo's figure: unwrapped leg angles of both tripods and the body position over time."""
 
 from __future__ import annotations
 
@@ -6,32 +6,45 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from host_tools.rig import TerrainRig
 
+#: legs drawn, one per tripod (leg 0 in tripod A, leg 1 in tripod B)
+PLOTTED_LEGS = ((0, "leg 0 (tripod A)"), (1, "leg 1 (tripod B)"))
+
+
+def demo_series(
+    history: list[tuple[int, NDArray, NDArray]],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(t [s], multi-turn leg angles (T, 6) [rad], body position (T,) [m]) of robot 0.
+
+    The rig records the board's true multi-turn angles; any 2 pi wrap left in them (none is
+    expected) is removed along time, so a line drawn through them never jumps by a turn.
+    """
+    t = np.array([h[0] for h in history], dtype=np.float64) * 1e-6
+    angle = np.array([h[1][0] for h in history], dtype=np.float64).reshape(-1, 6)
+    x = np.array([h[2][0] for h in history], dtype=np.float64)
+    return t, np.unwrap(angle, axis=0), x
+
 
 def plot_demo(rig: TerrainRig, spans: dict[str, tuple[float, float]], path: Path) -> Path:
-    """Write ``path`` (PNG): wrapped leg angles of legs 0 (tripod A) and 1 (tripod B), and the
-    rig's body position, with each gait's measured span shaded."""
+    """Write ``path`` (PNG): unwrapped leg angles of legs 0 (tripod A) and 1 (tripod B) in
+    turns, and the rig's body position, with each gait's measured span shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    hist = rig.history or []
-    t = np.array([h[0] for h in hist], dtype=np.float64) * 1e-6
-    angle = np.array([h[1][0] for h in hist], dtype=np.float64)  # (T, 6), robot 0
-    x = np.array([h[2][0] for h in hist], dtype=np.float64)
-    wrapped = (angle + np.pi) % (2 * np.pi) - np.pi
+    t, angle, x = demo_series(rig.history or [])
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     step = max(1, len(t) // 20000)
-    ax1.plot(t[::step], wrapped[::step, 0], ".", ms=1, label="leg 0 (tripod A)")
-    ax1.plot(t[::step], wrapped[::step, 1], ".", ms=1, label="leg 1 (tripod B)")
-    ax1.set_ylabel("leg angle [rad]")
-    ax1.set_ylim(-np.pi, np.pi)
-    ax1.legend(loc="upper right", markerscale=8)
-    ax2.plot(t, 100 * x, color="k")
+    for leg, label in PLOTTED_LEGS:
+        ax1.plot(t[::step], angle[::step, leg] / (2 * np.pi), lw=1, label=label)
+    ax1.set_ylabel("leg angle, unwrapped [turns]")
+    ax1.legend(loc="upper left")
+    ax2.plot(t, 100 * x, color="k", label="body (rig)")
     ax2.set_ylabel("body position [cm]")
     ax2.set_xlabel("firmware time [s]")
     colours = ("tab:red", "tab:blue", "tab:green")

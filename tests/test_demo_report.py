@@ -1,0 +1,56 @@
+"""`sandbot demo`'s report, without running the demo: paper values beside ours, flags, pace."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from host_tools.demo import DemoReport, GaitResult, format_table
+from host_tools.demo_plot import demo_series
+
+
+def _gait(name: str, hil: float, paper: float) -> GaitResult:
+    pct = 100 * (hil - paper) / paper
+    return GaitResult(name, 1.0, -0.5, 0.5, 8.0, 3, hil, hil, hil, paper, 0.0, pct, pct > 25)
+
+
+def _report(emulated_s: float, wall_s: float) -> DemoReport:
+    gaits = [_gait("HGK", 5.1, 2.0), _gait("SGK", 8.1, 8.0), _gait("OPT", 10.0, 9.6)]
+    return DemoReport(gaits, 8.1 / 5.1, emulated_s, wall_s, 20_000, "demo.log", None)
+
+
+def test_table_puts_the_paper_ratio_beside_ours_and_flags_over_prediction() -> None:
+    text = format_table(_report(20.4, 10.0))
+    assert "SGK / HGK = 1.59 here, 4.00 measured in the paper" in text
+    hgk = next(line for line in text.splitlines() if line.startswith("HGK"))
+    assert hgk.endswith("over-predicted") and "+155.0%" in hgk
+    sgk = next(line for line in text.splitlines() if line.startswith("SGK"))
+    assert "over-predicted" not in sgk
+    assert "docs/physics-choices.md" in text
+
+
+def test_pace_comes_from_the_measured_ratio() -> None:
+    assert "2.04x, faster than real time" in format_table(_report(20.4, 10.0))
+    assert "0.56x, slower than real time" in format_table(_report(20.4, 36.7))
+
+
+def test_json_holds_numbers_not_prose() -> None:
+    d = json.loads(json.dumps(_report(20.4, 36.7).to_dict()))
+    assert d["watchdog_timeout_ms"] == 60_000 and "watchdog" not in d
+    assert d["paper_sgk_over_hgk"] == 4.0
+    assert math.isclose(d["realtime_ratio"], 20.4 / 36.7)
+    assert d["faster_than_real_time"] is False
+    assert d["over_predicted"] == ["HGK"]
+    assert math.isclose(d["gaits"][0]["hil_vs_paper_pct"], 155.0)
+
+
+def test_plotted_angles_are_unwrapped() -> None:
+    t_us = np.arange(0, 2_000_000, 1000)
+    wrapped = (8.0 * t_us * 1e-6 + np.pi) % (2 * np.pi) - np.pi  # 2.5 turns, wrapped
+    hist = [(int(t), np.tile(a, (1, 6)), np.zeros(1)) for t, a in zip(t_us, wrapped, strict=True)]
+    t, angle, x = demo_series(hist)
+    assert t.shape == (2000,) and angle.shape == (2000, 6) and x.shape == (2000,)
+    assert np.all(np.diff(angle[:, 0]) > 0)  # a line through them never jumps back a turn
+    assert angle[-1, 0] - angle[0, 0] > 15.9
