@@ -26,7 +26,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stop": ("host_tools.cli.ops", "Finish the cycle and stand."),
     "estop": ("host_tools.cli.estop", "Emergency stop (PWM 0 on the next tick)."),
     "clear": ("host_tools.cli.ops", "Clear a latched fault (to IDLE)."),
-    "status": ("host_tools.cli.ops", "Print the board's status."),
+    "status": ("host_tools.cli.status", "The board's state, gait, configuration and legs."),
+    "scan": ("host_tools.cli.scan", "Which node ids answer, with firmware and DBC versions."),
     "sweep": ("host_tools.cli.sweep", "Closed-loop gait sweep on the batched HIL rig."),
     "optimize": ("host_tools.cli.optimize", "Fastest gait closed loop on the batched HIL rig."),
 }

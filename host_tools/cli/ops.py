@@ -1,6 +1,7 @@
-"""Operator commands: ``gait set/get``, ``stop``, ``clear``, ``status``.
+"""Operator commands: ``gait set/get``, ``stop``, ``clear``.
 
-``start`` lives in :mod:`host_tools.cli.start`, ``estop`` in :mod:`host_tools.cli.estop`.
+``start`` lives in :mod:`host_tools.cli.start`, ``estop`` in :mod:`host_tools.cli.estop`,
+``status`` in :mod:`host_tools.cli.status`.
 Every command takes the bus options ``--interface --channel --bitrate`` (python-can's
 configuration file and ``CAN_*`` environment variables apply to what is not given; with
 nothing configured the bus is ``remote`` on ``ws://127.0.0.1:54701/``, i.e. a running
@@ -219,37 +220,3 @@ clear_cli = click.command("clear")(
     _simple("MODE_CMD", "clear", lambda c: c.clear(), "faults cleared, IDLE")
 )
 clear_cli.help = "Clear latched faults (to IDLE)."
-
-
-@click.command("status")
-@bus_options
-def status_cli(
-    interface: str | None,
-    channel: str | None,
-    bitrate: int | None,
-    node: int,
-    timeout: float,
-    as_json: bool,
-) -> None:
-    """Print the board's state, faults, gait and counters."""
-    with connect(interface, channel, bitrate, node, timeout, "status") as client:
-        st = full_status(client, timeout)
-        if as_json:
-            click.echo(json.dumps(st))
-            return
-        lines = [
-            f"node {node}: {st['state']}, faults {', '.join(st['faults']) or 'none'}, tick {st['tick']} ({st['time_s']:.3f} s)",
-        ]
-        if "gait" in st:
-            g = st["gait"]
-            lines.append(
-                "  no gait accepted yet"
-                if no_gait(g)
-                else f"  gait {{{g['theta_s']}, {g['theta_0']}, {g['d_c']}}} at {g['omega']} rad/s (seq {g['seq']})"
-            )
-        if "counters" in st:
-            c = st["counters"]
-            lines.append(
-                f"  rx {c['rx_frames']} frames, {c['cmd_rejected']} rejected, {c['rx_overflows']} RX overflows, {c['tx_dropped']} TX dropped"
-            )
-        click.echo("\n".join(lines))

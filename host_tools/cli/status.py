@@ -1,0 +1,199 @@
+"""``sandbot status``: the board's state, faults, gait, clock, configuration and legs.
+
+Labelled fields: state and faults by name, the gait in use ("no gait yet" before one is
+accepted, from the board's SEQUENCES page), the clock phase, the configuration the board
+holds (BOARD_INFO readback), each leg's angle, target, tracking error, velocity and PWM
+(the latest MOTOR_TELEM of each motor) and the CAN counters. ``--all``: every node that
+answers a scan (``sandbot scan``), one block each.
+
+Exit codes: 0 ok, 1 no answer within ``--timeout`` (or no node at all with --all) or no
+bus, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import can
+import click
+
+from host_tools import protocol as hp
+from host_tools.busview import wrap_angle
+from host_tools.cli.buslink import CLI_RETRIES, bus_options, connect, open_checked
+from host_tools.cli.ops import full_status
+from host_tools.cli.scan import device_dict, scan_nodes
+from host_tools.client import CommandTimeout, SandbotClient
+
+#: [s] longest wait for one MOTOR_TELEM of each motor
+LEG_WAIT_S = 0.3
+#: (field, label, unit, format) of the configuration summary, in the order shown
+CONFIG_FIELDS = (
+    ("kp", "kp", "duty/rad", ".3f"),
+    ("kd", "kd", "duty/(rad/s)", ".4f"),
+    ("max_duty", "max_duty", "", ".3f"),
+    ("max_leg_speed", "max_leg_speed", "rad/s", ".1f"),
+    ("stall_error_rad", "stall_error", "rad", ".3f"),
+    ("stall_time_s", "stall_time", "s", ".3f"),
+    ("stand_speed", "stand_speed", "rad/s", ".2f"),
+    ("telemetry_hz", "telemetry", "Hz", "d"),
+    ("watchdog_timeout_ms", "watchdog", "ms", "d"),
+    ("watchdog_stop_s", "watchdog_stop", "s", ".3f"),
+)
+
+
+def latest_legs(client: SandbotClient, wait_s: float = LEG_WAIT_S) -> dict[str, Any]:
+    """The latest MOTOR_TELEM of each motor and the latest CLOCK_TELEM, waiting up to
+    ``wait_s`` for every motor (a board in IDLE still sends telemetry)."""
+    motors: dict[int, hp.MotorSample] = {}
+    clock: hp.ClockSample | None = None
+    for old in client.telemetry.drain():
+        if isinstance(old.record, hp.MotorSample):
+            motors[old.record.motor] = old.record
+        elif isinstance(old.record, hp.ClockSample):
+            clock = old.record
+    deadline = time.monotonic() + wait_s
+    while len(motors) < 6 or clock is None:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        s = client.telemetry.get(timeout=left)
+        if s is None:
+            break
+        if isinstance(s.record, hp.MotorSample):
+            motors[s.record.motor] = s.record
+        elif isinstance(s.record, hp.ClockSample):
+            clock = s.record
+    legs = [
+        {
+            "leg": i,
+            "angle_rad": m.angle_rad,
+            "target_rad": wrap_angle(m.angle_rad + m.tracking_error_rad),
+            "tracking_error_rad": m.tracking_error_rad,
+            "velocity_rad_s": m.velocity_rad_s,
+            "pwm": m.pwm,
+        }
+        for i, m in sorted(motors.items())
+    ]
+    return {
+        "legs": legs,
+        "clock": None
+        if clock is None
+        else {"phase": clock.phase, "cycle_count": clock.cycle_count, "gait_seq": clock.gait_seq},
+    }
+
+
+def node_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
+    """Everything ``status`` shows of the client's node, as one JSON-ready dict."""
+    st = full_status(client, timeout)
+    board = client.read_sequences()
+    st["has_gait"] = board.has_gait
+    if not board.has_gait:
+        st["gait"] = None
+    st["config"] = client.read_config()
+    st |= latest_legs(client)
+    return st
+
+
+def format_status(st: dict[str, Any]) -> str:
+    """``status``'s text: one labelled line per topic, then a table of the legs."""
+    node = st["node"]
+    lines = [
+        f"node {node}: state {st['state']}, faults {', '.join(st['faults']) or 'none'}, "
+        f"time {st['time_s']:.3f} s (tick {st['tick']}, period {st['tick_period_us']} us)"
+    ]
+    g = st.get("gait")
+    if g is None:
+        lines.append("  gait:     no gait yet (run `sandbot gait set`)")
+    else:
+        lines.append(
+            f"  gait:     theta_s {g['theta_s']:.3f} rad, theta_0 {g['theta_0']:.3f} rad, "
+            f"d_c {g['d_c']:.3f}, omega {g['omega']:.2f} rad/s (seq {g['seq']})"
+        )
+    c = st.get("clock")
+    if c is not None:
+        lines.append(f"  clock:    phase {c['phase']:.3f} cycle, cycle {c['cycle_count']}")
+    cfg = st.get("config") or {}
+    parts = [
+        f"{label} {format(cfg[name], fmt)}{' ' + unit if unit else ''}"
+        for name, label, unit, fmt in CONFIG_FIELDS
+        if name in cfg
+    ]
+    for i in range(0, len(parts), 4):
+        lines.append(("  config:   " if i == 0 else "            ") + ", ".join(parts[i : i + 4]))
+    if "counters" in st:
+        k = st["counters"]
+        lines.append(
+            f"  counters: rx {k['rx_frames']} frames, {k['cmd_rejected']} rejected, "
+            f"{k['rx_overflows']} RX overflows, {k['tx_dropped']} TX dropped"
+        )
+    legs = st.get("legs") or []
+    if legs:
+        lines.append(
+            f"  {'leg':>3} {'angle [rad]':>11} {'target [rad]':>12} {'error [mrad]':>12} "
+            f"{'velocity [rad/s]':>16} {'pwm':>6}"
+        )
+        for leg in legs:
+            lines.append(
+                f"  {leg['leg']:>3} {leg['angle_rad']:>11.3f} {leg['target_rad']:>12.3f} "
+                f"{1000 * leg['tracking_error_rad']:>12.0f} {leg['velocity_rad_s']:>16.2f} "
+                f"{leg['pwm']:>+6.2f}"
+            )
+    else:
+        lines.append("  legs:     no MOTOR_TELEM (telemetry off?)")
+    return "\n".join(lines)
+
+
+def _all_nodes(
+    interface: str | None, channel: str | None, bitrate: int | None, timeout: float
+) -> list[dict[str, Any]]:
+    bus = open_checked(interface, channel, bitrate, None, timeout)
+    try:
+        found = scan_nodes(bus, max(timeout / 2, 0.05))
+        out = []
+        ack_s = timeout / (2 * (1 + CLI_RETRIES))
+        for n, info in found.items():
+            with SandbotClient(bus, node_id=n, ack_timeout_s=ack_s, retries=CLI_RETRIES) as client:
+                try:
+                    st = node_status(client, timeout)
+                except CommandTimeout as exc:
+                    st = {"node": n, "error": f"no answer within {timeout:g} s ({exc})"}
+            out.append(st | {"device": device_dict(info)})
+        return out
+    except can.CanError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        bus.shutdown()
+
+
+@click.command("status")
+@click.option("--all", "all_nodes", is_flag=True, help="Every node that answers a scan.")
+@bus_options
+def cli(
+    all_nodes: bool,
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    node: int,
+    timeout: float,
+    as_json: bool,
+) -> None:
+    """Print the board's state, faults, gait, clock, configuration, legs and counters."""
+    if all_nodes:
+        rows = _all_nodes(interface, channel, bitrate, timeout)
+        if not rows:
+            raise click.ClickException(f"no node answered within {timeout:g} s")
+        if as_json:
+            click.echo(json.dumps({"nodes": rows}))
+            return
+        blocks = []
+        for st in rows:
+            d = st["device"]
+            head = f"node {st['node']}: firmware {d['firmware']}, DBC sandbot-{d['dbc_version']}"
+            blocks.append(head + "\n" + (st["error"] if "error" in st else format_status(st)))
+        click.echo("\n\n".join(blocks))
+        return
+    with connect(interface, channel, bitrate, node, timeout, "status") as client:
+        st = node_status(client, timeout)
+        click.echo(json.dumps(st) if as_json else format_status(st))
