@@ -1,0 +1,79 @@
+"""``sandbot record OUT``: the bus to a log file (.log, .asc, .blf or .csv, by suffix).
+
+A live frame count on stderr; Ctrl-C (SIGINT), SIGTERM or ``--duration`` ends the recording
+cleanly: the frames already received are written and the file is closed complete. Read it
+back with ``sandbot speed``, ``sandbot plot``, ``sandbot monitor --replay`` or python-can.
+
+Exit codes: 0 recorded (also when interrupted), 1 no bus or a write error, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from pathlib import Path
+from types import FrameType
+
+import click
+
+from host_tools.cli.buslink import TIMEOUT, open_checked
+from host_tools.cli.params import Real
+from host_tools.recorder import check_suffix, record
+
+
+@click.command("record")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--duration", type=Real(0, 1e6, "s", lo_open=True), default=None,
+              help="Stop after this many seconds [s] (default: until Ctrl-C).")  # fmt: skip
+@click.option(
+    "--interface", default=None, help="python-can interface (default: config/env, else remote)."
+)
+@click.option(
+    "--channel", default=None, help="python-can channel (remote default ws://127.0.0.1:54701/)."
+)
+@click.option(
+    "--bitrate", type=click.IntRange(10_000, 1_000_000), default=None, help="Bit rate [bit/s]."
+)
+@click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
+              help="Bound on connecting [s], 0.01..60.")  # fmt: skip
+@click.option("--quiet", is_flag=True, help="No live count.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def cli(out: Path, duration: float | None, interface: str | None, channel: str | None,
+        bitrate: int | None, timeout: float, quiet: bool, as_json: bool) -> None:  # fmt: skip
+    """Record every frame on the bus to OUT (.log, .asc, .blf or .csv)."""
+    try:
+        check_suffix(out)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="OUT") from None
+    stop = threading.Event()
+
+    def _term(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    # a shell that starts us in the background may have SIGINT ignored: Ctrl-C must work
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    old_term = signal.signal(signal.SIGTERM, _term)
+    bus = open_checked(interface, channel, bitrate, None, timeout)
+
+    def _progress(frames: int, t: float) -> None:
+        if not quiet:
+            click.echo(f"\rsandbot record: {frames} frames in {t:.1f} s", err=True, nl=False)
+
+    try:
+        result = record(bus, out, duration, stop, _progress)
+    except OSError as exc:
+        raise click.ClickException(f"cannot write {out}: {exc.strerror or exc}") from None
+    finally:
+        bus.shutdown()
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+    if not quiet:
+        click.echo("", err=True)
+    if as_json:
+        click.echo(json.dumps(result.__dict__))
+    else:
+        how = " (interrupted)" if result.interrupted else ""
+        click.echo(
+            f"sandbot record: {result.frames} frames in {result.duration_s:.1f} s to {out}{how}"
+        )
