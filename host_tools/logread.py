@@ -183,7 +183,29 @@ def _ends_with(path: Path, gz: bool, text: str) -> bool:
     return bool(lines) and lines[-1].lower().startswith(text)
 
 
-_READERS: dict[str, Any] = {".log": _read_candump, ".blf": _read_blf, ".asc": _read_asc}
+def _read_csv(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+    """python-can's CSV format (no FD flag); a bad row ends the reading, counted as a cut."""
+    f = _open_text(path, gz)
+    try:
+        for msg in can.CSVReader(f):  # type: ignore[arg-type]  # any text stream works
+            health.frames += 1
+            yield msg
+    except (EOFError, zlib.error, gzip.BadGzipFile):
+        health.truncated = "the compressed stream ends early"
+    except Exception as exc:  # noqa: BLE001 - python-can raises ValueError, IndexError ...
+        if not health.frames:
+            raise LogReadError(f"cannot read {path}: {exc}") from exc
+        health.truncated = f"unreadable after frame {health.frames} ({exc})"
+    finally:
+        f.close()
+
+
+_READERS: dict[str, Any] = {
+    ".log": _read_candump,
+    ".blf": _read_blf,
+    ".asc": _read_asc,
+    ".csv": _read_csv,
+}
 SUFFIXES = tuple(_READERS)
 
 

@@ -37,7 +37,7 @@ from host_tools.errors import SandbotError
 from host_tools.logread import LogHealth, LogReadError, read_frames
 from host_tools.protocol import generic_names, unwrap_tick
 
-SUFFIXES = (".log", ".asc", ".blf")
+SUFFIXES = (".log", ".asc", ".blf", ".csv")
 N_LEGS = 6
 RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's State table)
 #: Tick period assumed when no STATUS frame gives TickPeriodUs [us] (the firmware's default).
@@ -78,6 +78,8 @@ class LegSamples:
     velocity_rad_s: NDArray[np.float64]  # measured leg velocity [rad/s]
     gait_seq: NDArray[np.int64]  # active gait sequence number at the sample (-1: unknown)
     running: NDArray[np.bool_]  # clock running (RUN or STOPPING; all True without STATUS)
+    pwm: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))  # duty, -1..1
+    error_rad: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))  # target - angle
 
 
 @dataclass
@@ -95,6 +97,8 @@ class TelemetryLog:
     has_gait_seq: bool = True  # some frame carried an ActiveGaitSeq
     warnings: list[str] = field(default_factory=list)  # one line each, for stderr
     damage: list[str] = field(default_factory=list)  # truncation, malformed lines (in warnings too)
+    #: (K, 2) (full tick, State value) of every STATUS, in tick order
+    states: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
@@ -240,6 +244,9 @@ def _reconstruct(
         warnings.append(
             "no ActiveGaitSeq in the log (no STATUS, GAIT_STATUS, CLOCK_TELEM): one segment"
         )
+    states = np.asarray(
+        sorted((int(t), int(v["State"])) for t, v in statuses if t is not None), dtype=np.int64
+    ).reshape(-1, 2)
     return TelemetryLog(
         path,
         node,
@@ -251,6 +258,7 @@ def _reconstruct(
         has_status=bool(statuses),
         has_gait_seq=has_seq,
         warnings=warnings,
+        states=states,
     )
 
 
@@ -287,12 +295,15 @@ def _leg_samples(
     tick = np.asarray([r[0] for r in rows], dtype=np.int64)
     wrapped = np.asarray([r[1]["LegAngle"] for r in rows], dtype=np.float64)
     vel = np.asarray([r[1]["LegVelocity"] for r in rows], dtype=np.float64)
+    pwm = np.asarray([r[1]["Pwm"] for r in rows], dtype=np.float64)
+    err = np.asarray([r[1]["TrackingError"] for r in rows], dtype=np.float64)
     order = np.argsort(tick, kind="stable")
     keep = order[np.concatenate([[True], np.diff(tick[order]) > 0])] if tick.size else order
-    tick, wrapped, vel = tick[keep], wrapped[keep], vel[keep]
+    tick, wrapped, vel, pwm, err = tick[keep], wrapped[keep], vel[keep], pwm[keep], err[keep]
     t_s = (tick * (period_us * 1e-6)).astype(np.float64)
     seq, running = timeline.at(tick)
-    return LegSamples(tick, t_s, unwrap_with_velocity(t_s, wrapped, vel), vel, seq, running)
+    angle = unwrap_with_velocity(t_s, wrapped, vel)
+    return LegSamples(tick, t_s, angle, vel, seq, running, pwm, err)
 
 
 def _forward_fill(a: NDArray[np.int64]) -> NDArray[np.int64]:
