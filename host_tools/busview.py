@@ -195,9 +195,11 @@ class BusView:
         return {k: v / span for k, v in sorted(out.items())}
 
     def _span(self) -> float:
+        """[s] the time the window's frames cover (the whole window until it has filled)."""
         if len(self._recent) < 2:
             return self.window_s
-        return max(min(self.window_s, self._recent[-1][0] - self._recent[0][0]), 1e-3)
+        first = min(t for t, _, _ in self._recent)
+        return max(min(self.window_s, self.last_t - first), 1e-3)
 
     def bus_load(self) -> float:
         """Fraction of the bit rate the frames of the window used (worst-case stuffing)."""

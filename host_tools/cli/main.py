@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "clear": ("host_tools.cli.ops", "Clear a latched fault (to IDLE)."),
     "status": ("host_tools.cli.status", "The board's state, gait, configuration and legs."),
     "config": ("host_tools.cli.config", "Read, set, save and load the board's configuration."),
+    "monitor": ("host_tools.cli.monitor", "Live view of every node on the bus (or a log)."),
     "plot": ("host_tools.cli.plot", "Plot a telemetry log: angles, error, PWM, state, distance."),
     "record": ("host_tools.cli.record", "Record the bus to .log/.asc/.blf/.csv."),
     "scan": ("host_tools.cli.scan", "Which node ids answer, with firmware and DBC versions."),

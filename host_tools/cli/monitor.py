@@ -1,0 +1,151 @@
+"""``sandbot monitor``: a live view of every node on the bus, or of a log replayed.
+
+Refreshed a few times a second (rich): per node state, faults, gait, clock phase, each leg's
+angle, target, tracking error, velocity and PWM with a bar, the bench rig's body position
+and speed when a rig publishes BENCH_BODY, and rejected commands with their reason as they
+happen; for the bus, each message's frame rate and the measured load. q or Ctrl-C leaves.
+``--once`` collects for ``--timeout`` seconds (a replayed log: all of it) and prints one
+snapshot (``--json`` for scripts). ``--replay LOG [--speed X]`` plays a log (any format
+``sandbot speed`` reads) at X times its own pace instead of a bus.
+
+Exit codes: 0 ok, 1 no bus or an unreadable log, 2 usage error.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import click
+
+from host_tools.busview import BusView
+from host_tools.cli.buslink import TIMEOUT, open_checked
+from host_tools.cli.params import Real
+
+REFRESH_HZ = 4
+
+
+def _replay(path: Path, speed: float | None, stop: threading.Event) -> Iterator[can.Message]:
+    """The log's frames; paced at ``speed`` x its own timestamps (None: at once)."""
+    from host_tools.logread import LogReadError, read_frames
+
+    try:
+        frames = read_frames(path)
+        t_log0: float | None = None
+        t_wall0 = time.monotonic()
+        for msg in frames:
+            if stop.is_set():
+                return
+            if speed is not None:
+                if t_log0 is None:
+                    t_log0 = msg.timestamp
+                wait = t_wall0 + (msg.timestamp - t_log0) / speed - time.monotonic()
+                if wait > 0 and stop.wait(wait):
+                    return
+            yield msg
+    except LogReadError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+def _keys(stop: threading.Event) -> None:
+    """Set ``stop`` when q is pressed (a terminal only)."""
+    import termios
+    import tty
+
+    fd = sys.stdin.fileno()
+    old = termios.tcgetattr(fd)
+    try:
+        tty.setcbreak(fd)
+        import select
+
+        while not stop.is_set():
+            ready, _, _ = select.select([sys.stdin], [], [], 0.2)
+            if ready and sys.stdin.read(1).lower() == "q":
+                stop.set()
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)
+
+
+@click.command("monitor")
+@click.option(
+    "--interface", default=None, help="python-can interface (default: config/env, else remote)."
+)
+@click.option(
+    "--channel", default=None, help="python-can channel (remote default ws://127.0.0.1:54701/)."
+)
+@click.option("--bitrate", type=click.IntRange(10_000, 1_000_000), default=None,
+              help="Bit rate [bit/s] (also the base of the bus load; default 1000000).")  # fmt: skip
+@click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
+              help="Bound on connecting; with --once, how long to collect [s], 0.01..60.")  # fmt: skip
+@click.option("--once", is_flag=True, help="Print one snapshot and leave.")
+@click.option("--json", "as_json", is_flag=True, help="With --once: the snapshot as JSON.")
+@click.option("--replay", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Play this log instead of a bus.")  # fmt: skip
+@click.option("--speed", type=Real(0, 1000, "x", lo_open=True), default=1.0, show_default=True,
+              help="Replay pace, times the log's own (0 < X <= 1000).")  # fmt: skip
+def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout: float,
+        once: bool, as_json: bool, replay: Path | None, speed: float) -> None:  # fmt: skip
+    """Live view of every node on the bus (or of a replayed log)."""
+    from rich.console import Console
+    from rich.live import Live
+
+    from host_tools.monitor_view import render
+
+    if as_json and not once:
+        raise click.UsageError("--json needs --once (the live view is not JSON)")
+    if replay is not None and not replay.is_file():
+        raise click.BadParameter(f"no such log file: {replay}", param_hint="--replay")
+    view = BusView(bitrate or 1_000_000)
+    stop = threading.Event()
+    bus: can.BusABC | None = None
+    source = f"replay {replay} at {speed:g}x" if replay is not None else ""
+    if replay is None:
+        bus = open_checked(interface, channel, bitrate, None, timeout)
+        source = str(getattr(bus, "channel", None) or bus.channel_info)
+
+    def frames() -> Iterator[can.Message]:
+        if replay is not None:
+            yield from _replay(replay, None if once else speed, stop)
+            return
+        assert bus is not None
+        t_end = time.monotonic() + timeout
+        while not stop.is_set() and not (once and time.monotonic() >= t_end):
+            msg = bus.recv(timeout=0.05)
+            if msg is not None:
+                yield msg
+
+    try:
+        if once:
+            for msg in frames():
+                view.feed(msg)
+            if as_json:
+                click.echo(json.dumps(view.snapshot()))
+            else:
+                Console(width=120).print(render(view, source))
+            return
+        console = Console()
+        if console.is_terminal and sys.stdin.isatty():
+            threading.Thread(target=_keys, args=(stop,), daemon=True).start()
+        try:
+            with Live(render(view, source), console=console, refresh_per_second=REFRESH_HZ) as live:
+                last = 0.0
+                for msg in frames():
+                    view.feed(msg)
+                    now = time.monotonic()
+                    if now - last >= 1 / REFRESH_HZ:
+                        live.update(render(view, source))
+                        last = now
+                live.update(render(view, source))
+        except KeyboardInterrupt:
+            pass
+    except can.CanError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        stop.set()
+        if bus is not None:
+            bus.shutdown()
