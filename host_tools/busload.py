@@ -28,6 +28,7 @@ TELEMETRY_MESSAGES = ("CLOCK_TELEM", "MOTOR_TELEM")
 DEFAULT_LIMIT = 0.40  # the default configuration stays at or below 40 % of the bit rate
 DEFAULT_TELEMETRY_HZ: int = FirmwareConfig().telemetry_hz  # [Hz] the firmware's default
 HEARTBEAT_MESSAGE = "HOST_HEARTBEAT"
+BENCH_NODE = "BENCH"  # the HIL rig's node in the DBC (BENCH_BODY): left out of the load
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,8 @@ def compute_busload(
     motors = _motor_count(db)
     rows: list[MessageLoad] = []
     for msg in sorted(db.messages, key=lambda m: m.frame_id):
+        if BENCH_NODE in msg.senders:  # a test-bench instrument, not on a robot's bus
+            continue
         bits = frame_bits_worst(msg.length)
         per_node: float  # [frames/s] from one node
         if msg.name in TELEMETRY_MESSAGES:

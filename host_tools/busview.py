@@ -24,6 +24,7 @@ from firmware.board.can_controller import frame_bits_worst
 from firmware.dbc import msg_type_of
 from firmware.states import Fault, ResultCode
 from host_tools import protocol as hp
+from host_tools.bench_frame import BENCH, decode_bench_body, is_bench_frame
 from host_tools.rejection import CommandRejected
 
 #: [s] window over which frame rates and the bus load are measured
@@ -44,8 +45,14 @@ def wrap_angle(x: float) -> float:
     return (x + math.pi) % (2 * math.pi) - math.pi
 
 
-def message_name(arbitration_id: int) -> str:
+def message_name(arbitration_id: int, extended: bool = False) -> str:
     """The DBC message of a frame id (``ESTOP_ALL`` for 0, ``0x123`` if unknown)."""
+    if extended:
+        return (
+            BENCH.name
+            if (arbitration_id >> 4) == (BENCH.frame_id >> 4)
+            else f"0x{arbitration_id:08X}"
+        )
     if arbitration_id == 0:
         return "ESTOP_ALL"
     return _NAME_OF_TYPE.get(msg_type_of(arbitration_id), f"0x{arbitration_id:03X}")
@@ -152,8 +159,15 @@ class BusView:
         self.last_t = max(self.last_t, t)
         if not msg.is_error_frame:
             bits = frame_bits_worst(len(msg.data))
-            self._recent.append((t, message_name(msg.arbitration_id), bits))
+            self._recent.append((t, message_name(msg.arbitration_id, msg.is_extended_id), bits))
         self._expire(self.last_t)
+        if is_bench_frame(msg):
+            body = decode_bench_body(msg)
+            self.node(msg.arbitration_id & 0xF).body = {
+                "position_m": body["position_m"],
+                "speed_m_s": body["speed_m_s"],
+            }
+            return
         rec = hp.parse(msg)
         if rec is None or not 1 <= rec.node_id <= 15:
             return
@@ -175,12 +189,6 @@ class BusView:
         elif isinstance(rec, hp.Ack):
             if rec.result not in (ResultCode.ACCEPTED,):
                 nv.rejections.append(rejection_dict(rec, t))
-        elif isinstance(rec, hp.Command) and rec.name == "BENCH_BODY":
-            s = rec.signals
-            nv.body = {
-                "position_m": float(s["BenchPosition"]),
-                "speed_m_s": float(s["BenchSpeed"]),
-            }
 
     def _expire(self, now: float) -> None:
         while self._recent and self._recent[0][0] < now - self.window_s:

@@ -40,6 +40,8 @@ class Segment:
     position_m: NDArray  # (T,) body position, 0 at the segment start [m]
     seq: int = -1  # ActiveGaitSeq of the segment (-1: unknown)
     whole_cycles: int = 0  # whole cycles of leg 0 in the segment, before any skipped
+    #: the test bench's own body speed over the segment (BENCH_BODY) [m/s]; None: no bench
+    bench_speed_m_s: float | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -52,6 +54,7 @@ class Segment:
             "average_speed_m_s": self.average_speed_m_s,
             "cycles": self.cycles,
             "whole_cycles": self.whole_cycles,
+            "bench_speed_m_s": self.bench_speed_m_s,
         }
 
 
@@ -79,6 +82,7 @@ class SpeedReport:
                 "average_speed_m_s": self.average_speed_m_s,
             },
             "tick_period_us": self.tick_period_us,
+            "bench": any(seg.bench_speed_m_s is not None for seg in self.segments),
             "warnings": list(self.warnings),
         }
 
@@ -154,9 +158,19 @@ def segments_from_log(
                 traj.position_m,
                 seq,
                 turns,
+                bench_speed(log.bench, float(grid[0]), float(grid[-1])),
             )
         )
     return segments
+
+
+def bench_speed(bench: NDArray[np.float64], t0: float, t1: float) -> float | None:
+    """The bench's body advance over [t0, t1] [s] divided by its length [m/s] (None when the
+    bench's samples do not cover the span)."""
+    if bench.shape[0] < 2 or t1 <= t0 or bench[0, 0] > t0 or bench[-1, 0] < t1:
+        return None
+    x0, x1 = np.interp([t0, t1], bench[:, 0], bench[:, 1])
+    return float((x1 - x0) / (t1 - t0))
 
 
 def speed_from_log(

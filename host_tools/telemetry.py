@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from firmware import DBC_PATH
 from firmware.dbc import msg_type_of, node_of
+from host_tools.bench_frame import decode_bench_body, is_bench_frame
 from host_tools.errors import SandbotError
 from host_tools.logread import LogHealth, LogReadError, read_frames
 from host_tools.protocol import generic_names, unwrap_tick
@@ -40,6 +41,8 @@ from host_tools.protocol import generic_names, unwrap_tick
 SUFFIXES = (".log", ".asc", ".blf", ".csv")
 N_LEGS = 6
 RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's State table)
+#: records whose TickLo is extended to a full tick (BENCH_BODY: the test bench's body)
+_TICKLO_KINDS = ("MOTOR_TELEM", "CLOCK_TELEM", "BENCH_BODY")
 #: Tick period assumed when no STATUS frame gives TickPeriodUs [us] (the firmware's default).
 DEFAULT_TICK_PERIOD_US = 1000
 
@@ -99,6 +102,8 @@ class TelemetryLog:
     damage: list[str] = field(default_factory=list)  # truncation, malformed lines (in warnings too)
     #: (K, 2) (full tick, State value) of every STATUS, in tick order
     states: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    #: (K, 2) (time [s], body position [m]) of the test bench's BENCH_BODY, in tick order
+    bench: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
@@ -138,6 +143,10 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
     health = LogHealth(str(path))
     try:
         for msg in read_frames(path, health):
+            if is_bench_frame(msg) and node_of(msg.arbitration_id) == node:
+                b = decode_bench_body(msg)
+                records.append(("BENCH_BODY", {"TickLo": b["tick_lo"]} | b, float(msg.timestamp)))
+                continue
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 continue
             msg_type = msg_type_of(msg.arbitration_id)
@@ -175,7 +184,7 @@ def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:
             full[i] = ref
             if first_status is None:
                 first_status = i
-        elif kind in ("MOTOR_TELEM", "CLOCK_TELEM"):
+        elif kind in _TICKLO_KINDS:
             lo = int(v["TickLo"])
             ref = unwrap_tick(lo, ref)
             full[i] = ref
@@ -184,7 +193,7 @@ def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:
         assert ref is not None
         for i in range(first_status - 1, -1, -1):
             kind, v, _ = records[i]
-            if kind in ("MOTOR_TELEM", "CLOCK_TELEM"):
+            if kind in _TICKLO_KINDS:
                 ref = unwrap_tick(int(v["TickLo"]), ref)
                 full[i] = ref
     return full
@@ -247,6 +256,14 @@ def _reconstruct(
     states = np.asarray(
         sorted((int(t), int(v["State"])) for t, v in statuses if t is not None), dtype=np.int64
     ).reshape(-1, 2)
+    bench = np.asarray(
+        sorted(
+            (full[i] * period_us * 1e-6, v["position_m"])  # type: ignore[operator]
+            for i, (k, v, _) in enumerate(records)
+            if k == "BENCH_BODY" and full[i] is not None
+        ),
+        dtype=np.float64,
+    ).reshape(-1, 2)
     return TelemetryLog(
         path,
         node,
@@ -259,6 +276,7 @@ def _reconstruct(
         has_gait_seq=has_seq,
         warnings=warnings,
         states=states,
+        bench=bench,
     )
 
 

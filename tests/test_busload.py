@@ -32,6 +32,8 @@ def test_total_is_the_sum_of_rates_times_stuffed_lengths() -> None:
     load = compute_busload(telemetry_hz=100, events_per_s=0)
     expected = 0.0
     for m in DB.messages:
+        if m.name == "BENCH_BODY":  # the test bench's, not on a robot's bus
+            continue
         if m.name == "MOTOR_TELEM":
             rate = 100 * 6
         elif m.name == "CLOCK_TELEM":
@@ -42,7 +44,9 @@ def test_total_is_the_sum_of_rates_times_stuffed_lengths() -> None:
             continue
         expected += rate * _stuffed_bits(m.length)
     assert load.bits_per_s == expected
-    assert {r.name for r in load.messages} == {m.name for m in DB.messages if m.cycle_time}
+    assert {r.name for r in load.messages} == {
+        m.name for m in DB.messages if m.cycle_time and m.name != "BENCH_BODY"
+    }
 
 
 def test_load_scales_with_nodes_rate_and_bitrate() -> None:

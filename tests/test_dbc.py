@@ -18,7 +18,7 @@ BOARD_TO_HOST = [m for m in DB.messages if m.senders == ["SANDBOT"]]
 
 
 def test_nodes_and_every_message_and_signal_documented_with_units() -> None:
-    assert sorted(n.name for n in DB.nodes) == ["HOST", "SANDBOT"]
+    assert sorted(n.name for n in DB.nodes) == ["BENCH", "HOST", "SANDBOT"]  # BENCH: the rig
     for msg in DB.messages:
         assert msg.comment and len(msg.comment) > 20, msg.name
         assert msg.send_type in ("Cyclic", "Event"), msg.name
@@ -37,6 +37,7 @@ def test_cyclic_messages_carry_cycle_time_and_send_type() -> None:
         "GAIT_STATUS": 100,
         "CLOCK_TELEM": 10,
         "MOTOR_TELEM": 10,
+        "BENCH_BODY": 100,  # the test-bench rig's message, not the board's
     }
     for m in DB.messages:
         if m.send_type == "Event":
@@ -45,6 +46,9 @@ def test_cyclic_messages_carry_cycle_time_and_send_type() -> None:
 
 def test_id_scheme_node_bits_and_priorities() -> None:
     for m in DB.messages:
+        if m.name == "BENCH_BODY":  # the bench node: 29 bits, so no board's filter takes it
+            assert m.is_extended_frame and m.frame_id > 0x7FF and node_of(m.frame_id) == 1
+            continue
         assert m.frame_id <= 0x7FF and not m.is_extended_frame
         assert node_of(m.frame_id) == (0 if m.name == "ESTOP_ALL" else 1), m.name
     by_name = {m.name: m.frame_id for m in DB.messages}

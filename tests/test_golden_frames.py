@@ -73,6 +73,9 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
     ("BOARD_INFO", 0x0E1, "046400fa00d00700",
      {"InfoPage": 4, "CfgTelemetryRate": 100, "CfgWatchdogTimeout": 250,
       "CfgWatchdogStop": 2000}),
+    # the test-bench node's message (29-bit id: no board's acceptance filter takes it)
+    ("BENCH_BODY", 0x1BE0001, "c01dfeff2003efbe",
+     {"BenchPosition": -123456, "BenchSpeed": 800, "BenchTickLo": 0xBEEF}),
 ]  # fmt: skip
 IDS = [f"{name}-{i}" for i, (name, *_) in enumerate(GOLDEN)]
 

@@ -86,6 +86,13 @@ EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 @click.option(
     "--json", "as_json", is_flag=True, help="Print the start and end reports as JSON lines."
 )
+@click.option(
+    "--terrain",
+    type=click.Choice(["aniso", "iso", "none"]),
+    default="aniso",
+    show_default=True,
+    help="Ground under the legs (the HIL rig; none: legs in the air). The bench publishes BENCH_BODY.",
+)
 def cli(
     interface: str | None,
     channel: str | None,
@@ -96,6 +103,7 @@ def cli(
     duration: float | None,
     realtime: bool,
     as_json: bool,
+    terrain: str,
 ) -> None:
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
@@ -121,6 +129,14 @@ def cli(
         ) from None
     server: RemoteBusServer | None = None
     emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
+    from host_tools.bench import start_bench
+
+    bench = start_bench(
+        emu,
+        terrain,
+        lambda: can.Bus(**cfg),
+        lambda m: click.echo(f"sandbot emulate: {m}", err=True),
+    )
     stop = threading.Event()
     announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
 
@@ -153,6 +169,7 @@ def cli(
             "bitrate": bus_bitrate,
             "tick_us": emu.tick_us,
             "mode": "realtime" if realtime else "lockstep",
+            "terrain": terrain,
         }
         if as_json:
             click.echo(json.dumps(info))
@@ -207,5 +224,6 @@ def cli(
         signal.signal(signal.SIGTERM, old_term)
         if server is not None:
             server.close()
+        bench.close()
         emu.close()
         bus.shutdown()

@@ -85,9 +85,11 @@ def cli(
         click.echo(json.dumps(report.to_dict(), indent=2))
         return
     click.echo(f"{report.path} (node {node}, {law_name} law)")
+    bench = any(s.bench_speed_m_s is not None for s in report.segments)
     click.echo(
         f"{'seq':>4} {'theta_s':>8} {'theta_0':>8} {'d_c':>6} {'omega':>6} "
         f"{'time [s]':>9} {'cycles':>6} {'dist [cm]':>10} {'speed [cm/s]':>12}"
+        + (f" {'bench [cm/s]':>12}" if bench else "")
     )
     for s in report.segments:
         g = s.gait
@@ -101,8 +103,25 @@ def cli(
             f"{seq:>4} {gait} "
             f"{s.t_end_s - s.t_start_s:>9.2f} {s.cycles:>6} {s.distance_m * 100:>10.2f} "
             f"{s.average_speed_m_s * 100:>12.2f}"
+            + (
+                ""
+                if not bench
+                else f" {'-':>12}"
+                if s.bench_speed_m_s is None
+                else f" {s.bench_speed_m_s * 100:>12.2f}"
+            )
         )
     click.echo(
         f"{'total':<36} {report.duration_s:>9.2f} {'':>6} {report.distance_m * 100:>10.2f} "
         f"{report.average_speed_m_s * 100:>12.2f}"
     )
+    if bench:
+        click.echo(
+            "bench: the test bench's own body speed over each segment (BENCH_BODY), beside "
+            "the speed computed from the legs"
+        )
+    else:
+        click.echo(
+            "no bench measurement (BENCH_BODY) in the log: the speed is what the legs' motion "
+            "gives on the chosen law's ground, whether or not the legs were loaded"
+        )
