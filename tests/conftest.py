@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -68,55 +69,16 @@ def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
         pytest.fail(f"{request.node.nodeid} leaked " + "; ".join(problems), pytrace=False)
 
 
-class EmulatorProcess:
-    """``sandbot emulate`` in a child process, serving its bus on a free loopback port."""
+def pytest_configure(config: pytest.Config) -> None:
+    # the package's own pytest plugin (host_tools.testing): loaded by its pytest11 entry point
+    # once installed; registered here under the same name when it is not (a plain checkout)
+    if not config.pluginmanager.has_plugin("sandbot"):
+        import host_tools.testing
 
-    def __init__(self, *args: str) -> None:
-        import json
-        import subprocess
-        import sys
-
-        cmd = [
-            sys.executable,
-            "-m",
-            "host_tools.cli.main",
-            "emulate",
-            "--interface",  # independent of the developer's CAN_INTERFACE / ~/.canrc
-            "virtual",
-            "--serve",
-            "ws://127.0.0.1:0/",
-            "--json",
-            *args,
-        ]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        line = self.proc.stdout.readline() if self.proc.stdout else ""
-        if not line:
-            err = self.proc.stderr.read() if self.proc.stderr else ""
-            self.proc.wait(5)
-            raise RuntimeError(f"sandbot emulate did not start: {err}")
-        self.ready = json.loads(line)
-        self.url: str = self.ready["serve"]
-        self.stderr = ""
-
-    def stop(self) -> tuple[int, str]:
-        """SIGTERM, then the exit code and the rest of stdout."""
-        import signal
-
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            out, err = self.proc.communicate(timeout=10)
-        except Exception:
-            self.proc.kill()
-            out, err = self.proc.communicate()
-        self.stderr += err or ""
-        return self.proc.returncode, out
+        config.pluginmanager.register(host_tools.testing, "sandbot")  # its configure runs too
 
 
 @pytest.fixture
-def emulator_process() -> Iterator[EmulatorProcess]:
-    p = EmulatorProcess("--duration", "120")
-    try:
-        yield p
-    finally:
-        p.stop()
+def emulator_process(sandbot_emulator_process: Any) -> Any:
+    """``sandbot emulate`` in a child process (the plugin's ``sandbot_emulator_process``)."""
+    return sandbot_emulator_process

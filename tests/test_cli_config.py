@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
 import json
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,23 +11,13 @@ from click.testing import CliRunner
 
 from firmware.emulator import Emulator
 from host_tools.cli.main import main
-
-_channels = itertools.count()
+from host_tools.testing import sandbot_bench
 
 
 @pytest.fixture(scope="module")
 def bus() -> Iterator[tuple[str, Emulator]]:
-    ch = f"config-{next(_channels)}"
-    emu = Emulator(channel=ch)
-    stop = threading.Event()
-    t = threading.Thread(target=emu.run_realtime, args=(120.0, stop))
-    t.start()
-    try:
-        yield ch, emu
-    finally:
-        stop.set()
-        t.join(5)
-        emu.close()
+    with sandbot_bench() as bench:
+        yield bench.channel, bench.emulator
 
 
 def run(ch: str, *args: str) -> tuple[int, str]:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import threading
-from collections.abc import Iterator
 
 import pytest
 from click.testing import CliRunner
@@ -13,23 +11,14 @@ from click.testing import CliRunner
 from firmware.emulator import Emulator
 from firmware.states import State
 from host_tools.cli.main import main
+from host_tools.testing import SandbotBench
 
 _channels = itertools.count()
 
 
 @pytest.fixture
-def channel() -> Iterator[tuple[str, Emulator]]:
-    ch = f"cli-{next(_channels)}"
-    emu = Emulator(channel=ch)
-    stop = threading.Event()
-    t = threading.Thread(target=emu.run_realtime, args=(60.0, stop))
-    t.start()
-    try:
-        yield ch, emu
-    finally:
-        stop.set()
-        t.join(5)
-        emu.close()
+def channel(sandbot_emulator: SandbotBench) -> tuple[str, Emulator]:
+    return sandbot_emulator.channel, sandbot_emulator.emulator
 
 
 def run(ch: str, *args: str) -> tuple[int, str]:

@@ -2,34 +2,21 @@
 
 from __future__ import annotations
 
-import itertools
 import json
-import threading
 from collections.abc import Iterator
 
 import pytest
 from click.testing import CliRunner
 
 from firmware.dbc import dbc_version
-from firmware.emulator import Emulator
 from host_tools.cli.main import main
-
-_channels = itertools.count()
+from host_tools.testing import sandbot_bench
 
 
 @pytest.fixture(scope="module")
 def two_nodes() -> Iterator[str]:
-    ch = f"status-{next(_channels)}"
-    emu = Emulator(n_robots=2, channel=ch)
-    stop = threading.Event()
-    t = threading.Thread(target=emu.run_realtime, args=(120.0, stop))
-    t.start()
-    try:
-        yield ch
-    finally:
-        stop.set()
-        t.join(5)
-        emu.close()
+    with sandbot_bench(nodes=2) as bench:
+        yield bench.channel
 
 
 def run(ch: str, *args: str) -> tuple[int, str]:

@@ -4,7 +4,6 @@ screen captured as text."""
 from __future__ import annotations
 
 import json
-import threading
 from pathlib import Path
 
 import can
@@ -13,11 +12,11 @@ from click.testing import CliRunner
 from rich.console import Console
 from test_speed_log import PAPER, frame, telemetry_frames, write_log
 
-from firmware.emulator import Emulator
 from firmware.states import ResultCode
 from host_tools.busview import BusView
 from host_tools.cli.main import main
 from host_tools.monitor_view import bar, render
+from host_tools.testing import SandbotBench
 
 
 @pytest.fixture(scope="module")
@@ -40,20 +39,10 @@ def test_replay_once_json_shows_both_nodes_and_every_leg(log: Path) -> None:
     assert snap["frames"] == len(list(can.LogReader(str(log))))
 
 
-def test_live_once_json_on_a_virtual_bus() -> None:
-    ch = "monitor-live"
-    emu = Emulator(channel=ch)
-    stop = threading.Event()
-    t = threading.Thread(target=emu.run_realtime, args=(30.0, stop))
-    t.start()
-    try:
-        args = ["monitor", "--once", "--json", "--timeout", "0.4", "--interface", "virtual",
-                "--channel", ch]  # fmt: skip
-        r = CliRunner().invoke(main, args)
-    finally:
-        stop.set()
-        t.join(5)
-        emu.close()
+def test_live_once_json_on_a_virtual_bus(sandbot_emulator: SandbotBench) -> None:
+    args = ["monitor", "--once", "--json", "--timeout", "0.4", "--interface", "virtual",
+            "--channel", sandbot_emulator.channel]  # fmt: skip
+    r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
     snap = json.loads(r.stdout)
     (node,) = snap["nodes"]

@@ -1,0 +1,265 @@
+"""Test your own host code against the emulated board: a pytest plugin and a context manager.
+
+Loaded by pytest through the ``pytest11`` entry point ``sandbot`` once the package is
+installed. Fixtures:
+
+- ``sandbot_emulator``: a running :class:`SandbotBench` on a fresh in-process ``virtual``
+  channel (real time by default). Configure it per test or module with the marker
+  ``@pytest.mark.sandbot(nodes=2, pace="unpaced", terrain="aniso")``.
+- ``sandbot_client``: a connected :class:`~host_tools.client.SandbotClient` for node 1 of it.
+- ``sandbot_emulator_process``: ``sandbot emulate`` in a child process serving its bus on a
+  free loopback port (``.url``), for code that runs in other processes.
+
+Outside pytest the same is :func:`sandbot_bench`::
+
+    with sandbot_bench(nodes=1, pace="unpaced") as bench, bench.client() as c:
+        c.set_gait(1.1, -0.5, 0.45, 8.0)
+        c.start()
+        bench.wait_cycles(2)
+
+``pace``: ``"realtime"`` (ticks paced to the wall clock, as ``sandbot emulate``),
+``"unpaced"`` (a background thread runs ticks as fast as the machine allows: emulated time
+outruns wall-clock timeouts, so the watchdog is off and clients wait longer) or ``"manual"``
+(nothing runs until the test calls :meth:`SandbotBench.advance`: lockstep, for tests that
+talk to the board with sans-IO frames).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import can
+
+from firmware.config import FirmwareConfig
+from firmware.emulator import Emulator
+from firmware.states import State
+from host_tools.client import SandbotClient
+
+PACES = ("realtime", "unpaced", "manual")
+TERRAINS = ("none", "aniso", "iso")
+#: [s] longest run of a real-time or unpaced bench (a test that long has hung)
+RUN_LIMIT_S = 3600.0
+_names = itertools.count()
+
+
+class SandbotBench:
+    """An emulator (``nodes`` boards) on its own virtual channel, optionally on terrain.
+
+    ``channel``: the virtual channel name (join it with ``can.Bus(interface="virtual",
+    channel=bench.channel)``). Use :func:`sandbot_bench` or the fixtures, which close it.
+    """
+
+    def __init__(
+        self,
+        nodes: int = 1,
+        pace: str = "realtime",
+        terrain: str = "none",
+        firmware_config: FirmwareConfig | None = None,
+        channel: str | None = None,
+    ) -> None:
+        if pace not in PACES:
+            raise ValueError(f"pace must be one of {', '.join(PACES)} (got {pace!r})")
+        if terrain not in TERRAINS:
+            raise ValueError(f"terrain must be one of {', '.join(TERRAINS)} (got {terrain!r})")
+        if pace == "unpaced" and firmware_config is None:
+            # emulated time outruns the host's wall-clock heartbeats: no watchdog
+            firmware_config = FirmwareConfig(watchdog_timeout_ms=0)
+        self.channel = channel or f"sandbot-test-{next(_names)}-{uuid.uuid4().hex[:6]}"
+        self.pace = pace
+        self.emulator = Emulator(nodes, firmware_config=firmware_config, channel=self.channel)
+        self.bench = None
+        if terrain != "none":
+            from host_tools.bench import Bench
+
+            self.bench = Bench(self.emulator, terrain, None)
+        self._stop = threading.Event()
+        self._failure: list[BaseException] = []
+        self._thread: threading.Thread | None = None
+        self._clients: list[SandbotClient] = []
+        if pace != "manual":
+            self._thread = threading.Thread(target=self._run, name="sandbot-bench", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            if self.pace == "realtime":
+                self.emulator.run_realtime(RUN_LIMIT_S, self._stop)
+            else:
+                t_end = time.monotonic() + RUN_LIMIT_S
+                while not self._stop.is_set() and time.monotonic() < t_end:
+                    self.emulator.step(20)
+        except BaseException as exc:  # re-raised by close()
+            self._failure.append(exc)
+
+    # -- what a test uses -------------------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        """Emulated time [s]."""
+        return self.emulator.board.now_us * 1e-6
+
+    def advance(self, seconds: float) -> None:
+        """Run ``seconds`` of emulated time now (``pace="manual"`` only: lockstep)."""
+        if self.pace != "manual":
+            raise RuntimeError(f"advance() needs pace='manual' (this bench is {self.pace})")
+        self.emulator.step(max(1, round(seconds * 1e6 / self.emulator.tick_us)))
+
+    def state(self, node: int = 1) -> State:
+        """The board's state, read from the emulated firmware (not over CAN)."""
+        return State(int(self.emulator.firmware.state[self.emulator.node_ids.index(node)]))
+
+    def wait_state(self, state: State, node: int = 1, timeout_s: float = 5.0) -> None:
+        """Wait until the board ``node`` is in ``state`` (TimeoutError after ``timeout_s``
+        wall seconds; with pace "manual" it advances 10 ms at a time instead)."""
+        deadline = time.monotonic() + timeout_s
+        while self.state(node) != state:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"node {node} still {self.state(node).name}, not {state.name}")
+            if self.pace == "manual":
+                self.advance(0.01)
+            else:
+                time.sleep(0.002)
+
+    def wait_cycles(self, n: int, node: int = 1, timeout_s: float = 30.0) -> None:
+        """Wait until the board's gait clock has completed ``n`` more cycles."""
+        cycles = self.emulator.firmware.clock.state.cycle_count
+        r = self.emulator.node_ids.index(node)
+        start = int(cycles[r])
+        deadline = time.monotonic() + timeout_s
+        while int(cycles[r]) - start < n:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"node {node}: fewer than {n} cycles within {timeout_s} s")
+            if self.pace == "manual":
+                self.advance(0.01)
+            else:
+                time.sleep(0.002)
+
+    def body_position_m(self, node: int = 1) -> float:
+        """The body's forward position [m] (terrain benches only)."""
+        if self.bench is None:
+            raise RuntimeError("no terrain under this bench (terrain='none')")
+        return float(self.bench.rig.body_position_m[self.emulator.node_ids.index(node)])
+
+    def bus(self) -> can.BusABC:
+        """A new python-can bus on the bench's channel (the caller shuts it down)."""
+        return can.Bus(interface="virtual", channel=self.channel)
+
+    def client(self, node: int = 1, **kwargs: Any) -> SandbotClient:
+        """A :class:`SandbotClient` on its own bus (closed with the bench if not before)."""
+        if self.pace == "manual":
+            raise RuntimeError("a client needs the board running: use pace realtime or unpaced")
+        if self.pace == "unpaced":
+            kwargs.setdefault("ack_timeout_s", 5.0)
+        client = SandbotClient(self.bus(), node_id=node, own_bus=True, **kwargs)
+        self._clients.append(client)
+        return client
+
+    def close(self) -> None:
+        """Stop the board, close every client and bus (re-raises a failure of the board)."""
+        for c in self._clients:
+            c.close()
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10.0)
+        if self.bench is not None:
+            self.bench.close()
+        self.emulator.close()
+        if self._failure:
+            raise RuntimeError(f"the emulated board failed: {self._failure[0]!r}")
+
+
+@contextmanager
+def sandbot_bench(**kwargs: Any) -> Iterator[SandbotBench]:
+    """A :class:`SandbotBench` (keyword arguments as its constructor's), closed on exit."""
+    bench = SandbotBench(**kwargs)
+    try:
+        yield bench
+    finally:
+        bench.close()
+
+
+class EmulatorProcess:
+    """``sandbot emulate`` in a child process, serving its bus on a free loopback port."""
+
+    def __init__(self, *args: str) -> None:
+        cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate",
+               "--interface", "virtual",  # independent of the developer's CAN_INTERFACE
+               "--serve", "ws://127.0.0.1:0/", "--json", *args]  # fmt: skip
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline() if self.proc.stdout else ""
+        if not line:
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            self.proc.wait(5)
+            raise RuntimeError(f"sandbot emulate did not start: {err}")
+        self.ready: dict[str, Any] = json.loads(line)
+        self.url: str = self.ready["serve"]
+        self.stderr = ""
+
+    def stop(self) -> tuple[int, str]:
+        """SIGTERM, then the exit code and the rest of stdout."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+        self.stderr += err or ""
+        return self.proc.returncode, out
+
+
+# -- the pytest plugin ---------------------------------------------------------------------
+try:
+    import pytest
+except ImportError:  # pragma: no cover - the context manager works without pytest
+    pytest = None  # type: ignore[assignment]
+
+if pytest is not None:
+
+    def pytest_configure(config: pytest.Config) -> None:
+        config.addinivalue_line(
+            "markers",
+            "sandbot(nodes=1, pace='realtime', terrain='none'): the sandbot_emulator fixture's "
+            "settings",
+        )
+
+    @pytest.fixture
+    def sandbot_emulator(request: pytest.FixtureRequest) -> Iterator[SandbotBench]:
+        """A running emulated board on a fresh virtual channel (see the module doc)."""
+        marker = request.node.get_closest_marker("sandbot")
+        kwargs = dict(marker.kwargs) if marker is not None else {}
+        with sandbot_bench(**kwargs) as bench:
+            yield bench
+
+    @pytest.fixture
+    def sandbot_client(sandbot_emulator: SandbotBench) -> Iterator[SandbotClient]:
+        """A connected client for node 1 of ``sandbot_emulator``."""
+        with sandbot_emulator.client() as client:
+            yield client
+
+    @pytest.fixture
+    def sandbot_emulator_process() -> Iterator[EmulatorProcess]:
+        """``sandbot emulate`` in a child process (``.url``: its loopback ws:// bus)."""
+        p = EmulatorProcess("--duration", "120")
+        try:
+            yield p
+        finally:
+            p.stop()
+
+
+__all__ = [
+    "EmulatorProcess",
+    "PACES",
+    "SandbotBench",
+    "TERRAINS",
+    "sandbot_bench",
+]
