@@ -11,21 +11,21 @@ from typing import cast
 
 import can
 
+from firmware.dbc import make_id, msg_type_of
 from host_tools import protocol as hp
 
 BENCH = hp.DB.get_message_by_name("BENCH_BODY")
-_NODE_MASK = 0xF
+#: BENCH_BODY's "type" (its id without the node bits), in the DBC's identifier arithmetic
+BENCH_TYPE = msg_type_of(BENCH.frame_id)
 
 
 def bench_id(node: int) -> int:
     """BENCH_BODY's 29-bit id for the board ``node``."""
-    return (BENCH.frame_id & ~_NODE_MASK) | node
+    return make_id(BENCH_TYPE, node)
 
 
 def is_bench_frame(msg: can.Message) -> bool:
-    return bool(msg.is_extended_id) and (msg.arbitration_id & ~_NODE_MASK) == (
-        BENCH.frame_id & ~_NODE_MASK
-    )
+    return bool(msg.is_extended_id) and msg_type_of(msg.arbitration_id) == BENCH_TYPE
 
 
 def _clip(x: float, signal: str) -> float:

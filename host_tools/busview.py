@@ -21,10 +21,10 @@ from typing import Any
 import can
 
 from firmware.board.can_controller import frame_bits_worst
-from firmware.dbc import msg_type_of
+from firmware.dbc import msg_type_of, node_of
 from firmware.states import Fault, ResultCode
 from host_tools import protocol as hp
-from host_tools.bench_frame import BENCH, decode_bench_body, is_bench_frame
+from host_tools.bench_frame import BENCH, BENCH_TYPE, decode_bench_body, is_bench_frame
 from host_tools.rejection import CommandRejected
 
 #: [s] window over which frame rates and the bus load are measured
@@ -49,9 +49,7 @@ def message_name(arbitration_id: int, extended: bool = False) -> str:
     """The DBC message of a frame id (``ESTOP_ALL`` for 0, ``0x123`` if unknown)."""
     if extended:
         return (
-            BENCH.name
-            if (arbitration_id >> 4) == (BENCH.frame_id >> 4)
-            else f"0x{arbitration_id:08X}"
+            BENCH.name if msg_type_of(arbitration_id) == BENCH_TYPE else f"0x{arbitration_id:08X}"
         )
     if arbitration_id == 0:
         return "ESTOP_ALL"
@@ -163,7 +161,7 @@ class BusView:
         self._expire(self.last_t)
         if is_bench_frame(msg):
             body = decode_bench_body(msg)
-            self.node(msg.arbitration_id & 0xF).body = {
+            self.node(node_of(msg.arbitration_id)).body = {
                 "position_m": body["position_m"],
                 "speed_m_s": body["speed_m_s"],
             }
