@@ -13,9 +13,10 @@ README_EXAMPLE = """
 import pytest
 from firmware.states import State
 
+
 @pytest.mark.sandbot(pace="unpaced", terrain="aniso")
 def test_my_host_code_walks_sgk(sandbot_emulator, sandbot_client):
-    sandbot_client.set_gait(1.1, -0.5, 0.45, 8.0)   # your scheduler here
+    sandbot_client.set_gait(1.1, -0.5, 0.45, 8.0)  # your scheduler here
     sandbot_client.start()
     sandbot_emulator.wait_cycles(2)
     assert sandbot_emulator.state() == State.RUN

@@ -22,7 +22,7 @@ def test_every_command_is_in_the_usage_table() -> None:
 
 def test_the_plugin_example_is_the_tested_one() -> None:
     assert README_EXAMPLE.strip() in README
-    assert len(README_EXAMPLE.strip().splitlines()) <= 11
+    assert len([ln for ln in README_EXAMPLE.splitlines() if ln.strip()]) <= 10
 
 
 def test_shell_completion_as_documented() -> None:
