@@ -27,6 +27,11 @@ def test_demo_reports_three_gaits_with_files(demo_json: dict) -> None:
 
     assert Path(demo_json["log_path"]).stat().st_size > 0
     assert Path(demo_json["plot_path"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the paper beside ours, as numbers
+    assert demo_json["paper_sgk_over_hgk"] == 4.0
+    assert "HGK" in demo_json["over_predicted"]  # 5 cm/s against the paper's 2
+    assert demo_json["faster_than_real_time"] == (demo_json["realtime_ratio"] > 1)
+    assert isinstance(demo_json["watchdog_timeout_ms"], int)
 
 
 @pytest.mark.slow
