@@ -6,7 +6,6 @@ is a SandbotClient on the same channel.
 
 from __future__ import annotations
 
-import itertools
 import json
 import threading
 import time
@@ -17,21 +16,19 @@ import pytest
 from click.testing import CliRunner
 
 from firmware.config import FirmwareConfig
-from firmware.emulator import Emulator
 from firmware.states import Fault, State
 from host_tools.cli.main import main
 from host_tools.client import SandbotClient
-
-_channels = itertools.count()
+from host_tools.testing import SandbotBench
 
 
 class Bench:
+    """The plugin's real-time bench (host_tools.testing), with the CLI and another host."""
+
     def __init__(self, nodes: int = 1, config: FirmwareConfig | None = None) -> None:
-        self.ch = f"cli-run-{next(_channels)}"
-        self.emu = Emulator(n_robots=nodes, channel=self.ch, firmware_config=config)
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self.emu.run_realtime, args=(60.0, self._stop))
-        self._t.start()
+        self._bench = SandbotBench(nodes=nodes, firmware_config=config)
+        self.ch = self._bench.channel
+        self.emu = self._bench.emulator
 
     def run(self, *args: str) -> tuple[int, str]:
         r = CliRunner().invoke(main, [*args, "--interface", "virtual", "--channel", self.ch])
@@ -65,9 +62,7 @@ class Bench:
         return t
 
     def close(self) -> None:
-        self._stop.set()
-        self._t.join(5)
-        self.emu.close()
+        self._bench.close()
 
 
 @pytest.fixture
