@@ -36,9 +36,9 @@ class Bench:
     def __init__(self, emulator: Emulator, terrain: str, bus: can.BusABC | None) -> None:
         if terrain not in TERRAINS:
             raise ValueError(f"terrain must be one of {', '.join(TERRAINS)} (got {terrain!r})")
-        law = PRESETS["aniso" if terrain == "none" else terrain]
         self.emulator = emulator
-        self.rig = TerrainRig(emulator, law=law, terrain=terrain != "none")
+        # legs in the air: no rig at all, the emulator exactly as without a bench
+        self.rig = None if terrain == "none" else TerrainRig(emulator, law=PRESETS[terrain])
         self.terrain = terrain
         self.bus = bus
         self._stop = threading.Event()
@@ -51,6 +51,8 @@ class Bench:
 
     def messages(self) -> list[can.Message]:
         """One BENCH_BODY per board, measured now (sans-IO; the thread sends these)."""
+        if self.rig is None:
+            return []
         board = self.emulator.board
         t_s, tick = board.now_us * 1e-6, board.timer.ticks
         out = []
@@ -81,7 +83,8 @@ class Bench:
             self._thread.join(2.0)
         if self.bus is not None:
             self.bus.shutdown()
-        self.rig.close()
+        if self.rig is not None:
+            self.rig.close()
 
 
 def start_bench(

@@ -147,6 +147,7 @@ class SandbotBench:
         """The body's forward position [m] (terrain benches only)."""
         if self.bench is None:
             raise RuntimeError("no terrain under this bench (terrain='none')")
+        assert self.bench.rig is not None
         return float(self.bench.rig.body_position_m[self.emulator.node_ids.index(node)])
 
     def bus(self) -> can.BusABC:
