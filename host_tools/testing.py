@@ -36,14 +36,14 @@ import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import can
+if TYPE_CHECKING:  # imported when a bench is made: loading the plugin stays light
+    import can
 
-from firmware.config import FirmwareConfig
-from firmware.emulator import Emulator
-from firmware.states import State
-from host_tools.client import SandbotClient
+    from firmware.config import FirmwareConfig
+    from firmware.states import State
+    from host_tools.client import SandbotClient
 
 PACES = ("realtime", "unpaced", "manual")
 TERRAINS = ("none", "aniso", "iso")
@@ -67,6 +67,9 @@ class SandbotBench:
         firmware_config: FirmwareConfig | None = None,
         channel: str | None = None,
     ) -> None:
+        from firmware.config import FirmwareConfig
+        from firmware.emulator import Emulator
+
         if pace not in PACES:
             raise ValueError(f"pace must be one of {', '.join(PACES)} (got {pace!r})")
         if terrain not in TERRAINS:
@@ -115,6 +118,8 @@ class SandbotBench:
 
     def state(self, node: int = 1) -> State:
         """The board's state, read from the emulated firmware (not over CAN)."""
+        from firmware.states import State
+
         return State(int(self.emulator.firmware.state[self.emulator.node_ids.index(node)]))
 
     def wait_state(self, state: State, node: int = 1, timeout_s: float = 5.0) -> None:
@@ -152,12 +157,16 @@ class SandbotBench:
 
     def bus(self) -> can.BusABC:
         """A new python-can bus on the bench's channel (the caller shuts it down)."""
+        import can
+
         return can.Bus(interface="virtual", channel=self.channel)
 
     def client(self, node: int = 1, **kwargs: Any) -> SandbotClient:
         """A :class:`SandbotClient` on its own bus (closed with the bench if not before)."""
         if self.pace == "manual":
             raise RuntimeError("a client needs the board running: use pace realtime or unpaced")
+        from host_tools.client import SandbotClient
+
         if self.pace == "unpaced":
             kwargs.setdefault("ack_timeout_s", 5.0)
         client = SandbotClient(self.bus(), node_id=node, own_bus=True, **kwargs)
