@@ -119,6 +119,13 @@ LOCKSTEP_HOSTS_WARNING = (
 @click.option(
     "--json", "as_json", is_flag=True, help="Print the start and end reports as JSON lines."
 )
+@click.option(
+    "--terrain",
+    type=click.Choice(["aniso", "iso", "none"]),
+    default="aniso",
+    show_default=True,
+    help="Ground under the legs (the HIL rig; none: legs in the air). The bench publishes BENCH_BODY.",
+)
 def cli(
     interface: str | None,
     channel: str | None,
@@ -129,6 +136,7 @@ def cli(
     duration: float | None,
     realtime: bool,
     as_json: bool,
+    terrain: str,
 ) -> None:
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
@@ -167,10 +175,19 @@ def cli(
         cleanup.callback(bus.shutdown)
         emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
         cleanup.callback(emu.close)
+        from host_tools.bench import start_bench
+
+        bench = start_bench(
+            emu,
+            terrain,
+            lambda: can.Bus(**bus_cfg),
+            lambda m: click.echo(f"sandbot emulate: {m}", err=True),
+        )
+        cleanup.callback(bench.close)
         stop = threading.Event()
         announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
         if realtime:
-            warm_up_kernels()  # before the clock starts, not as a stall of the first ticks
+            warm_up_kernels(terrain)  # before the clock starts, not as a stall of the first ticks
         elif not no_serve or cfg["interface"] != "virtual":  # other processes can join the bus
             watchdog_ms = emu.firmware.config(0).watchdog_timeout_ms
             if watchdog_ms > 0:
@@ -199,6 +216,7 @@ def cli(
                 "bitrate": bus_bitrate,
                 "tick_us": emu.tick_us,
                 "mode": "realtime" if realtime else "lockstep",
+                "terrain": terrain,
             }
             if as_json:
                 click.echo(json.dumps(info))

@@ -105,21 +105,25 @@ def realtime_settings() -> Iterator[None]:
         gc.unfreeze()
 
 
-def warm_up_kernels() -> None:
+def warm_up_kernels(terrain: str = "none") -> None:
     """Call every kernel the ticks and the first host commands use, on a throwaway emulator
-    (numba loads each from its cache on first call, holding the GIL for tens of ms)."""
+    (numba loads each from its cache on first call, holding the GIL for tens of ms); with a
+    ``terrain`` other than none, on the rig as ``sandbot emulate --terrain`` runs it."""
     from firmware.emulator import Emulator
+    from host_tools.bench import start_bench
 
     channel = f"sandbot-warm-up-{os.getpid()}"
     host = can.Bus(interface="virtual", channel=channel)
     try:
         with Emulator(channel=channel) as emu:
+            bench = start_bench(emu, terrain, None)
             host.send(hp.build_heartbeat(1))
             g = PRESETS["sgk"]
             host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1))
             host.send(hp.build_mode(ModeRequest.RUN, seq=1))  # refused (IDLE): a rejection
             host.send(hp.build_mode(ModeRequest.STAND, seq=2))
             emu.step(20)
+            bench.close()
     finally:
         host.shutdown()
 

@@ -1,0 +1,56 @@
+"""The test bench in the emulator: terrain under the legs, BENCH_BODY on the bus beside the
+robot's frames (never taken by the board), and `sandbot speed` comparing the two."""
+
+from __future__ import annotations
+
+import pytest
+from click.testing import CliRunner
+
+from host_tools.bench_frame import build_bench_body, decode_bench_body, is_bench_frame
+from host_tools.busview import BusView
+from host_tools.cli.main import main
+from host_tools.client import SandbotClient
+from host_tools.testing import SandbotBench
+
+
+def test_bench_frame_round_trip_and_saturation() -> None:
+    msg = build_bench_body(1.2345, 0.0832, 70_001, node=3)
+    assert msg.is_extended_id and msg.arbitration_id == 0x1BE0003 and is_bench_frame(msg)
+    v = decode_bench_body(msg)
+    assert v["position_m"] == pytest.approx(1.2345) and v["speed_m_s"] == pytest.approx(0.0832)
+    assert v["tick_lo"] == 70_001 % 65536
+    assert decode_bench_body(build_bench_body(0, 99.0, 0))["speed_m_s"] == pytest.approx(3.2767)
+
+
+@pytest.mark.sandbot(pace="unpaced", terrain="aniso")
+def test_sgk_walks_on_the_bench_and_the_board_never_takes_its_frames(
+    sandbot_emulator: SandbotBench, sandbot_client: SandbotClient
+) -> None:
+    bench, client, view = sandbot_emulator.bench, sandbot_client, BusView()
+    assert bench is not None
+    client.set_gait(1.1, -0.5, 0.45, 8.0)
+    client.start()
+    sandbot_emulator.wait_cycles(2)
+    with sandbot_emulator.bus() as bench_bus:
+        for msg in bench.messages():
+            bench_bus.send(msg)
+            view.feed(msg)
+        client.wait_status(timeout=2)
+        assert client.counters is not None
+        rx_before = client.counters.rx_frames
+        for _ in range(20):
+            for msg in bench.messages():
+                bench_bus.send(msg)
+        client.wait_status(timeout=2)
+        client.wait_status(timeout=2)
+    # 20 bench frames went by: the board took none of them (only the client's heartbeats)
+    assert client.counters.cmd_rejected == 0
+    assert client.counters.rx_frames - rx_before < 20
+    body = view.snapshot()["nodes"][0]["body"]
+    assert body["position_m"] > 0.05  # walked forward on the grains
+    assert sandbot_emulator.body_position_m() >= body["position_m"]  # it keeps walking
+
+
+def test_emulate_rejects_an_unknown_terrain() -> None:
+    r = CliRunner().invoke(main, ["emulate", "--terrain", "mud"])
+    assert r.exit_code == 2 and "'aniso', 'iso', 'none'" in r.output
