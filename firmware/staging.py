@@ -152,7 +152,10 @@ class StagingMixin:
             np.broadcast_to(np.asarray(v), idx.shape) for v in (theta_s, theta_0, d_c, omega)
         )
         codes, q = check_gait_arrays(ts, t0, dc, om, self.tick_hz, self._max_step[idx])
-        codes[self._state[idx] == _FAULT] = int(ResultCode.WRONG_STATE)
+        # the state is the last check (docs/protocol.md): a gait that fails a range or the
+        # leg-speed check is refused for that reason in any state
+        accepted = codes == int(ResultCode.ACCEPTED)
+        codes[accepted & (self._state[idx] == _FAULT)] = int(ResultCode.WRONG_STATE)
         ok = codes == int(ResultCode.ACCEPTED)
         lanes = idx[ok]
         for f in GAITQ_FIELDS:
@@ -189,14 +192,14 @@ class StagingMixin:
         r = self._robot(robot)
         if not isinstance(config, FirmwareConfig) or config.consts.tick_hz != self.tick_hz:
             return ResultCode.CONFIG_OUT_OF_RANGE
-        if self._state[r] != _IDLE:
-            return ResultCode.WRONG_STATE
-        if self._has_gait[r] or self._st_gait[r]:
+        if self._has_gait[r] or self._st_gait[r]:  # the leg-speed check comes before the state's
             slot = self._slot[r] if not self._st_gait[r] else 1 - self._slot[r]
             ts, t0, dc, om = self._gait_slots[r, slot]
             codes, _ = check_gait_arrays(ts, t0, dc, om, self.tick_hz, config.consts.max_step_q24)
             if int(codes) != ResultCode.ACCEPTED:
                 return ResultCode(int(codes))
+        if self._state[r] != _IDLE:
+            return ResultCode.WRONG_STATE
         self._st_config[r] = config
         self._stage_constants(r, config)
         self.staged.config[r] = True
