@@ -30,9 +30,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Sequence
 from fractions import Fraction
 from typing import Any
+
+import numpy as np
 
 from firmware import canstack_info as INFO
 from firmware import cantx
@@ -110,6 +113,9 @@ CONFIG_FIELDS: dict[str, tuple[str, type]] = {
 }
 _FIELD_SIGNAL = {field: sig for sig, (field, _) in CONFIG_FIELDS.items()}
 _ACK = P.CMD_ACK
+#: e-stop acknowledgements that may wait for TX room (more e-stops than that in a row share one)
+OWED_ACKS_MAX = 64
+_STATUS_IDS = np.array(sorted(STATUS_TYPES), np.int64)
 #: CMD_ACK.AckMaxLegSpeed LSB [rad/s]
 _ACK_SPEED_LSB = _ACK.signal("AckMaxLegSpeed").scale
 
@@ -129,6 +135,8 @@ class _RobotComm:
         self.txq = txq
         self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
         self.last_frame: dict[int, bytes] = {}
+        #: CMD_ACKs of e-stops already staged, waiting for room in the TX queue
+        self.owed_estop_acks: deque[int] = deque(maxlen=OWED_ACKS_MAX)
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
 
@@ -190,20 +198,51 @@ class CanStack:
     def before_tick(self) -> bool:
         """Drain every RX FIFO: decode, validate whole, stage, queue acknowledgements.
 
-        Returns True if a frame is still waiting (no room for its acknowledgement yet).
+        E-stops (FIFO 1) first, and staged at once whatever the TX queue holds (their
+        CMD_ACKs follow as soon as there is room). Other frames are taken only while the TX
+        queue has room for their answers and no status frame is waiting to be sent, so a
+        command flood cannot starve STATUS (acknowledgements have the lower id and would win
+        every arbitration). Returns True if a frame is still waiting.
         """
         waiting = False
         tx = self.tx
         for r, ctrl in enumerate(self.controllers):
             rc = self.robots[r]
             tx.rx_overflows[r] = ctrl.rx_overflows
-            while ctrl.rx_pending and self._room_for(rc, ctrl.peek()):
+            while ctrl.estop_pending:
+                frame = ctrl.read()
+                assert frame is not None
+                tx.rx_frames[r] += 1
+                self._estop(r, rc, frame)
+            while rc.owed_estop_acks and rc.txq.room_for_ack():
+                self._ack(rc, P.ESTOP.msg_type, rc.owed_estop_acks.popleft(), ResultCode.ACCEPTED)
+            while (
+                ctrl.rx_pending
+                and not rc.owed_estop_acks
+                and self._room_for(rc, ctrl.peek())
+                and not self._status_waiting(r)
+            ):
                 frame = ctrl.read()
                 assert frame is not None
                 tx.rx_frames[r] += 1
                 self._handle(r, rc, frame)
-            waiting |= bool(ctrl.rx_pending)
+            waiting |= bool(ctrl.rx_pending) or bool(rc.owed_estop_acks)
         return waiting
+
+    def _status_waiting(self, r: int) -> bool:
+        """A STATUS, STATUS_COUNTERS or GAIT_STATUS frame of robot ``r`` not yet sent."""
+        tx = self.tx
+        n = int(tx.q_len[r])
+        if np.isin(tx.q_id[r, :n] >> P.NODE_BITS, _STATUS_IDS).any():
+            return True
+        return bool(np.isin(tx.mb_id[r] >> P.NODE_BITS, _STATUS_IDS).any())
+
+    def _estop(self, r: int, rc: _RobotComm, frame: Frame) -> None:
+        """ESTOP / ESTOP_ALL: never refused, staged now; its CMD_ACK owed until there is room."""
+        self.firmware.stage_estop(r)
+        seq = frame.data[0] if frame.data else 0
+        rc.last_seq[P.ESTOP.msg_type] = seq
+        rc.owed_estop_acks.append(seq)
 
     @staticmethod
     def _room_for(rc: _RobotComm, frame: Frame | None) -> bool:
@@ -259,11 +298,8 @@ class CanStack:
         msg_type, node = P.split_id(frame.can_id)
         data = frame.data
         fw = self.firmware
-        if msg_type == P.ESTOP.msg_type:  # ESTOP and ESTOP_ALL: never refused
-            fw.stage_estop(r)
-            seq = data[0] if data else 0
-            rc.last_seq[msg_type] = seq
-            self._ack(rc, msg_type, seq, ResultCode.ACCEPTED)
+        if msg_type == P.ESTOP.msg_type:  # ESTOP and ESTOP_ALL (routed to FIFO 1 normally)
+            self._estop(r, rc, frame)
             return
         if node == P.BROADCAST_NODE or msg_type in P.BOARD_TYPES:
             return  # only ESTOP_ALL is broadcast; board-to-host frames are not commands

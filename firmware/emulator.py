@@ -164,7 +164,7 @@ class Emulator:
             raise RuntimeError("emulator is closed")
         done = 0
         while done < n_ticks:
-            more = self.bridge.receive() >= self.bridge.max_rx_per_tick
+            more = self.bridge.receive()
             more |= self.stack.before_tick()
             if self.pre_step_hooks or self.post_tick_hooks:
                 self._step_one()

@@ -27,10 +27,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import can
 
@@ -76,6 +77,34 @@ DEFAULT_RETRIES = 2
 InfoRecord = DeviceInfo | Sequences | ConfigPage
 
 
+class _SendGate:
+    """The client's one sender at a time, e-stops first: a sender marked ``urgent`` goes
+    ahead of every ordinary sender waiting (heartbeats, commands, queries), as a CAN
+    controller's e-stop mailbox wins arbitration over everything the host has queued."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._busy = False
+        self._urgent = 0
+
+    @contextlib.contextmanager
+    def hold(self, urgent: bool = False) -> Iterator[None]:
+        with self._cond:
+            self._urgent += urgent
+            try:
+                while self._busy or (not urgent and self._urgent):
+                    self._cond.wait()
+            finally:
+                self._urgent -= urgent
+            self._busy = True
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+
 class _Waiter:
     __slots__ = ("event", "ack", "info")
 
@@ -116,7 +145,7 @@ class SandbotClient:
         #: frames sent for the last command (1: no retry); for tests and diagnostics
         self.last_attempts = 0
         self._own_bus = own_bus
-        self._send_lock = threading.Lock()
+        self._send_gate = _SendGate()
         self._cmd_lock = threading.Lock()
         self._pending: dict[tuple[int, int], _Waiter] = {}
         self._pending_lock = threading.Lock()
@@ -220,9 +249,10 @@ class SandbotClient:
         return self.wait_status(lambda s: s.state == state, timeout)
 
     # -- send ---------------------------------------------------------------------------------
-    def send(self, msg: can.Message) -> None:
-        """Send a raw frame (thread-safe with the heartbeat)."""
-        with self._send_lock:
+    def send(self, msg: can.Message, urgent: bool = False) -> None:
+        """Send a raw frame (thread-safe with the heartbeat); ``urgent`` (e-stops) goes ahead
+        of every other frame waiting to be sent."""
+        with self._send_gate.hold(urgent):
             self.bus.send(msg)
 
     def _heartbeat_loop(self) -> None:
@@ -239,7 +269,7 @@ class SandbotClient:
         with self._pending_lock:
             self._pending[key] = waiter
         try:
-            self.send(msg)
+            self.send(msg, urgent=msg_type == MT["ESTOP"])
             if not waiter.event.wait(self.ack_timeout_s):
                 raise CommandTimeout(
                     f"no CMD_ACK for {name} (seq {seq}) from node {self.node_id} within {self.ack_timeout_s} s"
@@ -408,7 +438,7 @@ class SandbotClient:
         Sent again, up to ``retries`` times, while no CMD_ACK comes (stopping is idempotent)."""
         if self._closed:
             raise ClientClosed("client is closed")
-        with self._cmd_lock:
+        with self._pending_lock:  # not _cmd_lock: that one is held for a whole command
             seq = self._next_seq.get(MT["ESTOP"], 1)
             self._next_seq[MT["ESTOP"]] = (seq + 1) & 0xFF
         msg = hp.build_estop(seq, hp.BROADCAST if broadcast else self.node_id)

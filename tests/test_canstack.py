@@ -436,24 +436,36 @@ def test_overloaded_bus_drops_telemetry_but_acks_and_status_arrive() -> None:
             host.shutdown()
 
 
-def test_rx_overflow_is_counted_and_reported(rig: Rig) -> None:
-    depth = rig.emu.controllers[0].rx_fifo_depth
-    for i in range(depth + 10):
-        rig.host.send(hp.build_heartbeat(i))
-    rig.emu.step(100)
-    counters = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.Counters)]
-    assert rig.emu.stack.counters(0)["RxOverflows"] == 10
-    assert counters[-1].rx_overflows == 10 and counters[-1].rx_frames >= depth
+def test_rx_overflow_is_counted_and_reported() -> None:
+    """At 1 Mbit/s about 15 one-byte frames arrive per 1 ms tick: a 4-frame FIFO overflows."""
+    ch = f"canstack-{next(_channels)}"
+    with Emulator(channel=ch, rx_fifo_depth=4) as emu:
+        host = can.Bus(interface="virtual", channel=ch)
+        try:
+            rig = Rig(emu, host)
+            emu.step(1)
+            for i in range(26):
+                host.send(hp.build_heartbeat(i))
+            emu.step(100)
+            counters = [r for r in map(hp.parse, rig.drain()) if isinstance(r, hp.Counters)]
+            c = emu.stack.counters(0)
+            assert c["RxOverflows"] > 0 and c["RxFrames"] + c["RxOverflows"] == 26
+            assert counters[-1].rx_overflows == c["RxOverflows"]
+            assert counters[-1].rx_frames == c["RxFrames"]
+        finally:
+            host.shutdown()
 
 
 def test_acceptance_filter() -> None:
     c = CanController(3, rx_fifo_depth=2)
-    assert c.deliver(Frame(0x023, b"x")) and c.deliver(Frame(0x000, b""))
+    assert c.deliver(Frame(0x023, b"x")) and c.deliver(Frame(0x010, b""))  # broadcast
     assert not c.deliver(Frame(0x024, b""))
     assert not c.deliver(Frame(0x023, b"", extended=True))
     assert not c.deliver(Frame(0x023, b"", remote=True))
-    assert not c.deliver(Frame(0x013, b""))  # FIFO full
-    assert (c.rx_accepted, c.rx_overflows) == (3, 1)
+    assert not c.deliver(Frame(0x013, b""))  # FIFO 0 full
+    assert c.deliver(Frame(0x000, b""))  # ESTOP_ALL: FIFO 1, read first
+    assert (c.rx_accepted, c.rx_overflows) == (4, 1)
+    assert c.read() == Frame(0x000, b"")
     assert c.read() == Frame(0x023, b"x")
     with pytest.raises(ValueError, match=r"\[1, 15\]"):
         CanController(0)

@@ -1,11 +1,13 @@
 """Joins the emulated CAN controllers of a board to a python-can bus.
 
-``receive()`` takes what is waiting on the python-can bus without blocking (``recv(0)``),
-at most ``max_rx_per_tick`` frames per tick so that a flood cannot stall the control tick
-(the rest waits for the next tick), and shows each frame to every controller's acceptance
-filter. Error frames and CAN FD frames are dropped here: the emulated controller is classic
-CAN only. ``transmit()`` sends, in bus order, the frames the :class:`BusSegment` lets
-through this tick. A python-can send error is counted, never raised into the tick.
+``receive()`` runs the host-to-board side of one tick: it takes what is waiting on the
+python-can bus without blocking (``recv(0)``, at most ``max_rx_per_tick`` frames, so that a
+flood cannot stall the control tick; the rest waits for the next tick), offers each frame
+to the :class:`RxArbiter` (lowest identifier first, within the bit rate, bounded), and
+shows the frames that win this tick to every controller's acceptance filter. Error frames
+and CAN FD frames are dropped here and counted: the emulated controller is classic CAN
+only. ``transmit()`` sends, in bus order, the frames the :class:`BusSegment` lets through
+this tick. A python-can send error is counted, never raised into the tick.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from collections.abc import Sequence
 
 import can
 
-from firmware.board.can_controller import BusSegment, CanController, Frame
+from firmware.board.can_controller import BusSegment, CanController, Frame, RxArbiter
 
 
 class CanBridge:
@@ -25,8 +27,9 @@ class CanBridge:
         bus: can.BusABC,
         controllers: Sequence[CanController],
         segment: BusSegment,
-        max_rx_per_tick: int = 256,
+        max_rx_per_tick: int = 1024,
         send_timeout_s: float = 0.005,
+        max_pending: int = 1024,
     ) -> None:
         self.bus = bus
         self.controllers = list(controllers)
@@ -35,15 +38,19 @@ class CanBridge:
         self.send_timeout_s = send_timeout_s
         self.rx_frames = 0  # frames taken from the python-can bus
         self.rx_ignored = 0  # error / FD frames not shown to the controllers
+        self.arbiter = RxArbiter(segment.bitrate, segment.tick_us, max_pending)
         self.tx_frames = 0
         self.tx_errors = 0
         #: when a list, transmit() appends (tick, Frame) for every frame it sends
         self.frame_log: list[tuple[int, Frame]] | None = None
 
-    def receive(self) -> int:
-        """Move waiting frames from the bus into the controllers' RX FIFOs; returns count."""
+    def receive(self) -> bool:
+        """One tick of the host-to-board side: frames from the bus through arbitration into
+        the controllers' RX FIFOs. Returns True if frames still wait (on the python-can bus
+        or for the wire), i.e. the next tick has RX work too."""
         recv = self.bus.recv
-        ctrls = self.controllers
+        arb = self.arbiter
+        arb.tick_us = self.segment.tick_us
         n = 0
         for _ in range(self.max_rx_per_tick):
             msg = recv(0.0)
@@ -53,16 +60,20 @@ class CanBridge:
             if msg.is_error_frame or msg.is_fd:
                 self.rx_ignored += 1
                 continue
-            frame = Frame(
-                msg.arbitration_id,
-                bytes(msg.data[: msg.dlc]),
-                msg.is_extended_id,
-                msg.is_remote_frame,
+            arb.offer(
+                Frame(
+                    msg.arbitration_id,
+                    bytes(msg.data[: msg.dlc]),
+                    msg.is_extended_id,
+                    msg.is_remote_frame,
+                )
             )
+        self.rx_frames += n
+        ctrls = self.controllers
+        for frame in arb.tick():
             for ctrl in ctrls:
                 ctrl.deliver(frame)
-        self.rx_frames += n
-        return n
+        return n >= self.max_rx_per_tick or arb.pending > 0
 
     def transmit(self) -> int:
         """Send the frames the bus segment has released since the last call (in bus order);

@@ -4,10 +4,13 @@ What the hardware does, and so what the emulation does:
 
 - **Acceptance filter**: two filter banks pass standard (11-bit) data frames whose node bits
   (``id & 0x00F``) are the controller's own node id or 0 (broadcast). Extended-id and remote
-  frames are rejected by the filter. Frames that pass are counted (``rx_accepted``).
-- **RX FIFO**: ``rx_fifo_depth`` frames. A frame arriving while the FIFO is full is lost and
-  counted in ``rx_overflows``; arrival never blocks (the firmware drains the FIFO once per
-  tick).
+  frames are rejected by the filter. Frames that pass are counted (``rx_accepted``). Bank 0
+  (message type 0: ESTOP, ESTOP_ALL) feeds FIFO 1, bank 1 (everything else) FIFO 0, as
+  bxCAN assigns filter banks to its two FIFOs: an e-stop never queues behind commands.
+- **RX FIFOs**: FIFO 0 holds ``rx_fifo_depth`` frames (16), FIFO 1 ``ESTOP_FIFO_DEPTH``
+  (3, bxCAN's hardware depth). A frame arriving while its FIFO is full is lost and counted
+  in ``rx_overflows``; arrival never blocks (the firmware drains the FIFOs before every
+  tick, FIFO 1 first: ``read()``/``peek()`` return an e-stop before any other frame).
 - **TX mailboxes**: 3, like bxCAN. When the bus is free the pending mailbox with the
   lowest identifier is sent first (what arbitration would do). When a mailbox empties, the
   driver's TX-complete handler refills it from the CAN stack's queue at once. The mailboxes
@@ -18,13 +21,18 @@ What the hardware does, and so what the emulation does:
   span a tick boundary) and is dropped when the bus goes idle (an idle bus banks nothing).
   Frames of several controllers on one segment compete by identifier, as on a real bus.
 
-Frames arriving from the host are not charged against the bit rate: the python-can bus
-that feeds them has no arbitration, so a host flood reaches the FIFO as fast as it is sent
-and shows up as RX overflows, which is the worst case for the firmware.
+Frames arriving from the host go through :class:`RxArbiter` (used by the bridge): the
+frames pending in a tick are delivered lowest identifier first, within the bit rate, the
+rest wait (bounded: when too many wait, the ones with the highest identifiers are lost and
+counted), as senders on a real bus retry a frame that lost arbitration. Host-to-board and
+board-to-host traffic are charged separately (two budgets of the same bit rate): the
+board's STATUS keeps its period whatever a host sends (docs/reliability.md says why).
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 from collections import deque
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
@@ -37,7 +45,10 @@ if TYPE_CHECKING:
     from firmware.canstack_tx import TxQueue
 
 NODE_MASK = 0x00F
+NODE_BITS = 4
 MAX_STD_ID = 0x7FF
+ESTOP_TYPE = 0  # message type routed to FIFO 1 (firmware.protocol's ESTOP / ESTOP_ALL)
+ESTOP_FIFO_DEPTH = 3
 US_PER_S = 1_000_000
 
 
@@ -64,6 +75,86 @@ def frame_bits_worst(dlc: int) -> int:
 FRAME_BITS_WORST: tuple[int, ...] = tuple(frame_bits_worst(d) for d in range(9))
 
 
+def frame_bits_worst_ext(dlc: int) -> int:
+    """Worst-case length in bits of a classic extended-id data frame (29-bit id: 20 bits
+    more, 54 + 8*DLC stuffable bits)."""
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"dlc must be in [0, 8] (got {dlc})")
+    return 67 + 8 * dlc + (54 + 8 * dlc - 1) // 4
+
+
+class RxArbiter:
+    """Host-to-board side of the bus: frames pending in a tick go out lowest id first.
+
+    ``offer(frame)`` puts a frame a host sent on the wire's wait list; ``tick()`` runs one
+    control tick of the bus: ``bitrate * tick_us`` bit-microseconds of credit, spent on the
+    waiting frames in arbitration order (11-bit base id; a standard frame beats an extended
+    one of the same base id, a data frame a remote one), each at its worst-case stuffed
+    length; unused credit carries over while frames wait and is dropped when nothing waits.
+    At most ``2 * max_pending`` frames wait: then all but the ``max_pending`` lowest ids are
+    lost (``lost``; on a real bus their senders would still be retrying them). So a frame with a lower
+    id than everything else waiting reaches the controllers within one tick plus one frame
+    time, whatever waits behind it.
+    """
+
+    def __init__(self, bitrate: int, tick_us: int, max_pending: int = 1024) -> None:
+        if not isinstance(max_pending, int) or max_pending < 1:
+            raise ValueError(f"max_pending must be an integer >= 1 (got {max_pending!r})")
+        self.bitrate = bitrate
+        self.tick_us = tick_us
+        self.max_pending = max_pending
+        self._heap: list[tuple[tuple[int, int, int, int], int, Frame]] = []
+        self._order = itertools.count()
+        self.credit = 0  # [bit us]
+        self.delivered = 0
+        self.lost = 0
+        self.bits = 0
+
+    @staticmethod
+    def key(frame: Frame) -> tuple[int, int, int, int]:
+        """Arbitration order of ``frame`` (smaller wins)."""
+        if frame.extended:
+            return (frame.can_id >> 18 & MAX_STD_ID, 1, frame.can_id & 0x3FFFF, int(frame.remote))
+        return (frame.can_id & MAX_STD_ID, 0, 0, int(frame.remote))
+
+    @property
+    def pending(self) -> int:
+        return len(self._heap)
+
+    def offer(self, frame: Frame) -> None:
+        """A frame a host put on the bus (it waits for arbitration)."""
+        heap = self._heap
+        heapq.heappush(heap, (self.key(frame), next(self._order), frame))
+        if len(heap) >= 2 * self.max_pending:  # amortised: sort (a sorted list is a heap), cut
+            heap.sort()
+            self.lost += len(heap) - self.max_pending
+            del heap[self.max_pending :]
+
+    def tick(self) -> list[Frame]:
+        """The frames that win the bus during this tick, in bus order."""
+        heap = self._heap
+        if not heap:
+            self.credit = 0  # an idle bus banks nothing
+            return []
+        self.credit += self.bitrate * self.tick_us
+        out = []
+        while heap:
+            frame = heap[0][2]
+            dlc = min(len(frame.data), 8)
+            bits = frame_bits_worst_ext(dlc) if frame.extended else FRAME_BITS_WORST[dlc]
+            cost = bits * US_PER_S
+            if self.credit < cost:
+                break
+            self.credit -= cost
+            heapq.heappop(heap)
+            out.append(frame)
+            self.bits += bits
+        self.delivered += len(out)
+        if not heap:
+            self.credit = 0
+        return out
+
+
 class CanController:
     """One emulated CAN controller with node id ``node_id`` (1..15)."""
 
@@ -74,7 +165,8 @@ class CanController:
             raise ValueError(f"rx_fifo_depth must be in [1, 1024] (got {rx_fifo_depth!r})")
         self.node_id = node_id
         self.rx_fifo_depth = rx_fifo_depth
-        self._rx: deque[Frame] = deque()
+        self._rx: deque[Frame] = deque()  # FIFO 0
+        self._rx_estop: deque[Frame] = deque()  # FIFO 1
         self.rx_accepted = 0  # frames that passed the acceptance filter
         self.rx_overflows = 0  # of those, frames lost to a full FIFO
 
@@ -91,23 +183,36 @@ class CanController:
         if not self.accepts(frame):
             return False
         self.rx_accepted += 1
-        if len(self._rx) >= self.rx_fifo_depth:
+        estop = frame.can_id >> NODE_BITS == ESTOP_TYPE
+        fifo, depth = (
+            (self._rx_estop, ESTOP_FIFO_DEPTH) if estop else (self._rx, self.rx_fifo_depth)
+        )
+        if len(fifo) >= depth:
             self.rx_overflows += 1
             return False
-        self._rx.append(frame)
+        fifo.append(frame)
         return True
 
     def read(self) -> Frame | None:
-        """Pop the oldest frame of the RX FIFO (None when empty)."""
+        """Pop the oldest frame of FIFO 1 (e-stops), else of FIFO 0 (None when both empty)."""
+        if self._rx_estop:
+            return self._rx_estop.popleft()
         return self._rx.popleft() if self._rx else None
 
     def peek(self) -> Frame | None:
-        """The oldest frame of the RX FIFO without removing it."""
+        """The frame ``read()`` would return, without removing it."""
+        if self._rx_estop:
+            return self._rx_estop[0]
         return self._rx[0] if self._rx else None
 
     @property
     def rx_pending(self) -> int:
-        return len(self._rx)
+        return len(self._rx) + len(self._rx_estop)
+
+    @property
+    def estop_pending(self) -> int:
+        """Frames waiting in FIFO 1 (e-stops)."""
+        return len(self._rx_estop)
 
 
 class BusSegment:
