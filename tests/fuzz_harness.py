@@ -139,6 +139,7 @@ class FuzzRig:
     def __init__(self, config: FirmwareConfig | None = None) -> None:
         ch = f"fuzz-{next(_channels)}"
         self.emu = Emulator(channel=ch, firmware_config=config or FirmwareConfig())
+        self.channel = ch
         self.host = can.Bus(interface="virtual", channel=ch)
         self.violations: list[str] = []
         self.results: collections.Counter[str] = collections.Counter()
