@@ -1,17 +1,19 @@
 """``sandbot emulate`` picks its bus the way python-can would (options, then config/env).
 
 In-process through click's runner, lockstep, a few ticks, no remote server (``--no-serve``)
-except where the refusal of a remote bus is tested.
+except where the refusal of a remote bus and the lockstep warning are tested.
 """
 
 from __future__ import annotations
 
 import json
+import os
 
 import can
 import pytest
 from click.testing import CliRunner
 
+from host_tools.cli import emulate_realtime as emulate_rt
 from host_tools.cli.emulate import cli
 
 
@@ -80,3 +82,95 @@ def test_a_configured_remote_bus_is_refused_while_serving(
     monkeypatch.setenv("CAN_INTERFACE", "remote")
     r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--json"])
     assert r.exit_code == 2 and "--interface virtual" in r.output
+
+
+END_KEYS = {
+    "event", "ticks", "emulated_s", "wall_s", "ticks_caught_up", "max_lateness_us",
+    "final_drift_us", "resyncs", "frames_sent", "frames_received",
+}  # fmt: skip
+
+
+def test_the_end_report_gives_lateness_percentiles_in_real_time(clean_can_env: None) -> None:
+    r = CliRunner().invoke(cli, ["--realtime", "--duration", "0.02", "--no-serve", "--json"])
+    assert r.exit_code == 0, r.output
+    end = json.loads(r.stdout.splitlines()[-1])
+    assert END_KEYS <= set(end) and end["event"] == "stopped" and end["ticks"] == 20
+    p50, p99, worst = end["lateness_p50_us"], end["lateness_p99_us"], end["max_lateness_us"]
+    assert all(isinstance(v, int) for v in (p50, p99, worst)) and 0 <= p50 <= p99 <= worst
+    code, out, _ = emulate()  # lockstep: nothing is late
+    end = json.loads(out.splitlines()[-1])
+    assert code == 0 and END_KEYS <= set(end)
+    assert end["lateness_p50_us"] == end["lateness_p99_us"] == end["max_lateness_us"] == 0
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "allowed"),
+    [
+        ("--duration", "nan", "0<x<=1000000.0"),
+        ("--duration", "NaN", "0<x<=1000000.0"),
+        ("--duration", "inf", "0<x<=1000000.0"),
+        ("--duration", "-inf", "0<x<=1000000.0"),
+        ("--duration", "-1", "0<x<=1000000.0"),
+        ("--duration", "0", "0<x<=1000000.0"),
+        ("--nodes", "nan", "integer"),
+        ("--nodes", "16", "1<=x<=15"),
+        ("--bitrate", "inf", "integer"),
+        ("--bitrate", "-500000", "10000<=x<=1000000"),
+    ],
+)
+def test_bad_numbers_exit_2_naming_the_allowed_range(
+    clean_can_env: None, option: str, value: str, allowed: str
+) -> None:
+    r = CliRunner().invoke(cli, ["--lockstep", "--no-serve", "--json", option, value])
+    assert r.exit_code == 2, r.output
+    assert option in r.output and allowed in r.output
+    assert "stopped" not in r.output  # refused before any tick
+
+
+def test_lockstep_warns_that_host_heartbeats_cannot_keep_up(clean_can_env: None) -> None:
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--serve", "ws://127.0.0.1:0/", "--json"]
+    )
+    assert r.exit_code == 0, r.output
+    assert "--lockstep" in r.stderr and "watchdog (250 ms of emulated time)" in r.stderr
+    assert json.loads(r.stdout.splitlines()[0])["mode"] == "lockstep"  # stdout stays JSON
+    code, out, _ = emulate()  # no other process can join an unserved virtual bus: no warning
+    assert code == 0 and "warning" not in out
+
+
+def test_realtime_settings_freeze_what_exists_while_the_loop_runs_and_undo_it() -> None:
+    import gc
+
+    frozen = gc.get_freeze_count()
+    with emulate_rt.realtime_settings():
+        assert gc.get_freeze_count() > frozen  # what exists now is never scanned again
+    assert gc.get_freeze_count() == frozen
+
+
+def test_the_thread_slice_is_set_and_restored_where_linux_offers_it() -> None:
+    previous = emulate_rt.set_thread_slice(emulate_rt.REALTIME_SLICE_NS)
+    if previous is None:
+        pytest.skip("no sched_setattr slice here (not Linux x86_64/aarch64)")
+    try:
+        assert emulate_rt.set_thread_slice(previous) == emulate_rt.REALTIME_SLICE_NS
+    finally:
+        emulate_rt.set_thread_slice(previous)
+
+
+def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(
+    clean_can_env: None,
+) -> None:
+    server = emulate_rt.ServerProcess("ws://127.0.0.1:0/", "virtual", "sandbot")
+    try:
+        assert server.proc.pid != os.getpid() and server.proc.poll() is None
+        bus = can.Bus(interface="remote", channel=server.url)
+        bus.shutdown()
+        with pytest.raises(OSError):  # the port is taken: the child says so, not a hang
+            emulate_rt.ServerProcess(server.url, "virtual", "sandbot")
+    finally:
+        server.close()
+    assert server.proc.returncode == 0
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--serve", server.url, "--json"]
+    )
+    assert r.exit_code == 0, r.output  # the port is free again
