@@ -26,6 +26,8 @@ lost connection instead of raising from its receive thread.
 from __future__ import annotations
 
 import math
+import socket
+import struct
 import sys
 import threading
 from dataclasses import dataclass
@@ -34,6 +36,7 @@ from urllib.parse import urlparse
 
 import can
 import can_remote.server as _remote_server
+import can_remote.websocket as _remote_websocket
 from can_remote import RemoteServer
 from can_remote.websocket import WebsocketClosed
 
@@ -264,22 +267,148 @@ def parse_serve_url(url: str) -> tuple[str, int]:
     return parsed.hostname, port
 
 
+#: [bytes] largest websocket message a client may send (a CAN frame event is < 300 bytes)
+MAX_MESSAGE_BYTES = 64 * 1024
+#: frames waiting for one client before it counts as not reading and is dropped
+MAX_CLIENT_BACKLOG = 10_000
+#: [s] longest a send to one client may block (its socket buffer full) before it is dropped
+CLIENT_SEND_TIMEOUT_S = 2.0
+#: [bytes] kernel send buffer per client (fixed: the kernel's autotuning grows it to MBs)
+CLIENT_SEND_BUFFER = 128 * 1024
+#: [s] shortest period of a periodic task a client asks the server for
+MIN_PERIOD_S = 0.001
+#: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
+MAX_PERIODIC_BIT_S = 100_000
+#: clients the server dropped for not reading, in this process (each also said on stderr)
+DROPPED_CLIENTS = [0]
+
+
+def _read_frame(self: Any) -> tuple[int, bytearray]:
+    """python-can-remote's websocket frame reader, refusing a frame longer than
+    MAX_MESSAGE_BYTES *before* allocating it (upstream allocates whatever the header claims:
+    256 MiB on a forged header). Closes with 1009 (message too big)."""
+    b1, b2 = self._read_exactly(2)
+    opcode = b1 & 0xF
+    mask_used = b2 & 0x80
+    length = b2 & 0x7F
+    if length == 126:
+        (length,) = struct.unpack(">H", self._read_exactly(2))
+    elif length == 127:
+        (length,) = struct.unpack(">Q", self._read_exactly(8))
+    if length > MAX_MESSAGE_BYTES:
+        raise WebsocketClosed(1009, f"message of {length} bytes > {MAX_MESSAGE_BYTES}")
+    mask = self._read_exactly(4) if mask_used else b""
+    data = self._read_exactly(length)
+    if mask_used:
+        data = bytearray(b ^ mask[i % 4] for i, b in enumerate(data))
+    return opcode, data
+
+
+def _set_send_timeout(sock: Any, seconds: float) -> None:
+    """SO_SNDTIMEO: a send blocked that long fails (the receive side keeps blocking); and a
+    fixed send buffer of CLIENT_SEND_BUFFER bytes."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, CLIENT_SEND_BUFFER)
+        sec = int(seconds)
+        usec = int((seconds - sec) * 1e6)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, struct.pack("ll", sec, usec))
+    except (OSError, AttributeError):
+        pass
+
+
 def _send_to_client(self: Any) -> None:
-    """python-can-remote 0.3's per-client forwarder, made to survive a client that vanishes.
+    """python-can-remote 0.3's per-client forwarder, bounded and made to survive a client
+    that vanishes.
 
     Upstream, the thread that forwards bus frames to a client dies with a printed traceback
-    (ConnectionResetError / BrokenPipeError) when the client's process is killed, and skips
-    the shutdown of that client's bus. This one stops quietly and always shuts the bus down.
+    (ConnectionResetError / BrokenPipeError) when the client's process is killed, skips the
+    shutdown of that client's bus, and buffers without limit for a client that stops
+    reading. This one stops quietly, always shuts the bus down, and drops (and counts) a
+    client whose backlog passes MAX_CLIENT_BACKLOG frames or whose socket accepts nothing
+    for CLIENT_SEND_TIMEOUT_S.
     """
+    _set_send_timeout(self._ws.socket, CLIENT_SEND_TIMEOUT_S)
+    queue = getattr(self.bus, "queue", None)
     try:
         while self.running:
+            if queue is not None and queue.qsize() > MAX_CLIENT_BACKLOG:
+                raise BlockingIOError(f"{queue.qsize()} frames waiting")
             msg = self.bus.recv(0.5)
             if msg is not None:
                 self.send_msg(msg)
+    except (BlockingIOError, TimeoutError) as exc:
+        DROPPED_CLIENTS[0] += 1
+        print(f"remote server: dropped a client that stopped reading ({exc})", file=sys.stderr)
+        self.running = False
+        try:
+            self._ws.socket.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
     except (OSError, WebsocketClosed):
         self.running = False  # the client went away; the receive side ends too
     finally:
         self.bus.shutdown()
+
+
+def _periodic_bits_per_s(msg: can.Message, period: float) -> float:
+    dlc = min(len(msg.data), 8)
+    bits = (
+        67 + 8 * dlc + (54 + 8 * dlc - 1) // 4
+        if msg.is_extended_id
+        else (47 + 8 * dlc + (34 + 8 * dlc - 1) // 4)
+    )
+    return bits / period
+
+
+def _receive_from_client(self: Any) -> None:
+    """python-can-remote's per-client receive loop, with periodic tasks bounded: a period of
+    at least MIN_PERIOD_S, and at most MAX_PERIODIC_BIT_S of periodic traffic per client (a
+    refused request is answered with an error event naming the bound)."""
+    load = getattr(self, "_periodic_load", None)
+    if load is None:
+        load = self._periodic_load = {}
+    while self.running:
+        try:
+            event = self.recv()
+        except WebsocketClosed:
+            break
+        if event is None:
+            continue
+        if isinstance(event, can.Message):
+            self.bus.send(event)
+        elif event["type"] == "periodic_start":
+            payload = event["payload"]
+            msg = can.Message(**payload["msg"])
+            arb_id = msg.arbitration_id
+            try:
+                period = float(payload["period"])
+            except (TypeError, ValueError):
+                period = 0.0
+            if not (math.isfinite(period) and period >= MIN_PERIOD_S):
+                self.send_error(
+                    ValueError(f"periodic period must be >= {MIN_PERIOD_S} s (got {period!r})")
+                )
+                continue
+            bits = _periodic_bits_per_s(msg, period)
+            others = sum(v for k, v in load.items() if k != arb_id)
+            if others + bits > MAX_PERIODIC_BIT_S:
+                self.send_error(
+                    ValueError(
+                        f"periodic traffic of a client is limited to {MAX_PERIODIC_BIT_S} bit/s "
+                        f"(asked for {others + bits:.0f})"
+                    )
+                )
+                continue
+            old = self._send_tasks.pop(arb_id, None)
+            if old is not None:
+                old.stop()
+            self._send_tasks[arb_id] = self.bus.send_periodic(msg, period, payload.get("duration"))
+            load[arb_id] = bits
+        elif event["type"] == "periodic_stop":
+            task = self._send_tasks.pop(event["payload"], None)
+            load.pop(event["payload"], None)
+            if task is not None:
+                task.stop()
 
 
 def _run(self: Any) -> None:
@@ -307,7 +436,9 @@ def _handle_error(request: Any, client_address: Any) -> None:
 
 
 _remote_server.RemoteServerProtocol._send_to_client = _send_to_client
+_remote_server.RemoteServerProtocol._receive_from_client = _receive_from_client
 _remote_server.RemoteServerProtocol.run = _run
+_remote_websocket.WebSocket.read_frame = _read_frame
 
 
 class RemoteBusServer:

@@ -1,0 +1,121 @@
+"""Issue 10, observations 3 and 4: a served bus that bounds its clients (in-process server on
+127.0.0.1, port 0). A forged websocket header does not make the server allocate; a periodic
+task with period 0 (or more periodic traffic than a client may ask for) is refused; a client
+that stops reading is dropped and counted while the others keep being served."""
+
+from __future__ import annotations
+
+import itertools
+import socket
+import struct
+import time
+
+import can
+import pytest
+
+from host_tools import transports as T
+from host_tools.transports import RemoteBusServer, open_bus
+
+_channels = itertools.count()
+
+
+def _wait(pred, seconds: float = 20.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture
+def server():  # type: ignore[no-untyped-def]
+    ch = f"served-{next(_channels)}"
+    with RemoteBusServer("ws://127.0.0.1:0/", "virtual", ch) as srv:
+        srv.channel = ch  # type: ignore[attr-defined]
+        yield srv
+
+
+def _handshake(url: str) -> socket.socket:
+    host, port = url[len("ws://") :].rstrip("/").split(":")
+    s = socket.create_connection((host, int(port)), timeout=5)
+    s.sendall(
+        b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        b"Sec-WebSocket-Protocol: can.json.v1\r\n\r\n"
+    )
+    reply = b""
+    while b"\r\n\r\n" not in reply:
+        reply += s.recv(4096)
+    assert b" 101 " in reply
+    return s
+
+
+def test_a_forged_256_mib_header_is_refused_before_allocation(server) -> None:  # type: ignore[no-untyped-def]
+    s = _handshake(server.url)
+    try:
+        # a masked text frame claiming 256 MiB (the bus request the server waits for)
+        s.sendall(bytes([0x81, 0x80 | 127]) + struct.pack(">Q", 256 << 20) + b"\0\0\0\0")
+        s.settimeout(5)
+        got = b""
+        try:
+            while chunk := s.recv(4096):
+                got += chunk
+        except (ConnectionResetError, TimeoutError):
+            pass
+        assert not got or got[0] & 0x0F == 0x8  # closed (a close frame at most)
+    finally:
+        s.close()
+    with open_bus("remote", server.url, timeout=5) as bus:  # the server still serves
+        bus.send(can.Message(arbitration_id=0x061, data=b"\x01", is_extended_id=False))
+
+
+def test_a_periodic_task_with_period_zero_is_refused(server) -> None:  # type: ignore[no-untyped-def]
+    watcher = can.Bus(interface="virtual", channel=server.channel)
+    bus = open_bus("remote", server.url, timeout=5)
+    try:
+        msg = can.Message(arbitration_id=0x061, data=b"\x01", is_extended_id=False)
+        bus.send_periodic(msg, 0.0)
+        bus.send(can.Message(arbitration_id=0x071, data=b"\x01", is_extended_id=False))
+        seen = []
+        assert _wait(lambda: (m := watcher.recv(0.05)) is not None and seen.append(m) is None
+                     and seen[-1].arbitration_id == 0x071)  # fmt: skip
+        ids = [m.arbitration_id for m in seen] + [
+            m.arbitration_id for m in iter(lambda: watcher.recv(0.2), None)
+        ]
+        assert 0x061 not in ids  # no task was started
+        assert T._periodic_bits_per_s(msg, 0.001) * 2 > T.MAX_PERIODIC_BIT_S  # two 1 ms: no
+    finally:
+        bus.shutdown()
+        watcher.shutdown()
+
+
+def test_a_client_that_stops_reading_is_dropped_and_counted(
+    server,
+    monkeypatch: pytest.MonkeyPatch,  # type: ignore[no-untyped-def]
+) -> None:
+    monkeypatch.setattr(T, "MAX_CLIENT_BACKLOG", 5000)
+    monkeypatch.setattr(T, "CLIENT_SEND_TIMEOUT_S", 0.5)
+    stuck = open_bus("remote", server.url, timeout=5)  # never calls recv
+    stuck.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fills sooner
+    reader = open_bus("remote", server.url, timeout=5)
+    flood = can.Bus(interface="virtual", channel=server.channel)
+    before = T.DROPPED_CLIENTS[0]
+    try:
+        msg = can.Message(arbitration_id=0x0D1, data=bytes(8), is_extended_id=False)
+
+        def flood_and_read() -> bool:
+            for _ in range(500):
+                flood.send(msg)
+            while reader.recv(0) is not None:
+                pass
+            return T.DROPPED_CLIENTS[0] > before
+
+        assert _wait(flood_and_read, 60.0)
+        assert T.DROPPED_CLIENTS[0] == before + 1 and len(server.server.clients) == 1
+        flood.send(can.Message(arbitration_id=0x091, data=bytes(8), is_extended_id=False))
+        assert _wait(lambda: (m := reader.recv(0.05)) is not None and m.arbitration_id == 0x091)
+    finally:
+        flood.shutdown()
+        reader.shutdown()
+        stuck.shutdown()
