@@ -2,7 +2,7 @@
 
 One control tick, always in this order::
 
-    bridge.receive()            frames from the python-can bus -> controller RX FIFOs
+    bridge.receive()            frames from the python-can bus -> arbitration -> RX FIFOs
     stack.before_tick()         decode, validate whole, stage, queue acknowledgements
     firmware tick               the control tick (applies staged commands first)
     status and telemetry        queued by the CAN stack

@@ -10,7 +10,11 @@ is an error (never silently replaced).
 Transports:
 - ``virtual``: in-process (tests, the rig); every bus on the same channel sees the others.
 - ``remote`` (python-can-remote): other processes join the emulator's bus over a websocket
-  served by :class:`RemoteBusServer`, bound to loopback only.
+  served by :class:`RemoteBusServer`, bound to loopback only. Any process of any user on
+  this machine can join (python-can-remote has no authentication). The server bounds its
+  clients: websocket messages of at most ``MAX_MESSAGE_BYTES``, periodic tasks of at least
+  ``MIN_PERIOD_S`` and at most ``MAX_PERIODIC_BIT_S`` per client, and a client that stops
+  reading is dropped and counted (docs/reliability.md).
 - ``socketcan``: ``--interface socketcan --channel vcan0`` on Linux with a vcan device.
 
 python-can-remote 0.3 quirks handled here: the server would bind 0.0.0.0 by default (we
@@ -270,7 +274,7 @@ def parse_serve_url(url: str) -> tuple[str, int]:
 #: [bytes] largest websocket message a client may send (a CAN frame event is < 300 bytes)
 MAX_MESSAGE_BYTES = 64 * 1024
 #: frames waiting for one client before it counts as not reading and is dropped
-MAX_CLIENT_BACKLOG = 10_000
+MAX_CLIENT_BACKLOG = 50_000
 #: [s] longest a send to one client may block (its socket buffer full) before it is dropped
 CLIENT_SEND_TIMEOUT_S = 2.0
 #: [bytes] kernel send buffer per client (fixed: the kernel's autotuning grows it to MBs)

@@ -1,0 +1,107 @@
+"""Tick isolation of ``sandbot emulate`` from misbehaving clients (prints, asserts nothing).
+
+    python benchmarks/bench_isolation.py [--seconds 20]
+
+Two conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://127.0.0.1:0/
+--json --duration S`` (real time, one node) in a child process:
+
+* ``quiet``: nobody joins;
+* ``abusive``: a client that connects and never reads (the server must drop it, not buffer
+  for it), and a client flooding random standard frames as fast as it can (ids 0x100..0x7FF:
+  other nodes' and unassigned types, what a fuzzer sends).
+
+The emulator's end report gives the tick lateness p50 / p99 / max and resyncs; the server's
+stderr says whether it dropped the client that stopped reading; the flood's rate is
+printed. On a shared 2-core machine the figures depend on what else runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _emulate(seconds: float) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--interface", "virtual",
+           "--serve", "ws://127.0.0.1:0/", "--json", "--duration", str(seconds)]  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=REPO)  # fmt: skip
+
+
+def run(seconds: float, abusive: bool) -> dict[str, Any]:
+    from host_tools.transports import open_bus
+
+    proc = _emulate(seconds)
+    assert proc.stdout is not None
+    ready = json.loads(proc.stdout.readline())
+    url = ready["serve"]
+    stop = threading.Event()
+    sent = [0]
+    buses: list[can.BusABC] = []
+    threads: list[threading.Thread] = []
+    if abusive:
+        stuck = open_bus("remote", url, timeout=5)  # never reads
+        buses.append(stuck)
+        flood = open_bus("remote", url, timeout=5)
+        buses.append(flood)
+        rng = random.Random(1)
+
+        def flooder() -> None:
+            while not stop.is_set():
+                msg = can.Message(
+                    arbitration_id=rng.randrange(0x100, 0x800),
+                    data=rng.randbytes(rng.randrange(9)),
+                    is_extended_id=False,
+                )
+                try:
+                    flood.send(msg)
+                except can.CanError:
+                    return
+                sent[0] += 1
+
+        threads.append(threading.Thread(target=flooder, daemon=True))
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    out, err = proc.communicate(timeout=seconds + 60)
+    stop.set()
+    wall = time.perf_counter() - t0
+    for t in threads:
+        t.join(5)
+    for b in buses:
+        b.shutdown()
+    end = json.loads(out.strip().splitlines()[-1])
+    end["flood_frames_per_s"] = round(sent[0] / wall) if abusive else 0
+    end["server_dropped_clients"] = err.count("dropped a client that stopped reading")
+    return end
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    a = ap.parse_args()
+    print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
+          f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s}")  # fmt: skip
+    for name, abusive in (("quiet", False), ("abusive", True)):
+        r = run(a.seconds, abusive)
+        print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
+              f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
+              f"{r['server_dropped_clients']:7d} {r['frames_received']:9d}")  # fmt: skip
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
