@@ -60,6 +60,16 @@ def node_filters(node_id: int) -> list[dict[str, Any]]:
     return [{"can_id": node_id, "can_mask": 0x00F, "extended": False}]
 
 
+def acceptance_filters(node_ids: Any) -> list[dict[str, Any]]:
+    """python-can filters passing what the boards with ``node_ids`` accept: standard frames
+    of those nodes and of node 0 (broadcast); their own filter still drops remote frames."""
+    nodes = sorted({0, *(int(n) for n in node_ids)})
+    return [{"can_id": n, "can_mask": 0x00F, "extended": False} for n in nodes]
+
+
+#: frames the served emulator takes from its connection per tick (its bus carries <= ~21)
+SERVED_RX_PER_TICK = 128
+
 BITRATE_RANGE = (10_000, 1_000_000)  # [bit/s]
 
 #: where python-can looks for bus options, in its order of precedence (``can.util.load_config``)

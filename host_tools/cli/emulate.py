@@ -34,7 +34,9 @@ from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, wa
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
+    SERVED_RX_PER_TICK,
     TransportError,
+    acceptance_filters,
     parse_serve_url,
     resolve_config,
 )
@@ -157,7 +159,13 @@ def cli(
         # a virtual channel lives in the server's process: the emulator joins it as a client
         bus_cfg = dict(cfg)
         if server is not None and cfg["interface"] == "virtual":
-            bus_cfg = {"interface": "remote", "channel": server.url}
+            # the boards' acceptance filters, applied in the server: frames no board of this
+            # emulator accepts never cross to it (tick isolation, docs/reliability.md)
+            bus_cfg = {
+                "interface": "remote",
+                "channel": server.url,
+                "can_filters": acceptance_filters(range(1, nodes + 1)),
+            }
         try:
             bus = can.Bus(**bus_cfg)
         except (can.CanError, OSError, ValueError) as exc:
@@ -166,6 +174,7 @@ def cli(
             ) from None
         cleanup.callback(bus.shutdown)
         emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
+        emu.bridge.max_rx_per_tick = SERVED_RX_PER_TICK
         cleanup.callback(emu.close)
         stop = threading.Event()
         announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
