@@ -293,6 +293,7 @@ CLIENT_SEND_BUFFER = 128 * 1024
 MIN_PERIOD_S = 0.001
 #: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
 MAX_PERIODIC_BIT_S = 100_000
+_WS_OPCODE_MASK = 0b1111  # low nibble of a websocket frame's first byte
 #: clients the server dropped for not reading, in this process (each also said on stderr)
 DROPPED_CLIENTS = [0]
 
@@ -302,7 +303,7 @@ def _read_frame(self: Any) -> tuple[int, bytearray]:
     MAX_MESSAGE_BYTES *before* allocating it (upstream allocates whatever the header claims:
     256 MiB on a forged header). Closes with 1009 (message too big)."""
     b1, b2 = self._read_exactly(2)
-    opcode = b1 & 0xF
+    opcode = b1 & _WS_OPCODE_MASK
     mask_used = b2 & 0x80
     length = b2 & 0x7F
     if length == 126:

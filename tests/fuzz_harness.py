@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import can
 
 from firmware.config import PRESETS, FirmwareConfig
+from firmware.dbc import make_id, msg_type_of, split_id
 from firmware.emulator import Emulator
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
@@ -51,7 +52,7 @@ def expected_acks(msg: can.Message) -> int:
     """How many CMD_ACKs node 1 owes for ``msg`` (docs/protocol.md)."""
     if msg.is_error_frame or msg.is_fd or msg.is_remote_frame or msg.is_extended_id:
         return 0
-    msg_type, node = msg.arbitration_id >> 4, msg.arbitration_id & 0xF
+    msg_type, node = split_id(msg.arbitration_id)
     if node == 0:
         return int(msg_type == 0)
     if node != NODE or msg_type in BOARD_TYPES:
@@ -86,7 +87,7 @@ def random_frame(rng: random.Random) -> Sent:
     if roll < 0.14:
         return Sent(can.Message(arbitration_id=rng.randrange(1 << 29), data=rng.randbytes(8)))
     n = rng.randrange(9)
-    can_id = rng.randrange(0x800) if rng.random() < 0.5 else (rng.randrange(128) << 4) | NODE
+    can_id = rng.randrange(0x800) if rng.random() < 0.5 else make_id(rng.randrange(128), NODE)
     return Sent(_msg(can_id, rng.randbytes(n), is_remote_frame=rng.random() < 0.05))
 
 
@@ -118,7 +119,7 @@ def malformed_frame(rng: random.Random) -> Sent:
         n = rng.choice([d for d in range(9) if d != 8])
         return Sent(_msg(m.arbitration_id, bytes(m.data[:n])), ResultCode.BAD_DLC)
     msg_type = rng.randrange(15, 128)
-    return Sent(_msg((msg_type << 4) | NODE, rng.randbytes(8)), ResultCode.UNKNOWN_COMMAND)
+    return Sent(_msg(make_id(msg_type, NODE), rng.randbytes(8)), ResultCode.UNKNOWN_COMMAND)
 
 
 def valid_frame(rng: random.Random, seq: int) -> Sent:
@@ -194,8 +195,12 @@ class FuzzRig:
             if s.expect is None or not expected_acks(s.msg):
                 continue
             d = s.msg.data
-            seq = d[0] if s.msg.arbitration_id >> 4 == 0 and d else (d[6] if len(d) > 6 else 0)
-            key = (s.msg.arbitration_id >> 4, seq, s.expect)
+            seq = (
+                d[0]
+                if msg_type_of(s.msg.arbitration_id) == 0 and d
+                else (d[6] if len(d) > 6 else 0)
+            )
+            key = (msg_type_of(s.msg.arbitration_id), seq, s.expect)
             if got[key] <= 0:
                 self._fail(f"no {s.expect.name} ack for {s.msg}")
             got[key] -= 1

@@ -10,7 +10,7 @@ import can
 import cantools
 import pytest
 
-from firmware.dbc import DBC_PATH
+from firmware.dbc import DBC_PATH, make_id
 from firmware.emulator import Emulator
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
@@ -66,7 +66,7 @@ def test_limits_a_held_gait_breaks_outside_idle_are_refused_for_the_speed(emu_ho
 @pytest.mark.parametrize("msg_type", [15, 16, 64, 127])
 def test_unknown_types_are_acked_within_the_dbc_range(emu_host, msg_type: int) -> None:
     emu, host = emu_host
-    msg = can.Message(arbitration_id=(msg_type << 4) | 1, data=bytes(8), is_extended_id=False)
+    msg = can.Message(arbitration_id=make_id(msg_type, 1), data=bytes(8), is_extended_id=False)
     (a,) = _acks(emu, host, msg)
     assert (a.msg_type, a.result) == (msg_type, ResultCode.UNKNOWN_COMMAND)
     db = cantools.database.load_file(DBC_PATH, strict=True)

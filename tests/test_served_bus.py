@@ -63,7 +63,7 @@ def test_a_forged_256_mib_header_is_refused_before_allocation(server) -> None:  
                 got += chunk
         except (ConnectionResetError, TimeoutError):
             pass
-        assert not got or got[0] & 0x0F == 0x8  # closed (a close frame at most)
+        assert not got or got[0] == 0x88  # FIN + close opcode  # closed (a close frame at most)
     finally:
         s.close()
     with open_bus("remote", server.url, timeout=5) as bus:  # the server still serves
