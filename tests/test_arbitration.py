@@ -93,8 +93,11 @@ def test_estop_behind_a_saturating_flood_stops_within_a_tick_plus_a_frame(
 
 
 def test_another_clients_junk_never_starves_the_hosts_heartbeat() -> None:
-    """Observation 1: fuzz from one client (random ids, DLCs, payloads, RTR, extended,
-    error frames) while the host heartbeats every 50 ms: the robot keeps running."""
+    """Observation 1: fuzz from one client while the host heartbeats every 50 ms: per 1 ms
+    tick six invalid commands for the board (bad CRC: each needs a CMD_ACK, more than the
+    board's side of the bus carries with its status) and 34 random frames (ids above the
+    commands', random DLCs, payloads, RTR), ~5x what the bus carries. The robot keeps
+    running (before arbitration: WATCHDOG, the heartbeat lost in a full RX FIFO)."""
     ch = f"arb-{next(_channels)}"
     rng = random.Random(1)
     cfg = FirmwareConfig()  # watchdog 250 ms
@@ -104,19 +107,27 @@ def test_another_clients_junk_never_starves_the_hosts_heartbeat() -> None:
         try:
             _running(emu)
             for t in range(3000):  # 3 s
-                if t % 50 == 0:
-                    host.send(hp.build_heartbeat(t))
-                for _ in range(40):  # 40 junk frames per ms: ~5x what the bus carries
-                    can_id = rng.randrange(0x080, 0x800)  # ESTOP/commands aside
+                for _ in range(6):
+                    m = hp.build_config_pd(5.0, 0.05, 0.9, seq=rng.randrange(256))
+                    data = bytearray(m.data)
+                    data[7] ^= 0xA5
+                    fuzz.send(
+                        can.Message(
+                            arbitration_id=m.arbitration_id, data=bytes(data), is_extended_id=False
+                        )
+                    )
+                for _ in range(34):
                     n = rng.randrange(9)
                     fuzz.send(
                         can.Message(
-                            arbitration_id=can_id,
+                            arbitration_id=rng.randrange(0x080, 0x800),
                             data=rng.randbytes(n),
                             is_extended_id=False,
                             is_remote_frame=rng.random() < 0.05,
                         )
                     )
+                if t % 50 == 0:  # behind the junk of this millisecond
+                    host.send(hp.build_heartbeat(t))
                 emu.step(1)
                 while host.recv(0) is not None:
                     pass
