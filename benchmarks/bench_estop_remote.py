@@ -1,0 +1,62 @@
+"""E-stop latency behind a flood on the same remote connection (prints, asserts nothing).
+
+    python benchmarks/bench_estop_remote.py [--frames 150000]
+
+Starts ``sandbot emulate`` (real time, served on a free loopback port), writes ``--frames``
+GAIT_CMD frames for node 1 as fast as the connection takes them, then an ESTOP, and prints
+how long after it was written its CMD_ACK came, with the emulator's end report (tick
+lateness, resyncs). Issue 10, observation 5 measured 6.65-7.44 s for 150,000 frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+from host_tools import protocol as hp
+from host_tools.transports import open_bus
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=150_000)
+    a = ap.parse_args()
+    cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--interface", "virtual",
+           "--serve", "ws://127.0.0.1:0/", "--json", "--duration", "120"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    url = json.loads(proc.stdout.readline())["serve"]
+    bus = open_bus("remote", url, node_id=1, timeout=10)
+    try:
+        time.sleep(1.0)
+        while bus.recv(0) is not None:
+            pass
+        flood = hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=9)
+        t0 = time.perf_counter()
+        for _ in range(a.frames):
+            bus.send(flood)
+        t1 = time.perf_counter()
+        bus.send(hp.build_estop(seq=77))
+        ts = time.perf_counter()
+        latency = None
+        while (m := bus.recv(30)) is not None:
+            r = hp.parse(m)
+            if isinstance(r, hp.Ack) and r.msg_type == 0 and r.seq == 77:
+                latency = time.perf_counter() - ts
+                break
+    finally:
+        bus.shutdown()
+        proc.terminate()
+        out, _ = proc.communicate(timeout=30)
+    rate = a.frames / (t1 - t0)
+    shown = "none within 30 s" if latency is None else f"{1e3 * latency:.0f} ms"
+    print(f"flood {a.frames} frames in {t1 - t0:.2f} s ({rate:.0f} frames/s)")
+    print(f"ESTOP CMD_ACK {shown} after the ESTOP was written")
+    print(f"emulator: {out.strip().splitlines()[-1]}")
+
+
+if __name__ == "__main__":
+    main()
