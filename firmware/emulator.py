@@ -2,7 +2,7 @@
 
 One control tick, always in this order::
 
-    bridge.receive()            frames from the python-can bus -> controller RX FIFOs
+    bridge.receive()            frames from the python-can bus -> arbitration -> RX FIFOs
     stack.before_tick()         decode, validate whole, stage, queue acknowledgements
     firmware tick               the control tick (applies staged commands first)
     status and telemetry        queued by the CAN stack
@@ -164,7 +164,7 @@ class Emulator:
             raise RuntimeError("emulator is closed")
         done = 0
         while done < n_ticks:
-            more = self.bridge.receive() >= self.bridge.max_rx_per_tick
+            more = self.bridge.receive()
             more |= self.stack.before_tick()
             if self.pre_step_hooks or self.post_tick_hooks:
                 self._step_one()
