@@ -119,6 +119,11 @@ class DemoReport:
         return d
 
 
+#: the demo's emulator runs at most this many times faster than the wall clock (what the
+#: host's telemetry decoding keeps up with, with margin, on this machine)
+PACE = 25.0
+
+
 def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
     """Consume telemetry until the clock's cycle counter has advanced ``n_cycles``."""
     start: int | None = None
@@ -200,9 +205,15 @@ def run_demo(
     failure: list[BaseException] = []
 
     def run_board() -> None:
+        # at most PACE x real time: an unpaced emulator races ahead of the host while it
+        # waits (each ms of host latency is ~0.4 s emulated), which only lengthens the log
+        t0, e0 = time.perf_counter(), emulator.board.now_us
         try:
             while not stop.is_set():
                 emulator.step(20)
+                ahead = (emulator.board.now_us - e0) * 1e-6 / PACE - (time.perf_counter() - t0)
+                if ahead > 0:
+                    stop.wait(ahead)
         except BaseException as exc:  # surfaced in the main thread
             failure.append(exc)
             stop.set()
