@@ -26,7 +26,13 @@ def test_my_host_code_walks_sgk(sandbot_emulator, sandbot_client):
 
 def test_the_readme_example_passes_through_the_plugin(pytester: pytest.Pytester) -> None:
     pytester.makepyfile(README_EXAMPLE)
-    result = pytester.runpytest_subprocess("-p", "host_tools.testing", "--strict-markers", "-q")
+    # installed, the plugin loads by its pytest11 entry point (naming it again with -p would
+    # register it twice); a plain checkout without the entry point names it
+    from importlib.metadata import entry_points
+
+    installed = any(ep.name == "sandbot" for ep in entry_points(group="pytest11"))
+    load = [] if installed else ["-p", "host_tools.testing"]
+    result = pytester.runpytest_subprocess(*load, "--strict-markers", "-q")
     result.assert_outcomes(passed=1)
 
 
