@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import itertools
-import threading
 from collections.abc import Iterator
 
 import can
 import pytest
 
 from firmware.config import PRESETS
-from firmware.emulator import Emulator
 from firmware.states import Fault, ModeRequest, ResultCode, State
 from host_tools import protocol as hp
 from host_tools.client import (
@@ -20,41 +18,34 @@ from host_tools.client import (
     SandbotClient,
     SandbotError,
 )
-
-_channels = itertools.count()
+from host_tools.testing import SandbotBench, sandbot_bench
 
 
 class Running:
-    def __init__(self) -> None:
-        self.channel = f"client-{next(_channels)}"
-        self.emu = Emulator(channel=self.channel)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(
-            target=self.emu.run_realtime, args=(120.0, self.stop), name="emu"
-        )
-        self.thread.start()
+    """The plugin's bench (a real-time board on its own virtual channel), and the buses a
+    test opens on it, shut down with it."""
+
+    def __init__(self, bench: SandbotBench) -> None:
+        self.bench = bench
+        self.emu = bench.emulator
+        self.channel = bench.channel
         self.buses: list[can.BusABC] = []
 
     def bus(self) -> can.BusABC:
-        b = can.Bus(interface="virtual", channel=self.channel)
+        b = self.bench.bus()
         self.buses.append(b)
         return b
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(5)
-        for b in self.buses:
-            b.shutdown()
-        self.emu.close()
 
 
 @pytest.fixture
 def running() -> Iterator[Running]:
-    r = Running()
-    try:
-        yield r
-    finally:
-        r.close()
+    with sandbot_bench() as bench:
+        r = Running(bench)
+        try:
+            yield r
+        finally:
+            for b in r.buses:
+                b.shutdown()
 
 
 def test_commands_return_the_matching_ack(running: Running) -> None:
