@@ -101,14 +101,15 @@ class InProcess:
         self, spec: S.SweepSpec, todo: list[Todo], on_part: Callable[[float], None]
     ) -> Iterator[tuple[int, S.ChunkResult]]:
         for i, c, a, b in todo:
-            done = [0.0]
+            done = [0]  # gaits of this chunk reported so far (whole gaits: the bar counts them)
 
-            def part(frac: float, n: int = b - a, done: list[float] = done) -> None:
-                on_part((frac - done[0]) * n)
-                done[0] = frac
+            def part(frac: float, n: int = b - a, done: list[int] = done) -> None:
+                now = min(n, int(frac * n))
+                on_part(float(now - done[0]))
+                done[0] = now
 
             res = S.run_chunk(spec.sub_spec(c), a, b, threads=self.threads, on_progress=part)
-            on_part((1.0 - done[0]) * (b - a))
+            on_part(float((b - a) - done[0]))
             yield i, res
 
     def close(self) -> None:
@@ -252,7 +253,7 @@ def run_sweep(
     ran = 0
     try:
         for i, res in engine.run(
-            spec, todo, (lambda n: bar.update(n)) if bar else (lambda n: None)
+            spec, todo, (lambda n: bar.update(round(n))) if bar else (lambda n: None)
         ):
             save_chunk(out, i, res)
             ran += 1
