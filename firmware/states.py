@@ -33,6 +33,11 @@ class Fault(IntFlag):
     WATCHDOG = 1 << 3  # no HOST_HEARTBEAT within the timeout in STAND, RUN or STOPPING
 
 
+def fault_names(faults: int) -> list[str]:
+    """Names of the fault bits set in ``faults``, lowest bit first."""
+    return [f.name for f in Fault if f and f & faults and f.name]
+
+
 class ResultCode(IntEnum):
     """CMD_ACK result codes: ACCEPTED, or the reason a command was rejected."""
 

@@ -22,7 +22,7 @@ import can
 
 from firmware.board.can_controller import frame_bits_worst
 from firmware.dbc import msg_type_of, node_of
-from firmware.states import Fault, ResultCode
+from firmware.states import ResultCode, fault_names
 from host_tools import protocol as hp
 from host_tools.bench_frame import BENCH, BENCH_TYPE, decode_bench_body, is_bench_frame
 from host_tools.rejection import CommandRejected
@@ -33,11 +33,6 @@ RATE_WINDOW_S = 2.0
 MAX_REJECTIONS = 20
 N_MOTORS = 6
 _NAME_OF_TYPE = {msg_type_of(m.frame_id): m.name for m in hp.DB.messages if m.frame_id}
-
-
-def fault_names(faults: Fault) -> list[str]:
-    """Names of the fault bits set in ``faults``."""
-    return [f.name for f in Fault if f and f in faults and f.name]
 
 
 def wrap_angle(x: float) -> float:

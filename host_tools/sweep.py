@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from firmware.config import FirmwareConfig
 from firmware.fixedpoint import ANGLE
-from firmware.states import Fault, ModeRequest, ResultCode
+from firmware.states import ModeRequest, ResultCode, fault_names
 from host_tools.plant.forces import ForceLaw, make_law
 from host_tools.plant.model import predict
 from host_tools.rig import (
@@ -284,15 +284,10 @@ def reason(status: int, code: int, faults: int, spec: SweepSpec) -> str:
     if status == REJECTED:
         return f"rejected by the firmware: {ResultCode(code).name}"
     if status == FAULTED:
-        return "fault: " + fault_names(faults)
+        return "fault: " + "|".join(fault_names(faults))
     if status == TIMED_OUT:
         return (
             f"did not complete {spec.settle_cycles + spec.measure_cycles} cycles "
             "within its tick budget"
         )
     return ""
-
-
-def fault_names(bits: int) -> str:
-    """'STALL|WATCHDOG' style names of fault bits ('' for none)."""
-    return "|".join(f.name for f in Fault if f.value and bits & f.value and f.name)

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from firmware.states import fault_names
 from host_tools import sweep as S
 from host_tools.errors import SandbotError
 
@@ -306,7 +307,7 @@ def write_csv(
                         _num(res.tracking_peak_rad[j]),
                         _num(res.pwm_peak[j]),
                         _num(res.saturated_frac[j]),
-                        S.fault_names(faults),
+                        "|".join(fault_names(faults)),
                         _num(res.measured_s[j]),
                     ]
                 )

@@ -6,14 +6,9 @@ What a rejection means and the next step come with the rejection itself
 
 from __future__ import annotations
 
-from firmware.states import Fault, State
+from firmware.states import State, fault_names
 from host_tools.client import CommandRejected
 from host_tools.protocol import Status
-
-
-def fault_names(faults: Fault) -> list[str]:
-    """Names of the fault bits set in ``faults``."""
-    return [f.name for f in Fault if f and f in faults and f.name]
 
 
 def state_text(st: Status | None) -> str:

@@ -23,8 +23,8 @@ from typing import Any
 import click
 
 from firmware.config import D_C_RANGE, OMEGA_MAX, PRESETS, THETA_0_RANGE, THETA_S_RANGE, Gait
+from firmware.states import fault_names
 from host_tools.cli.buslink import bus_options, connect
-from host_tools.cli.hints import fault_names
 from host_tools.cli.params import Real
 from host_tools.client import SandbotClient
 from host_tools.protocol import Ack
