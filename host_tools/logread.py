@@ -21,7 +21,7 @@ import gzip
 import io
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, BinaryIO, cast
@@ -148,11 +148,14 @@ def _read_blf(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
         health.truncated = "the last container ends in the middle of an object"
 
 
-def _read_asc(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+def _read_text_log(
+    path: Path, gz: bool, health: LogHealth, reader: Callable[[Any], Iterable[can.Message]]
+) -> Iterator[can.Message]:
+    """Frames of a text log through python-can's ``reader`` (ASC, CSV); a row it cannot
+    parse ends the reading, counted as a cut (or fails the file if it is the first)."""
     f = _open_text(path, gz)
     try:
-        reader = can.ASCReader(f)  # type: ignore[arg-type]  # any text stream works
-        for msg in reader:
+        for msg in reader(f):
             health.frames += 1
             yield msg
     except (EOFError, zlib.error, gzip.BadGzipFile):
@@ -163,6 +166,10 @@ def _read_asc(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
         health.truncated = f"unreadable after frame {health.frames} ({exc})"
     finally:
         f.close()
+
+
+def _read_asc(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
+    yield from _read_text_log(path, gz, health, can.ASCReader)
     if not health.truncated and not _ends_with(path, gz, "end triggerblock"):
         health.truncated = "no 'End TriggerBlock' line at the end"
 
@@ -185,19 +192,7 @@ def _ends_with(path: Path, gz: bool, text: str) -> bool:
 
 def _read_csv(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
     """python-can's CSV format (no FD flag); a bad row ends the reading, counted as a cut."""
-    f = _open_text(path, gz)
-    try:
-        for msg in can.CSVReader(f):  # type: ignore[arg-type]  # any text stream works
-            health.frames += 1
-            yield msg
-    except (EOFError, zlib.error, gzip.BadGzipFile):
-        health.truncated = "the compressed stream ends early"
-    except Exception as exc:  # noqa: BLE001 - python-can raises ValueError, IndexError ...
-        if not health.frames:
-            raise LogReadError(f"cannot read {path}: {exc}") from exc
-        health.truncated = f"unreadable after frame {health.frames} ({exc})"
-    finally:
-        f.close()
+    yield from _read_text_log(path, gz, health, can.CSVReader)
 
 
 _READERS: dict[str, Any] = {
