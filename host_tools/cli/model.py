@@ -14,7 +14,6 @@ out of range (the message names the allowed range).
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import click
@@ -91,11 +90,7 @@ def cli(
     as_json: bool,
 ) -> None:
     """Predict SandBot's speed from the paper's closed-form kinematic model."""
-    law = law_from_options(law_name, settings)
-    if not (math.isfinite(omega) and 0.0 < omega <= 20.0):
-        raise click.BadParameter(
-            f"{omega!r} out of range; allowed (0, 20] rad/s", param_hint="--omega"
-        )
+    law = law_from_options(law_name, settings)  # --omega is range-checked by its Real type
     if landscape:
         _landscape(gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json, paper)
         return
@@ -233,9 +228,7 @@ def _landscape(
             f"{str(out)!r} has suffix {out.suffix or '(none)'!r}; allowed: .png",
             param_hint="--out",
         )
-    duty = 0.5 if dc is None else dc
-    if not (math.isfinite(duty) and 0.0 < duty <= 1.0):
-        raise click.BadParameter(f"{duty!r} out of range; allowed (0, 1]", param_hint="--dc")
+    duty = 0.5 if dc is None else dc  # --dc is range-checked by its Real type
     from host_tools.figures import landscape_figure  # matplotlib only when drawing
 
     try:

@@ -20,6 +20,7 @@ import json
 import click
 
 from host_tools.cli.law_options import law_from_options, law_options
+from host_tools.cli.params import Real
 
 
 def _omega_range(
@@ -36,14 +37,8 @@ def _omega_range(
     return lo, hi
 
 
-def _omega(ctx: click.Context, param: click.Parameter, value: float) -> float:
-    if not (0 < value <= 20):  # NaN fails too (click's FloatRange lets NaN through)
-        raise click.BadParameter(f"must be in (0, 20] rad/s (got {value!r})")
-    return value
-
-
 @click.command(name="optimize")
-@click.option("--omega", type=float, callback=_omega, default=8.0,
+@click.option("--omega", type=Real(0, 20, "rad/s", lo_open=True), default=8.0,
               show_default=True, help="Leg frequency held fixed [rad/s], allowed (0, 20].")  # fmt: skip
 @click.option("--omega-range", callback=_omega_range, metavar="LO:HI",
               help="Search omega too, within LO:HI rad/s.")  # fmt: skip
