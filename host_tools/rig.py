@@ -234,8 +234,8 @@ class Meter(NamedTuple):
     ``ticks`` (tick budget and ticks run), ``cc0`` (clock cycle count when RUN began),
     ``t0``/``t1`` (tick of the measured window's start and end), ``x0``/``x1`` (body position
     then [m]), ``e2_sum`` (sum of squared tracking error [rad^2]), ``e_peak`` [ANGLE LSB],
-    ``pwm_peak`` [Q15], ``sat`` (leg-ticks at the PD limit), ``samples`` (leg-ticks
-    measured), ``faults`` (every fault bit seen)."""
+    ``pwm_peak`` [Q15], ``sat`` (leg-ticks at the PD limit), ``faults`` (every fault bit
+    seen). The window's ticks ``t0 + 1 .. t1`` are the ones measured: 6 (t1 - t0) leg-ticks."""
 
     phase: np.ndarray
     budget: np.ndarray
@@ -249,25 +249,12 @@ class Meter(NamedTuple):
     e_peak: np.ndarray
     pwm_peak: np.ndarray
     sat: np.ndarray
-    samples: np.ndarray
     faults: np.ndarray
 
 
 def new_meter(n: int) -> Meter:
-    ints = {
-        "phase",
-        "budget",
-        "ticks",
-        "cc0",
-        "t0",
-        "t1",
-        "e_peak",
-        "pwm_peak",
-        "sat",
-        "samples",
-        "faults",
-    }
-    return Meter(*(np.zeros(n, np.int64 if f in ints else np.float64) for f in Meter._fields))
+    floats = {"x0", "x1", "e2_sum"}  # the rest count ticks, LSBs or bits
+    return Meter(*(np.zeros(n, np.float64 if f in floats else np.int64) for f in Meter._fields))
 
 
 @inlined
@@ -295,7 +282,6 @@ def meter_tick(
             m.pwm_peak[r] = max(m.pwm_peak[r], p)
             if p >= lim:
                 m.sat[r] += 1
-        m.samples[r] += N_LEGS
         if cycles >= settle + measure:
             m.t1[r] = m.ticks[r]
             m.x1[r] = body.position_m[r]

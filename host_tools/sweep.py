@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from firmware.clock import N_LEGS
 from firmware.config import FirmwareConfig
 from firmware.fixedpoint import ANGLE
 from firmware.states import ModeRequest, ResultCode, fault_names
@@ -260,8 +261,9 @@ def run_gaits(
     dt = np.where(ok, (m.t1 - m.t0) * tick_s, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         speed = np.where(ok, (m.x1 - m.x0) / dt, np.nan)
-        rms = np.where(ok, np.sqrt(m.e2_sum / m.samples), np.nan)
-        sat = np.where(ok, m.sat / m.samples, np.nan)
+        leg_ticks = N_LEGS * (m.t1 - m.t0)  # the window's ticks t0 + 1 .. t1, every leg
+        rms = np.where(ok, np.sqrt(m.e2_sum / leg_ticks), np.nan)
+        sat = np.where(ok, m.sat / leg_ticks, np.nan)
     model = predict(ts, t0, dc, om, law=spec.law, paper=spec.paper_model).speed_m_s
     return ChunkResult(
         gaits=gaits,
