@@ -34,6 +34,14 @@ def law_options(func: F) -> F:
 
 def law_from_options(name: str, settings: tuple[str, ...]) -> ForceLaw:
     """The preset ``name`` with the ``--set`` overrides; a bad value is a usage error (exit 2)."""
+    try:
+        return make_law(name, **law_overrides(settings))
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--set") from None
+
+
+def law_overrides(settings: tuple[str, ...]) -> dict[str, float]:
+    """The ``--set NAME=VALUE`` items as {name: value} (not yet checked against the law)."""
     overrides: dict[str, float] = {}
     for item in settings:
         key, sep, value = item.partition("=")
@@ -43,7 +51,4 @@ def law_from_options(name: str, settings: tuple[str, ...]) -> ForceLaw:
             overrides[key.strip()] = float(value)
         except ValueError:
             raise click.BadParameter(f"{value!r} is not a number", param_hint="--set") from None
-    try:
-        return make_law(name, **overrides)
-    except ValueError as exc:
-        raise click.BadParameter(str(exc), param_hint="--set") from None
+    return overrides

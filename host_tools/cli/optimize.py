@@ -19,7 +19,7 @@ import json
 
 import click
 
-from host_tools.cli.law_options import law_from_options, law_options
+from host_tools.cli.law_options import law_from_options, law_options, law_overrides
 from host_tools.cli.params import Real
 
 
@@ -71,7 +71,7 @@ def cli(
     from host_tools.sweep import SweepSpec
 
     law_from_options(law_name, settings)
-    params = {k.strip(): float(v) for k, _, v in (s.partition("=") for s in settings)}
+    params = law_overrides(settings)
     spec = SweepSpec((1.1,), (-0.5,), (0.5,), (omega,), law_name, params, settle_cycles,
                      measure_cycles)  # fmt: skip
 
