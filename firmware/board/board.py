@@ -103,8 +103,8 @@ class BoardConfig(MotorParams):
 
 class BoardState(NamedTuple):
     """The board's arrays, all (N, 6), owned by its peripherals (a kernel argument):
-    ``duty_q15`` / ``voltage_v`` (PWM), ``angle_rad`` / ``velocity_rad_s`` / ``current_a``
-    (motors, motor coordinates), ``position_counts`` / ``counter`` (encoders),
+    ``duty_q15`` / ``voltage_v`` (PWM), ``angle_rad`` / ``velocity_rad_s`` / ``current_a`` /
+    ``load_motor_nm`` (motors, motor coordinates), ``position_counts`` / ``counter`` (encoders),
     ``load_leg_nm`` (external load, leg coordinates), ``leg_angle_rad`` /
     ``leg_velocity_rad_s`` (truth, leg coordinates)."""
 
@@ -113,6 +113,7 @@ class BoardState(NamedTuple):
     angle_rad: np.ndarray
     velocity_rad_s: np.ndarray
     current_a: np.ndarray
+    load_motor_nm: np.ndarray
     position_counts: np.ndarray
     counter: np.ndarray
     load_leg_nm: np.ndarray
@@ -150,15 +151,12 @@ def board_step(b: BoardState, k: BoardConsts, r: int, pwm_q15: np.ndarray) -> No
     for leg in range(N_LEGS):
         duty = pwm_register(pwm_q15[leg])
         b.duty_q15[r, leg] = duty
-        volts = duty * k.volts_per_count
-        b.voltage_v[r, leg] = volts
-        load = b.load_leg_nm[r, leg] * k.sign[leg]  # to motor coordinates
-        phi, w, amps = motor_advance(
-            k.motor, b.angle_rad[r, leg], b.velocity_rad_s[r, leg], volts, load
-        )
-        b.angle_rad[r, leg] = phi
-        b.velocity_rad_s[r, leg] = w
-        b.current_a[r, leg] = amps
+        b.voltage_v[r, leg] = duty * k.volts_per_count
+        b.load_motor_nm[r, leg] = b.load_leg_nm[r, leg] * k.sign[leg]  # to motor coordinates
+    motor_advance(
+        k.motor, b.angle_rad[r], b.velocity_rad_s[r], b.voltage_v[r], b.load_motor_nm[r],
+        b.current_a[r],
+    )  # fmt: skip
     board_publish(b, k, r)
 
 
@@ -231,7 +229,7 @@ class Board:
         m, e, p = self.motors, self.encoders, self.pwm_registers
         #: the named state and constants the compiled step runs on
         self.state = BoardState(
-            p.duty_q15, p.voltage_v, m.angle_rad, m.velocity_rad_s, m.current_a,
+            p.duty_q15, p.voltage_v, m.angle_rad, m.velocity_rad_s, m.current_a, m.load_nm,
             e.position_counts, e.counter, self._load_leg, self._leg_angle, self._leg_velocity,
         )  # fmt: skip
         self.consts = BoardConsts(

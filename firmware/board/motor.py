@@ -171,53 +171,52 @@ def motor_consts(p: MotorParams, tick_us: int) -> MotorConsts:
 
 @kernel
 def motor_advance(
-    m: MotorConsts, phi: float, w: float, voltage_v: float, load_nm: float
-) -> tuple[float, float, float]:
-    """One control tick of one motor with voltage [V] and load [N m] held.
-
-    Returns ``(phi, w, current)``: angle [rad], speed [rad/s] and winding current [A] at the
-    end of the tick. Float operations in a fixed order (no fast-math), so the result is the
-    same for every lane and every batch size.
-    """
-    # constant drive torque over the tick: (Kt G / R) V + tau_load
-    drive = voltage_v * m.k_drive + load_nm
-    w_inf = drive * m.inv_b
-    for _ in range(m.substeps):
-        if m.fc != 0.0:
-            # w_inf = (drive - F_c w / (|w| + w_eps)) / b, friction frozen this sub-step
-            w_inf = ((w / (abs(w) + m.w_eps)) * -m.fc + drive) * m.inv_b
-        dw = w - w_inf
-        # exact: phi += w_inf h + (w - w_inf) tau (1 - exp(-h/tau))
-        phi = phi + dw * m.angle_gain
-        phi = phi + w_inf * m.h
-        # exact: w = w_inf + (w - w_inf) exp(-h/tau)
-        w = dw * m.decay + w_inf
-    # i = (V - Kt G w) / R at the end of the tick
-    return phi, w, (w * -m.k_emf + voltage_v) * m.inv_r
-
-
-@kernel
-def motor_advance_all(
     m: MotorConsts,
     phi: np.ndarray,
     w: np.ndarray,
-    current: np.ndarray,
     voltage_v: np.ndarray,
     load_nm: np.ndarray,
+    current: np.ndarray,
 ) -> None:
-    """``motor_advance`` for every motor of flat float arrays of one length (in place)."""
-    p, v, c, vv, ll = phi, w, current, voltage_v, load_nm
-    for i in range(p.size):
-        p[i], v[i], c[i] = motor_advance(m, p[i], v[i], vv[i], ll[i])
+    """One control tick of the motors ``i`` of equal-length float rows, in place.
+
+    ``voltage_v[i]`` [V] and ``load_nm[i]`` [N m] are held over the tick; ``phi`` [rad] and
+    ``w`` [rad/s] advance, ``current`` gets the winding current [A] at the end of the tick.
+    The sub-step loop is outside the motor loop, so the motors' independent updates sit
+    side by side (the CPU overlaps them; one motor at a time was a chain of dependent
+    divisions). Float operations in a fixed order per motor (no fast-math), so the result is
+    the same for every lane and every batch size.
+    """
+    n = phi.shape[0]
+    for _ in range(m.substeps):
+        for i in range(n):
+            # constant drive torque over the tick: (Kt G / R) V + tau_load
+            drive = voltage_v[i] * m.k_drive + load_nm[i]
+            wi = w[i]
+            if m.fc != 0.0:
+                # w_inf = (drive - F_c w / (|w| + w_eps)) / b, friction frozen this sub-step
+                w_inf = ((wi / (abs(wi) + m.w_eps)) * -m.fc + drive) * m.inv_b
+            else:
+                w_inf = drive * m.inv_b
+            dw = wi - w_inf
+            # exact: phi += w_inf h + (w - w_inf) tau (1 - exp(-h/tau))
+            p = phi[i] + dw * m.angle_gain
+            phi[i] = p + w_inf * m.h
+            # exact: w = w_inf + (w - w_inf) exp(-h/tau)
+            w[i] = dw * m.decay + w_inf
+    for i in range(n):
+        # i = (V - Kt G w) / R at the end of the tick
+        current[i] = (w[i] * -m.k_emf + voltage_v[i]) * m.inv_r
 
 
 class MotorBank:
     """State and integrator of ``shape`` motors (normally ``(n_robots, 6)``), motor coordinates.
 
     ``angle_rad`` / ``velocity_rad_s``: output-shaft angle [rad] and speed [rad/s];
-    ``current_a``: winding current [A] at the end of the last tick. All float64 arrays, updated
-    in place. Call ``advance(voltage_v, load_torque_nm)`` once per control tick; the board's
-    compiled step calls :func:`motor_advance` on the same arrays.
+    ``current_a``: winding current [A] at the end of the last tick; ``load_nm``: the external
+    load held over the tick [N m]. All float64 arrays, updated in place. Call
+    ``advance(voltage_v, load_torque_nm)`` once per control tick; the board's compiled step
+    calls :func:`motor_advance` on the same arrays.
     """
 
     def __init__(self, shape: tuple[int, ...], params: MotorParams, tick_us: int):
@@ -231,6 +230,7 @@ class MotorBank:
         self.angle_rad = np.zeros(self.shape, dtype=np.float64)
         self.velocity_rad_s = np.zeros(self.shape, dtype=np.float64)
         self.current_a = np.zeros(self.shape, dtype=np.float64)
+        self.load_nm = np.zeros(self.shape, dtype=np.float64)
 
     def set_state(self, angle_rad: ArrayLike, velocity_rad_s: ArrayLike = 0.0) -> None:
         """Place the motors (broadcast to ``shape``); the current is recomputed at V = 0."""
@@ -244,15 +244,14 @@ class MotorBank:
         Both inputs are ``shape`` float arrays in motor coordinates (load positive = pushing
         the motor angle up). No allocation.
         """
-        motor_advance_all(
+        np.copyto(self.load_nm, load_torque_nm)
+        motor_advance(
             self.consts,
             self.angle_rad.reshape(-1),
             self.velocity_rad_s.reshape(-1),
-            self.current_a.reshape(-1),
             np.ascontiguousarray(np.broadcast_to(voltage_v, self.shape), dtype=np.float64).reshape(
                 -1
             ),
-            np.ascontiguousarray(
-                np.broadcast_to(load_torque_nm, self.shape), dtype=np.float64
-            ).reshape(-1),
+            self.load_nm.reshape(-1),
+            self.current_a.reshape(-1),
         )
