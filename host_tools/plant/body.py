@@ -517,7 +517,9 @@ def body_update(
             expected = omega * dt
         prev = b.angle_prev[r, leg]
         raw = angle[leg] - prev
-        d_theta = raw - TWO_PI * np.rint((raw - expected) / TWO_PI)
+        off = raw - expected  # whole turns the samples missed, if any
+        # |off| < pi rounds to no turn: skip the division (exactly what it would give)
+        d_theta = raw if abs(off) < math.pi else raw - TWO_PI * np.rint(off / TWO_PI)
         adv, slow, solid = interval_leg(k.law, prev, prev + d_theta, dt, omega, has_vel)
         b.solid[r, leg] = solid
         b.slow[r, leg] = slow
