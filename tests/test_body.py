@@ -7,11 +7,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware.clock import BuehlerClock, quantize_gaits
 from firmware.fixedpoint import ANGLE_ONE
 from host_tools.plant import body, ideal, model
-from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC, ForceLaw, make_law
+from host_tools.plant.body import interval_step
+from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC, ForceLaw, make_law, wrap_pi
 
 OMEGA = 8.0
 
@@ -420,3 +423,50 @@ def test_measured_rule_weights_and_validation() -> None:
         body.combine_tripods(adv, slow, 6, "measured")
     with pytest.raises(ValueError, match="window_samples"):
         body.BodyIntegrator(1, overlap_rule="measured", window_samples=0)
+
+
+def _interval_by_the_range(law: ForceLaw, a: float, b: float, omega: float) -> tuple:
+    """The per-interval rule written out from the law's public range (the test's oracle)."""
+    lo, hi, ok = (float(v) for v in law.solid_range(np.array(omega)))
+    ok = bool(ok)
+    two_pi = 2.0 * math.pi
+    start = min(a, b)
+    a_w = start - two_pi * math.floor((start + math.pi) / two_pi)
+    b_w = a_w + abs(b - a)
+    adv = 0.0
+    for turn in range(2):
+        low, high = max(a_w, lo + two_pi * turn), min(b_w, hi + two_pi * turn)
+        if ok and high > low + 1e-12:
+            adv += math.sin(high) - math.sin(low)
+    end = wrap_pi(b)
+    return (
+        adv * law.radius_m * np.sign(b - a),
+        not bool(law.fluidised(omega)),
+        ok and lo <= end <= hi,
+    )
+
+
+@pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
+@settings(max_examples=300, deadline=None)
+@given(
+    omega=st.floats(-6.0, 6.0),
+    where=st.sampled_from(["inside", "at_lo", "at_hi", "anywhere"]),
+    offset=st.floats(-3e-7, 3e-7),
+    width=st.floats(0.0, 0.02),
+    turns=st.integers(-3, 3),
+)
+def test_interval_near_and_far_from_the_range_ends(
+    law: ForceLaw, omega: float, where: str, offset: float, width: float, turns: int
+) -> None:
+    """Whether or not the exact range is evaluated (it is skipped well inside the range),
+    the slow and solid flags are the rule's exactly and the advance agrees to float
+    rounding, also within 3e-7 rad of the range's ends."""
+    lo, hi, ok = (float(v) for v in law.solid_range(np.array(omega)))
+    mid = 0.5 * (lo + hi) if ok else 0.3
+    a = {"inside": mid, "at_lo": lo + offset, "at_hi": hi + offset - width,
+         "anywhere": mid + 100 * offset}[where] + 2.0 * math.pi * turns  # fmt: skip
+    b = a + width
+    adv, slow, solid = interval_step(np.array([a]), np.array([b]), 1e-3, law, np.array([omega]))
+    want = _interval_by_the_range(law, a, b, omega)
+    assert (bool(slow[0]), bool(solid[0])) == want[1:]
+    assert adv[0] == pytest.approx(want[0], rel=1e-9, abs=1e-14)

@@ -151,3 +151,20 @@ def test_solid_range_is_empty_above_the_critical_speed() -> None:
     np.testing.assert_array_equal(bf[walks], rbf[walks])
     assert np.all(bi[~walks] == bf[~walks])
     assert ANISOTROPIC.fluidised(omega).tolist() == (~walks).tolist()
+
+
+def test_acos_bracket_is_within_half_its_documented_bound() -> None:
+    """The interval kernel skips the exact acos only by more than ACOS_BRACKET_RAD; the
+    bracket must hold with that room everywhere on [-1, 1]."""
+    from firmware.jit import kernel
+    from host_tools.plant.forces import ACOS_BRACKET_RAD, acos_bracket
+
+    @kernel
+    def brackets(x: np.ndarray, out: np.ndarray) -> None:
+        for i in range(x.size):
+            out[i] = acos_bracket(x[i])
+
+    x = np.concatenate([np.linspace(-1.0, 1.0, 2_000_001), [-1.0, -0.0, 0.0, 1.0]])
+    out = np.empty_like(x)
+    brackets(x, out)
+    assert np.abs(out - np.arccos(x)).max() < 0.5 * ACOS_BRACKET_RAD

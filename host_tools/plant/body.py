@@ -45,6 +45,8 @@ from host_tools.plant.forces import (
     ForceLaw,
     LawConsts,
     law_fluidised,
+    law_range_holds,
+    law_required_force,
     law_solid_range,
     wrap_pi,
 )
@@ -78,6 +80,29 @@ def tripod_masks(n_legs: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
 
 
 # -- the per-interval kernel -----------------------------------------------------------------
+#: below this half-width [rad] the series for sin(half) is exact to float64 rounding
+SERIES_HALF_RAD = 0.1
+_S3, _S5, _S7, _S9 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+
+
+@kernel
+def sin_difference(high: float, low: float) -> float:
+    """``sin(high) - sin(low)`` as ``2 cos(mid) sin(half)``.
+
+    One library call instead of two, and no cancellation between two nearly equal sines
+    (a tick's interval is ~0.01 rad wide). For ``|half| < 0.1`` rad, sin(half) is its
+    series to x^9: the first term dropped, x^11 / 11!, is below 3e-19 of ``half``.
+    """
+    half = 0.5 * (high - low)
+    mid = 0.5 * (high + low)
+    if abs(half) < SERIES_HALF_RAD:
+        h2 = half * half
+        s = half + half * h2 * (_S3 + h2 * (_S5 + h2 * (_S7 + h2 * _S9)))
+    else:
+        s = math.sin(half)
+    return 2.0 * math.cos(mid) * s
+
+
 @kernel
 def interval_leg(
     k: LawConsts, theta_a: float, theta_b: float, dt_s: float, omega_rad_s: float, has_omega: bool
@@ -85,10 +110,22 @@ def interval_leg(
     """Exact advance of one leg over the interval ``[theta_a, theta_b]`` (see interval_step)."""
     d_theta = theta_b - theta_a
     omega = omega_rad_s if has_omega else d_theta / dt_s
-    lo, hi, ok = law_solid_range(k, omega)
     start = min(theta_a, theta_b)
     a_w = start - TWO_PI * math.floor((start + math.pi) / TWO_PI)  # in [-pi, pi)
     b_w = a_w + abs(d_theta)
+    sign = np.sign(d_theta)
+    if not law_fluidised(k, omega):
+        w_n = law_required_force(k, omega)
+        if w_n <= k.peak_force_n:
+            end = wrap_pi(theta_b)
+            if law_range_holds(k, w_n, min(a_w, end), max(b_w, end)):
+                # the whole interval and its end inside the range: the range's ends do not
+                # enter (what the general case below gives, without its acos)
+                advance = 0.0
+                if b_w > a_w + ANGLE_EPS:
+                    advance += sin_difference(b_w, a_w)
+                return advance * (k.radius_m * sign), True, True
+    lo, hi, ok = law_solid_range(k, omega)
     advance = 0.0
     for turn in range(2):  # an interval that crosses +pi meets the next turn's interval
         shift = TWO_PI * turn
@@ -96,8 +133,8 @@ def interval_leg(
         high = min(b_w, hi + shift)
         # overlaps below ANGLE_EPS are wrap round-off at a boundary, not a step
         if ok and high > low + ANGLE_EPS:
-            advance += math.sin(high) - math.sin(low)
-    advance *= k.radius_m * np.sign(d_theta)
+            advance += sin_difference(high, low)
+    advance *= k.radius_m * sign
     solid = False
     if ok:  # where the range is empty the end angle does not matter (and costs an fmod)
         end = wrap_pi(theta_b)

@@ -126,6 +126,54 @@ def law_rotary_range(k: LawConsts, w_n: float) -> tuple[float, float, bool]:
     return k.peak_angle_rad, k.peak_angle_rad, False
 
 
+#: Abramowitz & Stegun 4.4.46: acos(x) ~ sqrt(1 - x) * poly(x) on [0, 1]
+_ACOS_POLY = (
+    1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046,
+    0.0308918810, -0.0170881256, 0.0066700901, -0.0012624911,
+)  # fmt: skip
+#: bound on |acos_bracket(x) - acos(x)| [rad]: the polynomial's 2.2e-8 (measured on 2e6
+#: points, tests/test_forces.py) with room for float64 rounding
+ACOS_BRACKET_RAD = 5e-8
+
+
+@kernel
+def acos_bracket(x: float) -> float:
+    """acos(x) within ``ACOS_BRACKET_RAD`` for x in [-1, 1], without a library call."""
+    a = abs(x)
+    c = _ACOS_POLY
+    p = c[7]
+    for i in range(6, -1, -1):
+        p = p * a + c[i]
+    r = math.sqrt(1.0 - a) * p
+    return r if x >= 0.0 else math.pi - r
+
+
+@kernel
+def law_range_holds(k: LawConsts, w_n: float, a_rad: float, b_rad: float) -> bool:
+    """True only where ``[a_rad, b_rad]`` (wrapped angles, ``a <= b``) lies inside the
+    rotary walking range ``law_rotary_range(k, w_n)`` (``w_n <= peak_force_n``) by more
+    than the error of :func:`acos_bracket`; False means "not known without the exact range".
+
+    Inside, every use of the range (the overlap and the solid test) gives the interval's
+    own ends, so the exact ``acos`` is not needed: most ticks of a slow leg are far from the
+    range's ends.
+    """
+    lim = k.ground_limit_rad
+    if not (a_rad >= -lim and b_rad <= lim):
+        return False
+    if k.aniso:
+        c = w_n / (2.0 * k.radius_m * k.k_n_m) - 1.0
+        half = acos_bracket(min(max(c, -1.0), 1.0)) / k.b
+        margin = 2.0 * ACOS_BRACKET_RAD / k.b
+        centre = k.beta_0_rad
+    else:
+        c = w_n / (2.0 * k.radius_m * k.k_n_m) + k.hip_height_m / (2.0 * k.radius_m)
+        half = acos_bracket(min(max(c, -1.0), 1.0))
+        margin = 2.0 * ACOS_BRACKET_RAD
+        centre = 0.0
+    return a_rad > centre - half + margin and b_rad < centre + half - margin
+
+
 @kernel
 def law_fluidised(k: LawConsts, omega_rad_s: float) -> bool:
     """The leg turns faster than the critical limb speed: the grains flow."""
