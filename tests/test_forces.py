@@ -168,3 +168,33 @@ def test_acos_bracket_is_within_half_its_documented_bound() -> None:
     out = np.empty_like(x)
     brackets(x, out)
     assert np.abs(out - np.arccos(x)).max() < 0.5 * ACOS_BRACKET_RAD
+
+
+@pytest.mark.parametrize("law", [ANISOTROPIC, ISOTROPIC], ids=["aniso", "iso"])
+@settings(max_examples=300, deadline=None)
+@given(
+    where=st.sampled_from(["ground_edge", "beta_edge", "anywhere"]),
+    offset=st.floats(-1e-5, 1e-5),
+    turns=st.integers(-3, 3),
+)
+def test_force_surely_positive_only_where_the_law_is(
+    law: ForceLaw, where: str, offset: float, turns: int
+) -> None:
+    """The load torque skips the force law where law_force_positive says it is > 0; that
+    must never say so where it is not, also at the ground's edge and the law's zero."""
+    from host_tools.plant.forces import law_force_positive
+
+    k = law.consts
+    edge = {"ground_edge": law.ground_limit_rad,
+            "beta_edge": k.beta_0_rad - math.pi / k.b if law.kind == "aniso" else -law.ground_limit_rad,
+            "anywhere": 0.0}[where]  # fmt: skip
+    theta = edge + (offset if where != "anywhere" else 1e5 * offset) + 2.0 * math.pi * turns
+    if law_force_positive(k, theta):
+        assert float(law.force(theta)) > 0.0
+    if abs(((theta + math.pi) % (2 * math.pi)) - math.pi) < law.ground_limit_rad - 2e-6:
+        if (
+            law.kind == "iso"
+            or abs(k.b * (((theta + math.pi) % (2 * math.pi)) - math.pi - k.beta_0_rad))
+            < math.pi - 2e-6
+        ):
+            assert law_force_positive(k, theta)  # and it does say so well inside

@@ -95,6 +95,24 @@ def law_force(k: LawConsts, theta_rad: float) -> float:
     return max(f, 0.0)
 
 
+#: how far inside the ground [rad] an angle must be for law_force > 0 to hold unevaluated
+SURELY_IN_GROUND_RAD = 1e-6
+
+
+@kernel
+def law_force_positive(k: LawConsts, theta_rad: float) -> bool:
+    """True only where ``law_force(k, theta_rad) > 0`` holds without evaluating the law:
+    more than ``SURELY_IN_GROUND_RAD`` inside the ground, and for the anisotropic law as far
+    from a zero of ``cos[b (theta - beta_0)] + 1``. There the cosine stays ~5e-13 clear of
+    its zero (``x^2 / 2`` at ``x = 1e-6``), far above float rounding. False: not known."""
+    theta = wrap_pi(theta_rad)
+    if not abs(theta) < k.ground_limit_rad - SURELY_IN_GROUND_RAD:
+        return False
+    if k.aniso:
+        return abs(k.b * (theta - k.beta_0_rad)) < math.pi - SURELY_IN_GROUND_RAD
+    return True
+
+
 @kernel
 def law_acceleration(k: LawConsts, omega_rad_s: float) -> float:
     """a = R |omega| / dt [m/s^2]."""

@@ -26,7 +26,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from firmware.jit import kernel
-from host_tools.plant.forces import ANISOTROPIC, ForceLaw, LawConsts, law_force, law_required_force
+from host_tools.plant.forces import (
+    ANISOTROPIC,
+    ForceLaw,
+    LawConsts,
+    law_force,
+    law_force_positive,
+    law_required_force,
+)
 
 #: Leg speed over which the fluidised-ground torque's sign is smoothed [rad/s].
 OMEGA_EPS_RAD_S = 0.2
@@ -42,16 +49,18 @@ def leg_load_torque(
     omega_eps_rad_s: float,
 ) -> float:
     """Terrain torque on one leg [N m], leg coordinates (see the module doc)."""
-    f_p = law_force(k, theta_rad)
-    if not f_p > 0.0:
-        return 0.0  # out of the ground
-    if solid:
-        w = law_required_force(k, omega_rad_s) * load_share
-        return w * k.radius_m * math.sin(theta_rad)
-    z = omega_rad_s / omega_eps_rad_s
-    # tanh is exactly +-1.0 in float64 for |z| >= 22 (1 - tanh(22) < 1e-18): skip the call
-    smooth = math.copysign(1.0, z) if abs(z) >= 22.0 else math.tanh(z)
-    return -f_p * k.radius_m * smooth
+    # a solid leg's torque needs the force only to be in the ground (skip its cosine)
+    if not (solid and law_force_positive(k, theta_rad)):
+        f_p = law_force(k, theta_rad)
+        if not f_p > 0.0:
+            return 0.0  # out of the ground
+        if not solid:
+            z = omega_rad_s / omega_eps_rad_s
+            # tanh is exactly +-1.0 in float64 for |z| >= 22 (1 - tanh(22) < 1e-18): no call
+            smooth = math.copysign(1.0, z) if abs(z) >= 22.0 else math.tanh(z)
+            return -f_p * k.radius_m * smooth
+    w = law_required_force(k, omega_rad_s) * load_share
+    return w * k.radius_m * math.sin(theta_rad)
 
 
 @kernel
