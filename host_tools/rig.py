@@ -73,7 +73,7 @@ def rig_pre_step(
         for leg in range(angle.shape[0]):
             board.load_leg_nm[r, leg] = leg_load_torque(
                 k.law, angle[leg], vel[leg], body.solid[r, leg], body.load_share[r, leg],
-                OMEGA_EPS_RAD_S,
+                OMEGA_EPS_RAD_S, body.sin_prev[r, leg],
             )  # fmt: skip
 
 

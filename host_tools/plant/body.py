@@ -105,9 +105,19 @@ def sin_difference(high: float, low: float) -> float:
 
 @kernel
 def interval_leg(
-    k: LawConsts, theta_a: float, theta_b: float, dt_s: float, omega_rad_s: float, has_omega: bool
-) -> tuple[float, bool, bool]:
-    """Exact advance of one leg over the interval ``[theta_a, theta_b]`` (see interval_step)."""
+    k: LawConsts,
+    theta_a: float,
+    theta_b: float,
+    dt_s: float,
+    omega_rad_s: float,
+    has_omega: bool,
+    sin_a: float,
+) -> tuple[float, bool, bool, float]:
+    """Exact advance of one leg over the interval ``[theta_a, theta_b]`` (see interval_step).
+
+    ``sin_a``: ``sin(theta_a)`` if the caller has it, else NaN. Returns ``(advance, slow,
+    solid, sin_b)``, ``sin_b`` = ``sin(theta_b)`` where it was evaluated, else NaN.
+    """
     d_theta = theta_b - theta_a
     omega = omega_rad_s if has_omega else d_theta / dt_s
     start = min(theta_a, theta_b)
@@ -120,11 +130,15 @@ def interval_leg(
             end = wrap_pi(theta_b)
             if law_range_holds(k, w_n, min(a_w, end), max(b_w, end)):
                 # the whole interval and its end inside the range: the range's ends do not
-                # enter (what the general case below gives, without its acos)
+                # enter (what the general case below gives, without its acos), and the
+                # advance R (sin b - sin a) takes sin a from the caller, so a leg that stays
+                # solid costs one sine per tick
+                sin_b = math.sin(theta_b)
                 advance = 0.0
                 if b_w > a_w + ANGLE_EPS:
-                    advance += sin_difference(b_w, a_w)
-                return advance * (k.radius_m * sign), True, True
+                    s_a = sin_a if sin_a == sin_a else math.sin(theta_a)
+                    advance = (sin_b - s_a) * k.radius_m
+                return advance, True, True, sin_b
     lo, hi, ok = law_solid_range(k, omega)
     advance = 0.0
     for turn in range(2):  # an interval that crosses +pi meets the next turn's interval
@@ -139,7 +153,7 @@ def interval_leg(
     if ok:  # where the range is empty the end angle does not matter (and costs an fmod)
         end = wrap_pi(theta_b)
         solid = end >= lo and end <= hi
-    return advance, not law_fluidised(k, omega), solid
+    return advance, not law_fluidised(k, omega), solid, math.nan
 
 
 @kernel
@@ -155,7 +169,9 @@ def _interval_array(
     solid: np.ndarray,
 ) -> None:
     for i in range(a.size):
-        adv[i], slow[i], solid[i] = interval_leg(k, a[i], b[i], dt[i], om[i], has_omega)
+        adv[i], slow[i], solid[i], _ = interval_leg(
+            k, a[i], b[i], dt[i], om[i], has_omega, math.nan
+        )
 
 
 def interval_step(
@@ -431,7 +447,8 @@ class BodyConsts(NamedTuple):
 class BodyState(NamedTuple):
     """The integrator's state per robot (a kernel argument). Outputs: ``position_m`` (N,),
     ``solid`` / ``slow`` / ``load_share`` (N, L), ``walk_fraction`` (N, 2). Previous sample:
-    ``has_prev`` / ``has_vel`` (N,), ``t_prev`` (N,) [s], ``angle_prev`` / ``vel_prev`` (N, L).
+    ``has_prev`` / ``has_vel`` (N,), ``t_prev`` (N,) [s], ``angle_prev`` / ``vel_prev`` (N, L),
+    ``sin_prev`` (N, L) sin(angle_prev) where the last update evaluated it, else NaN.
     The ``"measured"`` rule's window: travelled angle ``p`` and slow time ``s`` (N, 2) and
     their ring buffers ``buf_p`` / ``buf_s`` (N, 2, window + 1) and ``buf_t`` (N, window + 1),
     ``start`` (N, 2) the window start sample, ``n`` (N,) samples stored since reset."""
@@ -446,6 +463,7 @@ class BodyState(NamedTuple):
     t_prev: np.ndarray
     angle_prev: np.ndarray
     vel_prev: np.ndarray
+    sin_prev: np.ndarray
     p: np.ndarray
     s: np.ndarray
     buf_p: np.ndarray
@@ -461,7 +479,8 @@ def new_body_state(n: int, n_legs: int, window: int, measured: bool) -> BodyStat
     return BodyState(
         np.zeros(n), np.zeros((n, n_legs), bool), np.ones((n, n_legs), bool),
         np.ones((n, n_legs)), np.ones((n, 2)), np.zeros(n, bool), np.zeros(n, bool),
-        np.zeros(n), np.zeros((n, n_legs)), np.zeros((n, n_legs)), np.zeros((n, 2)),
+        np.zeros(n), np.zeros((n, n_legs)), np.zeros((n, n_legs)), np.full((n, n_legs), np.nan),
+        np.zeros((n, 2)),
         np.zeros((n, 2)), np.zeros((n, 2, cap)), np.zeros((n, 2, cap)), np.zeros((n, cap)),
         np.zeros((n, 2), np.int64), np.zeros(n, np.int64),
     )  # fmt: skip
@@ -475,6 +494,7 @@ def body_reset(b: BodyState, r: int, position_m: float) -> None:
     b.has_vel[r] = False
     for leg in range(b.solid.shape[1]):
         b.solid[r, leg] = False
+        b.sin_prev[r, leg] = math.nan
         b.slow[r, leg] = True
         b.load_share[r, leg] = 1.0
     for t in range(2):
@@ -557,7 +577,12 @@ def body_update(
         off = raw - expected  # whole turns the samples missed, if any
         # |off| < pi rounds to no turn: skip the division (exactly what it would give)
         d_theta = raw if abs(off) < math.pi else raw - TWO_PI * np.rint(off / TWO_PI)
-        adv, slow, solid = interval_leg(k.law, prev, prev + d_theta, dt, omega, has_vel)
+        theta_b = prev + d_theta
+        adv, slow, solid, sin_b = interval_leg(
+            k.law, prev, theta_b, dt, omega, has_vel, b.sin_prev[r, leg]
+        )
+        # kept for the next sample and the load torque only if it is sin(angle) exactly
+        b.sin_prev[r, leg] = sin_b if theta_b == angle[leg] else math.nan
         b.solid[r, leg] = solid
         b.slow[r, leg] = slow
         if k.tripod[leg] == 0:

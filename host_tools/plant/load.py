@@ -47,8 +47,12 @@ def leg_load_torque(
     solid: bool,
     load_share: float,
     omega_eps_rad_s: float,
+    sin_theta: float,
 ) -> float:
-    """Terrain torque on one leg [N m], leg coordinates (see the module doc)."""
+    """Terrain torque on one leg [N m], leg coordinates (see the module doc).
+
+    ``sin_theta``: ``sin(theta_rad)`` if the caller has it (the body integrator keeps it for
+    solid legs), else NaN."""
     # a solid leg's torque needs the force only to be in the ground (skip its cosine)
     if not (solid and law_force_positive(k, theta_rad)):
         f_p = law_force(k, theta_rad)
@@ -60,7 +64,8 @@ def leg_load_torque(
             smooth = math.copysign(1.0, z) if abs(z) >= 22.0 else math.tanh(z)
             return -f_p * k.radius_m * smooth
     w = law_required_force(k, omega_rad_s) * load_share
-    return w * k.radius_m * math.sin(theta_rad)
+    s = sin_theta if sin_theta == sin_theta else math.sin(theta_rad)
+    return w * k.radius_m * s
 
 
 @kernel
@@ -74,7 +79,7 @@ def _load_array(
     out: np.ndarray,
 ) -> None:
     for i in range(theta.size):
-        out[i] = leg_load_torque(k, theta[i], omega[i], solid[i], share[i], eps)
+        out[i] = leg_load_torque(k, theta[i], omega[i], solid[i], share[i], eps, math.nan)
 
 
 def load_torque(
