@@ -35,8 +35,6 @@ from collections.abc import Sequence
 from fractions import Fraction
 from typing import Any
 
-import numpy as np
-
 from firmware import canstack_info as INFO
 from firmware import cantx
 from firmware import fixedpoint as FX
@@ -115,7 +113,7 @@ _FIELD_SIGNAL = {field: sig for sig, (field, _) in CONFIG_FIELDS.items()}
 _ACK = P.CMD_ACK
 #: e-stop acknowledgements that may wait for TX room (more e-stops than that in a row share one)
 OWED_ACKS_MAX = 64
-_STATUS_IDS = np.array(sorted(STATUS_TYPES), np.int64)
+_STATUS_TYPE_SET = frozenset(int(t) for t in STATUS_TYPES)
 #: CMD_ACK.AckMaxLegSpeed LSB [rad/s]
 _ACK_SPEED_LSB = _ACK.signal("AckMaxLegSpeed").scale
 
@@ -231,11 +229,13 @@ class CanStack:
 
     def _status_waiting(self, r: int) -> bool:
         """A STATUS, STATUS_COUNTERS or GAIT_STATUS frame of robot ``r`` not yet sent."""
+        # plain ints and a frozenset: np.isin costs ~30 us a call, run once per command
         tx = self.tx
-        n = int(tx.q_len[r])
-        if np.isin(tx.q_id[r, :n] >> P.NODE_BITS, _STATUS_IDS).any():
-            return True
-        return bool(np.isin(tx.mb_id[r] >> P.NODE_BITS, _STATUS_IDS).any())
+        bits = P.NODE_BITS
+        for can_id in tx.q_id[r, : int(tx.q_len[r])].tolist() + tx.mb_id[r].tolist():
+            if can_id >= 0 and can_id >> bits in _STATUS_TYPE_SET:
+                return True
+        return False
 
     def _estop(self, r: int, rc: _RobotComm, frame: Frame) -> None:
         """ESTOP / ESTOP_ALL: never refused, staged now; its CMD_ACK owed until there is room."""
