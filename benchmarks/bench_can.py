@@ -24,7 +24,8 @@ from firmware.config import PRESETS
 from firmware.emulator import Emulator
 from host_tools import protocol as hp
 from host_tools.client import SandbotClient
-from host_tools.transports import RemoteBusServer, open_bus
+from host_tools.remote_server import RemoteBusServer
+from host_tools.transports import open_bus
 
 
 def ack_round_trip(n: int) -> list[float]:

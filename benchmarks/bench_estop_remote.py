@@ -4,8 +4,11 @@
 
 Starts ``sandbot emulate`` (real time, served on a free loopback port), writes ``--frames``
 GAIT_CMD frames for node 1 as fast as the connection takes them, then an ESTOP, and prints
-how long after it was written its CMD_ACK came, with the emulator's end report (tick
-lateness, resyncs). Issue 10, observation 5 measured 6.65-7.44 s for 150,000 frames.
+how long after it was written its CMD_ACK came: on the served bus (the timestamp the server
+gave the ack, the same wall clock) and as read by this client (which must first read the
+acks of the flood frames that got through, in order), with the emulator's end report (tick
+lateness, resyncs, what the server lost). Issue 10, observation 5 measured 6.65-7.44 s for
+150,000 frames.
 """
 
 from __future__ import annotations
@@ -40,12 +43,13 @@ def main() -> None:
             bus.send(flood)
         t1 = time.perf_counter()
         bus.send(hp.build_estop(seq=77))
-        ts = time.perf_counter()
-        latency = None
+        ts, ts_wall = time.perf_counter(), time.time()
+        latency = on_bus = None
         while (m := bus.recv(30)) is not None:
             r = hp.parse(m)
             if isinstance(r, hp.Ack) and r.msg_type == 0 and r.seq == 77:
                 latency = time.perf_counter() - ts
+                on_bus = m.timestamp - ts_wall  # the server stamps a frame when it is sent
                 break
     finally:
         bus.shutdown()
@@ -54,7 +58,9 @@ def main() -> None:
     rate = a.frames / (t1 - t0)
     shown = "none within 30 s" if latency is None else f"{1e3 * latency:.0f} ms"
     print(f"flood {a.frames} frames in {t1 - t0:.2f} s ({rate:.0f} frames/s)")
-    print(f"ESTOP CMD_ACK {shown} after the ESTOP was written")
+    print(f"ESTOP CMD_ACK {shown} after the ESTOP was written (read by this client)")
+    if on_bus is not None:
+        print(f"ESTOP CMD_ACK on the served bus {1e3 * on_bus:.0f} ms after the ESTOP was written")
     print(f"emulator: {out.strip().splitlines()[-1]}")
 
 

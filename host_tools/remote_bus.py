@@ -111,6 +111,12 @@ class _TimedWebSocket(WebSocket):
         except OSError as exc:
             conn.close()
             raise ConnectionError(f"cannot connect to {self.url}: {exc.strerror or exc}") from None
+        if res.status == 403:  # host_tools.remote_server: a per-run token, missing or wrong
+            conn.close()
+            raise ConnectionError(
+                f"{self.url}: the server refused the connection (HTTP 403 {res.reason}); "
+                "give the URL with the token `sandbot emulate` printed"
+            )
         upgrade = (res.getheader("Upgrade") or "").lower()
         protocol = res.getheader("Sec-WebSocket-Protocol")
         if (

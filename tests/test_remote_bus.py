@@ -10,7 +10,8 @@ import can
 import pytest
 
 from host_tools.remote_bus import SandbotRemoteBus
-from host_tools.transports import RemoteBusServer, bus_lost, open_bus
+from host_tools.remote_server import RemoteBusServer
+from host_tools.transports import bus_lost, open_bus
 
 
 def test_a_closed_server_is_reported_as_lost(caplog: pytest.LogCaptureFixture) -> None:

@@ -13,8 +13,9 @@ import time
 import can
 import pytest
 
-from host_tools import transports as T
-from host_tools.transports import RemoteBusServer, open_bus
+from host_tools import remote_server as T
+from host_tools.remote_server import RemoteBusServer
+from host_tools.transports import open_bus
 
 _channels = itertools.count()
 

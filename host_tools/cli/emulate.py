@@ -19,7 +19,9 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import secrets
 import signal
+import string
 import sys
 import threading
 import time
@@ -30,13 +32,13 @@ import click
 from firmware.board.scheduler import LatenessHistogram
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
+from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, warm_up_kernels
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
     SERVED_RX_PER_TICK,
     TransportError,
-    acceptance_filters,
     parse_serve_url,
     resolve_config,
 )
@@ -63,6 +65,27 @@ class FiniteFloatRange(click.FloatRange):
                 ctx,
             )
         return rv
+
+
+TOKEN_CHARS = frozenset(string.ascii_letters + string.digits + "-_.~")
+TOKEN_LENGTH = (8, 128)
+
+
+def check_token(token: str | None) -> str | None:
+    """``--token``: None, a random token for ``auto``, or the token given if it is 8..128
+    URL-safe characters (it becomes the URL's path)."""
+    if token is None:
+        return None
+    if token == "auto":
+        return secrets.token_urlsafe(16)
+    lo, hi = TOKEN_LENGTH
+    if not lo <= len(token) <= hi or not set(token) <= TOKEN_CHARS:
+        raise TransportError(
+            f"--token must be {lo}..{hi} characters of A-Z a-z 0-9 - _ . ~ (or auto); "
+            f"got {len(token)} characters"
+            + ("" if set(token) <= TOKEN_CHARS else " with others among them")
+        )
+    return token
 
 
 LOCKSTEP_HOSTS_WARNING = (
@@ -99,6 +122,13 @@ LOCKSTEP_HOSTS_WARNING = (
     help="Serve the bus on this loopback ws:// URL (port 0: any free port).",
 )
 @click.option("--no-serve", is_flag=True, help="Do not start the remote server.")
+@click.option(
+    "--token",
+    default=None,
+    metavar="TOKEN|auto",
+    help="Serve only clients whose URL path is this per-run token (auto: a random one); "
+    "the ready line prints the URL with it.",
+)
 @click.option(
     "--nodes",
     type=click.IntRange(1, 15),
@@ -139,6 +169,7 @@ def cli(
     realtime: bool,
     as_json: bool,
     terrain: str,
+    token: str | None,
 ) -> None:
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
@@ -146,6 +177,7 @@ def cli(
     try:
         if not no_serve:
             parse_serve_url(serve_url)
+        token = check_token(token)
         cfg = resolve_config(interface, channel, bitrate, fallback=EMULATOR_FALLBACK)
     except TransportError as exc:
         raise click.UsageError(str(exc)) from None
@@ -160,26 +192,32 @@ def cli(
         server: ServerProcess | None = None
         if not no_serve:
             try:
-                server = ServerProcess(serve_url, cfg["interface"], cfg["channel"])
+                server = ServerProcess(
+                    serve_url,
+                    cfg["interface"],
+                    cfg["channel"],
+                    bitrate=bus_bitrate,
+                    token=token,
+                    link_nodes=list(range(1, nodes + 1)) if cfg["interface"] == "virtual" else None,
+                )
             except OSError as exc:
                 raise click.ClickException(f"cannot serve on {serve_url}: {exc}") from None
             cleanup.callback(server.close)
-        # a virtual channel lives in the server's process: the emulator joins it as a client
-        bus_cfg = dict(cfg)
-        if server is not None and cfg["interface"] == "virtual":
-            # the boards' acceptance filters, applied in the server: frames no board of this
-            # emulator accepts never cross to it (tick isolation, docs/reliability.md)
-            bus_cfg = {
-                "interface": "remote",
-                "channel": server.url,
-                "can_filters": acceptance_filters(range(1, nodes + 1)),
-            }
-        try:
-            bus = can.Bus(**bus_cfg)
-        except (can.CanError, OSError, ValueError) as exc:
-            raise click.ClickException(
-                f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
-            ) from None
+        # a virtual channel lives in the server's process: the emulator joins it over the
+        # link, a socket pair its tick never waits on; the server passes only what the boards'
+        # acceptance filters take, as its wire let it through (tick isolation,
+        # docs/reliability.md)
+        bus: can.BusABC
+        link: LinkBus | None = None
+        if server is not None and server.link is not None:
+            bus = link = LinkBus(server.link)
+        else:
+            try:
+                bus = can.Bus(**cfg)
+            except (can.CanError, OSError, ValueError) as exc:
+                raise click.ClickException(
+                    f"cannot open {cfg['interface']} {cfg.get('channel')}: {exc}"
+                ) from None
         cleanup.callback(bus.shutdown)
         emu = Emulator(n_robots=nodes, bus=bus, bitrate=bus_bitrate)
         emu.bridge.max_rx_per_tick = SERVED_RX_PER_TICK
@@ -189,7 +227,7 @@ def cli(
         bench = start_bench(
             emu,
             terrain,
-            lambda: can.Bus(**bus_cfg),
+            link.sender if link is not None else lambda: can.Bus(**cfg),
             lambda m: click.echo(f"sandbot emulate: {m}", err=True),
         )
         cleanup.callback(bench.close)
@@ -222,6 +260,7 @@ def cli(
                 "interface": cfg["interface"],
                 "channel": str(cfg["channel"]),
                 "serve": server.url if server else None,
+                "token_required": bool(server and token),
                 "bitrate": bus_bitrate,
                 "tick_us": emu.tick_us,
                 "mode": "realtime" if realtime else "lockstep",
@@ -272,6 +311,18 @@ def cli(
                 "frames_sent": emu.bridge.tx_frames,
                 "frames_received": emu.bridge.rx_frames,
             }
+            if server is not None:
+                served = server.stats()
+                if link is not None:
+                    served["link_tx_dropped"] = link.tx_dropped
+                end["served"] = served
+                if served.get("frames_lost"):
+                    click.echo(
+                        f"sandbot emulate: clients sent faster than the bus's {bus_bitrate} bit/s "
+                        f"carries; the server lost {served['frames_lost']} of their frames "
+                        f"(highest ids first), by client: {served.get('lost_by_client')}",
+                        err=True,
+                    )
             if as_json:
                 click.echo(json.dumps(end))
             else:

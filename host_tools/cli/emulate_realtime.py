@@ -26,6 +26,7 @@ import gc
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -128,37 +129,56 @@ def warm_up_kernels(terrain: str = "none") -> None:
         host.shutdown()
 
 
-#: run by the server's child process: argv = [url, bus config as JSON]
+#: run by the server's child process: argv = [url, options as JSON]; stdin: "stats" lines
 _SERVER_MAIN = """
-import json, signal, sys
+import json, signal, socket, sys
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the emulator decides
-from host_tools.transports import RemoteBusServer
-try:
-    server = RemoteBusServer(sys.argv[1], **json.loads(sys.argv[2]))
-except OSError as exc:
-    print(json.dumps({"error": str(exc)}), flush=True)
-    sys.exit(1)
-print(json.dumps({"url": server.url}), flush=True)
-sys.stdin.read()  # until the emulator closes it, or exits
-server.close()
+sys.setswitchinterval(0.001)  # the wire and the link wait less behind a flooding reader
+from host_tools.remote_server import serve_in_child
+serve_in_child(sys.argv[1], json.loads(sys.argv[2]))
 """
 
 
 class ServerProcess:
-    """A :class:`~host_tools.transports.RemoteBusServer` on ``url`` in a child process, sharing
-    ``interface``/``channel`` (a virtual channel then lives in the child: the emulator joins
-    it as a remote client, at :attr:`url`). Stops when :meth:`close` is called or this
-    process ends (the child reads its stdin to the end). Raises OSError if it cannot serve.
+    """A :class:`~host_tools.remote_server.RemoteBusServer` on ``url`` in a child process,
+    sharing ``interface``/``channel``. Clients' frames reach the bus through the server's
+    wire at ``bitrate``; with ``token``, connections must give it in the URL path. With
+    ``link_nodes`` (a virtual channel, which then lives in the child) the emulator joins the
+    bus over :attr:`link`, the private socket pair of :mod:`host_tools.board_link`, whose
+    server side passes the frames the boards ``link_nodes`` accept. Stops when :meth:`close`
+    is called or this process ends (the child reads its stdin to the end). Raises OSError if
+    it cannot serve.
     """
 
-    def __init__(self, url: str, interface: str, channel: Any) -> None:
-        config = json.dumps({"interface": interface, "channel": channel})
+    def __init__(
+        self,
+        url: str,
+        interface: str,
+        channel: Any,
+        *,
+        bitrate: int = 1_000_000,
+        token: str | None = None,
+        link_nodes: list[int] | None = None,
+    ) -> None:
+        options: dict[str, Any] = {
+            "interface": interface, "channel": channel, "bitrate": bitrate, "token": token,
+        }  # fmt: skip
+        self.link: socket.socket | None = None
+        fds: tuple[int, ...] = ()
+        theirs = None
+        if link_nodes is not None:
+            self.link, theirs = socket.socketpair()
+            options["link_fd"], options["nodes"] = theirs.fileno(), list(link_nodes)
+            fds = (theirs.fileno(),)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _SERVER_MAIN, url, config],
+            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
+            pass_fds=fds,
         )
+        if theirs is not None:
+            theirs.close()
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
         reply = json.loads(line) if line.startswith("{") else {"error": "the server did not start"}
@@ -167,10 +187,24 @@ class ServerProcess:
             raise OSError(reply["error"])
         self.url: str = reply["url"]
 
+    def stats(self) -> dict[str, Any]:
+        """The server's counts (:meth:`RemoteBusServer.stats`), or {} if it does not answer."""
+        try:
+            assert self.proc.stdin is not None and self.proc.stdout is not None
+            self.proc.stdin.write("stats\n")
+            self.proc.stdin.flush()
+            line = self.proc.stdout.readline()
+            return dict(json.loads(line)) if line.startswith("{") else {}
+        except (OSError, ValueError):
+            return {}
+
     def close(self) -> None:
         """Stop the server (idempotent)."""
         if self.proc.stdin is not None and not self.proc.stdin.closed:
-            self.proc.stdin.close()
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         try:
             self.proc.wait(5.0)
         except subprocess.TimeoutExpired:
@@ -178,3 +212,5 @@ class ServerProcess:
             self.proc.wait(5.0)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+        if self.link is not None:
+            self.link.close()

@@ -1,0 +1,252 @@
+"""The private link between ``sandbot emulate``'s tick and its bus server (a socket pair).
+
+The served emulator does not join its bus as a websocket client: the server's child process
+(:class:`~host_tools.cli.emulate_realtime.ServerProcess`) and the emulator share a Unix
+socket pair over which frames cross as fixed records (:data:`RECORD`, 14 bytes). Each side
+has its own discipline:
+
+- the emulator's side, :class:`LinkBus`, is used from the tick thread only and never waits:
+  the socket is non-blocking; ``recv`` takes what the kernel holds (one ``recv`` of at most
+  ``RECV_BYTES``, parsed in C by ``struct.iter_unpack``), ``send`` appends to a bounded
+  outgoing buffer and writes what the socket takes. When the server stops reading, the
+  buffer fills and further frames are lost and counted (``tx_dropped``), never waited for.
+  Other threads of the emulator's process (the bench publisher) hand frames over through
+  :meth:`LinkBus.sender` (a deque the tick flushes), never a lock the tick would wait on.
+- the server's side, :class:`LinkPump`, runs two threads in the server's process: frames
+  from the emulator go on the bus as they come (the board's own bus segment already paced
+  them to the bit rate); frames for the boards (the acceptance filters given, applied by the
+  bus) are written to the link in batches. Those are what the server's wire let through, so
+  at most what the bit rate carries; if the emulator ever stops reading, the oldest are
+  dropped beyond ``MAX_LINK_BACKLOG`` (counted).
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import struct
+import threading
+from collections import deque
+from typing import Any
+
+import can
+
+#: one frame on the link: id, flags (python-can-remote's bits), dlc, 8 data bytes
+RECORD = struct.Struct("<IBB8s")
+_EXTENDED, _REMOTE, _ERROR, _FD = 0x1, 0x2, 0x4, 0x8
+#: [bytes] read from the link per tick at most (128 frames: SERVED_RX_PER_TICK)
+RECV_BYTES = 128 * RECORD.size
+#: [bytes] outgoing frames the emulator's side holds while the server does not read
+MAX_OUT_BYTES = 64 * 1024
+#: frames waiting on the server's side for the emulator before the oldest are dropped
+MAX_LINK_BACKLOG = 10_000
+#: frames other threads may hand to the link between two ticks
+MAX_HANDED = 1024
+
+
+def pack(msg: can.Message) -> bytes:
+    flags = (
+        (_EXTENDED if msg.is_extended_id else 0)
+        | (_REMOTE if msg.is_remote_frame else 0)
+        | (_ERROR if msg.is_error_frame else 0)
+        | (_FD if msg.is_fd else 0)
+    )
+    data = bytes(msg.data[:8])
+    return RECORD.pack(msg.arbitration_id, flags, min(msg.dlc, 15), data)
+
+
+def unpack(arb_id: int, flags: int, dlc: int, data: bytes) -> can.Message:
+    n = min(dlc, 8)
+    return can.Message(
+        arbitration_id=arb_id,
+        is_extended_id=bool(flags & _EXTENDED),
+        is_remote_frame=bool(flags & _REMOTE),
+        is_error_frame=bool(flags & _ERROR),
+        is_fd=bool(flags & _FD),
+        dlc=n,
+        data=data[:n],
+        check=False,
+    )
+
+
+class LinkBus(can.BusABC):
+    """The emulator's end of the link (tick thread only; never blocks: see the module doc)."""
+
+    def __init__(self, sock: socket.socket, **kwargs: Any) -> None:
+        sock.setblocking(False)
+        self.sock = sock
+        self.channel_info = "sandbot emulate's link to its server"
+        self._in = bytearray()
+        self._ready: deque[can.Message] = deque()
+        self._out = bytearray()
+        self._handed: deque[can.Message] = deque(maxlen=MAX_HANDED)
+        self.rx_frames = 0
+        self.tx_frames = 0
+        self.tx_dropped = 0  # frames lost because the server did not read
+        self.lost = threading.Event()
+        self.lost_reason = ""
+        super().__init__(channel="link", **kwargs)
+
+    def _fill(self) -> None:
+        try:
+            chunk = self.sock.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._lose(f"link lost: {exc}")
+            return
+        if not chunk:
+            self._lose("the server closed the link")
+            return
+        buf = self._in
+        buf += chunk
+        whole = len(buf) - len(buf) % RECORD.size
+        if whole:
+            self._ready.extend(unpack(*r) for r in RECORD.iter_unpack(bytes(buf[:whole])))
+            del buf[:whole]
+
+    def _lose(self, reason: str) -> None:
+        if not self.lost.is_set():
+            self.lost_reason = reason
+            self.lost.set()
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.flush()
+        if not self._ready and not self.lost.is_set():
+            self._fill()
+            if not self._ready and timeout:  # only callers other than the tick wait
+                select.select([self.sock], [], [], timeout)
+                self._fill()
+        if self._ready:
+            self.rx_frames += 1
+            return self._ready.popleft(), False
+        return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Queue ``msg`` for the server and write what the socket takes; raises
+        :class:`can.CanOperationError` (the frame lost, counted) when the buffer is full."""
+        if len(self._out) + RECORD.size > MAX_OUT_BYTES or self.lost.is_set():
+            self.tx_dropped += 1
+            raise can.CanOperationError(
+                self.lost_reason or "the server is not reading the link: frame lost"
+            )
+        self._out += pack(msg)
+        self.tx_frames += 1
+        self.flush()
+
+    def flush(self) -> None:
+        """Write the frames handed over by other threads and what waits, as far as the socket
+        takes them now."""
+        handed = self._handed
+        while handed:
+            msg = handed.popleft()
+            if len(self._out) + RECORD.size > MAX_OUT_BYTES:
+                self.tx_dropped += 1
+                continue
+            self._out += pack(msg)
+            self.tx_frames += 1
+        if not self._out:
+            return
+        try:
+            n = self.sock.send(self._out)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError as exc:
+            self._lose(f"link lost: {exc}")
+            return
+        del self._out[:n]
+
+    def sender(self) -> can.BusABC:
+        """A bus for another thread of this process: its sends are handed to the tick."""
+        return _HandedBus(self._handed)
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        try:
+            self.sock.close()
+        finally:
+            super().shutdown()
+
+
+class _HandedBus(can.BusABC):
+    """Send-only bus whose frames the link's owner flushes (a deque: no lock, no wait)."""
+
+    def __init__(self, handed: deque[can.Message]) -> None:
+        self._handed_to = handed
+        self.channel_info = "sandbot emulate's link (handed over)"
+        super().__init__(channel="link")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._handed_to.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+class LinkPump:
+    """The server's end of the link: ``sock`` to and from ``bus`` (see the module doc)."""
+
+    def __init__(self, sock: socket.socket, bus: can.BusABC) -> None:
+        self.sock = sock
+        self.bus = bus
+        self.to_board = 0
+        self.from_board = 0
+        self.dropped = 0  # frames for the boards dropped because the emulator did not read
+        self._running = True
+        self._threads = [
+            threading.Thread(target=self._from_board, name="sandbot-link-in", daemon=True),
+            threading.Thread(target=self._to_board, name="sandbot-link-out", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _from_board(self) -> None:
+        buf = bytearray()
+        try:
+            while self._running:
+                chunk = self.sock.recv(64 * RECORD.size)
+                if not chunk:
+                    break
+                buf += chunk
+                whole = len(buf) - len(buf) % RECORD.size
+                for r in RECORD.iter_unpack(bytes(buf[:whole])):
+                    try:
+                        self.bus.send(unpack(*r))
+                        self.from_board += 1
+                    except can.CanError:
+                        pass
+                del buf[:whole]
+        except OSError:
+            pass
+        self._running = False
+
+    def _to_board(self) -> None:
+        queue = getattr(self.bus, "queue", None)
+        try:
+            while self._running:
+                msg = self.bus.recv(0.1)
+                if msg is None:
+                    continue
+                batch = [pack(msg)]
+                while len(batch) < 256 and (msg := self.bus.recv(0)) is not None:
+                    batch.append(pack(msg))
+                self.sock.sendall(b"".join(batch))
+                self.to_board += len(batch)
+                while queue is not None and queue.qsize() > MAX_LINK_BACKLOG:
+                    queue.get_nowait()
+                    self.dropped += 1
+        except OSError:
+            pass
+        self._running = False
+
+    def close(self) -> None:
+        self._running = False
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        for t in self._threads:
+            t.join(2.0)
+        self.sock.close()
+        self.bus.shutdown()

@@ -1,0 +1,270 @@
+"""The bus as the served clients' frames reach it: arbitration by identifier, within the bit rate.
+
+A client of the served bus (:mod:`host_tools.remote_server`) does not put its frames on the
+bus as they arrive: its reader puts them in the client's :class:`ClientQueue` (lowest
+identifier first, bounded: a client's excess over what the bus carries is *its* loss, the
+highest identifiers first, counted against it), and one :class:`Wire` takes the frames of
+all clients lowest identifier first, each at its worst-case stuffed length, within the bit
+rate, as CAN arbitration between their controllers would. :meth:`Wire.step` is the
+arbitration without I/O (tests drive it with their own clock); :meth:`Wire.start` runs it in
+a thread that sends each winner on its client's bus.
+
+The order is the board's (:meth:`firmware.board.can_controller.RxArbiter.key`, restated
+here so that the server's process does not import the firmware; a test checks they agree).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import can
+from can.interfaces.virtual import VirtualBus
+
+#: frames of one client waiting for the wire; beyond 2x this, all but the lowest ids are lost
+MAX_CLIENT_PENDING = 1024
+#: [s] period of the wire thread while frames wait
+WIRE_PERIOD_S = 0.001
+#: [s] most bus time the wire may bank when its thread ran late (never more than the bit rate)
+WIRE_MAX_BURST_S = 0.005
+#: [bit/s] the wire's bit rate when the server is not told the bus's
+DEFAULT_BITRATE = 1_000_000
+MAX_STD_ID = 0x7FF
+#: python-can-remote's binary flags
+_EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = (
+    0x1,
+    0x2,
+    0x4,
+    0x8,
+    0x10,
+    0x20,
+)  # python-can-remote flags
+
+
+def arbitration_key(can_id: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
+    """Arbitration order (smaller wins): 11-bit base id; a standard frame beats an extended
+    one of the same base id, a data frame a remote one."""
+    if extended:
+        return (can_id >> 18 & MAX_STD_ID, 1, can_id & 0x3FFFF, int(remote))
+    return (can_id & MAX_STD_ID, 0, 0, int(remote))
+
+
+def frame_bits(n_bytes: int, extended: bool) -> int:
+    """Worst-case stuffed length [bits] of a data frame of ``n_bytes`` (as the board's
+    arbiter counts them; an FD frame is counted as if its bytes were classic ones)."""
+    if extended:
+        return 67 + 8 * n_bytes + (54 + 8 * n_bytes - 1) // 4
+    return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
+
+
+#: a frame waiting for the wire: (arbitration key, arrival, bits, the message's fields)
+Pending = tuple[tuple[int, int, int, int], int, int, tuple[int, int, int, bytes]]
+_arrival = itertools.count()
+
+
+def pending_frame(arb_id: int, flags: int, dlc: int, data: bytes) -> Pending:
+    """A client's frame as the wire holds it (``flags`` as python-can-remote's binary
+    events carry them)."""
+    extended = bool(flags & _EXTENDED)
+    key = arbitration_key(arb_id, extended, bool(flags & _REMOTE))
+    bits = frame_bits(len(data) if flags & _FD else min(len(data), 8), extended)
+    return key, next(_arrival), bits, (arb_id, flags, dlc, data)
+
+
+def message_of(fields: tuple[int, int, int, bytes]) -> can.Message:
+    arb_id, flags, dlc, data = fields
+    return can.Message(
+        arbitration_id=arb_id,
+        is_extended_id=bool(flags & _EXTENDED),
+        is_remote_frame=bool(flags & _REMOTE),
+        is_error_frame=bool(flags & _ERROR),
+        is_fd=bool(flags & _FD),
+        bitrate_switch=bool(flags & _BRS),
+        error_state_indicator=bool(flags & _ESI),
+        dlc=dlc,
+        data=data,
+        check=False,
+    )
+
+
+def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
+    """Send a frame the wire let through on ``bus`` (the sender's bus on the server).
+
+    On a virtual bus, straight into the other buses' queues, one new message each:
+    ``VirtualBus.send`` deep-copies the message for every receiver (~25 us each, most of the
+    server's time under a flood); for any other interface, ``bus.send``.
+    """
+    queues = getattr(bus, "channel", None)
+    own = getattr(bus, "queue", None)
+    if not isinstance(bus, VirtualBus) or not isinstance(queues, list) or own is None:
+        bus.send(message_of(fields))
+        return
+    if not getattr(bus, "_open", True):
+        raise can.CanOperationError("the client's bus is closed")
+    stamp = time.time()
+    for q in list(queues):
+        if q is own:
+            continue
+        msg = message_of(fields)
+        msg.timestamp, msg.channel, msg.is_rx = stamp, bus.channel_id, True
+        try:
+            q.put_nowait(msg)
+        except queue.Full:  # a client asked for a bounded rx_queue_size: its loss, not a wait
+            pass
+
+
+def pending_of(msg: can.Message) -> Pending:
+    flags = (
+        (_EXTENDED if msg.is_extended_id else 0)
+        | (_REMOTE if msg.is_remote_frame else 0)
+        | (_ERROR if msg.is_error_frame else 0)
+        | (_FD if msg.is_fd else 0)
+        | (_BRS if msg.bitrate_switch else 0)
+        | (_ESI if msg.error_state_indicator else 0)
+    )
+    return pending_frame(msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
+
+
+class ClientQueue:
+    """One client's frames waiting for the wire (lowest id first), and its counts."""
+
+    def __init__(self, name: str, bus: can.BusABC | None, max_pending: int = MAX_CLIENT_PENDING):
+        self.name = name
+        self.bus = bus  # the client's bus on the server: what the wire sends on
+        self.max_pending = max_pending
+        self.heap: list[Pending] = []
+        self.received = 0  # frames read from the client
+        self.sent = 0  # frames the wire put on the bus
+        self.lost = 0  # frames beyond what the bit rate carried (the highest ids)
+        self.send_errors = 0
+
+    def offer(self, frames: list[Pending]) -> None:
+        """Add ``frames`` (the caller holds the wire's lock)."""
+        heap = self.heap
+        self.received += len(frames)
+        for f in frames:
+            heapq.heappush(heap, f)
+        if len(heap) >= 2 * self.max_pending:  # amortised: a sorted list is a heap; cut
+            heap.sort()
+            self.lost += len(heap) - self.max_pending
+            del heap[self.max_pending :]
+
+    def stats(self) -> dict[str, Any]:
+        return {"client": self.name, "received": self.received, "sent": self.sent,
+                "lost": self.lost}  # fmt: skip
+
+
+class Wire:
+    """The bus as the clients' frames reach it: lowest id first across all clients, within
+    ``bitrate``. :meth:`step` is the arbitration (no I/O); :meth:`start` runs it in a thread
+    that sends what wins on the winner's bus."""
+
+    def __init__(self, bitrate: int = DEFAULT_BITRATE, clock: Callable[[], float] = time.monotonic):
+        self.bitrate = bitrate
+        self.clock = clock
+        self.lock = threading.Lock()
+        self.queues: list[ClientQueue] = []
+        self.credit = 0.0  # [bit]
+        self.started = self.last = clock()
+        self.frames = 0  # frames put on the bus
+        self.bits = 0  # their worst-case bits
+        self.lost_gone = 0  # frames still waiting when their client went away
+        self.finished: list[dict[str, Any]] = []  # stats of clients that went away
+        self._work = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def register(self, name: str, bus: can.BusABC | None) -> ClientQueue:
+        q = ClientQueue(name, bus)
+        with self.lock:
+            self.queues.append(q)
+        return q
+
+    def unregister(self, q: ClientQueue) -> None:
+        with self.lock:
+            if q in self.queues:
+                self.queues.remove(q)
+                self.lost_gone += len(q.heap)
+                q.heap.clear()
+                self.finished.append(q.stats())
+
+    def offer(self, q: ClientQueue, frames: list[Pending]) -> None:
+        with self.lock:
+            q.offer(frames)
+        self._work.set()
+
+    def step(self, now: float) -> list[tuple[ClientQueue, Pending]]:
+        """The frames that win the bus between the last step and ``now`` [s], in bus order.
+        Credit accrues only while frames wait (an idle bus banks nothing), at most
+        ``WIRE_MAX_BURST_S`` of it: the wire never carries more than ``bitrate``."""
+        out: list[tuple[ClientQueue, Pending]] = []
+        with self.lock:
+            waiting = [q for q in self.queues if q.heap]
+            if not waiting:
+                self.credit, self.last = 0.0, now
+                return out
+            elapsed = max(0.0, now - self.last)
+            self.last = now
+            self.credit = min(self.credit + elapsed * self.bitrate, self.bitrate * WIRE_MAX_BURST_S)
+            while waiting:
+                q = min(waiting, key=lambda c: c.heap[0])
+                bits = q.heap[0][2]
+                if self.credit < bits:
+                    break
+                self.credit -= bits
+                out.append((q, heapq.heappop(q.heap)))
+                q.sent += 1
+                self.bits += bits
+                if not q.heap:
+                    waiting.remove(q)
+            if not waiting:
+                self.credit = 0.0
+            self.frames += len(out)
+        return out
+
+    def pending(self) -> int:
+        with self.lock:
+            return sum(len(q.heap) for q in self.queues)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if not self.pending():
+                self._work.wait(0.1)
+                self._work.clear()
+                with self.lock:  # an idle bus banks nothing: the credit starts from now
+                    self.credit, self.last = 0.0, self.clock()
+                continue
+            time.sleep(WIRE_PERIOD_S)
+            for q, frame in self.step(self.clock()):
+                if q.bus is None:
+                    continue
+                try:
+                    put_on_bus(q.bus, frame[3])
+                except (can.CanError, ValueError):
+                    q.send_errors += 1
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="sandbot-wire", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._work.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+
+    def stats(self) -> dict[str, Any]:
+        """Counts for the end report: per client (connected or gone) and in all."""
+        with self.lock:
+            clients = [q.stats() for q in self.queues] + list(self.finished)
+        return {
+            "bitrate": self.bitrate,
+            "frames_to_bus": self.frames,
+            "frames_lost": sum(c["lost"] for c in clients) + self.lost_gone,
+            "lost_by_client": {c["client"]: c["lost"] for c in clients if c["lost"]},
+        }

@@ -1,0 +1,305 @@
+"""Issue 10, tick isolation and e-stop first over the served bus: the server's wire.
+
+A client's frames reach the bus through the server's wire: lowest id first across clients,
+within the bit rate; a client that sends more than the bus carries loses its own excess
+(counted, attributed to it); an ESTOP written behind a flood on the same connection
+overtakes it. The served emulator's link never waits. The per-run token. Asserts counts and
+order, never durations (in-process servers on 127.0.0.1, port 0, except the last test).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import random
+import socket
+import time
+
+import can
+import pytest
+from can_remote.protocol import BINARY_MSG_STRUCT
+
+from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
+from firmware.states import Fault, State
+from host_tools import board_link as L
+from host_tools import bus_wire as W
+from host_tools import protocol as hp
+from host_tools.remote_server import RemoteBusServer
+from host_tools.testing import EmulatorProcess
+from host_tools.transports import open_bus
+
+_channels = itertools.count()
+FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
+
+
+def _wait(pred, seconds: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+class RawClient:
+    """A python-can-remote client written by hand, so that a flood is one sendall."""
+
+    def __init__(self, url: str) -> None:
+        where, _, path = url[len("ws://") :].partition("/")
+        host, port = where.split(":")
+        self.sock = socket.create_connection((host, int(port)), timeout=10)
+        self.sock.sendall(
+            f"GET /{path} HTTP/1.1\r\n".encode()
+            + b"Host: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+            b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
+        )
+        reply = b""
+        while b"\r\n\r\n" not in reply:
+            reply += self.sock.recv(4096)
+        assert b" 101 " in reply
+        request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
+        self.sock.sendall(self._frame(0x81, request))
+        got = self.sock.recv(4096)  # the bus response
+        assert b"bus_response" in got
+        host, port = self.sock.getsockname()[:2]
+        self.name = f"{host}:{port}"
+
+    @staticmethod
+    def _frame(opcode: int, payload: bytes) -> bytes:
+        n = len(payload)
+        head = bytes([opcode, 0x80 | n]) if n < 126 else bytes([opcode, 0x80 | 126]) + n.to_bytes(2)
+        mask = b"\x5a\xa5\x0f\xf0"
+        return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+
+    @classmethod
+    def can_frame(cls, arb_id: int, data: bytes) -> bytes:
+        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, len(data), 0) + data
+        return cls._frame(0x82, payload)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _watch(channel: str) -> can.BusABC:
+    return can.Bus(interface="virtual", channel=channel)
+
+
+def test_wire_key_and_lengths_are_the_boards() -> None:
+    rng = random.Random(1)
+    for _ in range(2000):
+        ext = rng.random() < 0.5
+        can_id = rng.randrange(1 << 29 if ext else 1 << 11)
+        rtr = rng.random() < 0.2
+        assert W.arbitration_key(can_id, ext, rtr) == RxArbiter.key(Frame(can_id, b"", ext, rtr))
+    for dlc in range(9):
+        assert W.frame_bits(dlc, False) == FRAME_BITS_WORST[dlc]
+        assert W.frame_bits(dlc, True) == frame_bits_worst_ext(dlc)
+
+
+def test_wire_sends_lowest_id_first_across_clients_within_the_bit_rate() -> None:
+    now = [0.0]
+    wire = W.Wire(125_000, clock=lambda: now[0])
+    flood, operator = wire.register("flood", None), wire.register("operator", None)
+    wire.offer(flood, [W.pending_frame(FLOOD_ID, 0, 8, bytes(8)) for _ in range(5000)])
+    assert flood.lost == 5000 - W.MAX_CLIENT_PENDING  # the lowest 1024 kept
+    wire.offer(operator, [W.pending_frame(0x061, 0, 1, b"\x01")])
+    out = wire.step(now[0])
+    assert out == []  # no time has passed: no bits
+    sent: list[tuple[str, int]] = []
+    for ms in range(1, 201):
+        now[0] = ms / 1000
+        sent += [(q.name, p[3][0]) for q, p in wire.step(now[0])]
+        if ms == 1:
+            assert sent[0] == ("operator", 0x061)  # the heartbeat first, behind 1024 frames
+    bits = sum(W.frame_bits(8, False) for name, _ in sent if name == "flood") + W.frame_bits(
+        1, False
+    )
+    assert bits == wire.bits <= 125_000 * now[0]  # never more than the bit rate
+    assert len(sent) == wire.frames == int(125_000 * 0.2 - W.frame_bits(1, False)) // 135 + 1
+    assert wire.stats()["lost_by_client"] == {"flood": flood.lost}
+    # an idle wire banks nothing: after a pause, one step carries at most WIRE_MAX_BURST_S
+    while wire.pending():
+        now[0] += 0.01
+        wire.step(now[0])
+    now[0] += 10.0
+    wire.step(now[0])
+    wire.offer(operator, [W.pending_frame(0x061, 0, 8, bytes(8)) for _ in range(100)])
+    now[0] += 1.0
+    assert len(wire.step(now[0])) == int(125_000 * W.WIRE_MAX_BURST_S) // 135
+
+
+@pytest.fixture
+def server():  # type: ignore[no-untyped-def]
+    ch = f"wire-{next(_channels)}"
+    with RemoteBusServer("ws://127.0.0.1:0/", "virtual", ch, bitrate=125_000) as srv:
+        srv.channel = ch  # type: ignore[attr-defined]
+        yield srv
+
+
+def test_a_flooding_client_loses_its_own_excess_and_the_operator_nothing(server) -> None:  # type: ignore[no-untyped-def]
+    watcher = _watch(server.channel)
+    flood = RawClient(server.url)
+    operator = open_bus("remote", server.url, timeout=5)
+    try:
+        n = 20_000
+        flood.sock.sendall(b"".join(RawClient.can_frame(FLOOD_ID, bytes(8)) for _ in range(n)))
+        beats = 0
+        seen = {FLOOD_ID: 0, 0x061: 0}
+
+        def drained() -> bool:
+            nonlocal beats
+            if beats < 20:
+                operator.send(hp.build_heartbeat(beats))
+                beats += 1
+            while (m := watcher.recv(0)) is not None:
+                seen[m.arbitration_id] = seen.get(m.arbitration_id, 0) + 1
+            stats = server.stats()
+            read = sum(q.received for q in server.wire.queues)
+            return (
+                beats == 20
+                and read == n + 20
+                and seen[0x061] == 20
+                and stats["frames_to_bus"] == sum(seen.values())
+            )
+
+        assert _wait(lambda: drained() and server.wire.pending() == 0, 60)
+        stats = server.stats()
+        lost = stats["lost_by_client"]
+        assert set(lost) == {flood.name}  # the loss is the flooder's, and only the flooder's
+        assert lost[flood.name] + seen[FLOOD_ID] == n  # every frame accounted for
+        assert seen[0x061] == 20  # every heartbeat of the operator reached the bus
+        # what crossed was within the bit rate (worst-case lengths) since the wire started
+        assert server.wire.bits <= 125_000 * (time.monotonic() - server.wire.started)
+    finally:
+        flood.close()
+        operator.shutdown()
+        watcher.shutdown()
+
+
+def test_an_estop_overtakes_a_flood_on_the_same_connection(server) -> None:  # type: ignore[no-untyped-def]
+    watcher = _watch(server.channel)
+    client = RawClient(server.url)
+    try:
+        n = 10_000
+        estop = hp.build_estop(seq=7)
+        flood = b"".join(RawClient.can_frame(FLOOD_ID, bytes(8)) for _ in range(n))
+        client.sock.sendall(flood + RawClient.can_frame(estop.arbitration_id, bytes(estop.data)))
+        before = 0
+        got = None
+        deadline = time.monotonic() + 60
+        while got is None and time.monotonic() < deadline:
+            m = watcher.recv(0.1)
+            if m is None:
+                continue
+            if m.arbitration_id == estop.arbitration_id:
+                got = m
+            else:
+                before += 1
+        assert got is not None and bytes(got.data) == bytes(estop.data)
+        # it overtook what the wire had not yet sent: at 125 kbit/s the server read the whole
+        # stream long before the wire could carry even a fraction of it
+        assert before < n // 2
+    finally:
+        client.close()
+        watcher.shutdown()
+
+
+def test_the_emulators_link_never_waits_and_counts_what_it_loses() -> None:
+    ours, theirs = socket.socketpair()
+    try:
+        link = L.LinkBus(ours)
+        assert ours.gettimeout() == 0.0  # non-blocking: no call can wait on the socket
+        msg = can.Message(arbitration_id=0x091, data=bytes(8), is_extended_id=False)
+        errors = 0
+        for _ in range(100_000):  # nobody reads: the kernel buffer, then ours, fill up
+            try:
+                link.send(msg)
+            except can.CanOperationError:
+                errors += 1
+        assert errors == link.tx_dropped > 0
+        assert len(link._out) <= L.MAX_OUT_BYTES
+        # a record and a half arrive: one frame now, the rest when it is complete
+        rec = L.pack(can.Message(arbitration_id=0x061, data=b"\x05", is_extended_id=False))
+        theirs.sendall(rec + rec[:6])
+        first = link.recv(0)
+        assert first is not None and first.arbitration_id == 0x061 and bytes(first.data) == b"\x05"
+        assert link.recv(0) is None
+        theirs.sendall(rec[6:])
+        assert link.recv(0) is not None
+        # another thread's frames are handed over, and written by the owner's next call
+        link2_ours, link2_theirs = socket.socketpair()
+        link2 = L.LinkBus(link2_ours)
+        sender = link2.sender()
+        sender.send(msg)
+        sender.shutdown()
+        assert link2.tx_frames == 0
+        link2.recv(0)
+        assert link2.tx_frames == 1 and len(link2_theirs.recv(100)) == L.RECORD.size
+        link2.shutdown()
+        link2_theirs.close()
+        link.shutdown()
+    finally:
+        theirs.close()
+
+
+def test_a_token_is_required_when_given() -> None:
+    ch = f"wire-token-{next(_channels)}"
+    with RemoteBusServer("ws://127.0.0.1:0/", "virtual", ch, token="s3cret-token") as srv:
+        assert srv.url.endswith("/s3cret-token")
+        bare = srv.url.rsplit("/", 1)[0] + "/"
+        with pytest.raises(ConnectionError, match="403|token"):
+            open_bus("remote", bare, timeout=5)
+        with pytest.raises(ConnectionError, match="403|token"):
+            open_bus("remote", bare + "wrong-token", timeout=5)
+        with pytest.raises(AssertionError):  # python-can-remote asserts the status is 101
+            can.Bus(interface="remote", channel=bare)
+        assert srv.stats()["connections_refused"] == 3
+        with open_bus("remote", srv.url, timeout=5) as ours:  # the URL with the token works
+            ours.send(hp.build_heartbeat(1))
+        stock = can.Bus(interface="remote", channel=srv.url)  # and so does a stock client
+        stock.shutdown()
+        assert srv.stats()["connections_refused"] == 3
+
+
+@pytest.mark.slow
+def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> None:
+    from firmware.config import PRESETS
+    from host_tools.client import SandbotClient
+
+    p = EmulatorProcess("--duration", "60", "--token", "auto", "--terrain", "none")
+    try:
+        assert p.ready["token_required"] and len(p.url.rsplit("/", 1)[1]) >= 16
+        with pytest.raises(ConnectionError):
+            open_bus("remote", p.url.rsplit("/", 1)[0] + "/", timeout=5)
+        stuck = open_bus("remote", p.url, timeout=5)  # never reads
+        flood = RawClient(p.url)
+        bus = open_bus("remote", p.url, node_id=1, timeout=5)
+        try:
+            with SandbotClient(bus) as c:
+                c.set_gait(PRESETS["sgk"])
+                c.start()
+                c.wait_state(State.RUN, timeout=5.0)
+                junk = b"".join(RawClient.can_frame(FLOOD_ID, bytes(8)) for _ in range(5000))
+                try:
+                    for _ in range(20):  # 100,000 frames for the board, far more than the bus
+                        flood.sock.sendall(junk)
+                except OSError:
+                    pass  # the server may drop the flooder: it never reads either
+                for _ in range(20):  # STATUS at 10 Hz: two seconds of them, all RUN
+                    status = c.wait_status(timeout=5.0)
+                    assert status.state == State.RUN and status.faults == Fault.NONE
+        finally:
+            bus.shutdown()
+            flood.close()
+            stuck.shutdown()
+        code, out = p.stop()
+        assert code == 0
+        end = json.loads(out.strip().splitlines()[-1])
+        served = end["served"]
+        assert set(served["lost_by_client"]) == {flood.name}  # only the flooder lost frames
+        assert served["lost_by_client"][flood.name] > 0
+        assert served["connections_refused"] == 1
+        assert "lost" in p.stderr
+    finally:
+        p.stop()
