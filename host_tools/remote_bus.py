@@ -12,6 +12,9 @@ frozen server's close frame. :class:`SandbotRemoteBus` is the same bus with:
 - sends bounded by ``timeout`` (a server that stopped reading is a lost bus);
 - loss detection: once the connection fails, :attr:`lost` is set (with :attr:`lost_reason`),
   ``recv`` returns None and ``send`` raises :class:`can.CanOperationError`;
+- reads in chunks (:class:`host_tools.ws_frames.FrameReader`: one ``recv`` for all the
+  frames the socket holds; upstream makes several per frame), so a client that has fallen
+  behind catches up several times faster;
 - a ``shutdown()`` that waits at most ``min(timeout, 1 s)`` for the server's close frame and
   always ends with the bus marked shut down (no "was not properly shut down" later).
 
@@ -22,17 +25,34 @@ from __future__ import annotations
 
 import base64
 import http.client
+import json
 import os
+import select
 import ssl
+import struct
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import can
 from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
-from can_remote.protocol import RemoteError, RemoteProtocolBase
+from can_remote.protocol import (
+    BINARY_MESSAGE_TYPE,
+    BINARY_MSG_STRUCT,
+    IS_BRS,
+    IS_ERROR_FRAME,
+    IS_ESI,
+    IS_EXTENDED_ID,
+    IS_FD,
+    IS_REMOTE_FRAME,
+    RemoteError,
+    RemoteProtocolBase,
+)
 from can_remote.websocket import WebSocket, WebsocketClosed, get_accept_key
+
+from host_tools.ws_frames import BINARY, CLOSE, PING, PONG, TEXT, FrameReader
 
 PROTOCOLS = ["can.binary+json.v1", "can.json.v1"]
 #: [s] longest wait for the server's close frame in shutdown()
@@ -150,6 +170,21 @@ class _TimedProtocol(RemoteClientProtocol):
         self.channel_info = f"{event['payload']['channel_info']} on {websocket.url}"
 
 
+def _binary_message(ts: float, arb_id: int, dlc: int, flags: int, data: bytes) -> can.Message:
+    return can.Message(
+        timestamp=ts,
+        arbitration_id=arb_id,
+        dlc=dlc,
+        is_extended_id=bool(flags & IS_EXTENDED_ID),
+        is_remote_frame=bool(flags & IS_REMOTE_FRAME),
+        is_error_frame=bool(flags & IS_ERROR_FRAME),
+        is_fd=bool(flags & IS_FD),
+        bitrate_switch=bool(flags & IS_BRS),
+        error_state_indicator=bool(flags & IS_ESI),
+        data=data,
+    )
+
+
 class SandbotRemoteBus(RemoteBus):
     """A python-can-remote client bus; see the module docstring for what differs upstream."""
 
@@ -184,6 +219,8 @@ class SandbotRemoteBus(RemoteBus):
             raise
         ws.socket.settimeout(timeout)  # bounds every send; reads wait in select() first
         self.socket = ws.socket
+        self._reader = FrameReader(ws.socket)
+        self._ready: deque[can.Message] = deque()
         self.channel_info = self.remote_protocol.channel_info
         self.channel = channel
         can.BusABC.__init__(self, channel)
@@ -194,16 +231,46 @@ class SandbotRemoteBus(RemoteBus):
             self.lost.set()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self._ready:
+            return self._ready.popleft()
         if self.lost.is_set():
             time.sleep(min(timeout if timeout is not None else 0.1, 0.1))
             return None
+        deadline = None if timeout is None else time.monotonic() + timeout
         try:
-            return super().recv(timeout)
-        except RemoteError:
-            return None  # the server reported an error on its side; the link is still up
+            while not self._ready:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                pending = isinstance(self.socket, ssl.SSLSocket) and self.socket.pending()
+                if not pending and not select.select([self.socket], [], [], left)[0]:
+                    return None
+                self._read_chunk()
         except _BROKEN as exc:
             self._lose(exc)
             return None
+        return self._ready.popleft()
+
+    def _read_chunk(self) -> None:
+        """What the socket holds, cut into frames (one ``recv``; upstream reads each frame
+        with several): CAN frames queued, a ping answered, the server's error events
+        dropped (the link is still up), a close raised as WebsocketClosed."""
+        ws = self.remote_protocol._ws
+        for opcode, payload in self._reader.read():
+            if opcode == BINARY:
+                if len(payload) >= 15 and payload[0] == BINARY_MESSAGE_TYPE:
+                    ts, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
+                    self._ready.append(_binary_message(ts, arb_id, dlc, flags, payload[15:]))
+            elif opcode == TEXT:
+                try:
+                    event = json.loads(payload)
+                    if isinstance(event, dict) and event.get("type") == "message":
+                        self._ready.append(can.Message(**event["payload"]))
+                except (ValueError, TypeError, KeyError):
+                    pass  # not a frame: the server's error events, or junk
+            elif opcode == PING:
+                ws.send_frame(PONG, payload)
+            elif opcode == CLOSE:
+                status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
+                raise WebsocketClosed(status, "")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.lost.is_set():

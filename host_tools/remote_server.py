@@ -57,11 +57,10 @@ from host_tools.transports import (
     acceptance_filters,
     parse_serve_url,
 )
+from host_tools.ws_frames import MAX_MESSAGE_BYTES, FrameReader, unmask
 
 WebsocketClosed = _remote_websocket.WebsocketClosed
 
-#: [bytes] largest websocket message a client may send (a CAN frame event is < 300 bytes)
-MAX_MESSAGE_BYTES = 64 * 1024
 #: frames waiting for one client before it counts as not reading and is dropped
 MAX_CLIENT_BACKLOG = 50_000
 #: [s] longest a send to one client may block (its socket buffer full) before it is dropped
@@ -72,67 +71,10 @@ CLIENT_SEND_BUFFER = 128 * 1024
 MIN_PERIOD_S = 0.001
 #: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
 MAX_PERIODIC_BIT_S = 100_000
-#: [bytes] read from a client's socket at once
-READ_CHUNK = 64 * 1024
 _WS_OPCODE_MASK = 0b1111  # low nibble of a websocket frame's first byte
 _TEXT, _BINARY, _CLOSE, _PING, _PONG = 0x1, 0x2, 0x8, 0x9, 0xA
 #: clients the server dropped for not reading, in this process (each also said on stderr)
 DROPPED_CLIENTS = [0]
-
-
-def _unmask(data: bytes | bytearray, mask: bytes | bytearray) -> bytes:
-    n = len(data)
-    if not n:
-        return b""
-    key = (bytes(mask) * (n // 4 + 1))[:n]
-    return (int.from_bytes(data, "big") ^ int.from_bytes(key, "big")).to_bytes(n, "big")
-
-
-class FrameReader:
-    """Websocket frames from ``sock``, read in chunks: each :meth:`read` is one ``recv`` and
-    returns the complete frames it finished, as ``(opcode, payload)`` (unmasked). A frame
-    header announcing more than ``max_bytes`` closes the connection (1009) before anything
-    is allocated; the partial-frame buffer never holds more than one frame."""
-
-    def __init__(self, sock: socket.socket, max_bytes: int = MAX_MESSAGE_BYTES) -> None:
-        self.sock = sock
-        self.max_bytes = max_bytes
-        self.buf = bytearray()
-
-    def read(self) -> list[tuple[int, bytes]]:
-        chunk = self.sock.recv(READ_CHUNK)
-        if not chunk:
-            raise WebsocketClosed(1006, "Socket closed unexpectedly")
-        buf = self.buf
-        buf += chunk
-        out = []
-        pos, n = 0, len(buf)
-        while n - pos >= 2:
-            b1, b2 = buf[pos], buf[pos + 1]
-            length, head = b2 & 0x7F, pos + 2
-            if length == 126:
-                if n - head < 2:
-                    break
-                (length,) = struct.unpack_from(">H", buf, head)
-                head += 2
-            elif length == 127:
-                if n - head < 8:
-                    break
-                (length,) = struct.unpack_from(">Q", buf, head)
-                head += 8
-            if length > self.max_bytes:
-                raise WebsocketClosed(1009, f"message of {length} bytes > {self.max_bytes}")
-            start = head + 4 if b2 & 0x80 else head
-            end = start + length
-            if end > n:
-                break
-            payload = (
-                _unmask(buf[start:end], buf[head:start]) if b2 & 0x80 else bytes(buf[start:end])
-            )
-            out.append((b1 & _WS_OPCODE_MASK, payload))
-            pos = end
-        del buf[:pos]
-        return out
 
 
 def _read_frame(self: Any) -> tuple[int, bytearray]:
@@ -152,7 +94,7 @@ def _read_frame(self: Any) -> tuple[int, bytearray]:
         raise WebsocketClosed(1009, f"message of {length} bytes > {MAX_MESSAGE_BYTES}")
     mask = self._read_exactly(4) if mask_used else b""
     data = self._read_exactly(length)
-    return opcode, bytearray(_unmask(data, mask)) if mask_used else data
+    return opcode, bytearray(unmask(data, mask)) if mask_used else data
 
 
 def _set_send_timeout(sock: Any, seconds: float) -> None:

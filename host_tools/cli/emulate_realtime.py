@@ -129,11 +129,16 @@ def warm_up_kernels(terrain: str = "none") -> None:
         host.shutdown()
 
 
-#: run by the server's child process: argv = [url, options as JSON]; stdin: "stats" lines
+#: niceness of the server's process: a client flooding the server costs the server's CPU
+#: time (it must read the whole stream to find an e-stop in it), not the tick's
+SERVER_NICE = int(os.environ.get("SANDBOT_SERVER_NICE", "10"))
+#: run by the server's child process: argv = [url, options as JSON, niceness]; stdin: "stats" lines
 _SERVER_MAIN = """
 import json, signal, socket, sys
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the emulator decides
 sys.setswitchinterval(0.001)  # the wire and the link wait less behind a flooding reader
+import os
+os.nice(int(sys.argv[3]))  # SERVER_NICE: under a flood the tick, not the server, gets the CPU
 from host_tools.remote_server import serve_in_child
 serve_in_child(sys.argv[1], json.loads(sys.argv[2]))
 """
@@ -171,7 +176,7 @@ class ServerProcess:
             options["link_fd"], options["nodes"] = theirs.fileno(), list(link_nodes)
             fds = (theirs.fileno(),)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options)],
+            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options), str(SERVER_NICE)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
