@@ -10,9 +10,11 @@ Two conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://
   for it), and a client flooding random standard frames as fast as it can (ids 0x100..0x7FF:
   other nodes' and unassigned types, what a fuzzer sends).
 
-The emulator's end report gives the tick lateness p50 / p99 / max and resyncs; the server's
-stderr says whether it dropped the client that stopped reading; the flood's rate is
-printed. On a shared 2-core machine the figures depend on what else runs.
+The emulator's end report gives the tick lateness p50 / p99 / max and resyncs, the frames
+that reached the emulator (received) and, where the server reports it, the flood's frames
+the server's wire lost (more than the bit rate carries) and the CPU time the emulator's own
+process used (cpu s: the tick's work, apart from waiting for a CPU); the server's stderr says whether it
+dropped the client that stopped reading; the flood's rate is printed. On a shared 2-core machine the figures depend on what else runs.
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ def run(seconds: float, abusive: bool) -> dict[str, Any]:
     end = json.loads(out.strip().splitlines()[-1])
     end["flood_frames_per_s"] = round(sent[0] / wall) if abusive else 0
     end["server_dropped_clients"] = err.count("dropped a client that stopped reading")
+    end["server_lost_frames"] = end.get("served", {}).get("frames_lost", 0)
     return end
 
 
@@ -94,12 +97,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     a = ap.parse_args()
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
-          f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s}")  # fmt: skip
+          f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s}")  # fmt: skip
     for name, abusive in (("quiet", False), ("abusive", True)):
         r = run(a.seconds, abusive)
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
               f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
-              f"{r['server_dropped_clients']:7d} {r['frames_received']:9d}")  # fmt: skip
+              f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "
+              f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f}")  # fmt: skip
     print(f"load average {os.getloadavg()}")
 
 

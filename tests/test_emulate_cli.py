@@ -174,3 +174,21 @@ def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(
         cli, ["--lockstep", "--duration", "0.005", "--serve", server.url, "--json"]
     )
     assert r.exit_code == 0, r.output  # the port is free again
+
+
+def test_a_token_is_checked_and_printed_with_the_url(clean_can_env: None) -> None:
+    r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--token", "short"])
+    assert r.exit_code == 2 and "8..128" in r.output
+    r = CliRunner().invoke(
+        cli,
+        ["--lockstep", "--duration", "0.005", "--serve", "ws://127.0.0.1:0/", "--json",
+         "--token", "auto", "--terrain", "none"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    lines = [json.loads(line) for line in r.output.splitlines() if line.startswith("{")]
+    ready, end = lines[0], lines[-1]
+    token = ready["serve"].rsplit("/", 1)[1]
+    assert ready["token_required"] and len(token) >= 16
+    # the end report says what the server counted (nobody joined: nothing lost or refused)
+    assert end["served"]["frames_lost"] == 0 and end["served"]["connections_refused"] == 0
+    assert end["cpu_s"] >= 0

@@ -8,9 +8,13 @@ A configured ``remote`` bus is refused while serving (the emulator would serve i
 client); pass ``--interface virtual`` or ``--no-serve``. With ``--serve`` (the default) a
 python-can-remote server on ``ws://127.0.0.1:54701/`` shares that bus, so the ``sandbot``
 CLI, ``can_logger -i remote -c ws://127.0.0.1:54701/`` and ``cantools monitor`` join it.
+Clients' frames reach the bus lowest id first within the bit rate (what a client sends
+beyond it is its own loss, counted in the end report's ``served``); ``--token auto`` (or
+``--token TOKEN``) serves only clients whose URL path is the token, printed with the URL.
 The server binds loopback only and runs in a child process, so that its threads never hold
 the GIL the control tick needs (a virtual bus then lives in that child, and the emulator
-joins it as one more client); see ``emulate_realtime``. Ctrl-C or SIGTERM stops cleanly
+joins it over a non-blocking socket pair, ``host_tools.board_link``); see
+``emulate_realtime``. Ctrl-C or SIGTERM stops cleanly
 (exit 0).
 """
 
@@ -280,6 +284,7 @@ def cli(
             remaining = duration
             with realtime_settings() if realtime else contextlib.nullcontext():
                 t0 = time.perf_counter()  # after the settings' GC pass, as the ticks' clock
+                cpu0 = time.process_time()
                 while not stop.is_set() and (remaining is None or remaining > 0):
                     chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
                     if realtime:
@@ -297,6 +302,7 @@ def cli(
                     if remaining is not None:
                         remaining -= chunk
             wall = time.perf_counter() - t0
+            cpu = time.process_time() - cpu0
             end = {
                 "event": "stopped",
                 "ticks": ticks,
@@ -310,6 +316,9 @@ def cli(
                 "resyncs": resyncs,
                 "frames_sent": emu.bridge.tx_frames,
                 "frames_received": emu.bridge.rx_frames,
+                # [s] CPU time of the emulator's own process over the run (its threads; not
+                # the server's process): the work the tick did, apart from waiting for a CPU
+                "cpu_s": round(cpu, 3),
             }
             if server is not None:
                 served = server.stats()

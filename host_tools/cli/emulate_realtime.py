@@ -10,8 +10,8 @@ a probe timed clock_nanosleep's wake-up apart from the moment Python had the GIL
   they compete with the tick thread for the GIL, which it gives up at every sleep and every
   (nogil) kernel call: beside a CPU-bound process, waits of up to the 5 ms switch interval
   to get it back. :class:`ServerProcess` runs the server in a child process; the emulator
-  joins it as one remote client, whose bus is read and written from the tick thread only, so
-  the emulator's process has no other thread.
+  joins it over a non-blocking socket pair (:mod:`host_tools.board_link`) read and written
+  from the tick thread only, which never waits on it.
 - a full garbage collection of the ~140k objects the imports leave holds the GIL 50-100 ms;
   :func:`realtime_settings` freezes them first.
 - the OS: on a busy machine a woken thread waits for a CPU. :func:`set_thread_slice` asks
@@ -129,16 +129,11 @@ def warm_up_kernels(terrain: str = "none") -> None:
         host.shutdown()
 
 
-#: niceness of the server's process: a client flooding the server costs the server's CPU
-#: time (it must read the whole stream to find an e-stop in it), not the tick's
-SERVER_NICE = int(os.environ.get("SANDBOT_SERVER_NICE", "10"))
-#: run by the server's child process: argv = [url, options as JSON, niceness]; stdin: "stats" lines
+#: run by the server's child process: argv = [url, options as JSON]; stdin: "stats" lines
 _SERVER_MAIN = """
 import json, signal, socket, sys
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the emulator decides
 sys.setswitchinterval(0.001)  # the wire and the link wait less behind a flooding reader
-import os
-os.nice(int(sys.argv[3]))  # SERVER_NICE: under a flood the tick, not the server, gets the CPU
 from host_tools.remote_server import serve_in_child
 serve_in_child(sys.argv[1], json.loads(sys.argv[2]))
 """
@@ -176,7 +171,7 @@ class ServerProcess:
             options["link_fd"], options["nodes"] = theirs.fileno(), list(link_nodes)
             fds = (theirs.fileno(),)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options), str(SERVER_NICE)],
+            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,

@@ -1,0 +1,147 @@
+"""What a flood costs the served bus: reading frames, and the server under a raw flood.
+
+    python benchmarks/bench_served_flood.py [--frames 100000] [--seconds 5]
+
+1. The same ``--frames`` binary CAN frames (python-can-remote's ``can.binary+json.v1``,
+   masked as a client sends them) read through a socket pair by python-can-remote's own
+   ``recv()`` and by :class:`host_tools.ws_frames.FrameReader`: us per frame.
+2. :class:`~host_tools.cli.emulate_realtime.ServerProcess` (1 Mbit/s, with the emulator's
+   link, read here) flooded for ``--seconds`` by a client writing pre-built frames as fast as
+   its socket takes them: the rate, the server process's CPU share (from /proc, Linux) and
+   per frame read, what the wire put on the bus, what it lost, what crossed the link.
+
+Prints, asserts nothing; on a shared machine the figures depend on what else runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import threading
+import time
+
+from can_remote.protocol import BINARY_MSG_STRUCT, RemoteProtocolBase
+from can_remote.websocket import WebSocket
+
+import host_tools.remote_server  # noqa: F401  (the server's patches, as it runs)
+from host_tools.board_link import LinkBus
+from host_tools.cli.emulate_realtime import ServerProcess
+from host_tools.ws_frames import FrameReader
+
+MASK = b"\x5a\xa5\x0f\xf0"
+
+
+def ws_frame(opcode: int, payload: bytes) -> bytes:
+    n = len(payload)
+    head = bytes([opcode, 0x80 | n]) if n < 126 else bytes([opcode, 0xFE]) + n.to_bytes(2, "big")
+    return head + MASK + bytes(b ^ MASK[i % 4] for i, b in enumerate(payload))
+
+
+def can_frame(arb_id: int, data: bytes) -> bytes:
+    return ws_frame(0x82, b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, len(data), 0) + data)
+
+
+def flood_blob(n: int) -> bytes:
+    return b"".join(can_frame(0x100 + (i % 0x700), bytes(i % 9)) for i in range(n))
+
+
+def readers(n: int) -> None:
+    blob = flood_blob(n)
+    for name in ("python-can-remote recv()", "FrameReader"):
+        a, b = socket.socketpair()
+
+        def feed(s: socket.socket = b) -> None:
+            s.sendall(blob)
+            s.shutdown(socket.SHUT_WR)
+
+        t = threading.Thread(target=feed)
+        t.start()
+        t0 = time.perf_counter()
+        got = 0
+        if name.startswith("python"):
+            proto = RemoteProtocolBase(WebSocket(None, "can.binary+json.v1", sock=a))
+            while got < n:
+                proto.recv()
+                got += 1
+        else:
+            reader = FrameReader(a)
+            while got < n:
+                got += len(reader.read())
+        dt = time.perf_counter() - t0
+        t.join()
+        a.close()
+        b.close()
+        print(f"{name:26s} {1e6 * dt / n:6.2f} us/frame ({n / dt:,.0f} frames/s)")
+
+
+def _cpu_s(pid: int) -> float:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def handshake(url: str) -> socket.socket:
+    where = url[len("ws://") :].split("/")[0]
+    host, port = where.split(":")
+    s = socket.create_connection((host, int(port)), timeout=10)
+    s.sendall(
+        b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
+    )
+    reply = b""
+    while b"\r\n\r\n" not in reply:
+        reply += s.recv(4096)
+    s.sendall(
+        ws_frame(0x81, json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode())
+    )
+    s.recv(4096)
+    return s
+
+
+def server_flood(seconds: float) -> None:
+    srv = ServerProcess("ws://127.0.0.1:0/", "virtual", "bench-flood", link_nodes=[1])
+    assert srv.link is not None
+    link = LinkBus(srv.link)
+    flood = handshake(srv.url)
+    blob = flood_blob(20_000)
+    stop = time.monotonic() + seconds
+    crossed = [0]
+
+    def drain() -> None:  # the emulator's side of the link, as its tick would read it
+        while time.monotonic() < stop + 0.5:
+            while link.recv(0) is not None:
+                crossed[0] += 1
+            time.sleep(0.001)
+
+    th = threading.Thread(target=drain)
+    th.start()
+    c0, t0, sent = _cpu_s(srv.proc.pid), time.monotonic(), 0
+    while time.monotonic() < stop:
+        flood.sendall(blob)
+        sent += 20_000
+    dt = time.monotonic() - t0
+    cpu = _cpu_s(srv.proc.pid) - c0
+    th.join()
+    stats = srv.stats()
+    flood.close()
+    link.shutdown()
+    srv.close()
+    print(f"raw flood {sent / dt:,.0f} frames/s for {dt:.1f} s: server CPU {100 * cpu / dt:.0f} % "
+          f"({1e6 * cpu / sent:.1f} us per frame read); wire put {stats['frames_to_bus']:,} on "
+          f"the bus, lost {stats['frames_lost']:,}; {crossed[0]:,} crossed the link")  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=100_000)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    a = ap.parse_args()
+    readers(a.frames)
+    server_flood(a.seconds)
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
