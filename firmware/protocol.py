@@ -276,14 +276,26 @@ def pack(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:
                 f"{layout.name}.{sig.name}: raw {raw} outside [{sig.bits_min}, {sig.bits_max}]"
             )
     out = np.zeros(8, np.int64)
-    pack_payload(
-        np.array([sig.start for sig in layout.signals], np.int64),
-        np.array([sig.length for sig in layout.signals], np.int64),
-        np.array(raws, np.int64),
-        layout.dlc,
-        out,
-    )
+    start, length = _field_arrays(layout)
+    pack_payload(start, length, np.array(raws, np.int64), layout.dlc, out)
     return bytes(out[: layout.dlc].astype(np.uint8))
+
+
+#: id(layout) -> (layout, start, length): built once per layout (the arrays cost more than
+#: the packing; the board packs one CMD_ACK per command)
+_FIELDS: dict[int, tuple[MessageLayout, np.ndarray, np.ndarray]] = {}
+
+
+def _field_arrays(layout: MessageLayout) -> tuple[np.ndarray, np.ndarray]:
+    got = _FIELDS.get(id(layout))
+    if got is None or got[0] is not layout:
+        got = (
+            layout,
+            np.array([sig.start for sig in layout.signals], np.int64),
+            np.array([sig.length for sig in layout.signals], np.int64),
+        )
+        _FIELDS[id(layout)] = got
+    return got[1], got[2]
 
 
 def unpack(layout: MessageLayout, data: bytes | bytearray) -> tuple[int, ...]:
@@ -314,12 +326,26 @@ def _variant_of(layout: MessageLayout, names: set[str]) -> tuple[SignalLayout, .
 def pack_named(layout: MessageLayout, raws: dict[str, int]) -> bytes:
     """Like :func:`pack`, with raw values by signal name (signals not named are 0). For a
     multiplexed message the named signals pick the variant, and the multiplexer is set."""
-    signals = _variant_of(layout, set(raws))
+    key = (id(layout), frozenset(raws))
+    got = _VARIANTS.get(key)
+    if got is None or got[0] is not layout:
+        signals = _variant_of(layout, set(raws))
+        mux = None
+        if layout.multiplexer is not None:
+            mux = next((s.mux for s in signals if s.mux is not None), 0)
+        got = (layout, dataclasses.replace(layout, signals=signals), mux)
+        _VARIANTS[key] = got
+    _, sub, mux = got
     values = dict(raws)
-    if layout.multiplexer is not None:
-        values[layout.multiplexer] = next((s.mux for s in signals if s.mux is not None), 0)
-    sub = dataclasses.replace(layout, signals=signals)
-    return pack(sub, [values.get(sig.name, 0) for sig in signals])
+    if mux is not None:
+        assert layout.multiplexer is not None
+        values[layout.multiplexer] = mux
+    return pack(sub, [values.get(sig.name, 0) for sig in sub.signals])
+
+
+#: (id(layout), signal names) -> (layout, the variant's layout, multiplexer value): the
+#: variant and its layout are the same every time for the same names
+_VARIANTS: dict[tuple[int, frozenset[str]], tuple[MessageLayout, MessageLayout, int | None]] = {}
 
 
 def unpack_named(layout: MessageLayout, data: bytes | bytearray) -> dict[str, int]:
