@@ -57,7 +57,17 @@ from host_tools.transports import (
     acceptance_filters,
     parse_serve_url,
 )
-from host_tools.ws_frames import MAX_MESSAGE_BYTES, FrameReader, unmask
+from host_tools.ws_frames import (
+    BINARY,
+    CLOSE,
+    MAX_MESSAGE_BYTES,
+    OPCODE_MASK,
+    PING,
+    PONG,
+    TEXT,
+    FrameReader,
+    unmask,
+)
 
 WebsocketClosed = _remote_websocket.WebsocketClosed
 
@@ -71,8 +81,6 @@ CLIENT_SEND_BUFFER = 128 * 1024
 MIN_PERIOD_S = 0.001
 #: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
 MAX_PERIODIC_BIT_S = 100_000
-_WS_OPCODE_MASK = 0b1111  # low nibble of a websocket frame's first byte
-_TEXT, _BINARY, _CLOSE, _PING, _PONG = 0x1, 0x2, 0x8, 0x9, 0xA
 #: clients the server dropped for not reading, in this process (each also said on stderr)
 DROPPED_CLIENTS = [0]
 
@@ -83,7 +91,7 @@ def _read_frame(self: Any) -> tuple[int, bytearray]:
     allocating it (upstream allocates whatever the header claims: 256 MiB on a forged
     header). Closes with 1009 (message too big)."""
     b1, b2 = self._read_exactly(2)
-    opcode = b1 & _WS_OPCODE_MASK
+    opcode = b1 & OPCODE_MASK
     mask_used = b2 & 0x80
     length = b2 & 0x7F
     if length == 126:
@@ -210,17 +218,17 @@ def _receive_from_client(self: Any) -> None:
     while self.running:
         frames: list[Pending] = []
         for opcode, payload in reader.read():
-            if opcode == _BINARY:
+            if opcode == BINARY:
                 if len(payload) >= 15 and payload[0] == BINARY_MESSAGE_TYPE:
                     _, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
                     frames.append(pending_frame(arb_id, flags, dlc, payload[15:]))
-            elif opcode == _TEXT:
+            elif opcode == TEXT:
                 frame = _event(self, payload)
                 if frame is not None:
                     frames.append(frame)
-            elif opcode == _PING:
-                self._ws.send_frame(_PONG, payload)
-            elif opcode == _CLOSE:
+            elif opcode == PING:
+                self._ws.send_frame(PONG, payload)
+            elif opcode == CLOSE:
                 status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
                 if frames:
                     wire.offer(queue, frames)

@@ -18,7 +18,7 @@ from can_remote.websocket import WebsocketClosed
 MAX_MESSAGE_BYTES = 64 * 1024
 #: [bytes] read from a socket at once
 READ_CHUNK = 64 * 1024
-_WS_OPCODE_MASK = 0b1111  # low nibble of a websocket frame's first byte
+OPCODE_MASK = 0b1111  # low nibble of a websocket frame's first byte
 TEXT, BINARY, CLOSE, PING, PONG = 0x1, 0x2, 0x8, 0x9, 0xA
 
 
@@ -71,7 +71,7 @@ class FrameReader:
             payload = (
                 unmask(buf[start:end], buf[head:start]) if b2 & 0x80 else bytes(buf[start:end])
             )
-            out.append((b1 & _WS_OPCODE_MASK, payload))
+            out.append((b1 & OPCODE_MASK, payload))
             pos = end
         del buf[:pos]
         return out
