@@ -1,6 +1,6 @@
 """E-stop latency behind a flood on the same remote connection (prints, asserts nothing).
 
-    python benchmarks/bench_estop_remote.py [--frames 150000]
+    python benchmarks/bench_estop_remote.py [--frames 150000] [--rt-priority N]
 
 Starts ``sandbot emulate`` (real time, served on a free loopback port), writes ``--frames``
 GAIT_CMD frames for node 1 as fast as the connection takes them, then an ESTOP, and prints
@@ -26,9 +26,13 @@ from host_tools.transports import open_bus
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=150_000)
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="pass --rt-priority to sandbot emulate (SCHED_FIFO, if permitted)")  # fmt: skip
     a = ap.parse_args()
     cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--interface", "virtual",
            "--serve", "ws://127.0.0.1:0/", "--json", "--duration", "120"]  # fmt: skip
+    if a.rt_priority is not None:
+        cmd += ["--rt-priority", str(a.rt_priority)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     url = json.loads(proc.stdout.readline())["serve"]

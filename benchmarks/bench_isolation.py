@@ -1,6 +1,6 @@
 """Tick isolation of ``sandbot emulate`` from misbehaving clients (prints, asserts nothing).
 
-    python benchmarks/bench_isolation.py [--seconds 20]
+    python benchmarks/bench_isolation.py [--seconds 20] [--rt-priority N]
 
 Two conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://127.0.0.1:0/
 --json --duration S`` (real time, one node) in a child process:
@@ -35,18 +35,18 @@ import can
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _emulate(seconds: float) -> subprocess.Popen[str]:
+def _emulate(seconds: float, extra: list[str]) -> subprocess.Popen[str]:
     env = dict(os.environ, PYTHONPATH=str(REPO))
     cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--interface", "virtual",
-           "--serve", "ws://127.0.0.1:0/", "--json", "--duration", str(seconds)]  # fmt: skip
+           "--serve", "ws://127.0.0.1:0/", "--json", "--duration", str(seconds), *extra]  # fmt: skip
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=env, cwd=REPO)  # fmt: skip
 
 
-def run(seconds: float, abusive: bool) -> dict[str, Any]:
+def run(seconds: float, abusive: bool, extra: list[str] | None = None) -> dict[str, Any]:
     from host_tools.transports import open_bus
 
-    proc = _emulate(seconds)
+    proc = _emulate(seconds, extra or [])
     assert proc.stdout is not None
     ready = json.loads(proc.stdout.readline())
     url = ready["serve"]
@@ -95,11 +95,14 @@ def run(seconds: float, abusive: bool) -> dict[str, Any]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--rt-priority", type=int, default=None,
+                    help="pass --rt-priority to sandbot emulate (SCHED_FIFO, if permitted)")  # fmt: skip
     a = ap.parse_args()
+    extra = [] if a.rt_priority is None else ["--rt-priority", str(a.rt_priority)]
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
           f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s}")  # fmt: skip
     for name, abusive in (("quiet", False), ("abusive", True)):
-        r = run(a.seconds, abusive)
+        r = run(a.seconds, abusive, extra)
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
               f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
               f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "

@@ -291,11 +291,12 @@ class SandbotRemoteBus(RemoteBus):
             if not self.lost.is_set():
                 self.remote_protocol.close()  # close frame, then half-close
                 deadline = time.monotonic() + min(self.timeout, CLOSE_WAIT_S)
+                # through our reader: the stream may stop mid-frame in its buffer, where
+                # upstream's reader would take data bytes for a header (a "length" of GBs)
                 while (left := deadline - time.monotonic()) > 0:
-                    try:
-                        self.remote_protocol.recv(left)
-                    except RemoteError:
-                        continue
+                    if select.select([self.socket], [], [], left)[0]:
+                        self._read_chunk()  # the server's close frame raises WebsocketClosed
+                    self._ready.clear()
         except _BROKEN:
             pass  # closed by the server (the normal end) or already broken
         finally:

@@ -49,3 +49,25 @@ def test_frames_pass_both_ways_and_shutdown_is_clean() -> None:
             a.shutdown()
             b.shutdown()
         assert bus_lost(a) is None  # shut down by us, not lost
+
+
+def test_shutdown_with_half_a_frame_read_is_clean(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The client reads in chunks; a chunk may end inside a frame. shutdown() must go on
+    from there (upstream's reader, taking data bytes for a header, raised MemoryError)."""
+    from host_tools import ws_frames
+
+    with RemoteBusServer("ws://127.0.0.1:0/", channel="t-remote-bus-half") as server:
+        sender = open_bus("remote", server.url, timeout=2.0)
+        bus = open_bus("remote", server.url, timeout=2.0)
+        try:
+            monkeypatch.setattr(ws_frames, "READ_CHUNK", 7)  # 7 bytes a recv: frames split
+            for _ in range(50):
+                sender.send(
+                    can.Message(arbitration_id=0x91, data=bytes([0xFF] * 8), is_extended_id=False)
+                )
+            first = bus.recv(5.0)
+            assert first is not None and bytes(first.data) == bytes([0xFF] * 8)
+            assert bus._reader.buf  # part of the next frame is in the reader's buffer
+        finally:
+            sender.shutdown()
+            bus.shutdown()  # no exception, whatever the rest of the stream holds

@@ -162,6 +162,13 @@ LOCKSTEP_HOSTS_WARNING = (
     show_default=True,
     help="Ground under the legs (the HIL rig; none: legs in the air). The bench publishes BENCH_BODY.",
 )
+@click.option(
+    "--rt-priority",
+    type=click.IntRange(1, 99),
+    default=None,
+    help="Run the tick thread under SCHED_FIFO at this priority (Linux; needs CAP_SYS_NICE, "
+    "else a warning): ticks then preempt every normal process, a flooding client's too.",
+)
 def cli(
     interface: str | None,
     channel: str | None,
@@ -174,6 +181,7 @@ def cli(
     as_json: bool,
     terrain: str,
     token: str | None,
+    rt_priority: int | None,
 ) -> None:
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
@@ -280,9 +288,18 @@ def cli(
                 )
             sys.stdout.flush()
             ticks = caught_up = max_late = resyncs = final_drift = 0
+            sched_fifo = False
             lateness = LatenessHistogram()  # every tick of every chunk (real time only)
             remaining = duration
-            with realtime_settings() if realtime else contextlib.nullcontext():
+            with realtime_settings(rt_priority) if realtime else contextlib.nullcontext() as fifo:
+                sched_fifo = bool(fifo)
+                if rt_priority is not None and realtime and not fifo:
+                    click.echo(
+                        "sandbot emulate: warning: --rt-priority: SCHED_FIFO not permitted "
+                        "here (needs CAP_SYS_NICE or an RLIMIT_RTPRIO); running at normal "
+                        "priority",
+                        err=True,
+                    )
                 t0 = time.perf_counter()  # after the settings' GC pass, as the ticks' clock
                 cpu0 = time.process_time()
                 while not stop.is_set() and (remaining is None or remaining > 0):
@@ -319,6 +336,7 @@ def cli(
                 # [s] CPU time of the emulator's own process over the run (its threads; not
                 # the server's process): the work the tick did, apart from waiting for a CPU
                 "cpu_s": round(cpu, 3),
+                "sched_fifo": sched_fifo,  # --rt-priority granted
             }
             if server is not None:
                 served = server.stats()

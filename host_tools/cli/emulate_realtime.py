@@ -90,17 +90,40 @@ def set_thread_slice(slice_ns: int) -> int | None:
         return None
 
 
+def set_fifo_priority(priority: int) -> tuple[int, int] | None:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); return its previous
+    (policy, priority) to restore, or None where not permitted or not available (Linux needs
+    CAP_SYS_NICE, root, or an RLIMIT_RTPRIO that allows it)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return None
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return None
+    return old
+
+
 @contextmanager
-def realtime_settings() -> Iterator[None]:
+def realtime_settings(rt_priority: int | None = None) -> Iterator[bool]:
     """While the real-time loop runs (all undone after): the objects that exist now move to
     the GC's permanent generation, so a full collection only scans what the run allocates;
-    and the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`)."""
+    the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`) and, with
+    ``rt_priority``, for SCHED_FIFO at that priority (:func:`set_fifo_priority`: it then
+    preempts every normal task, a flooding client's included, as soon as a tick is due).
+    Yields whether SCHED_FIFO was granted."""
     gc.collect()
     gc.freeze()
     old_slice = set_thread_slice(REALTIME_SLICE_NS)
+    old_policy = set_fifo_priority(rt_priority) if rt_priority is not None else None
     try:
-        yield
+        yield old_policy is not None
     finally:
+        if old_policy is not None:
+            try:
+                os.sched_setscheduler(0, old_policy[0], os.sched_param(old_policy[1]))
+            except OSError:
+                pass
         if old_slice is not None:
             set_thread_slice(old_slice)
         gc.unfreeze()
