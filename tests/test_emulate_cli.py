@@ -174,3 +174,35 @@ def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(
         cli, ["--lockstep", "--duration", "0.005", "--serve", server.url, "--json"]
     )
     assert r.exit_code == 0, r.output  # the port is free again
+
+
+def test_a_token_is_checked_and_printed_with_the_url(clean_can_env: None) -> None:
+    r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--token", "short"])
+    assert r.exit_code == 2 and "8..128" in r.output
+    r = CliRunner().invoke(
+        cli,
+        ["--lockstep", "--duration", "0.005", "--serve", "ws://127.0.0.1:0/", "--json",
+         "--token", "auto", "--terrain", "none"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    lines = [json.loads(line) for line in r.output.splitlines() if line.startswith("{")]
+    ready, end = lines[0], lines[-1]
+    token = ready["serve"].rsplit("/", 1)[1]
+    assert ready["token_required"] and len(token) >= 16
+    # the end report says what the server counted (nobody joined: nothing lost or refused)
+    assert end["served"]["frames_lost"] == 0 and end["served"]["connections_refused"] == 0
+    assert end["cpu_s"] >= 0
+
+
+def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
+    r = CliRunner().invoke(
+        cli,
+        ["--duration", "0.02", "--no-serve", "--json", "--terrain", "none", "--rt-priority", "1"],
+    )
+    assert r.exit_code == 0, r.output
+    end = json.loads([line for line in r.output.splitlines() if line.startswith("{")][-1])
+    assert end["sched_fifo"] in (True, False)
+    assert end["sched_fifo"] or "SCHED_FIFO not permitted" in r.output
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # restored after the run
+    r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--rt-priority", "100"])
+    assert r.exit_code == 2

@@ -10,8 +10,8 @@ a probe timed clock_nanosleep's wake-up apart from the moment Python had the GIL
   they compete with the tick thread for the GIL, which it gives up at every sleep and every
   (nogil) kernel call: beside a CPU-bound process, waits of up to the 5 ms switch interval
   to get it back. :class:`ServerProcess` runs the server in a child process; the emulator
-  joins it as one remote client, whose bus is read and written from the tick thread only, so
-  the emulator's process has no other thread.
+  joins it over a non-blocking socket pair (:mod:`host_tools.board_link`) read and written
+  from the tick thread only, which never waits on it.
 - a full garbage collection of the ~140k objects the imports leave holds the GIL 50-100 ms;
   :func:`realtime_settings` freezes them first.
 - the OS: on a busy machine a woken thread waits for a CPU. :func:`set_thread_slice` asks
@@ -26,6 +26,7 @@ import gc
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -89,17 +90,40 @@ def set_thread_slice(slice_ns: int) -> int | None:
         return None
 
 
+def set_fifo_priority(priority: int) -> tuple[int, int] | None:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); return its previous
+    (policy, priority) to restore, or None where not permitted or not available (Linux needs
+    CAP_SYS_NICE, root, or an RLIMIT_RTPRIO that allows it)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return None
+    try:
+        old = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return None
+    return old
+
+
 @contextmanager
-def realtime_settings() -> Iterator[None]:
+def realtime_settings(rt_priority: int | None = None) -> Iterator[bool]:
     """While the real-time loop runs (all undone after): the objects that exist now move to
     the GC's permanent generation, so a full collection only scans what the run allocates;
-    and the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`)."""
+    the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`) and, with
+    ``rt_priority``, for SCHED_FIFO at that priority (:func:`set_fifo_priority`: it then
+    preempts every normal task, a flooding client's included, as soon as a tick is due).
+    Yields whether SCHED_FIFO was granted."""
     gc.collect()
     gc.freeze()
     old_slice = set_thread_slice(REALTIME_SLICE_NS)
+    old_policy = set_fifo_priority(rt_priority) if rt_priority is not None else None
     try:
-        yield
+        yield old_policy is not None
     finally:
+        if old_policy is not None:
+            try:
+                os.sched_setscheduler(0, old_policy[0], os.sched_param(old_policy[1]))
+            except OSError:
+                pass
         if old_slice is not None:
             set_thread_slice(old_slice)
         gc.unfreeze()
@@ -128,37 +152,56 @@ def warm_up_kernels(terrain: str = "none") -> None:
         host.shutdown()
 
 
-#: run by the server's child process: argv = [url, bus config as JSON]
+#: run by the server's child process: argv = [url, options as JSON]; stdin: "stats" lines
 _SERVER_MAIN = """
-import json, signal, sys
+import json, signal, socket, sys
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the emulator decides
-from host_tools.transports import RemoteBusServer
-try:
-    server = RemoteBusServer(sys.argv[1], **json.loads(sys.argv[2]))
-except OSError as exc:
-    print(json.dumps({"error": str(exc)}), flush=True)
-    sys.exit(1)
-print(json.dumps({"url": server.url}), flush=True)
-sys.stdin.read()  # until the emulator closes it, or exits
-server.close()
+sys.setswitchinterval(0.001)  # the wire and the link wait less behind a flooding reader
+from host_tools.remote_server import serve_in_child
+serve_in_child(sys.argv[1], json.loads(sys.argv[2]))
 """
 
 
 class ServerProcess:
-    """A :class:`~host_tools.transports.RemoteBusServer` on ``url`` in a child process, sharing
-    ``interface``/``channel`` (a virtual channel then lives in the child: the emulator joins
-    it as a remote client, at :attr:`url`). Stops when :meth:`close` is called or this
-    process ends (the child reads its stdin to the end). Raises OSError if it cannot serve.
+    """A :class:`~host_tools.remote_server.RemoteBusServer` on ``url`` in a child process,
+    sharing ``interface``/``channel``. Clients' frames reach the bus through the server's
+    wire at ``bitrate``; with ``token``, connections must give it in the URL path. With
+    ``link_nodes`` (a virtual channel, which then lives in the child) the emulator joins the
+    bus over :attr:`link`, the private socket pair of :mod:`host_tools.board_link`, whose
+    server side passes the frames the boards ``link_nodes`` accept. Stops when :meth:`close`
+    is called or this process ends (the child reads its stdin to the end). Raises OSError if
+    it cannot serve.
     """
 
-    def __init__(self, url: str, interface: str, channel: Any) -> None:
-        config = json.dumps({"interface": interface, "channel": channel})
+    def __init__(
+        self,
+        url: str,
+        interface: str,
+        channel: Any,
+        *,
+        bitrate: int = 1_000_000,
+        token: str | None = None,
+        link_nodes: list[int] | None = None,
+    ) -> None:
+        options: dict[str, Any] = {
+            "interface": interface, "channel": channel, "bitrate": bitrate, "token": token,
+        }  # fmt: skip
+        self.link: socket.socket | None = None
+        fds: tuple[int, ...] = ()
+        theirs = None
+        if link_nodes is not None:
+            self.link, theirs = socket.socketpair()
+            options["link_fd"], options["nodes"] = theirs.fileno(), list(link_nodes)
+            fds = (theirs.fileno(),)
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", _SERVER_MAIN, url, config],
+            [sys.executable, "-c", _SERVER_MAIN, url, json.dumps(options)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
+            pass_fds=fds,
         )
+        if theirs is not None:
+            theirs.close()
         assert self.proc.stdout is not None
         line = self.proc.stdout.readline()
         reply = json.loads(line) if line.startswith("{") else {"error": "the server did not start"}
@@ -167,10 +210,24 @@ class ServerProcess:
             raise OSError(reply["error"])
         self.url: str = reply["url"]
 
+    def stats(self) -> dict[str, Any]:
+        """The server's counts (:meth:`RemoteBusServer.stats`), or {} if it does not answer."""
+        try:
+            assert self.proc.stdin is not None and self.proc.stdout is not None
+            self.proc.stdin.write("stats\n")
+            self.proc.stdin.flush()
+            line = self.proc.stdout.readline()
+            return dict(json.loads(line)) if line.startswith("{") else {}
+        except (OSError, ValueError):
+            return {}
+
     def close(self) -> None:
         """Stop the server (idempotent)."""
         if self.proc.stdin is not None and not self.proc.stdin.closed:
-            self.proc.stdin.close()
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         try:
             self.proc.wait(5.0)
         except subprocess.TimeoutExpired:
@@ -178,3 +235,5 @@ class ServerProcess:
             self.proc.wait(5.0)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+        if self.link is not None:
+            self.link.close()
