@@ -186,13 +186,18 @@ _MOTOR_SIGNALS = ("Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
 _GENERIC |= {f"{n}{i}": n for n in _MOTOR_SIGNALS for i in range(6)}
 
 
+def generic_name(signal: str) -> str:
+    """The generic name of the DBC signal ``signal`` (see :func:`generic_names`)."""
+    return _GENERIC.get(signal, signal)
+
+
 def generic_names(decoded: Any) -> dict[str, Any]:
     """``decoded`` (a cantools decode of one frame) with generic signal names: the motor
     suffix of MOTOR_TELEM's multiplexed signals dropped (LegAngle3 -> LegAngle), TickLo and
     ActiveGaitSeq under one name in every message that carries them."""
     if not isinstance(decoded, Mapping):  # a container message's list (none in this DBC)
         raise TypeError(f"a decoded frame's signals expected, got {type(decoded)}")
-    return {_GENERIC.get(str(k), str(k)): v for k, v in decoded.items()}
+    return {generic_name(str(k)): v for k, v in decoded.items()}
 
 
 def specific_names(message: str, values: Mapping[str, Any]) -> dict[str, Any]:

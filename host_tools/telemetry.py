@@ -2,10 +2,11 @@
 
 The log is read with :func:`host_tools.logread.read_frames` (python-can's readers; a malformed
 ``.log`` line is skipped and counted, a cut log is read up to the cut and reported in
-``warnings``) and every frame of the chosen node is
-decoded with cantools from ``dbc/sandbot.dbc`` (the ids in the DBC are node 1's; a frame
-belongs to message type ``msg_type_of(id)`` of node ``node_of(id)``, ``firmware.dbc``). From MOTOR_TELEM, STATUS,
-GAIT_STATUS and CLOCK_TELEM it reconstructs:
+``warnings``) into arrays, and the frames of the chosen node are decoded all at once by the
+layout of ``dbc/sandbot.dbc`` (:mod:`host_tools.frame_arrays`: numpy, the same values as
+cantools' per-frame decode; the ids in the DBC are node 1's; a frame belongs to message
+type ``msg_type_of(id)`` of node ``node_of(id)``, ``firmware.dbc``). From MOTOR_TELEM,
+STATUS, GAIT_STATUS and CLOCK_TELEM it reconstructs, in numpy over all samples:
 
 * the full firmware tick of every sample: ``TickLo`` (tick mod 65536) is extended to the
   nearest value around the latest full tick known in log order (STATUS.Tick, or the previous
@@ -24,6 +25,7 @@ Nothing here depends on the emulator: any log that follows the DBC works, a real
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,17 +34,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware import DBC_PATH
-from firmware.dbc import msg_type_of, node_of
-from host_tools.bench_frame import decode_bench_body, is_bench_frame
+from firmware.dbc import NODE_BITS, NODE_MASK, msg_type_of
 from host_tools.errors import SandbotError
+from host_tools.frame_arrays import ArrayDecoder, FrameArrays
 from host_tools.logread import LogHealth, LogReadError, read_frames
-from host_tools.protocol import generic_names, unwrap_tick
+from host_tools.protocol import TICK_LO_BITS, generic_name
 
 SUFFIXES = (".log", ".asc", ".blf", ".csv")
 N_LEGS = 6
 RUNNING_STATES = (3, 4)  # State.RUN, State.STOPPING (values from the DBC's State table)
-#: records whose TickLo is extended to a full tick (BENCH_BODY: the test bench's body)
-_TICKLO_KINDS = ("MOTOR_TELEM", "CLOCK_TELEM", "BENCH_BODY")
 #: Tick period assumed when no STATUS frame gives TickPeriodUs [us] (the firmware's default).
 DEFAULT_TICK_PERIOD_US = 1000
 
@@ -126,45 +126,49 @@ def _check_path(path: Path) -> None:
         )
 
 
+#: message kinds read_log decodes, in the code order of ``_Records.kind``
+_KINDS = ("MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM", "BENCH_BODY")
+MOTOR, STATUS, GAIT, CLOCK, BENCH = range(len(_KINDS))
+_HALF, _MASK = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
+
+
+@dataclass(frozen=True)
+class _Records:
+    """The decoded frames of one node, in log order: ``kind[i]`` (index into ``_KINDS``)
+    and, per kind, the rows of that kind (``rows[k]``: indices into ``kind``, ascending)
+    with their signals under generic names (``values[k][name]``, one value per row)."""
+
+    kind: NDArray[np.int64]
+    rows: list[NDArray[np.int64]]
+    values: list[dict[str, NDArray]]
+
+
+@functools.cache
+def _decoders(dbc_path: str) -> tuple[ArrayDecoder, ...]:
+    db = load_dbc(dbc_path)
+    out = []
+    for name in _KINDS:
+        m = db.get_message_by_name(name)
+        out.append(ArrayDecoder(m, {s.name: generic_name(s.name) for s in m.signals}))
+    return tuple(out)
+
+
 def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -> TelemetryLog:
     """Read and decode a telemetry log of ``node`` (1..15). Raises :class:`TelemetryError`."""
     path = Path(path)
     if not 1 <= node <= 15:
         raise TelemetryError(f"node {node} out of range; allowed 1..15")
     _check_path(path)
-    db = load_dbc(dbc_path)
-    by_type = {msg_type_of(m.frame_id): m for m in db.messages}
-    wanted = {"MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM"}
-    types = {t: m for t, m in by_type.items() if m.name in wanted}
-
-    # one record per decoded frame, in log order: (kind, ticklo|tick|None, timestamp, values)
-    records: list[tuple[str, dict, float]] = []
-    undecodable = 0
     health = LogHealth(str(path))
     try:
-        for msg in read_frames(path, health):
-            if is_bench_frame(msg) and node_of(msg.arbitration_id) == node:
-                b = decode_bench_body(msg)
-                records.append(("BENCH_BODY", {"TickLo": b["tick_lo"]} | b, float(msg.timestamp)))
-                continue
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                continue
-            msg_type = msg_type_of(msg.arbitration_id)
-            if node_of(msg.arbitration_id) != node or msg_type not in types:
-                continue
-            dbmsg = types[msg_type]
-            try:
-                values = dbmsg.decode(bytes(msg.data), decode_choices=False, scaling=True)
-            except Exception:  # noqa: BLE001 - a malformed frame of a real log is skipped
-                undecodable += 1
-                continue
-            records.append((dbmsg.name, generic_names(values), float(msg.timestamp)))
+        frames = FrameArrays.from_messages(read_frames(path, health))
     except TelemetryError:
         raise
     except LogReadError as exc:
         raise TelemetryError(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - corrupt file: report, no traceback
         raise TelemetryError(f"cannot read {path}: {exc}") from exc
+    records, undecodable = _decode(path, frames, node, _decoders(str(dbc_path)))
     log = _reconstruct(path, node, records, undecodable)
     log.damage = health.warnings()
     log.warnings[:0] = log.damage
@@ -173,38 +177,81 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
     return log
 
 
-def _full_ticks(records: list[tuple[str, dict, float]]) -> list[int | None]:
-    """Full tick of every record (None for GAIT_STATUS, which carries none)."""
-    full: list[int | None] = [None] * len(records)
-    ref: int | None = None
-    first_status: int | None = None
-    for i, (kind, v, _) in enumerate(records):
-        if kind == "STATUS":
-            ref = int(v["Tick"])
-            full[i] = ref
-            if first_status is None:
-                first_status = i
-        elif kind in _TICKLO_KINDS:
-            lo = int(v["TickLo"])
-            ref = unwrap_tick(lo, ref)
-            full[i] = ref
-    if first_status is not None:  # anchor the samples before the first STATUS backwards
-        ref = full[first_status]
-        assert ref is not None
-        for i in range(first_status - 1, -1, -1):
-            kind, v, _ = records[i]
-            if kind in _TICKLO_KINDS:
-                ref = unwrap_tick(int(v["TickLo"]), ref)
-                full[i] = ref
-    return full
+def _decode(
+    path: Path, frames: FrameArrays, node: int, decoders: tuple[ArrayDecoder, ...]
+) -> tuple[_Records, int]:
+    """The frames of ``node`` that decode as MOTOR_TELEM, STATUS, GAIT_STATUS, CLOCK_TELEM
+    (standard ids, neither error nor remote frames) or BENCH_BODY (the bench's 29-bit id),
+    and how many of the first four did not decode."""
+    ids = frames.can_id
+    mine = (ids & NODE_MASK) == node
+    bench_type = msg_type_of(decoders[BENCH].frame_id)
+    is_bench = frames.extended & ((ids >> NODE_BITS) == bench_type) & mine
+    plain = mine & ~(frames.error | frames.remote | frames.extended)
+    kind = np.full(len(frames), -1, dtype=np.int64)
+    undecodable = 0
+    decoded = []
+    for k, dec in enumerate(decoders):
+        if k == BENCH:
+            sel = np.flatnonzero(is_bench)
+        else:
+            sel = np.flatnonzero(plain & ((ids >> NODE_BITS) == msg_type_of(dec.frame_id)))
+        d = dec.decode(frames.payload[sel], frames.length[sel])
+        if k == BENCH and not d.ok.all():  # a bench frame that does not decode: unreadable
+            bad = int(sel[np.flatnonzero(~d.ok)[0]])
+            raise TelemetryError(
+                f"cannot read {path}: BENCH_BODY frame {bad + 1} has {frames.length[bad]} "
+                f"bytes instead of {dec.length}"
+            )
+        undecodable += int((~d.ok).sum())
+        kind[sel[d.ok]] = k
+        decoded.append((sel[d.ok], {name: v[d.ok] for name, v in d.values.items()}))
+    keep = np.flatnonzero(kind >= 0)  # the records, in log order
+    rows = [np.searchsorted(keep, at) for at, _ in decoded]
+    return _Records(kind[keep], rows, [v for _, v in decoded]), undecodable
 
 
-def _reconstruct(
-    path: Path, node: int, records: list[tuple[str, dict, float]], undecodable: int
-) -> TelemetryLog:
-    full = _full_ticks(records)
-    statuses = [(full[i], v) for i, (k, v, _) in enumerate(records) if k == "STATUS"]
-    periods = [int(v["TickPeriodUs"]) for _, v in statuses if int(v["TickPeriodUs"]) > 0]
+def _full_ticks(r: _Records) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """(full tick, known) of every record: STATUS.Tick, or a TickLo extended to the value
+    nearest the latest full tick before it in log order; samples before the first STATUS are
+    anchored backwards from it. GAIT_STATUS carries none (known False)."""
+    n = r.kind.shape[0]
+    lo = np.zeros(n, dtype=np.int64)
+    for k, name in ((MOTOR, "TickLo"), (CLOCK, "TickLo"), (BENCH, "BenchTickLo")):
+        lo[r.rows[k]] = r.values[k][name]
+    status_tick = np.zeros(n, dtype=np.int64)
+    status_tick[r.rows[STATUS]] = r.values[STATUS]["Tick"]
+    lo[r.rows[STATUS]] = r.values[STATUS]["Tick"] & _MASK
+    has = np.flatnonzero(r.kind != GAIT)  # records that carry a tick, in log order
+    is_status = r.kind[has] == STATUS
+    full_has = np.zeros(has.shape[0], dtype=np.int64)
+    if has.size:
+        lo_h = lo[has]
+        # forward: from each STATUS (or the first record), the nearest-value steps of TickLo
+        step = np.zeros(has.shape[0], dtype=np.int64)
+        step[1:] = ((lo_h[1:] - lo_h[:-1] + _HALF) & _MASK) - _HALF
+        walked = np.cumsum(step)
+        start = np.where(is_status | (np.arange(has.shape[0]) == 0), np.arange(has.shape[0]), 0)
+        np.maximum.accumulate(start, out=start)
+        base = np.where(is_status, status_tick[has], lo_h)  # no STATUS yet: TickLo as is
+        full_has = base[start] + walked - walked[start]
+        first = np.flatnonzero(is_status)
+        if first.size and first[0] > 0:  # backwards from the first STATUS
+            f = int(first[0])
+            back = ((lo_h[:f] - lo_h[1 : f + 1] + _HALF) & _MASK) - _HALF
+            full_has[:f] = full_has[f] + np.cumsum(back[::-1])[::-1]
+    full = np.zeros(n, dtype=np.int64)
+    full[has] = full_has
+    known = np.zeros(n, dtype=bool)
+    known[has] = True
+    return full, known
+
+
+def _reconstruct(path: Path, node: int, r: _Records, undecodable: int) -> TelemetryLog:
+    full, known = _full_ticks(r)
+    st = r.values[STATUS]
+    st_tick = full[r.rows[STATUS]]
+    periods = [p for p in st["TickPeriodUs"].tolist() if p > 0]
     warnings: list[str] = []
     if periods:
         period_us = max(set(periods), key=periods.count)
@@ -213,66 +260,71 @@ def _reconstruct(
         warnings.append(
             f"no STATUS with TickPeriodUs in the log: assuming a tick period of {period_us} us"
         )
-    if not statuses:
+    has_status = bool(r.rows[STATUS].size)
+    if not has_status:
         warnings.append("no STATUS in the log: clock state unknown, every sample is used")
 
-    # events (tick, gait seq or -1, state or -1) in tick order; GAIT_STATUS takes the last tick
+    # the latest full tick known at each record (0 before any): GAIT_STATUS takes it
+    idx = np.where(known, np.arange(known.shape[0]), -1)
+    np.maximum.accumulate(idx, out=idx)
+    last_tick = np.where(idx >= 0, full[np.clip(idx, 0, None)], 0)
+    gs = r.values[GAIT]
     gaits: dict[int, GaitValues] = {}
-    events: list[tuple[int, int, int]] = []
-    last_tick = 0
-    for i, (kind, v, _) in enumerate(records):
-        known = full[i]
-        if known is not None:
-            last_tick = known
-        if kind == "GAIT_STATUS":
-            seq = int(v["ActiveGaitSeq"])
-            if seq != 0 or float(v["ActiveOmega"]) > 0.0:  # all zero: no gait accepted yet
-                gaits[seq] = GaitValues(
-                    seq,
-                    float(v["ActiveThetaS"]),
-                    float(v["ActiveTheta0"]),
-                    float(v["ActiveDutyCycle"]),
-                    float(v["ActiveOmega"]),
-                )
-            events.append((last_tick, seq, -1))
-        elif kind == "STATUS":
-            events.append((last_tick, int(v["ActiveGaitSeq"]), int(v["State"])))
-        elif kind == "CLOCK_TELEM":
-            events.append((last_tick, int(v["ActiveGaitSeq"]), -1))
-    ev = np.asarray(events, dtype=np.int64).reshape(-1, 3)
-    ev = ev[np.argsort(ev[:, 0], kind="stable")]
-    timeline = _Timeline(ev[:, 0], _forward_fill(ev[:, 1]), _forward_fill(ev[:, 2]), bool(statuses))
+    for seq, ts, t0, dc, om in zip(
+        gs["ActiveGaitSeq"].tolist(), gs["ActiveThetaS"].tolist(), gs["ActiveTheta0"].tolist(),
+        gs["ActiveDutyCycle"].tolist(), gs["ActiveOmega"].tolist(), strict=True,
+    ):  # fmt: skip
+        if seq != 0 or om > 0.0:  # all zero: no gait accepted yet
+            gaits[seq] = GaitValues(seq, ts, t0, dc, om)
 
-    motor = [(full[i], v, ts) for i, (k, v, ts) in enumerate(records) if k == "MOTOR_TELEM"]
-    legs = [
-        _leg_samples([r for r in motor if int(r[1]["MotorIndex"]) == leg], period_us, timeline)
-        for leg in range(N_LEGS)
-    ]
-    has_seq = bool(events)
+    # events (tick, gait seq or -1, state or -1) in tick order (log order among equal ticks)
+    ev_rows = np.concatenate([r.rows[GAIT], r.rows[STATUS], r.rows[CLOCK]])
+    ev_seq = np.concatenate(
+        [gs["ActiveGaitSeq"], st["ActiveGaitSeq"], r.values[CLOCK]["ActiveGaitSeq"]]
+    ).astype(np.int64)
+    ev_state = np.concatenate(
+        [np.full(r.rows[GAIT].size, -1), st["State"], np.full(r.rows[CLOCK].size, -1)]
+    ).astype(np.int64)
+    in_log_order = np.argsort(ev_rows, kind="stable")
+    ev = np.stack([last_tick[ev_rows], ev_seq, ev_state], axis=1)[in_log_order].reshape(-1, 3)
+    ev = ev[np.argsort(ev[:, 0], kind="stable")]
+    timeline = _Timeline(ev[:, 0], _forward_fill(ev[:, 1]), _forward_fill(ev[:, 2]), has_status)
+
+    m = r.values[MOTOR]
+    m_tick = full[r.rows[MOTOR]]
+    legs = []
+    for leg in range(N_LEGS):
+        sel = m["MotorIndex"] == leg
+        legs.append(
+            _leg_samples(
+                m_tick[sel],
+                m["LegAngle"][sel],
+                m["LegVelocity"][sel],
+                m["Pwm"][sel],
+                m["TrackingError"][sel],
+                period_us,
+                timeline,
+            )  # fmt: skip
+        )
+    has_seq = bool(ev_rows.size)
     if not has_seq:
         warnings.append(
             "no ActiveGaitSeq in the log (no STATUS, GAIT_STATUS, CLOCK_TELEM): one segment"
         )
-    states = np.asarray(
-        sorted((int(t), int(v["State"])) for t, v in statuses if t is not None), dtype=np.int64
-    ).reshape(-1, 2)
-    bench = np.asarray(
-        sorted(
-            (full[i] * period_us * 1e-6, v["position_m"])  # type: ignore[operator]
-            for i, (k, v, _) in enumerate(records)
-            if k == "BENCH_BODY" and full[i] is not None
-        ),
-        dtype=np.float64,
-    ).reshape(-1, 2)
+    states = np.stack([st_tick, st["State"].astype(np.int64)], axis=1).reshape(-1, 2)
+    states = states[np.lexsort((states[:, 1], states[:, 0]))]
+    b_time = full[r.rows[BENCH]] * period_us * 1e-6
+    bench = np.stack([b_time, r.values[BENCH]["BenchPosition"]], axis=1).reshape(-1, 2)
+    bench = bench[np.lexsort((bench[:, 1], bench[:, 0]))].astype(np.float64)
     return TelemetryLog(
         path,
         node,
         period_us,
         legs,
         gaits,
-        len(records),
+        int(r.kind.shape[0]),
         undecodable,
-        has_status=bool(statuses),
+        has_status=has_status,
         has_gait_seq=has_seq,
         warnings=warnings,
         states=states,
@@ -303,18 +355,23 @@ class _Timeline:
 
 
 def _leg_samples(
-    rows: list[tuple[int | None, dict, float]], period_us: int, timeline: _Timeline
+    tick: NDArray[np.int64],
+    wrapped: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    pwm: NDArray[np.float64],
+    err: NDArray[np.float64],
+    period_us: int,
+    timeline: _Timeline,
 ) -> LegSamples:
-    """One leg's samples in tick order (duplicates dropped), unwrapped, with gait and state.
+    """One leg's samples (full tick, wrapped angle [rad], velocity [rad/s], PWM duty,
+    tracking error [rad], in log order) in tick order, duplicates dropped, unwrapped, with
+    gait and state.
 
     Time is the full tick times the period: the same time base for every leg (frame
     timestamps are not used: .asc and .blf store them relative to the first frame).
     """
-    tick = np.asarray([r[0] for r in rows], dtype=np.int64)
-    wrapped = np.asarray([r[1]["LegAngle"] for r in rows], dtype=np.float64)
-    vel = np.asarray([r[1]["LegVelocity"] for r in rows], dtype=np.float64)
-    pwm = np.asarray([r[1]["Pwm"] for r in rows], dtype=np.float64)
-    err = np.asarray([r[1]["TrackingError"] for r in rows], dtype=np.float64)
+    tick = np.asarray(tick, dtype=np.int64)
+    wrapped, vel, pwm, err = (np.asarray(a, dtype=np.float64) for a in (wrapped, vel, pwm, err))
     order = np.argsort(tick, kind="stable")
     keep = order[np.concatenate([[True], np.diff(tick[order]) > 0])] if tick.size else order
     tick, wrapped, vel, pwm, err = tick[keep], wrapped[keep], vel[keep], pwm[keep], err[keep]
