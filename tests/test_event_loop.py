@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import can
 import numpy as np
 
 from firmware.config import PRESETS, FirmwareConfig
@@ -77,6 +78,7 @@ def test_batch_lanes_are_bit_identical_to_single_robots_and_thread_splits() -> N
 
 
 _PLAIN = """
+import can
 import numpy as np
 from firmware.config import PRESETS, FirmwareConfig
 from firmware.core import Firmware
@@ -106,3 +108,21 @@ def test_numba_disable_jit_runs_the_same_code_as_plain_python_with_the_same_bits
         assert proc.returncode == 0, proc.stderr
         results.append(proc.stdout)
     assert results[0] == results[1] and len(results[0]) > 100
+
+
+def test_every_receiver_gets_its_own_plain_copy_of_each_frame() -> None:
+    emu = Emulator(firmware_config=CFG, channel="event-loop-copies")
+    a = can.Bus(interface="virtual", channel="event-loop-copies")
+    b = can.Bus(interface="virtual", channel="event-loop-copies")
+    try:
+        emu.step(300)  # boot: STATUS and friends
+        got_a, got_b = a.recv(1.0), b.recv(1.0)
+        assert got_a is not None and got_b is not None
+        assert type(got_a) is can.Message and type(got_b) is can.Message
+        assert got_a.equals(got_b, timestamp_delta=None) and got_a.data is not got_b.data
+        got_a.data[0] ^= 0xFF  # a receiver writing into its frame changes no other's
+        assert got_a.data != got_b.data
+    finally:
+        a.shutdown()
+        b.shutdown()
+        emu.close()

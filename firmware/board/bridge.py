@@ -19,6 +19,35 @@ import can
 from firmware.board.can_controller import BusSegment, CanController, Frame, RxArbiter
 
 
+class _TxMessage(can.Message):
+    """A frame the bridge sends, which copies itself directly.
+
+    python-can's virtual bus deep-copies every frame once per receiver, and
+    ``can.Message.__deepcopy__`` copies ``data`` and ``channel`` through ``copy.deepcopy``
+    (~6 us a copy, the largest cost of the demo's emulator thread at 1,500 frames per
+    emulated second and two receivers). The copy made here is the same plain ``can.Message``
+    with its own ``data``, ~1 us.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame,
+            channel=self.channel,  # None, an int or a str: immutable
+            dlc=self.dlc,
+            data=bytearray(self.data),
+            is_fd=self.is_fd,
+            is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator,
+        )
+
+
 class CanBridge:
     """The wire between ``controllers`` (sharing ``segment``) and the python-can ``bus``."""
 
@@ -83,7 +112,7 @@ class CanBridge:
         for tick, frame in self.segment.drain():
             if log is not None:
                 log.append((tick, frame))
-            msg = can.Message(
+            msg = _TxMessage(
                 arbitration_id=frame.can_id,
                 data=frame.data,
                 is_extended_id=False,

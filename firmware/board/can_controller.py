@@ -271,9 +271,14 @@ class BusSegment:
         """Take the frames sent since the last drain: (tick, frame) in bus order."""
         w = self.wire
         n = int(w.n[0])
+        # whole columns at once: numpy scalar indexing per frame cost ~4 us a frame
+        width = w.data.shape[1]
+        data = w.data[:n].astype(np.uint8).tobytes()
         out = [
-            (int(w.tick[i]), Frame(int(w.can_id[i]), bytes(w.data[i, : w.dlc[i]].astype(np.uint8))))
-            for i in range(n)
+            (tick, Frame(can_id, data[i * width : i * width + dlc]))
+            for i, (tick, can_id, dlc) in enumerate(
+                zip(w.tick[:n].tolist(), w.can_id[:n].tolist(), w.dlc[:n].tolist(), strict=True)
+            )
         ]
         w.n[0] = 0
         return out
