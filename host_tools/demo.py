@@ -26,6 +26,7 @@ longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import sys
 import threading
 import time
@@ -219,6 +220,11 @@ def run_demo(
             stop.set()
 
     board_thread = threading.Thread(target=run_board, name="sandbot-demo-board", daemon=True)
+    # The run allocates ~10 objects a frame (frame copies, records, samples, the rig's
+    # history); the cyclic GC's full passes would scan every object of the process (numba's
+    # and numpy's module graphs, ~10^6) each time. What exists now lives until the run ends:
+    # kept out of those passes (gc.freeze) until then.
+    gc.freeze()
     board_thread.start()
     bar = None
     spans: dict[str, tuple[float, float]] = {}
@@ -258,6 +264,7 @@ def run_demo(
         emulator.close()
         for bus in (host_bus, rec_bus, emu_bus):
             bus.shutdown()
+        gc.unfreeze()
     if failure:
         raise DemoError(f"the board stopped: {failure[0]!r}")
 
