@@ -30,6 +30,7 @@ from firmware.dbc import (
     MAX_STD_ID,
     NODE_BITS,
     NODE_MASK,
+    database,
     load_database,
     make_id,
     msg_type_of,
@@ -216,7 +217,8 @@ def _layout_of(message: cantools.database.Message) -> MessageLayout:
 
 def load_layouts(path: Path = DBC_PATH) -> dict[str, MessageLayout]:
     """Integer layout tables of every message in the DBC at ``path``, by message name."""
-    return {m.name: _layout_of(m) for m in load_database(path).messages}
+    db = database() if Path(path) == DBC_PATH else load_database(path)  # parsed once (~50 ms)
+    return {m.name: _layout_of(m) for m in db.messages}
 
 
 LAYOUTS: dict[str, MessageLayout] = load_layouts()

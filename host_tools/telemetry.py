@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from firmware import DBC_PATH
-from firmware.dbc import NODE_BITS, NODE_MASK, msg_type_of
+from firmware.dbc import NODE_BITS, NODE_MASK, database, msg_type_of
 from host_tools.errors import SandbotError
 from host_tools.frame_arrays import ArrayDecoder, FrameArrays
 from host_tools.logread import LogHealth, LogReadError, read_frames
@@ -107,7 +107,9 @@ class TelemetryLog:
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
-    """The protocol database (cantools)."""
+    """The protocol database (cantools); the shipped DBC is parsed once per process."""
+    if Path(dbc_path) == DBC_PATH:
+        return database()
     db = cantools.database.load_file(str(dbc_path))
     if not isinstance(db, cantools.database.can.Database):
         raise TelemetryError(f"{dbc_path} is not a CAN database")
