@@ -9,9 +9,18 @@ Exit codes: 0 ok, 1 failure or timeout, 2 usage error or invalid value.
 
 from __future__ import annotations
 
+import atexit
+import gc
 import importlib
 
 import click
+
+# At exit the interpreter's cyclic GC runs over every object still alive while it tears
+# down the modules: with numba, numpy and matplotlib loaded that is ~0.3-0.5 s of a
+# `sandbot demo`. Nothing left then needs a cycle collected (every bus, log and thread is
+# closed by its command), so the survivors are frozen out of those passes; reference
+# counting still frees them and flushes files. atexit runs this last (it is registered first).
+atexit.register(gc.freeze)
 
 # command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
