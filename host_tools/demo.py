@@ -42,6 +42,7 @@ from firmware.emulator import Emulator
 from firmware.jit import announce_first_compile
 from firmware.states import State
 from host_tools.client import SandbotClient
+from host_tools.demo_plot import PlotError, PlotWorker, demo_series
 from host_tools.errors import SandbotError
 from host_tools.plant.body import whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC
@@ -184,11 +185,31 @@ def run_demo(
         raise ValueError(f"cycles must be in [1, 1000] (got {cycles})")
     if not 0 <= skip_cycles < 100:
         raise ValueError(f"skip_cycles must be in [0, 99] (got {skip_cycles})")
-    out = Path(out_dir)
+    wall0 = time.perf_counter()
+    # matplotlib's import in a child process, on the other core, while the emulator runs
+    plotter = PlotWorker() if plot else None
+    try:
+        return _run_demo(cycles, skip_cycles, telemetry_hz, Path(out_dir), plotter, progress,
+                         timeout_s, wall0)  # fmt: skip
+    finally:
+        if plotter is not None:
+            plotter.close()
+
+
+def _run_demo(
+    cycles: int,
+    skip_cycles: int,
+    telemetry_hz: int,
+    out: Path,
+    plotter: PlotWorker | None,
+    progress: bool,
+    timeout_s: float,
+    wall0: float,
+) -> DemoReport:
+    """:func:`run_demo`'s run, the figure drawn by ``plotter`` (None: no figure)."""
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "demo.log"
     channel = f"sandbot-demo-{uuid.uuid4().hex[:8]}"
-    wall0 = time.perf_counter()
 
     emu_bus = can.Bus(interface="virtual", channel=channel)
     rec_bus = can.Bus(interface="virtual", channel=channel)
@@ -227,7 +248,6 @@ def run_demo(
     gc.freeze()
     board_thread.start()
     bar = None
-    spans: dict[str, tuple[float, float]] = {}
     try:
         if progress:
             from tqdm import tqdm
@@ -267,8 +287,32 @@ def run_demo(
         gc.unfreeze()
     if failure:
         raise DemoError(f"the board stopped: {failure[0]!r}")
+    results, spans = _results(log_path, rig, skip_cycles)
+    plot_path = None
+    if plotter is not None:
+        try:
+            plot_path = str(plotter.draw(demo_series(rig.history or []), spans, out / "demo.png"))
+        except PlotError as exc:
+            raise DemoError(str(exc)) from None
+    by = {r.name: r for r in results}
+    return DemoReport(
+        gaits=results,
+        sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
+        emulated_s=emulated_s,
+        wall_s=time.perf_counter() - wall0,
+        ticks=ticks,
+        log_path=str(log_path),
+        plot_path=plot_path,
+    )
 
+
+def _results(
+    log_path: Path, rig: TerrainRig, skip_cycles: int
+) -> tuple[list[GaitResult], dict[str, tuple[float, float]]]:
+    """Each gait's figures from the bus log (as ``sandbot speed``) and the rig, and the span
+    of firmware time [s] each was measured over."""
     report = speed_from_log(log_path, node=1, law=ANISOTROPIC, skip_cycles=skip_cycles)
+    spans: dict[str, tuple[float, float]] = {}
     results: list[GaitResult] = []
     for name in GAIT_ORDER:
         gait = PRESETS[name]
@@ -295,21 +339,7 @@ def run_demo(
                 over_predicted=bool(100 * (hil - paper) / paper > OVER_PREDICTION_PCT),
             )
         )
-    plot_path = None
-    if plot:
-        from host_tools.demo_plot import plot_demo
-
-        plot_path = str(plot_demo(rig, spans, out / "demo.png"))
-    by = {r.name: r for r in results}
-    return DemoReport(
-        gaits=results,
-        sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
-        emulated_s=emulated_s,
-        wall_s=time.perf_counter() - wall0,
-        ticks=ticks,
-        log_path=str(log_path),
-        plot_path=plot_path,
-    )
+    return results, spans
 
 
 def format_table(report: DemoReport) -> str:

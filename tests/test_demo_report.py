@@ -54,3 +54,29 @@ def test_plotted_angles_are_unwrapped() -> None:
     assert t.shape == (2000,) and angle.shape == (2000, 6) and x.shape == (2000,)
     assert np.all(np.diff(angle[:, 0]) > 0)  # a line through them never jumps back a turn
     assert angle[-1, 0] - angle[0, 0] > 15.9
+
+
+def test_the_plot_worker_draws_the_same_png_as_this_process(tmp_path) -> None:
+    from host_tools.demo_plot import PlotWorker, draw_demo
+
+    t = np.arange(3000) * 1e-3
+    angle = np.stack([8.0 * t + 0.3 * k for k in range(6)], axis=1)
+    x = 0.05 * t
+    spans = {"hgk": (0.2, 1.0), "sgk": (1.2, 2.0), "opt": (2.2, 2.9)}
+    here = draw_demo(t, angle, x, spans, tmp_path / "here.png")
+    worker = PlotWorker()
+    try:
+        there = worker.draw((t, angle, x), spans, tmp_path / "there.png")
+    finally:
+        worker.close()
+    assert here.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert there.read_bytes() == here.read_bytes()
+
+
+def test_a_plot_worker_given_nothing_is_ended() -> None:
+    from host_tools.demo_plot import PlotWorker
+
+    worker = PlotWorker()
+    worker.close()
+    worker.close()
+    assert worker._proc.poll() is not None
