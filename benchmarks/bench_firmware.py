@@ -12,6 +12,7 @@ Figures, each measured side by side in this one run:
 * the batch rig (firmware + board + terrain, no CAN, a thread per core) at N = 1, 100,
   3321 and 100 000: robot-ticks/s and the memory its state takes;
 * ``sandbot demo`` wall time, cold (a fresh numba cache: compiling included) and warm
+  (median of ``--demo-runs`` runs; this checkout, run as ``python -m host_tools.cli.main``)
   (``--no-demo`` skips it).
 
 Real-time lateness (3 remote hosts, quiet and beside a CPU-bound process) is
@@ -26,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
+import sys
 import tempfile
 import time
 import tracemalloc
@@ -110,17 +113,22 @@ BEFORE = {
 }
 
 
-def _demo_walls() -> tuple[float, float]:
-    """Wall time [s] of ``sandbot demo`` with a fresh kernel cache, then again warm."""
+def _demo_walls(warm_runs: int = 3) -> tuple[float, list[float]]:
+    """Wall time [s] of ``sandbot demo`` with a fresh kernel cache, then of ``warm_runs``
+    runs warm (this checkout's code: ``python -m host_tools.cli.main``, not whatever
+    ``sandbot`` is installed)."""
     d = tempfile.mkdtemp(prefix="bench-demo-")
     env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(d, "numba-cache")}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     walls = []
-    for _ in range(2):
+    for _ in range(1 + warm_runs):
         t0 = time.perf_counter()
-        subprocess.run(["sandbot", "demo", "--out", d], env=env, check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        subprocess.run([sys.executable, "-m", "host_tools.cli.main", "demo", "--out", d],
+                       env=env, check=True, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL)  # fmt: skip
         walls.append(time.perf_counter() - t0)
-    return walls[0], walls[1]
+    return walls[0], walls[1:]
 
 
 def _emulator_rate(rig: bool, chunk: int, ticks: int) -> float:
@@ -162,6 +170,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=1.0, help="time per figure [s]")
     ap.add_argument("--ticks", type=int, default=100_000, help="emulator ticks per figure")
     ap.add_argument("--no-demo", action="store_true", help="skip the sandbot demo wall times")
+    ap.add_argument("--demo-runs", type=int, default=3, help="warm sandbot demo runs (median)")
     args = ap.parse_args()
     s = args.seconds
     tick_hz = CFG.consts.tick_hz
@@ -189,9 +198,13 @@ def main() -> None:
         print(f"  N = {n:>7}: {rate:>14,.0f} robot-ticks/s   state {mem / 2**20:>9.1f} MiB")
 
     if not args.no_demo:
-        cold, warm = _demo_walls()
+        cold, warm = _demo_walls(args.demo_runs)
+        runs = " ".join(f"{w:.1f}" for w in warm)
         print(f"sandbot demo (20 s emulated; numpy tick: {BEFORE['demo']}):")
-        print(f"  cold (compiling) {cold:6.1f} s   warm {warm:5.1f} s   (targets: <= 20 s, <= 3 s)")
+        print(
+            f"  cold (compiling) {cold:6.1f} s   warm {statistics.median(warm):5.1f} s median of "
+            f"[{runs}]   (targets: <= 20 s, <= 3 s)"
+        )
 
 
 if __name__ == "__main__":
