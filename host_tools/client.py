@@ -160,6 +160,8 @@ class SandbotClient:
         self.telemetry = SampleStream(telemetry_buffer)
         self.acks_received = 0
         self._ticks = TickUnwrapper()
+        #: the latest firmware tick decoded from the board (telemetry or STATUS; None: none yet)
+        self.last_tick: int | None = None
         self._tick_period_us = 1000
         self._hb_counter = 0
         self._closed = False
@@ -212,12 +214,14 @@ class SandbotClient:
                 w.event.set()
         elif isinstance(rec, MotorSample | ClockSample):
             tick = self._ticks.unwrap(rec.tick_lo)
+            self.last_tick = tick
             self.telemetry.put(
                 TelemetrySample(rec.node_id, tick, tick * self._tick_period_us / 1e6, rec)
             )
         elif isinstance(rec, Status):
             self._tick_period_us = rec.tick_period_us or 1000
             self._ticks.anchor(rec.tick)
+            self.last_tick = rec.tick
             with self._status_cond:
                 self.status = rec
                 self._status_cond.notify_all()

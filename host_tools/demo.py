@@ -124,6 +124,10 @@ class DemoReport:
 #: the demo's emulator runs at most this many times faster than the wall clock (what the
 #: host's telemetry decoding keeps up with, with margin, on this machine)
 PACE = 25.0
+#: the board runs at most this many ticks (plus 3 telemetry periods) past the newest of its
+#: frames the host's client has decoded; polled every LEASH_POLL_S [s] while it waits
+LEASH_TICKS = 200
+LEASH_POLL_S = 0.0005
 
 
 def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
@@ -226,12 +230,23 @@ def _run_demo(
     stop = threading.Event()
     failure: list[BaseException] = []
 
+    # the board may run this far [ticks] past the newest of its frames the host has decoded:
+    # more than the longest gap between telemetry frames, far less than a gait cycle
+    leash = LEASH_TICKS + 3 * 1000 // telemetry_hz
+    ticks_now = emulator.firmware.tick_count
+
     def run_board() -> None:
         # at most PACE x real time: an unpaced emulator races ahead of the host while it
-        # waits (each ms of host latency is ~0.4 s emulated), which only lengthens the log
+        # waits (each ms of host latency is ~0.4 s emulated), which only lengthens the log;
+        # and on a leash: a host slowed down (a busy machine) must not see the board run on
+        # for cycles past the moment it meant to stop it, which would change what is measured
         t0, e0 = time.perf_counter(), emulator.board.now_us
         try:
             while not stop.is_set():
+                seen = client.last_tick
+                if seen is not None and int(ticks_now[0]) - seen > leash:
+                    stop.wait(LEASH_POLL_S)
+                    continue
                 emulator.step(20)
                 ahead = (emulator.board.now_us - e0) * 1e-6 / PACE - (time.perf_counter() - t0)
                 if ahead > 0:

@@ -66,3 +66,24 @@ def test_sweep_speeds_match_the_demo_rig_within_2_percent(demo_json: dict) -> No
                          measure_cycles=g["cycles"])  # fmt: skip
         swept = 100 * float(run_chunk(spec, 0, 1).speed_m_s[0])
         assert swept == pytest.approx(g["rig_speed_cm_s"], rel=0.02), g["name"]
+
+
+@pytest.mark.slow
+def test_a_slow_host_still_measures_the_cycles_asked_for(tmp_path, monkeypatch) -> None:
+    """The board is leashed to the host's decoding: a host slowed down (a busy machine)
+    stops each gait after the cycles it asked for, not cycles later."""
+    import time
+
+    from host_tools.client import SandbotClient
+    from host_tools.demo import run_demo
+
+    on_message = SandbotClient._on_message
+
+    def slow(self, msg):  # ~3x the client's own cost per frame
+        time.sleep(50e-6)
+        on_message(self, msg)
+
+    monkeypatch.setattr(SandbotClient, "_on_message", slow)
+    report = run_demo(cycles=2, out_dir=tmp_path, plot=False, progress=False)
+    assert [g.cycles for g in report.gaits] == [2, 2, 2]
+    assert report.emulated_s < 20.0  # ~11.5 s on a quiet machine
