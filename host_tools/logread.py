@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO, Any, BinaryIO, cast
 
 import can
+from can.io.canutils import CAN_ERR_BUSERROR, CAN_ERR_FLAG, CANFD_BRS, CANFD_ESI
 
 from host_tools.errors import SandbotError
 
@@ -96,25 +97,88 @@ def _open_text(path: Path, gz: bool) -> IO[str]:
     return path.open("r", encoding="utf-8", errors="replace")
 
 
+def candump_message(line: str) -> can.Message | None:
+    """One line of a candump ``-L`` log as python-can's ``CanutilsLogReader`` reads it:
+    the same message, None for a blank line, and the same ValueError or IndexError for a
+    line it rejects. Its reader decodes the data two hex digits at a time (~5 us a line,
+    most of the demo log's reading); here ``bytearray.fromhex`` does it in one call, with
+    python-can's digit-pair loop kept for what fromhex refuses (odd length, ``+`` signs,
+    non-ASCII digits), so that every line reads as before (tests/test_logread_candump.py)."""
+    temp = line.strip()
+    if not temp:
+        return None
+    if temp[-2:].lower() in (" r", " t"):
+        timestamp_string, channel_string, frame, is_rx_string = temp.split()
+        is_rx = is_rx_string.strip().lower() == "r"
+    else:
+        timestamp_string, channel_string, frame = temp.split()
+        is_rx = True
+    timestamp = float(timestamp_string[1:-1])
+    can_id_string, data = frame.split("#", maxsplit=1)
+    channel: int | str = int(channel_string) if channel_string.isdigit() else channel_string
+    is_extended = len(can_id_string) > 3
+    can_id = int(can_id_string, 16)
+    is_fd = brs = esi = False
+    if data and data[0] == "#":
+        is_fd = True
+        fd_flags = int(data[1])
+        brs = bool(fd_flags & CANFD_BRS)
+        esi = bool(fd_flags & CANFD_ESI)
+        data = data[2:]
+    data_bin: bytearray | None
+    if data and data[0].lower() == "r":
+        is_remote_frame = True
+        dlc = int(data[1:]) if len(data) > 1 else 0
+        data_bin = None
+    else:
+        is_remote_frame = False
+        dlc = len(data) // 2
+        try:
+            data_bin = bytearray.fromhex(data)
+        except ValueError:
+            data_bin = bytearray()
+            for i in range(0, len(data), 2):
+                data_bin.append(int(data[i : (i + 2)], 16))
+    if can_id & CAN_ERR_FLAG and can_id & CAN_ERR_BUSERROR:
+        return can.Message(timestamp=timestamp, is_error_frame=True)
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=can_id & 0x1FFFFFFF,
+        is_extended_id=is_extended,
+        is_remote_frame=is_remote_frame,
+        is_fd=is_fd,
+        is_rx=is_rx,
+        bitrate_switch=brs,
+        error_state_indicator=esi,
+        dlc=dlc,
+        data=data_bin,
+        channel=channel,
+    )
+
+
 def _read_candump(path: Path, gz: bool, health: LogHealth) -> Iterator[can.Message]:
     lines = _Lines(_open_text(path, gz))
-    reader = can.CanutilsLogReader(lines)  # type: ignore[arg-type]  # any line iterator works
     try:
         while True:
             try:
-                for msg in reader:  # every pass resumes after the line that failed
-                    health.frames += 1
-                    yield msg
+                line = next(lines)
+            except StopIteration:
                 break
             except (EOFError, zlib.error, gzip.BadGzipFile):
                 health.truncated = "the compressed stream ends early"
                 break
-            except Exception:  # noqa: BLE001 - python-can raises ValueError, IndexError ...
-                if not lines.last.endswith("\n"):  # only the last line can lack one
+            try:
+                msg = candump_message(line)
+            except Exception:  # noqa: BLE001 - ValueError, IndexError ... as python-can's
+                if not line.endswith("\n"):  # only the last line can lack one
                     health.truncated = f"its last line, {lines.lineno}, is cut off"
                     break
                 health.malformed_lines += 1
                 health.first_malformed_line = health.first_malformed_line or lines.lineno
+                continue
+            if msg is not None:
+                health.frames += 1
+                yield msg
         if lines.last and not lines.last.endswith("\n") and not health.truncated:
             health.truncated = f"its last line, {lines.lineno}, has no newline"
     finally:
