@@ -26,6 +26,7 @@ longest timeout, 60 s, over CAN (CONFIG_COMM), and says so in its output.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import sys
 import threading
 import time
@@ -41,6 +42,7 @@ from firmware.emulator import Emulator
 from firmware.jit import announce_first_compile
 from firmware.states import State
 from host_tools.client import SandbotClient
+from host_tools.demo_plot import PlotError, PlotWorker, demo_series
 from host_tools.errors import SandbotError
 from host_tools.plant.body import whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC
@@ -122,6 +124,10 @@ class DemoReport:
 #: the demo's emulator runs at most this many times faster than the wall clock (what the
 #: host's telemetry decoding keeps up with, with margin, on this machine)
 PACE = 25.0
+#: the board runs at most this many ticks (plus 3 telemetry periods) past the newest of its
+#: frames the host's client has decoded; polled every LEASH_POLL_S [s] while it waits
+LEASH_TICKS = 200
+LEASH_POLL_S = 0.0005
 
 
 def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
@@ -183,11 +189,31 @@ def run_demo(
         raise ValueError(f"cycles must be in [1, 1000] (got {cycles})")
     if not 0 <= skip_cycles < 100:
         raise ValueError(f"skip_cycles must be in [0, 99] (got {skip_cycles})")
-    out = Path(out_dir)
+    wall0 = time.perf_counter()
+    # matplotlib's import in a child process, on the other core, while the emulator runs
+    plotter = PlotWorker() if plot else None
+    try:
+        return _run_demo(cycles, skip_cycles, telemetry_hz, Path(out_dir), plotter, progress,
+                         timeout_s, wall0)  # fmt: skip
+    finally:
+        if plotter is not None:
+            plotter.close()
+
+
+def _run_demo(
+    cycles: int,
+    skip_cycles: int,
+    telemetry_hz: int,
+    out: Path,
+    plotter: PlotWorker | None,
+    progress: bool,
+    timeout_s: float,
+    wall0: float,
+) -> DemoReport:
+    """:func:`run_demo`'s run, the figure drawn by ``plotter`` (None: no figure)."""
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "demo.log"
     channel = f"sandbot-demo-{uuid.uuid4().hex[:8]}"
-    wall0 = time.perf_counter()
 
     emu_bus = can.Bus(interface="virtual", channel=channel)
     rec_bus = can.Bus(interface="virtual", channel=channel)
@@ -204,12 +230,23 @@ def run_demo(
     stop = threading.Event()
     failure: list[BaseException] = []
 
+    # the board may run this far [ticks] past the newest of its frames the host has decoded:
+    # more than the longest gap between telemetry frames, far less than a gait cycle
+    leash = LEASH_TICKS + 3 * 1000 // telemetry_hz
+    ticks_now = emulator.firmware.tick_count
+
     def run_board() -> None:
         # at most PACE x real time: an unpaced emulator races ahead of the host while it
-        # waits (each ms of host latency is ~0.4 s emulated), which only lengthens the log
+        # waits (each ms of host latency is ~0.4 s emulated), which only lengthens the log;
+        # and on a leash: a host slowed down (a busy machine) must not see the board run on
+        # for cycles past the moment it meant to stop it, which would change what is measured
         t0, e0 = time.perf_counter(), emulator.board.now_us
         try:
             while not stop.is_set():
+                seen = client.last_tick
+                if seen is not None and int(ticks_now[0]) - seen > leash:
+                    stop.wait(LEASH_POLL_S)
+                    continue
                 emulator.step(20)
                 ahead = (emulator.board.now_us - e0) * 1e-6 / PACE - (time.perf_counter() - t0)
                 if ahead > 0:
@@ -219,9 +256,13 @@ def run_demo(
             stop.set()
 
     board_thread = threading.Thread(target=run_board, name="sandbot-demo-board", daemon=True)
+    # The run allocates ~10 objects a frame (frame copies, records, samples, the rig's
+    # history); the cyclic GC's full passes would scan every object of the process (numba's
+    # and numpy's module graphs, ~10^6) each time. What exists now lives until the run ends:
+    # kept out of those passes (gc.freeze) until then.
+    gc.freeze()
     board_thread.start()
     bar = None
-    spans: dict[str, tuple[float, float]] = {}
     try:
         if progress:
             from tqdm import tqdm
@@ -258,10 +299,35 @@ def run_demo(
         emulator.close()
         for bus in (host_bus, rec_bus, emu_bus):
             bus.shutdown()
+        gc.unfreeze()
     if failure:
         raise DemoError(f"the board stopped: {failure[0]!r}")
+    results, spans = _results(log_path, rig, skip_cycles)
+    plot_path = None
+    if plotter is not None:
+        try:
+            plot_path = str(plotter.draw(demo_series(rig.history or []), spans, out / "demo.png"))
+        except PlotError as exc:
+            raise DemoError(str(exc)) from None
+    by = {r.name: r for r in results}
+    return DemoReport(
+        gaits=results,
+        sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
+        emulated_s=emulated_s,
+        wall_s=time.perf_counter() - wall0,
+        ticks=ticks,
+        log_path=str(log_path),
+        plot_path=plot_path,
+    )
 
+
+def _results(
+    log_path: Path, rig: TerrainRig, skip_cycles: int
+) -> tuple[list[GaitResult], dict[str, tuple[float, float]]]:
+    """Each gait's figures from the bus log (as ``sandbot speed``) and the rig, and the span
+    of firmware time [s] each was measured over."""
     report = speed_from_log(log_path, node=1, law=ANISOTROPIC, skip_cycles=skip_cycles)
+    spans: dict[str, tuple[float, float]] = {}
     results: list[GaitResult] = []
     for name in GAIT_ORDER:
         gait = PRESETS[name]
@@ -288,21 +354,7 @@ def run_demo(
                 over_predicted=bool(100 * (hil - paper) / paper > OVER_PREDICTION_PCT),
             )
         )
-    plot_path = None
-    if plot:
-        from host_tools.demo_plot import plot_demo
-
-        plot_path = str(plot_demo(rig, spans, out / "demo.png"))
-    by = {r.name: r for r in results}
-    return DemoReport(
-        gaits=results,
-        sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
-        emulated_s=emulated_s,
-        wall_s=time.perf_counter() - wall0,
-        ticks=ticks,
-        log_path=str(log_path),
-        plot_path=plot_path,
-    )
+    return results, spans
 
 
 def format_table(report: DemoReport) -> str:
