@@ -35,6 +35,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numba
+from numba.core import types
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -51,9 +52,33 @@ _OPTIONS: dict[str, Any] = {
 }
 
 
+def _one_version_per_type(dispatcher: Any) -> Any:
+    """Type kernel-to-kernel calls by the arguments' types, not their constant values.
+
+    Called from another kernel with a constant (``enter_fault(f, r, F_ESTOP)``), numba
+    compiles the callee again for each constant (``Literal[int](4)``): ``enter_fault`` was
+    compiled 4 times, the CAN message packer 5 times, ~8 s of a cold start's ~32 s of
+    compile CPU. The callees are inlined into their callers by LLVM, which propagates the
+    constants there anyway, so one version per argument type gives the same machine code
+    in the caller.
+    """
+    if JIT_DISABLED:
+        return dispatcher
+    by_value = dispatcher.get_call_template
+
+    def get_call_template(args: tuple, kws: dict) -> Any:
+        return by_value(
+            tuple(types.unliteral(a) for a in args),
+            {k: types.unliteral(v) for k, v in kws.items()},
+        )
+
+    dispatcher.get_call_template = get_call_template
+    return dispatcher
+
+
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
-    return numba.njit(**_OPTIONS)(fn)
+    return _one_version_per_type(numba.njit(**_OPTIONS)(fn))  # type: ignore[no-any-return]
 
 
 def inlined(fn: F) -> F:
