@@ -78,7 +78,7 @@ def _one_version_per_type(dispatcher: Any) -> Any:
 
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
-    return _one_version_per_type(numba.njit(**_OPTIONS)(fn))  # type: ignore[no-any-return]
+    return _one_version_per_type(numba.njit(**_OPTIONS)(fn))
 
 
 def inlined(fn: F) -> F:
