@@ -261,9 +261,9 @@ def _run_demo(
     # and numpy's module graphs, ~10^6) each time. What exists now lives until the run ends:
     # kept out of those passes (gc.freeze) until then.
     gc.freeze()
-    board_thread.start()
     bar = None
     try:
+        board_thread.start()
         if progress:
             from tqdm import tqdm
 
@@ -289,7 +289,8 @@ def _run_demo(
         if bar is not None:
             bar.close()
         stop.set()
-        board_thread.join(10.0)
+        if board_thread.ident is not None:  # started
+            board_thread.join(10.0)
         client.close()
         recorder.stop(timeout=2.0)
         writer.stop()

@@ -13,13 +13,9 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-
-if TYPE_CHECKING:
-    from host_tools.rig import TerrainRig
 
 #: legs drawn, one per tripod (leg 0 in tripod A, leg 1 in tripod B)
 PLOTTED_LEGS = ((0, "leg 0 (tripod A)"), (1, "leg 1 (tripod B)"))
@@ -79,11 +75,6 @@ def draw_demo(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def plot_demo(rig: TerrainRig, spans: dict[str, tuple[float, float]], path: Path) -> Path:
-    """Write ``path`` (PNG) from ``rig``'s recorded history, in this process."""
-    return draw_demo(*demo_series(rig.history or []), spans, path)
 
 
 class PlotWorker:

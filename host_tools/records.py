@@ -7,10 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 import can
 import cantools
+import numpy as np
+from numpy.typing import NDArray
 
 from firmware.dbc import msg_type_of, node_of
 from firmware.states import Fault, ResultCode, State
@@ -222,16 +224,24 @@ def specific_names(message: str, values: Mapping[str, Any]) -> dict[str, Any]:
 
 #: bits of TickLo (CLOCK_TELEM, MOTOR_TELEM): the firmware tick modulo 2**16
 TICK_LO_BITS = 16
+_Ticks = TypeVar("_Ticks", int, NDArray[np.int64])
+
+
+def tick_lo_step(tick_lo: _Ticks, ref: _Ticks) -> _Ticks:
+    """The signed step from tick ``ref`` to the nearest tick whose low 16 bits are
+    ``tick_lo``, in [-32768, 32768); ints or integer arrays (elementwise). The one TickLo
+    unwrapping of the host tools (client stream, :func:`unwrap_tick`, and the log reader's
+    vectorised pass)."""
+    half, mask = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
+    return ((tick_lo - ref + half) & mask) - half
 
 
 def unwrap_tick(tick_lo: int, ref: int | None) -> int:
     """The full tick whose low 16 bits are ``tick_lo``, nearest to the full tick ``ref``
-    (within half a wrap, [-32768, 32768)); ``tick_lo`` itself when there is no ``ref``.
-    The one TickLo unwrapping of the host tools (client stream and log reader)."""
+    (within half a wrap); ``tick_lo`` itself when there is no ``ref``."""
     if ref is None:
         return tick_lo
-    half, mask = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
-    return ref + (((tick_lo - ref) + half) & mask) - half
+    return ref + tick_lo_step(tick_lo, ref)
 
 
 def faults_of(v: Mapping[str, int | float]) -> Fault:

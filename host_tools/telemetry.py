@@ -39,6 +39,7 @@ from host_tools.errors import SandbotError
 from host_tools.frame_arrays import ArrayDecoder, FrameArrays
 from host_tools.logread import LogHealth, LogReadError, read_frames
 from host_tools.protocol import TICK_LO_BITS, generic_name
+from host_tools.records import tick_lo_step
 
 SUFFIXES = (".log", ".asc", ".blf", ".csv")
 N_LEGS = 6
@@ -131,7 +132,7 @@ def _check_path(path: Path) -> None:
 #: message kinds read_log decodes, in the code order of ``_Records.kind``
 _KINDS = ("MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM", "BENCH_BODY")
 MOTOR, STATUS, GAIT, CLOCK, BENCH = range(len(_KINDS))
-_HALF, _MASK = 1 << (TICK_LO_BITS - 1), (1 << TICK_LO_BITS) - 1
+_MASK = (1 << TICK_LO_BITS) - 1
 
 
 @dataclass(frozen=True)
@@ -231,7 +232,7 @@ def _full_ticks(r: _Records) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         lo_h = lo[has]
         # forward: from each STATUS (or the first record), the nearest-value steps of TickLo
         step = np.zeros(has.shape[0], dtype=np.int64)
-        step[1:] = ((lo_h[1:] - lo_h[:-1] + _HALF) & _MASK) - _HALF
+        step[1:] = tick_lo_step(lo_h[1:], lo_h[:-1])
         walked = np.cumsum(step)
         start = np.where(is_status | (np.arange(has.shape[0]) == 0), np.arange(has.shape[0]), 0)
         np.maximum.accumulate(start, out=start)
@@ -240,7 +241,7 @@ def _full_ticks(r: _Records) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         first = np.flatnonzero(is_status)
         if first.size and first[0] > 0:  # backwards from the first STATUS
             f = int(first[0])
-            back = ((lo_h[:f] - lo_h[1 : f + 1] + _HALF) & _MASK) - _HALF
+            back = tick_lo_step(lo_h[:f], lo_h[1 : f + 1])
             full_has[:f] = full_has[f] + np.cumsum(back[::-1])[::-1]
     full = np.zeros(n, dtype=np.int64)
     full[has] = full_has

@@ -7,6 +7,7 @@ import re
 import tokenize
 from pathlib import Path
 
+import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -58,6 +59,20 @@ def test_unwrap_tick_recovers_the_full_tick_within_half_a_wrap(tick: int, offset
     u = TickUnwrapper()
     u.anchor(ref)
     assert u.unwrap(tick & 0xFFFF) == tick
+
+
+@given(st.lists(st.tuples(st.integers(0, 2**40), st.integers(-(2**15), 2**15 - 1)), max_size=50))
+def test_tick_lo_step_on_arrays_is_the_scalar_unwrapping(pairs: list[tuple[int, int]]) -> None:
+    """The log reader unwraps whole columns with tick_lo_step; each element must be what
+    the client's scalar unwrap_tick gives."""
+    from host_tools.records import tick_lo_step
+
+    ticks = np.array([t for t, _ in pairs], dtype=np.int64)
+    refs = ticks - np.array([o for _, o in pairs], dtype=np.int64)
+    got = refs + tick_lo_step(ticks & 0xFFFF, refs)
+    assert got.tolist() == [
+        hp.unwrap_tick(int(t) & 0xFFFF, int(r)) for t, r in zip(ticks, refs, strict=True)
+    ]
 
 
 def test_ids_follow_the_dbc() -> None:

@@ -136,7 +136,7 @@ def interval_leg(
                 sin_b = math.sin(theta_b)
                 advance = 0.0
                 if b_w > a_w + ANGLE_EPS:
-                    s_a = sin_a if sin_a == sin_a else math.sin(theta_a)
+                    s_a = math.sin(theta_a) if math.isnan(sin_a) else sin_a
                     advance = (sin_b - s_a) * k.radius_m
                 return advance, True, True, sin_b
     lo, hi, ok = law_solid_range(k, omega)

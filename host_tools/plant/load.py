@@ -64,7 +64,7 @@ def leg_load_torque(
             smooth = math.copysign(1.0, z) if abs(z) >= 22.0 else math.tanh(z)
             return -f_p * k.radius_m * smooth
     w = law_required_force(k, omega_rad_s) * load_share
-    s = sin_theta if sin_theta == sin_theta else math.sin(theta_rad)
+    s = math.sin(theta_rad) if math.isnan(sin_theta) else sin_theta
     return w * k.radius_m * s
 
 
