@@ -5,7 +5,8 @@ installed. Fixtures:
 
 - ``sandbot_emulator``: a running :class:`SandbotBench` on a fresh in-process ``virtual``
   channel (real time by default). Configure it per test or module with the marker
-  ``@pytest.mark.sandbot(nodes=2, pace="unpaced", terrain="aniso")``.
+  ``@pytest.mark.sandbot(nodes=2, pace="unpaced", terrain="aniso")``; another bus with
+  ``interface=`` and ``channel=`` (``interface="socketcan", channel="vcan0"``).
 - ``sandbot_client``: a connected :class:`~host_tools.client.SandbotClient` for node 1 of it.
 - ``sandbot_emulator_process``: ``sandbot emulate`` in a child process serving its bus on a
   free loopback port (``.url``), for code that runs in other processes.
@@ -22,6 +23,9 @@ Outside pytest the same is :func:`sandbot_bench`::
 outruns wall-clock timeouts, so the watchdog is off and clients wait longer) or ``"manual"``
 (nothing runs until the test calls :meth:`SandbotBench.advance`: lockstep, for tests that
 talk to the board with sans-IO frames).
+
+:meth:`SandbotBench.restart` power-cycles the boards on the same bus while the test's
+clients stay connected (a host that must survive a board reset).
 """
 
 from __future__ import annotations
@@ -53,10 +57,14 @@ _names = itertools.count()
 
 
 class SandbotBench:
-    """An emulator (``nodes`` boards) on its own virtual channel, optionally on terrain.
+    """An emulator (``nodes`` boards) on its own bus, optionally on terrain.
 
-    ``channel``: the virtual channel name (join it with ``can.Bus(interface="virtual",
-    channel=bench.channel)``). Use :func:`sandbot_bench` or the fixtures, which close it.
+    ``interface``/``channel``: the python-can bus the boards are on. By default a fresh
+    in-process ``virtual`` channel (join it with ``can.Bus(interface="virtual",
+    channel=bench.channel)``); any other interface needs its ``channel`` (e.g.
+    ``interface="socketcan", channel="vcan0"``, or ``interface="remote"`` with a server's
+    ``ws://127.0.0.1:PORT/``), opened with :func:`host_tools.transports.open_bus`.
+    Use :func:`sandbot_bench` or the fixtures, which close it.
     """
 
     def __init__(
@@ -66,32 +74,73 @@ class SandbotBench:
         terrain: str = "none",
         firmware_config: FirmwareConfig | None = None,
         channel: str | None = None,
+        interface: str = "virtual",
     ) -> None:
         from firmware.config import FirmwareConfig
-        from firmware.emulator import Emulator
 
         if pace not in PACES:
             raise ValueError(f"pace must be one of {', '.join(PACES)} (got {pace!r})")
         if terrain not in TERRAINS:
             raise ValueError(f"terrain must be one of {', '.join(TERRAINS)} (got {terrain!r})")
+        if interface != "virtual" and not channel:
+            raise ValueError(f"interface {interface!r} needs a channel (e.g. vcan0, ws://...)")
         if pace == "unpaced" and firmware_config is None:
             # emulated time outruns the host's wall-clock heartbeats: no watchdog
             firmware_config = FirmwareConfig(watchdog_timeout_ms=0)
+        self.interface = interface
         self.channel = channel or f"sandbot-test-{next(_names)}-{uuid.uuid4().hex[:6]}"
         self.pace = pace
-        self.emulator = Emulator(nodes, firmware_config=firmware_config, channel=self.channel)
+        self.nodes = nodes
+        self.terrain = terrain
+        self.firmware_config = firmware_config
+        self._failure: list[BaseException] = []
+        self._clients: list[SandbotClient] = []
+        self._board_bus: can.BusABC | None = None
+        self._boot()
+
+    def _boot(self) -> None:
+        """Power the boards on: a fresh emulator (and rig) on the bench's bus, running."""
+        from firmware.emulator import Emulator
+
+        if self.interface != "virtual":
+            self._board_bus = self._open_bus()
+        self.emulator = Emulator(
+            self.nodes,
+            firmware_config=self.firmware_config,
+            channel=self.channel,
+            bus=self._board_bus,
+        )
         self.bench = None
-        if terrain != "none":
+        if self.terrain != "none":
             from host_tools.bench import Bench
 
-            self.bench = Bench(self.emulator, terrain, None)
+            self.bench = Bench(self.emulator, self.terrain, None)
         self._stop = threading.Event()
-        self._failure: list[BaseException] = []
         self._thread: threading.Thread | None = None
-        self._clients: list[SandbotClient] = []
-        if pace != "manual":
+        if self.pace != "manual":
             self._thread = threading.Thread(target=self._run, name="sandbot-bench", daemon=True)
             self._thread.start()
+
+    def _halt(self) -> None:
+        """Power the boards off: stop the run, close the emulator, rig and board bus."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10.0)
+        if self.bench is not None:
+            self.bench.close()
+        self.emulator.close()
+        if self._board_bus is not None:
+            self._board_bus.shutdown()
+            self._board_bus = None
+
+    def _open_bus(self) -> can.BusABC:
+        if self.interface == "virtual":
+            import can
+
+            return can.Bus(interface="virtual", channel=self.channel)
+        from host_tools.transports import open_bus
+
+        return open_bus(self.interface, self.channel)
 
     def _run(self) -> None:
         try:
@@ -155,11 +204,17 @@ class SandbotBench:
         assert self.bench.rig is not None
         return float(self.bench.rig.body_position_m[self.emulator.node_ids.index(node)])
 
-    def bus(self) -> can.BusABC:
-        """A new python-can bus on the bench's channel (the caller shuts it down)."""
-        import can
+    def restart(self) -> None:
+        """Power-cycle the boards: every board (and the rig) starts afresh, in BOOT, on the
+        same bus; clients and buses opened on the bench stay open (a host that outlives a
+        board reset). A failure of the boards before the restart is re-raised by close()."""
+        self._halt()
+        self._boot()
 
-        return can.Bus(interface="virtual", channel=self.channel)
+    def bus(self) -> can.BusABC:
+        """A new python-can bus on the bench's interface and channel (the caller shuts it
+        down)."""
+        return self._open_bus()
 
     def client(self, node: int = 1, **kwargs: Any) -> SandbotClient:
         """A :class:`SandbotClient` on its own bus (closed with the bench if not before)."""
@@ -177,12 +232,7 @@ class SandbotBench:
         """Stop the board, close every client and bus (re-raises a failure of the board)."""
         for c in self._clients:
             c.close()
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(10.0)
-        if self.bench is not None:
-            self.bench.close()
-        self.emulator.close()
+        self._halt()
         if self._failure:
             raise RuntimeError(f"the emulated board failed: {self._failure[0]!r}")
 
@@ -238,8 +288,8 @@ if pytest is not None:
     def pytest_configure(config: pytest.Config) -> None:
         config.addinivalue_line(
             "markers",
-            "sandbot(nodes=1, pace='realtime', terrain='none'): the sandbot_emulator fixture's "
-            "settings",
+            "sandbot(nodes=1, pace='realtime', terrain='none', interface='virtual', "
+            "channel=None, firmware_config=None): the sandbot_emulator fixture's settings",
         )
 
     @pytest.fixture

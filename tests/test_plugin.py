@@ -64,3 +64,48 @@ def test_two_nodes_and_bad_settings() -> None:
     with pytest.raises(ValueError, match="terrain must be one of none, aniso, iso"):
         SandbotBench(terrain="mud")
     assert can.Bus  # python-can stays the user's bus library
+
+
+def test_restart_power_cycles_the_board_under_connected_clients() -> None:
+    with sandbot_bench() as bench, bench.client() as c:
+        assert c.set_gait(1.1, -0.5, 0.45, 8.0).accepted
+        c.start()
+        running = c.wait_state(State.RUN)
+        assert running.active_gait_seq > 0
+        old = bench.emulator
+        bench.restart()
+        assert bench.emulator is not old
+        with pytest.raises(RuntimeError, match="closed"):
+            old.step(1)  # the old board is off for good
+        # the same client, still connected, hears the new board: booted afresh, no gait
+        fresh = c.wait_status(lambda s: s.tick < running.tick, timeout=2.0)
+        assert fresh.active_gait_seq != running.active_gait_seq
+        bench.wait_state(State.IDLE)
+        assert c.wait_state(State.IDLE).state == State.IDLE
+        assert c.set_gait(1.1, -0.5, 0.45, 8.0).accepted  # and drives it again
+
+
+def test_a_bench_on_another_interface_and_channel() -> None:
+    from host_tools.transports import RemoteBusServer
+
+    ch = "plugin-remote-interface"
+    with (
+        RemoteBusServer("ws://127.0.0.1:0/", "virtual", ch) as server,
+        sandbot_bench(interface="remote", channel=server.url) as bench,
+        can.Bus(interface="virtual", channel=ch) as behind,
+    ):
+        assert (bench.interface, bench.channel) == ("remote", server.url)
+        with bench.client() as c:  # over the remote interface too
+            assert c.read_device_info().node_id == 1
+        # the board's frames reach the server's own channel: it is on the remote bus, not on
+        # a virtual channel of its own
+        types = set()
+        for _ in range(2000):  # STATUS at 10 Hz among ~700 telemetry frames a second
+            m = behind.recv(1.0)
+            assert m is not None, "nothing from the board behind the server"
+            types.add(hp.msg_type_of(m.arbitration_id))
+            if hp.MSG_TYPE["STATUS"] in types:
+                break
+        assert hp.MSG_TYPE["STATUS"] in types
+    with pytest.raises(ValueError, match="'socketcan' needs a channel"):
+        SandbotBench(interface="socketcan")

@@ -1,7 +1,8 @@
 """The sequence design, as a hypothesis state machine (docs/protocol.md, "Sequence design").
 
-Two host clients talk to one emulated board (in-process, virtual bus, real-time thread),
-interleaved; clients and the board restart; single frames are lost on a client's link
+Two host clients talk to one emulated board (the plugin's :class:`SandbotBench`: in-process,
+virtual bus, real time), interleaved; clients restart and the board restarts under them
+(:meth:`SandbotBench.restart`); single frames are lost on a client's link
 (its command, the board's CMD_ACK, its BOARD_QUERY or the BOARD_INFO reply); commands are
 valid or rejected for real (a gait too fast, a mode request the state does not allow).
 
@@ -13,22 +14,18 @@ it: a rejected command whose CMD_ACK was lost is sent, and counted, twice).
 
 from __future__ import annotations
 
-import itertools
-import threading
-
 import can
 import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
-from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+from hypothesis.stateful import RuleBasedStateMachine, invariant, rule
 
 from firmware.config import PRESETS, FirmwareConfig
-from firmware.emulator import Emulator
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
 from host_tools.client import CommandRejected, SandbotClient
+from host_tools.testing import SandbotBench
 
-_channels = itertools.count()
 ACK_TYPE = hp.MSG_TYPE["CMD_ACK"]
 INFO_TYPE = hp.MSG_TYPE["BOARD_INFO"]
 QUERY_TYPE = hp.MSG_TYPE["BOARD_QUERY"]
@@ -90,39 +87,22 @@ class LossyBus(can.BusABC):
 class SequenceMachine(RuleBasedStateMachine):
     def __init__(self) -> None:
         super().__init__()
-        self.channel = f"seqm-{next(_channels)}"
-        self.emu: Emulator | None = None
-        self.stop = threading.Event()
-        self.thread: threading.Thread | None = None
-        self._boot()
+        # no heartbeats needed in this test: watchdog off
+        self.bench = SandbotBench(firmware_config=FirmwareConfig(watchdog_timeout_ms=0))
+        self._booted()
         self.clients: list[SandbotClient | None] = [None, None]
         self.buses: list[LossyBus | None] = [None, None]
         for i in range(2):
             self._open(i)
 
     # -- helpers ------------------------------------------------------------------------------
-    def _boot(self) -> None:
-        cfg = FirmwareConfig(watchdog_timeout_ms=0)  # no heartbeats needed in this test
-        self.emu = Emulator(channel=self.channel, firmware_config=cfg)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(
-            target=self.emu.run_realtime, args=(300.0, self.stop), name="seqm-board"
-        )
-        self.thread.start()
-        while int(self.emu.firmware.state[0]) != State.IDLE:
-            self.stop.wait(0.001)
+    def _booted(self) -> None:
+        self.bench.wait_state(State.IDLE)
         self.state = State.IDLE
         self.rejected = 0  # real rejections since the board booted
 
-    def _halt(self) -> None:
-        self.stop.set()
-        if self.thread is not None:
-            self.thread.join(5)
-        if self.emu is not None:
-            self.emu.close()
-
     def _open(self, i: int) -> None:
-        bus = LossyBus(self.channel)
+        bus = LossyBus(self.bench.channel)
         self.buses[i] = bus
         self.clients[i] = SandbotClient(bus, heartbeat=False, ack_timeout_s=TIMEOUT_S)
 
@@ -158,8 +138,8 @@ class SequenceMachine(RuleBasedStateMachine):
 
     @rule()
     def restart_board(self) -> None:
-        self._halt()
-        self._boot()
+        self.bench.restart()
+        self._booted()
 
     @rule(i=st.integers(0, 1), kind=st.sampled_from(["command", "query", "ack", "reply"]))
     def lose_next(self, i: int, kind: str) -> None:
@@ -191,16 +171,14 @@ class SequenceMachine(RuleBasedStateMachine):
         expect = ResultCode.ACCEPTED if self.state == State.IDLE else ResultCode.WRONG_STATE
         self._run(i, lambda c: c.configure_comm(100, 0), expect)
 
-    @precondition(lambda self: self.emu is not None)
     @invariant()
     def rejected_counter_counts_only_real_rejections(self) -> None:
-        assert self.emu is not None
-        assert self.emu.stack.counters(0)["CmdRejected"] == self.rejected
+        assert self.bench.emulator.stack.counters(0)["CmdRejected"] == self.rejected
 
     def teardown(self) -> None:
         for i in range(2):
             self._close(i)
-        self._halt()
+        self.bench.close()
 
 
 SequenceMachine.TestCase.settings = settings(

@@ -1,19 +1,22 @@
 """The emulator on SocketCAN (vcan0), driven by the client on a second socket.
 
 Set up on Linux: ``sudo modprobe vcan && sudo ip link add dev vcan0 type vcan &&
-sudo ip link set up vcan0``. Skipped (with the reason) where vcan0 does not exist.
+sudo ip link set up vcan0``. Skipped (with the reason) where vcan0 does not exist. The
+board and the client come from the plugin (``interface``/``channel`` of its marker); the
+same plugin path on another interface runs everywhere in tests/test_plugin.py.
 """
 
 from __future__ import annotations
 
 import sys
-import threading
 from pathlib import Path
 
 import pytest
 
 from firmware.config import PRESETS
 from firmware.states import State
+from host_tools.client import SandbotClient
+from host_tools.testing import SandbotBench
 
 HAVE_VCAN = sys.platform.startswith("linux") and Path("/sys/class/net/vcan0").exists()
 pytestmark = [
@@ -24,30 +27,13 @@ pytestmark = [
 ]
 
 
-def test_client_drives_the_emulator_over_vcan0() -> None:
-    import can
-
-    from firmware.emulator import Emulator
-    from host_tools.client import SandbotClient
-    from host_tools.transports import open_bus
-
-    emu_bus = can.Bus(interface="socketcan", channel="vcan0")
-    emu = Emulator(bus=emu_bus)
-    stop = threading.Event()
-    thread = threading.Thread(target=emu.run_realtime, args=(30.0, stop))
-    thread.start()
-    try:
-        bus = open_bus("socketcan", "vcan0", node_id=1)
-        try:
-            with SandbotClient(bus) as c:
-                assert c.set_gait(PRESETS["sgk"]).accepted
-                c.start()
-                assert c.wait_state(State.RUN, timeout=3.0).state == State.RUN
-                assert c.telemetry.get(timeout=1.0) is not None
-        finally:
-            bus.shutdown()
-    finally:
-        stop.set()
-        thread.join(5)
-        emu.close()
-        emu_bus.shutdown()
+@pytest.mark.sandbot(interface="socketcan", channel="vcan0")
+def test_client_drives_the_emulator_over_vcan0(
+    sandbot_emulator: SandbotBench, sandbot_client: SandbotClient
+) -> None:
+    c = sandbot_client
+    assert sandbot_emulator.interface == "socketcan"
+    assert c.set_gait(PRESETS["sgk"]).accepted
+    c.start()
+    assert c.wait_state(State.RUN, timeout=3.0).state == State.RUN
+    assert c.telemetry.get(timeout=1.0) is not None
