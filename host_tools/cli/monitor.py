@@ -14,10 +14,12 @@ Exit codes: 0 ok, 1 no bus or an unreadable log, 2 usage error.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import can
@@ -52,22 +54,47 @@ def _replay(path: Path, speed: float | None, stop: threading.Event) -> Iterator[
         raise click.ClickException(str(exc)) from None
 
 
-def _keys(stop: threading.Event) -> None:
-    """Set ``stop`` when q is pressed (a terminal only)."""
+QUIT_KEYS = b"qQ"
+#: [s] how often the key reader looks at ``stop`` while no key comes
+KEY_POLL_S = 0.1
+
+
+def watch_keys(fd: int, stop: threading.Event, poll_s: float = KEY_POLL_S) -> None:
+    """Set ``stop`` when q (or Q) arrives on ``fd``; return once ``stop`` is set or at EOF.
+
+    Reads the descriptor itself, byte by byte (a buffered ``sys.stdin.read`` may swallow a q
+    typed just after another key, and ``select`` would not see it again).
+    """
+    import select
+
+    while not stop.is_set():
+        ready, _, _ = select.select([fd], [], [], poll_s)
+        if not ready:
+            continue
+        key = os.read(fd, 1)
+        if not key:  # EOF: no key can come any more
+            return
+        if key in QUIT_KEYS:
+            stop.set()
+
+
+@contextmanager
+def quit_key(stop: threading.Event, fd: int) -> Iterator[None]:
+    """While inside: the terminal on ``fd`` in cbreak mode (keys arrive unbuffered, unechoed)
+    and q sets ``stop``. The terminal's settings are put back on the way out, however it is
+    left (q, Ctrl-C, the end of a replay), before the process can exit."""
     import termios
     import tty
 
-    fd = sys.stdin.fileno()
     old = termios.tcgetattr(fd)
+    tty.setcbreak(fd)
+    reader = threading.Thread(target=watch_keys, args=(fd, stop), name="monitor-keys", daemon=True)
+    reader.start()
     try:
-        tty.setcbreak(fd)
-        import select
-
-        while not stop.is_set():
-            ready, _, _ = select.select([sys.stdin], [], [], 0.2)
-            if ready and sys.stdin.read(1).lower() == "q":
-                stop.set()
+        yield
     finally:
+        stop.set()
+        reader.join(1.0)
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
 
 
@@ -129,10 +156,16 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
                 Console(width=120).print(render(view, source))
             return
         console = Console()
-        if console.is_terminal and sys.stdin.isatty():
-            threading.Thread(target=_keys, args=(stop,), daemon=True).start()
+        keys = (
+            quit_key(stop, sys.stdin.fileno())
+            if console.is_terminal and sys.stdin.isatty()
+            else nullcontext()
+        )
         try:
-            with Live(render(view, source), console=console, refresh_per_second=REFRESH_HZ) as live:
+            with (
+                keys,
+                Live(render(view, source), console=console, refresh_per_second=REFRESH_HZ) as live,
+            ):
                 last = 0.0
                 for msg in frames():
                     view.feed(msg)
