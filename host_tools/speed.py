@@ -7,8 +7,11 @@ the samples where STATUS says the clock is not running are left out; a log with 
 uniform time grid (linear interpolation of the multi-turn angles and of the measured
 velocities) and fed to the body integrator (:func:`host_tools.plant.body.integrate_body`),
 which judges the grains from the legs' motion alone: the gait the board reported is only a
-label. Per segment: distance, duration and the average speed over whole cycles of leg 0; in
-total: the sum of distances over the sum of durations.
+label. Per segment: distance, duration and the average speed over whole cycles of leg 0
+(after ``skip_cycles`` settling cycles); in total: the sum of distances over the sum of
+durations. A test bench's own figure (BENCH_BODY) is taken over the same whole cycles, so the
+two compare like with like (a start-up transient or a partial last cycle in one and not in
+the other would not).
 """
 
 from __future__ import annotations
@@ -40,8 +43,10 @@ class Segment:
     position_m: NDArray  # (T,) body position, 0 at the segment start [m]
     seq: int = -1  # ActiveGaitSeq of the segment (-1: unknown)
     whole_cycles: int = 0  # whole cycles of leg 0 in the segment, before any skipped
-    #: the test bench's own body speed over the segment (BENCH_BODY) [m/s]; None: no bench
+    #: the test bench's own body speed (BENCH_BODY) over ``window_s`` [m/s]; None: no bench
     bench_speed_m_s: float | None = None
+    #: [s] the span both speeds are averaged over: the whole cycles (the segment if none)
+    window_s: tuple[float, float] = (0.0, 0.0)
 
     def to_dict(self) -> dict:
         return {
@@ -55,6 +60,7 @@ class Segment:
             "cycles": self.cycles,
             "whole_cycles": self.whole_cycles,
             "bench_speed_m_s": self.bench_speed_m_s,
+            "window_s": list(self.window_s),
         }
 
 
@@ -158,7 +164,8 @@ def segments_from_log(
                 traj.position_m,
                 seq,
                 turns,
-                bench_speed(log.bench, float(grid[0]), float(grid[-1])),
+                bench_speed(log.bench, *fig.window_s),
+                fig.window_s,
             )
         )
     return segments

@@ -324,6 +324,10 @@ def test_whole_cycle_speed_and_skip() -> None:
     assert skipped.cycles == 4 and skipped.average_speed_m_s == pytest.approx(0.1, rel=1e-4)
     short = body.whole_cycle_speed(t[:500], x[:500], ref[:500])
     assert short.cycles == 0 and short.average_speed_m_s == pytest.approx(x[499] / t[499])
+    # the span each average is over: from the first kept boundary to the last whole cycle
+    assert figs.window_s == pytest.approx((0.0, 10.0), abs=1e-9)
+    assert skipped.window_s == pytest.approx((2.0, 10.0), abs=1e-9)
+    assert short.window_s == (0.0, t[499])
 
 
 def test_bad_inputs_are_rejected() -> None:

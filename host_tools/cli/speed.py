@@ -117,8 +117,8 @@ def cli(
     )
     if bench:
         click.echo(
-            "bench: the test bench's own body speed over each segment (BENCH_BODY), beside "
-            "the speed computed from the legs"
+            "bench: the test bench's own body speed (BENCH_BODY) over the same whole cycles "
+            "as the speed computed from the legs, beside it"
         )
     else:
         click.echo(

@@ -339,6 +339,9 @@ class SpeedFigures:
     duration_s: float  # length of the record [s]
     average_speed_m_s: float  # over whole cycles (over the whole record if < 1 cycle) [m/s]
     cycles: int  # whole leg cycles the average spans (0: whole record used)
+    #: [s] the span the average is taken over (its first and last cycle boundary; the whole
+    #: record if < 1 cycle): another measurement of the same run compares over this span
+    window_s: tuple[float, float] = (0.0, 0.0)
 
 
 def whole_cycle_speed(
@@ -361,9 +364,11 @@ def whole_cycle_speed(
         tb = np.array([_first_reach(t, ref, b) for b in bounds])
         xb = np.interp(tb, t, x)
         avg = float((xb[1] - xb[0]) / (tb[1] - tb[0]))
-        return SpeedFigures(distance, duration, avg, turns - skip_cycles)
+        return SpeedFigures(
+            distance, duration, avg, turns - skip_cycles, (float(tb[0]), float(tb[1]))
+        )
     avg = distance / duration if duration > 0 else 0.0
-    return SpeedFigures(distance, duration, avg, 0)
+    return SpeedFigures(distance, duration, avg, 0, (float(t[0]), float(t[-1])))
 
 
 def _first_reach(t: NDArray, env: NDArray, level: float) -> float:
