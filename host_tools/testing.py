@@ -9,7 +9,9 @@ installed. Fixtures:
   ``interface=`` and ``channel=`` (``interface="socketcan", channel="vcan0"``).
 - ``sandbot_client``: a connected :class:`~host_tools.client.SandbotClient` for node 1 of it.
 - ``sandbot_emulator_process``: ``sandbot emulate`` in a child process serving its bus on a
-  free loopback port (``.url``), for code that runs in other processes.
+  free loopback port (``.url``), for code that runs in other processes. When the emulate
+  process itself is not under test, ``@pytest.mark.sandbot(serve="ws://127.0.0.1:0/")`` on
+  ``sandbot_emulator`` serves the in-process board instead (``.url``), with no child.
 
 Outside pytest the same is :func:`sandbot_bench`::
 
@@ -75,6 +77,7 @@ class SandbotBench:
         firmware_config: FirmwareConfig | None = None,
         channel: str | None = None,
         interface: str = "virtual",
+        serve: str | None = None,
     ) -> None:
         from firmware.config import FirmwareConfig
 
@@ -84,6 +87,8 @@ class SandbotBench:
             raise ValueError(f"terrain must be one of {', '.join(TERRAINS)} (got {terrain!r})")
         if interface != "virtual" and not channel:
             raise ValueError(f"interface {interface!r} needs a channel (e.g. vcan0, ws://...)")
+        if serve is not None and interface != "virtual":
+            raise ValueError(f"serve needs the virtual interface (got {interface!r})")
         if pace == "unpaced" and firmware_config is None:
             # emulated time outruns the host's wall-clock heartbeats: no watchdog
             firmware_config = FirmwareConfig(watchdog_timeout_ms=0)
@@ -97,6 +102,17 @@ class SandbotBench:
         self._clients: list[SandbotClient] = []
         self._board_bus: can.BusABC | None = None
         self._boot()
+        self.url: str | None = None  # the served bus's ws:// URL (serve only)
+        self._server = None
+        if serve is not None:
+            from host_tools.transports import RemoteBusServer
+
+            try:
+                self._server = RemoteBusServer(serve, "virtual", self.channel)
+            except BaseException:
+                self._halt()
+                raise
+            self.url = self._server.url
 
     def _boot(self) -> None:
         """Power the boards on: a fresh emulator (and rig) on the bench's bus, running."""
@@ -232,6 +248,8 @@ class SandbotBench:
         """Stop the board, close every client and bus (re-raises a failure of the board)."""
         for c in self._clients:
             c.close()
+        if self._server is not None:
+            self._server.close()
         self._halt()
         if self._failure:
             raise RuntimeError(f"the emulated board failed: {self._failure[0]!r}")
@@ -289,7 +307,8 @@ if pytest is not None:
         config.addinivalue_line(
             "markers",
             "sandbot(nodes=1, pace='realtime', terrain='none', interface='virtual', "
-            "channel=None, firmware_config=None): the sandbot_emulator fixture's settings",
+            "channel=None, serve=None, firmware_config=None): the sandbot_emulator fixture's "
+            "settings",
         )
 
     @pytest.fixture

@@ -11,13 +11,11 @@ import sys
 import termios
 import threading
 import time
-from collections.abc import Iterator
 
 import pytest
 
 from host_tools.cli.monitor import watch_keys
-from host_tools.testing import sandbot_bench
-from host_tools.transports import RemoteBusServer
+from host_tools.testing import SandbotBench
 
 #: [s] failure guard only: how long a step may take before the test calls it hung
 GUARD_S = 30.0
@@ -50,16 +48,6 @@ def test_other_keys_do_not(keys: bytes) -> None:
     assert not _watch(keys)  # watch_keys returned at EOF, stop still clear
 
 
-@pytest.fixture
-def served_board() -> Iterator[str]:
-    """A running board (the plugin's) on a virtual channel, served on 127.0.0.1: the URL."""
-    with (
-        sandbot_bench() as bench,
-        RemoteBusServer("ws://127.0.0.1:0/", "virtual", bench.channel) as server,
-    ):
-        yield server.url
-
-
 def _until(what: str, done: object) -> None:
     deadline = time.monotonic() + GUARD_S
     while not done():  # type: ignore[operator]
@@ -67,14 +55,18 @@ def _until(what: str, done: object) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.sandbot(serve="ws://127.0.0.1:0/")
 @pytest.mark.parametrize("leave", ["q", "ctrl-c"])
-def test_monitor_in_a_terminal_leaves_and_restores_it(served_board: str, leave: str) -> None:
+def test_monitor_in_a_terminal_leaves_and_restores_it(
+    sandbot_emulator: SandbotBench, leave: str
+) -> None:
+    assert sandbot_emulator.url is not None
     master, slave = os.openpty()
     before = termios.tcgetattr(slave)
     assert before[3] & termios.ICANON and before[3] & termios.ECHO  # a line-mode terminal
     env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "120", "LINES": "40"}
     cmd = [sys.executable, "-m", "host_tools.cli.main", "monitor",
-           "--interface", "remote", "--channel", served_board]  # fmt: skip
+           "--interface", "remote", "--channel", sandbot_emulator.url]  # fmt: skip
     proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env)
     screen = bytearray()
 

@@ -2,6 +2,9 @@
 editable) in a fresh virtual environment, runs ``sandbot status`` from another directory
 against an emulator: the DBC ships as package data.
 
+The board runs in this process (the plugin's, served on 127.0.0.1), the installed `sandbot`
+in a child.
+
 The venv sees the system site-packages (the dependencies are there: no download); the
 wheel is built without isolation and installed without an index, so no network is used.
 """
@@ -13,9 +16,10 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
+
+from host_tools.testing import SandbotBench
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "firmware", "host_tools")
@@ -39,8 +43,9 @@ def _copy_sources(dest: Path) -> None:
             shutil.copy2(src, dest / name)
 
 
+@pytest.mark.sandbot(serve="ws://127.0.0.1:0/")  # the board in this process, served
 def test_wheel_installs_and_runs_status_from_anywhere(
-    tmp_path: Path, emulator_process: Any
+    tmp_path: Path, sandbot_emulator: SandbotBench
 ) -> None:
     pytest.importorskip("wheel")  # setuptools < 70.1 builds wheels with it
     env = _clean_env()
@@ -67,7 +72,7 @@ def test_wheel_installs_and_runs_status_from_anywhere(
 
     status = subprocess.run(
         [str(venv / "bin" / "sandbot"), "status", "--interface", "remote",
-         "--channel", emulator_process.url, "--timeout", "5"],
+         "--channel", str(sandbot_emulator.url), "--timeout", "5"],
         env=env, cwd=elsewhere, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert status.returncode == 0, status.stdout + status.stderr

@@ -109,3 +109,20 @@ def test_a_bench_on_another_interface_and_channel() -> None:
         assert hp.MSG_TYPE["STATUS"] in types
     with pytest.raises(ValueError, match="'socketcan' needs a channel"):
         SandbotBench(interface="socketcan")
+
+
+@pytest.mark.sandbot(serve="ws://127.0.0.1:0/")
+def test_serve_puts_the_in_process_board_on_a_loopback_url(sandbot_emulator: SandbotBench) -> None:
+    from host_tools.client import SandbotClient
+    from host_tools.transports import open_bus
+
+    url = sandbot_emulator.url
+    assert url is not None and url.startswith("ws://127.0.0.1:") and not url.endswith(":0/")
+    rx = sandbot_emulator.emulator.stack.counters(0)["RxFrames"]
+    with SandbotClient(open_bus("remote", url, node_id=1), own_bus=True) as c:
+        assert c.read_device_info().node_id == 1
+        assert c.set_gait(1.1, -0.5, 0.45, 8.0).accepted
+    # the board in this process took the frames that came over the served bus
+    assert sandbot_emulator.emulator.stack.counters(0)["RxFrames"] >= rx + 2
+    with pytest.raises(ValueError, match="serve needs the virtual interface"):
+        SandbotBench(interface="socketcan", channel="vcan0", serve="ws://127.0.0.1:0/")

@@ -16,6 +16,7 @@ from click.testing import CliRunner
 
 from host_tools.cli.main import main
 from host_tools.recorder import record
+from host_tools.testing import SandbotBench
 
 
 def _frames(n: int) -> list[can.Message]:
@@ -59,11 +60,13 @@ def test_record_cli_duration_and_bad_suffix(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "(0, 1e+06] s" in r.output
 
 
-def test_sigint_mid_stream_loses_no_frame(emulator_process, tmp_path: Path) -> None:
-    """The emulator streams telemetry; SIGINT the recorder; the file has what it counted."""
+@pytest.mark.sandbot(serve="ws://127.0.0.1:0/")
+def test_sigint_mid_stream_loses_no_frame(sandbot_emulator: SandbotBench, tmp_path: Path) -> None:
+    """The emulator streams telemetry (served on 127.0.0.1 from this process); SIGINT the
+    recorder, a child process; the file has what it counted."""
     out = tmp_path / "live.log"
     cmd = [sys.executable, "-m", "host_tools.cli.main", "record", str(out), "--interface",
-           "remote", "--channel", emulator_process.url, "--json", "--quiet"]  # fmt: skip
+           "remote", "--channel", str(sandbot_emulator.url), "--json", "--quiet"]  # fmt: skip
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 20_000):
