@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
@@ -67,6 +68,38 @@ def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
         problems.append(f"threads: {[t.name for t in new_threads]}")
     if problems:
         pytest.fail(f"{request.node.nodeid} leaked " + "; ".join(problems), pytrace=False)
+
+
+#: fixtures that start a process (or a whole pytest run) of their own: seconds each
+PROCESS_FIXTURES = frozenset({"emulator_process", "sandbot_emulator_process", "pytester"})
+
+
+def _long(item: pytest.Item) -> bool:
+    names = set(getattr(item, "fixturenames", ()))
+    return item.get_closest_marker("slow") is not None or bool(PROCESS_FIXTURES & names)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    # longest first: the modules holding a slow test (or one that starts a process) run
+    # before the rest, in their own order, so that no worker starts a 20 s test when the
+    # others are about to finish (workers then steal the short tests at the end: --dist
+    # worksteal in pyproject). Whole modules move, so module fixtures are set up once.
+    long_modules = {item.module for item in items if _long(item)}  # type: ignore[attr-defined]
+    items.sort(key=lambda item: getattr(item, "module", None) not in long_modules)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    # a cold numba cache (fresh clone): compile the kernels once, in parallel processes,
+    # before any worker or child process needs them (tests/kernel_warmup.py says why)
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
+        return
+    if not Path(__file__).with_name("kernel_warmup.py").exists():
+        return  # this file copied elsewhere (tests/test_client.py's pytester run)
+    from kernel_warmup import warm_up
+
+    took = warm_up()
+    if took:
+        print(f"\ncold numba cache: compiled the suite's kernels in {took:.0f} s")
 
 
 def pytest_configure(config: pytest.Config) -> None:
