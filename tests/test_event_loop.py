@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from firmware.config import PRESETS, FirmwareConfig
 from firmware.emulator import Emulator
@@ -96,13 +97,20 @@ print(out)
 """
 
 
-def test_numba_disable_jit_runs_the_same_code_as_plain_python_with_the_same_bits() -> None:
-    results = []
-    for disable in ("1", "0"):
-        env = dict(os.environ, NUMBA_DISABLE_JIT=disable)
-        proc = subprocess.run(
-            [sys.executable, "-c", _PLAIN], env=env, capture_output=True, text=True, timeout=300
-        )
-        assert proc.returncode == 0, proc.stderr
-        results.append(proc.stdout)
-    assert results[0] == results[1] and len(results[0]) > 100
+def test_numba_disable_jit_runs_the_same_code_as_plain_python_with_the_same_bits(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # NUMBA_DISABLE_JIT is read when numba is imported: the plain-Python run needs a process
+    # of its own; the compiled run is this process's own kernels (a second child would
+    # only load the same machine code from the same cache)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    proc = subprocess.run(
+        [sys.executable, "-c", _PLAIN], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr
+    from firmware.jit import JIT_DISABLED
+
+    assert not JIT_DISABLED  # this process compiles
+    capsys.readouterr()
+    exec(compile(_PLAIN, "<plain>", "exec"), {})
+    assert proc.stdout == capsys.readouterr().out and len(proc.stdout) > 100
