@@ -94,7 +94,9 @@ def test_bad_values_exit_2_naming_the_range(args: list[str], allowed: str) -> No
     assert allowed in res.output and "Traceback" not in res.output
 
 
-def test_landscape_writes_png_and_reports_peak(tmp_path: Path) -> None:
+def test_landscape_writes_png_and_reports_peak(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "land.png"
     res = run("--landscape", "--dc", "0.5", "--out", str(out), "--json")
     assert res.exit_code == 0, res.output
@@ -103,8 +105,14 @@ def test_landscape_writes_png_and_reports_peak(tmp_path: Path) -> None:
     assert out.read_bytes()[:8] == PNG_MAGIC
     iso = run("--landscape", "--law", "iso", "--out", str(tmp_path / "iso.png"))
     assert iso.exit_code == 0 and "theta_0 0.000" in iso.output
+    from host_tools import figures
+
+    def not_drawn(*args: object) -> None:
+        raise AssertionError("the grid was computed for a file that cannot be written")
+
+    monkeypatch.setattr(figures, "landscape_figure", not_drawn)  # checked before drawing
     bad = run("--landscape", "--out", str(tmp_path / "no" / "dir" / "x.png"))
-    assert bad.exit_code == 1 and "cannot write" in bad.output
+    assert bad.exit_code == 1 and "cannot write" in bad.output and "no such directory" in bad.output
 
 
 def test_figures_command_writes_every_figure(

@@ -228,6 +228,9 @@ def _landscape(
             f"{str(out)!r} has suffix {out.suffix or '(none)'!r}; allowed: .png",
             param_hint="--out",
         )
+    if not out.parent.is_dir():  # before the grid is computed, not after
+        click.echo(f"error: cannot write {out}: no such directory {out.parent}", err=True)
+        raise click.exceptions.Exit(1)
     duty = 0.5 if dc is None else dc  # --dc is range-checked by its Real type
     from host_tools.figures import landscape_figure  # matplotlib only when drawing
 
