@@ -134,6 +134,9 @@ class SandbotBench:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if self.pace != "manual":
+            # the first tick here: on a fresh install its kernels compile for tens of
+            # seconds, which must not happen while a client waits 5 s for an answer
+            self.emulator.step(1)
             self._thread = threading.Thread(target=self._run, name="sandbot-bench", daemon=True)
             self._thread.start()
 
