@@ -7,7 +7,6 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import can
@@ -86,20 +85,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     # worksteal in pyproject). Whole modules move, so module fixtures are set up once.
     long_modules = {item.module for item in items if _long(item)}  # type: ignore[attr-defined]
     items.sort(key=lambda item: getattr(item, "module", None) not in long_modules)
-
-
-def pytest_sessionstart(session: pytest.Session) -> None:
-    # a cold numba cache (fresh clone): compile the kernels once, in parallel processes,
-    # before any worker or child process needs them (tests/kernel_warmup.py says why)
-    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
-        return
-    if not Path(__file__).with_name("kernel_warmup.py").exists():
-        return  # this file copied elsewhere (tests/test_client.py's pytester run)
-    from kernel_warmup import warm_up
-
-    took = warm_up()
-    if took:
-        print(f"\ncold numba cache: compiled the suite's kernels in {took:.0f} s")
 
 
 def pytest_configure(config: pytest.Config) -> None:
