@@ -30,7 +30,8 @@ def emulate(*args: str) -> tuple[int, str, dict | None]:
     r = CliRunner().invoke(
         cli, ["--lockstep", "--duration", "0.005", "--no-serve", "--json", *args]
     )
-    ready = json.loads(r.output.splitlines()[0]) if r.exit_code == 0 else None
+    # the ready line is stdout's first; stderr may say first that the kernels compile
+    ready = json.loads(r.stdout.splitlines()[0]) if r.exit_code == 0 else None
     return r.exit_code, r.output, ready
 
 
