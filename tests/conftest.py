@@ -69,24 +69,6 @@ def no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
         pytest.fail(f"{request.node.nodeid} leaked " + "; ".join(problems), pytrace=False)
 
 
-#: fixtures that start a process (or a whole pytest run) of their own: seconds each
-PROCESS_FIXTURES = frozenset({"emulator_process", "sandbot_emulator_process", "pytester"})
-
-
-def _long(item: pytest.Item) -> bool:
-    names = set(getattr(item, "fixturenames", ()))
-    return item.get_closest_marker("slow") is not None or bool(PROCESS_FIXTURES & names)
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    # longest first: the modules holding a slow test (or one that starts a process) run
-    # before the rest, in their own order, so that no worker starts a 20 s test when the
-    # others are about to finish (workers then steal the short tests at the end: --dist
-    # worksteal in pyproject). Whole modules move, so module fixtures are set up once.
-    long_modules = {item.module for item in items if _long(item)}  # type: ignore[attr-defined]
-    items.sort(key=lambda item: getattr(item, "module", None) not in long_modules)
-
-
 def pytest_configure(config: pytest.Config) -> None:
     # the package's own pytest plugin (host_tools.testing): loaded by its pytest11 entry point
     # once installed; registered here under the same name when it is not (a plain checkout)

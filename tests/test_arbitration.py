@@ -92,7 +92,6 @@ def test_estop_behind_a_saturating_flood_stops_within_a_tick_plus_a_frame(
             other.shutdown()
 
 
-@pytest.mark.slow  # 3 s emulated, 40 frames a millisecond sent from Python: ~15 s
 def test_another_clients_junk_never_starves_the_hosts_heartbeat() -> None:
     """Observation 1: fuzz from one client while the host heartbeats every 50 ms: per 1 ms
     tick six invalid commands for the board (bad CRC: each needs a CMD_ACK, more than the

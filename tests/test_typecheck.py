@@ -12,10 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO_ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.slow  # ~25 s on a fresh clone (no .mypy_cache yet)
 
 
 def test_mypy_reports_no_errors() -> None:
