@@ -105,7 +105,7 @@ class SandbotBench:
         self.url: str | None = None  # the served bus's ws:// URL (serve only)
         self._server = None
         if serve is not None:
-            from host_tools.transports import RemoteBusServer
+            from host_tools.remote_server import RemoteBusServer
 
             try:
                 self._server = RemoteBusServer(serve, "virtual", self.channel)

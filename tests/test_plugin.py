@@ -86,7 +86,7 @@ def test_restart_power_cycles_the_board_under_connected_clients() -> None:
 
 
 def test_a_bench_on_another_interface_and_channel() -> None:
-    from host_tools.transports import RemoteBusServer
+    from host_tools.remote_server import RemoteBusServer
 
     ch = "plugin-remote-interface"
     with (
