@@ -30,7 +30,8 @@ from can.interfaces.virtual import VirtualBus
 MAX_CLIENT_PENDING = 1024
 #: [s] period of the wire thread while frames wait
 WIRE_PERIOD_S = 0.001
-#: [s] most bus time the wire may bank when its thread ran late (never more than the bit rate)
+#: [s] most bus time the wire may bank when its thread ran late (never more than the bit rate);
+#: at a low bit rate at least the bits of the frames that wait, or none of them could ever go
 WIRE_MAX_BURST_S = 0.005
 #: [bit/s] the wire's bit rate when the server is not told the bus's
 DEFAULT_BITRATE = 1_000_000
@@ -201,7 +202,9 @@ class Wire:
     def step(self, now: float) -> list[tuple[ClientQueue, Pending]]:
         """The frames that win the bus between the last step and ``now`` [s], in bus order.
         Credit accrues only while frames wait (an idle bus banks nothing), at most
-        ``WIRE_MAX_BURST_S`` of it: the wire never carries more than ``bitrate``."""
+        ``WIRE_MAX_BURST_S`` of it or the bits of the longest frame at the head of a queue,
+        whichever is more (below ~32 kbit/s 5 ms of bus time is less than one 8-byte frame):
+        the wire never carries more than ``bitrate``."""
         out: list[tuple[ClientQueue, Pending]] = []
         with self.lock:
             waiting = [q for q in self.queues if q.heap]
@@ -210,7 +213,8 @@ class Wire:
                 return out
             elapsed = max(0.0, now - self.last)
             self.last = now
-            self.credit = min(self.credit + elapsed * self.bitrate, self.bitrate * WIRE_MAX_BURST_S)
+            cap = max(self.bitrate * WIRE_MAX_BURST_S, max(q.heap[0][2] for q in waiting))
+            self.credit = min(self.credit + elapsed * self.bitrate, cap)
             while waiting:
                 q = min(waiting, key=lambda c: c.heap[0])
                 bits = q.heap[0][2]

@@ -17,7 +17,7 @@ import time
 
 import can
 import pytest
-from can_remote.protocol import BINARY_MSG_STRUCT
+from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD
 
 from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
 from firmware.states import Fault, State
@@ -303,3 +303,24 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         assert "lost" in p.stderr
     finally:
         p.stop()
+
+
+def test_the_wire_carries_frames_at_the_lowest_bit_rate() -> None:
+    # 10 kbit/s (the lowest --bitrate): 5 ms of bus time is 50 bits, less than one 8-byte
+    # frame (135 bits worst case); the wire must still carry the bus's rate, not nothing
+    now = [0.0]
+    wire = W.Wire(10_000, clock=lambda: now[0])
+    q = wire.register("client", None)
+    wire.offer(q, [W.pending_frame(0x100, 0, 8, bytes(8)) for _ in range(200)])
+    sent = 0
+    for ms in range(1, 1001):
+        now[0] = ms / 1000
+        sent += len(wire.step(now[0]))
+    assert wire.bits == sent * W.frame_bits(8, False) <= 10_000 * now[0]  # within the bit rate
+    assert sent >= 0.9 * 10_000 * now[0] / W.frame_bits(8, False)  # and most of it used
+    # an extended FD frame of 64 bytes (the longest the wire holds) goes too
+    wire.offer(q, [W.pending_frame(0x1ABCDEF, IS_EXTENDED_ID | IS_FD, 64, bytes(64))])
+    while wire.pending() and now[0] < 10.0:
+        now[0] += 0.001
+        wire.step(now[0])
+    assert wire.pending() == 0
