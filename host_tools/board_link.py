@@ -31,9 +31,10 @@ from typing import Any
 
 import can
 
-#: one frame on the link: id, flags (python-can-remote's bits), dlc, 8 data bytes
+from host_tools.bus_wire import flags_of, message_of
+
+#: one frame on the link: id, flags (python-can-remote's bits: bus_wire.flags_of), dlc, 8 data bytes
 RECORD = struct.Struct("<IBB8s")
-_EXTENDED, _REMOTE, _ERROR, _FD = 0x1, 0x2, 0x4, 0x8
 #: [bytes] read from the link per tick at most (128 frames: SERVED_RX_PER_TICK)
 RECV_BYTES = 128 * RECORD.size
 #: [bytes] outgoing frames the emulator's side holds while the server does not read
@@ -45,28 +46,13 @@ MAX_HANDED = 1024
 
 
 def pack(msg: can.Message) -> bytes:
-    flags = (
-        (_EXTENDED if msg.is_extended_id else 0)
-        | (_REMOTE if msg.is_remote_frame else 0)
-        | (_ERROR if msg.is_error_frame else 0)
-        | (_FD if msg.is_fd else 0)
-    )
     data = bytes(msg.data[:8])
-    return RECORD.pack(msg.arbitration_id, flags, min(msg.dlc, 15), data)
+    return RECORD.pack(msg.arbitration_id, flags_of(msg), min(msg.dlc, 15), data)
 
 
 def unpack(arb_id: int, flags: int, dlc: int, data: bytes) -> can.Message:
     n = min(dlc, 8)
-    return can.Message(
-        arbitration_id=arb_id,
-        is_extended_id=bool(flags & _EXTENDED),
-        is_remote_frame=bool(flags & _REMOTE),
-        is_error_frame=bool(flags & _ERROR),
-        is_fd=bool(flags & _FD),
-        dlc=n,
-        data=data[:n],
-        check=False,
-    )
+    return message_of(arb_id, flags, n, data[:n])
 
 
 class LinkBus(can.BusABC):

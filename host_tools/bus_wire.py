@@ -25,6 +25,14 @@ from typing import Any
 
 import can
 from can.interfaces.virtual import VirtualBus
+from can_remote.protocol import (
+    IS_BRS,
+    IS_ERROR_FRAME,
+    IS_ESI,
+    IS_EXTENDED_ID,
+    IS_FD,
+    IS_REMOTE_FRAME,
+)
 
 #: frames of one client waiting for the wire; beyond 2x this, all but the lowest ids are lost
 MAX_CLIENT_PENDING = 1024
@@ -36,15 +44,6 @@ WIRE_MAX_BURST_S = 0.005
 #: [bit/s] the wire's bit rate when the server is not told the bus's
 DEFAULT_BITRATE = 1_000_000
 MAX_STD_ID = 0x7FF
-#: python-can-remote's binary flags
-_EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = (
-    0x1,
-    0x2,
-    0x4,
-    0x8,
-    0x10,
-    0x20,
-)  # python-can-remote flags
 
 
 def arbitration_key(can_id: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
@@ -71,22 +70,37 @@ _arrival = itertools.count()
 def pending_frame(arb_id: int, flags: int, dlc: int, data: bytes) -> Pending:
     """A client's frame as the wire holds it (``flags`` as python-can-remote's binary
     events carry them)."""
-    extended = bool(flags & _EXTENDED)
-    key = arbitration_key(arb_id, extended, bool(flags & _REMOTE))
-    bits = frame_bits(len(data) if flags & _FD else min(len(data), 8), extended)
+    extended = bool(flags & IS_EXTENDED_ID)
+    key = arbitration_key(arb_id, extended, bool(flags & IS_REMOTE_FRAME))
+    bits = frame_bits(len(data) if flags & IS_FD else min(len(data), 8), extended)
     return key, next(_arrival), bits, (arb_id, flags, dlc, data)
 
 
-def message_of(fields: tuple[int, int, int, bytes]) -> can.Message:
-    arb_id, flags, dlc, data = fields
+def flags_of(msg: can.Message) -> int:
+    """``msg``'s python-can-remote binary flags (``can_remote.protocol.IS_*``)."""
+    return (
+        (IS_EXTENDED_ID if msg.is_extended_id else 0)
+        | (IS_REMOTE_FRAME if msg.is_remote_frame else 0)
+        | (IS_ERROR_FRAME if msg.is_error_frame else 0)
+        | (IS_FD if msg.is_fd else 0)
+        | (IS_BRS if msg.bitrate_switch else 0)
+        | (IS_ESI if msg.error_state_indicator else 0)
+    )
+
+
+def message_of(
+    arb_id: int, flags: int, dlc: int, data: bytes, timestamp: float = 0.0
+) -> can.Message:
+    """The message of a frame's fields, ``flags`` as :func:`flags_of` gives them."""
     return can.Message(
+        timestamp=timestamp,
         arbitration_id=arb_id,
-        is_extended_id=bool(flags & _EXTENDED),
-        is_remote_frame=bool(flags & _REMOTE),
-        is_error_frame=bool(flags & _ERROR),
-        is_fd=bool(flags & _FD),
-        bitrate_switch=bool(flags & _BRS),
-        error_state_indicator=bool(flags & _ESI),
+        is_extended_id=bool(flags & IS_EXTENDED_ID),
+        is_remote_frame=bool(flags & IS_REMOTE_FRAME),
+        is_error_frame=bool(flags & IS_ERROR_FRAME),
+        is_fd=bool(flags & IS_FD),
+        bitrate_switch=bool(flags & IS_BRS),
+        error_state_indicator=bool(flags & IS_ESI),
         dlc=dlc,
         data=data,
         check=False,
@@ -103,7 +117,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
     queues = getattr(bus, "channel", None)
     own = getattr(bus, "queue", None)
     if not isinstance(bus, VirtualBus) or not isinstance(queues, list) or own is None:
-        bus.send(message_of(fields))
+        bus.send(message_of(*fields))
         return
     if not getattr(bus, "_open", True):
         raise can.CanOperationError("the client's bus is closed")
@@ -111,7 +125,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
     for q in list(queues):
         if q is own:
             continue
-        msg = message_of(fields)
+        msg = message_of(*fields)
         msg.timestamp, msg.channel, msg.is_rx = stamp, bus.channel_id, True
         try:
             q.put_nowait(msg)
@@ -120,15 +134,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
 
 
 def pending_of(msg: can.Message) -> Pending:
-    flags = (
-        (_EXTENDED if msg.is_extended_id else 0)
-        | (_REMOTE if msg.is_remote_frame else 0)
-        | (_ERROR if msg.is_error_frame else 0)
-        | (_FD if msg.is_fd else 0)
-        | (_BRS if msg.bitrate_switch else 0)
-        | (_ESI if msg.error_state_indicator else 0)
-    )
-    return pending_frame(msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
+    return pending_frame(msg.arbitration_id, flags_of(msg), msg.dlc, bytes(msg.data))
 
 
 class ClientQueue:

@@ -41,17 +41,12 @@ from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtoc
 from can_remote.protocol import (
     BINARY_MESSAGE_TYPE,
     BINARY_MSG_STRUCT,
-    IS_BRS,
-    IS_ERROR_FRAME,
-    IS_ESI,
-    IS_EXTENDED_ID,
-    IS_FD,
-    IS_REMOTE_FRAME,
     RemoteError,
     RemoteProtocolBase,
 )
 from can_remote.websocket import WebSocket, WebsocketClosed, get_accept_key
 
+from host_tools.bus_wire import message_of
 from host_tools.ws_frames import BINARY, CLOSE, PING, PONG, TEXT, FrameReader
 
 PROTOCOLS = ["can.binary+json.v1", "can.json.v1"]
@@ -170,21 +165,6 @@ class _TimedProtocol(RemoteClientProtocol):
         self.channel_info = f"{event['payload']['channel_info']} on {websocket.url}"
 
 
-def _binary_message(ts: float, arb_id: int, dlc: int, flags: int, data: bytes) -> can.Message:
-    return can.Message(
-        timestamp=ts,
-        arbitration_id=arb_id,
-        dlc=dlc,
-        is_extended_id=bool(flags & IS_EXTENDED_ID),
-        is_remote_frame=bool(flags & IS_REMOTE_FRAME),
-        is_error_frame=bool(flags & IS_ERROR_FRAME),
-        is_fd=bool(flags & IS_FD),
-        bitrate_switch=bool(flags & IS_BRS),
-        error_state_indicator=bool(flags & IS_ESI),
-        data=data,
-    )
-
-
 class SandbotRemoteBus(RemoteBus):
     """A python-can-remote client bus; see the module docstring for what differs upstream."""
 
@@ -258,7 +238,7 @@ class SandbotRemoteBus(RemoteBus):
             if opcode == BINARY:
                 if len(payload) >= 15 and payload[0] == BINARY_MESSAGE_TYPE:
                     ts, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
-                    self._ready.append(_binary_message(ts, arb_id, dlc, flags, payload[15:]))
+                    self._ready.append(message_of(arb_id, flags, dlc, payload[15:], ts))
             elif opcode == TEXT:
                 try:
                     event = json.loads(payload)

@@ -324,3 +324,11 @@ def test_the_wire_carries_frames_at_the_lowest_bit_rate() -> None:
         now[0] += 0.001
         wire.step(now[0])
     assert wire.pending() == 0
+
+
+def test_one_flags_codec_for_the_wire_the_link_and_the_client() -> None:
+    for flags in range(64):  # every combination of python-can-remote's six flag bits
+        msg = W.message_of(0x123, flags, 1, b"\x01")
+        assert W.flags_of(msg) == flags
+        rec = L.RECORD.unpack(L.pack(msg))
+        assert W.flags_of(L.unpack(*rec)) == flags  # the link carries all six
