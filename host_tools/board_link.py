@@ -65,7 +65,8 @@ class LinkBus(can.BusABC):
         self._in = bytearray()
         self._ready: deque[can.Message] = deque()
         self._out = bytearray()
-        self._handed: deque[can.Message] = deque(maxlen=MAX_HANDED)
+        self._handed: deque[can.Message] = deque()  # bounded by _HandedBus.send
+        self._senders: list[_HandedBus] = []
         self.rx_frames = 0
         self.tx_frames = 0
         self.tx_dropped = 0  # frames lost because the server did not read
@@ -143,8 +144,16 @@ class LinkBus(can.BusABC):
         del self._out[:n]
 
     def sender(self) -> can.BusABC:
-        """A bus for another thread of this process: its sends are handed to the tick."""
-        return _HandedBus(self._handed)
+        """A bus for another thread of this process: its sends are handed to the tick (at
+        most ``MAX_HANDED`` waiting; beyond, lost and counted in :attr:`handed_dropped`)."""
+        bus = _HandedBus(self._handed)
+        self._senders.append(bus)
+        return bus
+
+    @property
+    def handed_dropped(self) -> int:
+        """Frames other threads handed over while ``MAX_HANDED`` already waited: lost."""
+        return sum(b.dropped for b in self._senders)
 
     def shutdown(self) -> None:
         if self._is_shutdown:
@@ -156,14 +165,23 @@ class LinkBus(can.BusABC):
 
 
 class _HandedBus(can.BusABC):
-    """Send-only bus whose frames the link's owner flushes (a deque: no lock, no wait)."""
+    """Send-only bus whose frames the link's owner flushes (a deque: no lock, no wait), for
+    one thread (its :attr:`dropped` is written by that thread only)."""
 
     def __init__(self, handed: deque[can.Message]) -> None:
         self._handed_to = handed
+        self.dropped = 0  # frames lost because MAX_HANDED already waited for the tick
         self.channel_info = "sandbot emulate's link (handed over)"
         super().__init__(channel="link")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Hand ``msg`` to the tick; raises :class:`can.CanOperationError` (the frame lost,
+        counted) when ``MAX_HANDED`` frames already wait."""
+        if len(self._handed_to) >= MAX_HANDED:
+            self.dropped += 1
+            raise can.CanOperationError(
+                f"{MAX_HANDED} frames already wait for the emulator's tick: frame lost"
+            )
         self._handed_to.append(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -179,6 +197,8 @@ class LinkPump:
         self.to_board = 0
         self.from_board = 0
         self.dropped = 0  # frames for the boards dropped because the emulator did not read
+        self.send_errors = 0  # the board's frames the bus refused (can.CanError)
+        self._out = bytearray()  # records for the emulator not yet written (to_board thread)
         self._running = True
         self._threads = [
             threading.Thread(target=self._from_board, name="sandbot-link-in", daemon=True),
@@ -201,30 +221,56 @@ class LinkPump:
                         self.bus.send(unpack(*r))
                         self.from_board += 1
                     except can.CanError:
-                        pass
+                        self.send_errors += 1
                 del buf[:whole]
         except OSError:
             pass
         self._running = False
 
     def _to_board(self) -> None:
-        queue = getattr(self.bus, "queue", None)
+        """Frames for the boards, from the bus to the link, never blocked by the emulator:
+        the bus is drained into :attr:`_out` (so its queue stays short), whose oldest whole
+        records beyond ``MAX_LINK_BACKLOG`` are dropped (counted) before each send, and a
+        send writes only what the socket takes now (``MSG_DONTWAIT``)."""
+        out = self._out
+        size = RECORD.size
         try:
             while self._running:
-                msg = self.bus.recv(0.1)
-                if msg is None:
+                if not out:
+                    msg = self.bus.recv(0.1)
+                    if msg is None:
+                        continue
+                    out += pack(msg)
+                for _ in range(MAX_LINK_BACKLOG):  # what waits on the bus, at most a backlog
+                    if (msg := self.bus.recv(0)) is None:
+                        break
+                    out += pack(msg)
+                self._trim()
+                if not select.select([], [self.sock], [], 0.05)[1]:
+                    continue  # the emulator is not reading: keep draining the bus
+                try:
+                    n = self.sock.send(out, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
                     continue
-                batch = [pack(msg)]
-                while len(batch) < 256 and (msg := self.bus.recv(0)) is not None:
-                    batch.append(pack(msg))
-                self.sock.sendall(b"".join(batch))
-                self.to_board += len(batch)
-                while queue is not None and queue.qsize() > MAX_LINK_BACKLOG:
-                    queue.get_nowait()
-                    self.dropped += 1
-        except OSError:
+                lead = len(out) % size  # the rest of a record sent in part, if any
+                if lead:
+                    self.to_board += 1 + (n - lead) // size if n >= lead else 0
+                else:
+                    self.to_board += n // size
+                del out[:n]
+        except (OSError, ValueError):
             pass
         self._running = False
+
+    def _trim(self) -> None:
+        """Drop the oldest whole records beyond ``MAX_LINK_BACKLOG`` (one sent in part stays:
+        the stream would lose its framing)."""
+        out, size = self._out, RECORD.size
+        lead = len(out) % size
+        excess = (len(out) - lead) // size - MAX_LINK_BACKLOG
+        if excess > 0:
+            del out[lead : lead + excess * size]
+            self.dropped += excess
 
     def close(self) -> None:
         self._running = False

@@ -191,7 +191,9 @@ def test_a_token_is_checked_and_printed_with_the_url(clean_can_env: None) -> Non
     assert ready["token_required"] and len(token) >= 16
     # the end report says what the server counted (nobody joined: nothing lost or refused)
     assert end["served"]["frames_lost"] == 0 and end["served"]["connections_refused"] == 0
+    assert end["served"]["link_tx_dropped"] == end["served"]["link_handed_dropped"] == 0
     assert end["cpu_s"] >= 0
+    assert end["sched_fifo"] is False  # not asked for (--rt-priority not given)
 
 
 def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
@@ -201,8 +203,8 @@ def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
     )
     assert r.exit_code == 0, r.output
     end = json.loads([line for line in r.output.splitlines() if line.startswith("{")][-1])
-    assert end["sched_fifo"] in (True, False)
-    assert end["sched_fifo"] or "SCHED_FIFO not permitted" in r.output
+    # granted, or warned about: exactly one of the two
+    assert end["sched_fifo"] is ("SCHED_FIFO not permitted" not in r.output)
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # restored after the run
     r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--rt-priority", "100"])
     assert r.exit_code == 2

@@ -332,3 +332,57 @@ def test_one_flags_codec_for_the_wire_the_link_and_the_client() -> None:
         assert W.flags_of(msg) == flags
         rec = L.RECORD.unpack(L.pack(msg))
         assert W.flags_of(L.unpack(*rec)) == flags  # the link carries all six
+
+
+def test_the_servers_link_end_is_bounded_when_the_emulator_stops_reading(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(L, "MAX_LINK_BACKLOG", 200)
+    ch = f"wire-link-{next(_channels)}"
+    ours, theirs = socket.socketpair()  # theirs: the emulator's end, never read
+    ours.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    pump_bus = can.Bus(interface="virtual", channel=ch)
+    sender = can.Bus(interface="virtual", channel=ch)
+    pump = L.LinkPump(ours, pump_bus)
+    try:
+        n = 5000
+        for i in range(n):
+            W.put_on_bus(sender, (0x100 + i % 0x600, 0, 8, bytes(8)))
+
+        def backlog() -> int:
+            return (len(pump._out) - len(pump._out) % L.RECORD.size) // L.RECORD.size
+
+        def settled() -> bool:
+            parted = 1 if len(pump._out) % L.RECORD.size else 0
+            done = pump.to_board + pump.dropped + backlog() + parted == n
+            return pump_bus.queue.qsize() == 0 and done
+
+        assert _wait(settled)
+        assert backlog() <= L.MAX_LINK_BACKLOG  # the server's memory for the boards is bounded
+        assert pump.dropped > 0  # and what it could not hold is counted
+        assert pump.to_board < n
+    finally:
+        pump.close()
+        sender.shutdown()
+        theirs.close()
+
+
+def test_frames_handed_to_the_tick_beyond_its_bound_are_counted() -> None:
+    ours, theirs = socket.socketpair()
+    link = L.LinkBus(ours)
+    try:
+        sender = link.sender()
+        msg = can.Message(arbitration_id=0x7E1, data=bytes(8), is_extended_id=False)
+        errors = 0
+        for _ in range(L.MAX_HANDED + 10):  # the tick has not flushed: the bound is reached
+            try:
+                sender.send(msg)
+            except can.CanOperationError:
+                errors += 1
+        assert errors == link.handed_dropped == 10  # lost, said and counted, not silent
+        link.recv(0)  # the tick flushes what was handed over
+        assert link.tx_frames == L.MAX_HANDED
+        sender.send(msg)  # room again
+        assert link.handed_dropped == 10
+        sender.shutdown()
+    finally:
+        link.shutdown()
+        theirs.close()

@@ -342,6 +342,8 @@ def cli(
                 served = server.stats()
                 if link is not None:
                     served["link_tx_dropped"] = link.tx_dropped
+                    # the bench publisher's frames lost before the tick could take them
+                    served["link_handed_dropped"] = link.handed_dropped
                 end["served"] = served
                 if served.get("frames_lost"):
                     click.echo(
