@@ -44,6 +44,9 @@ WIRE_MAX_BURST_S = 0.005
 #: [bit/s] the wire's bit rate when the server is not told the bus's
 DEFAULT_BITRATE = 1_000_000
 MAX_STD_ID = 0x7FF
+MAX_EXT_ID = 0x1FFFFFFF
+#: [bytes] longest data field of a classic and of an FD frame
+MAX_DATA, MAX_FD_DATA = 8, 64
 
 
 def arbitration_key(can_id: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
@@ -60,6 +63,30 @@ def frame_bits(n_bytes: int, extended: bool) -> int:
     if extended:
         return 67 + 8 * n_bytes + (54 + 8 * n_bytes - 1) // 4
     return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
+
+
+def frame_error(arb_id: int, flags: int, dlc: int, n_data: int) -> str | None:
+    """Why a client's frame (``flags`` as :func:`flags_of`, ``n_data`` data bytes) cannot go on
+    the bus, naming the field, or None if it can. An identifier beyond its format's range
+    would rank as another one (0x800 as 0x000, ahead of every heartbeat) and a dlc that
+    disagrees with the data would be charged and delivered as neither."""
+    if flags & IS_EXTENDED_ID:
+        if not 0 <= arb_id <= MAX_EXT_ID:
+            return f"arbitration_id 0x{arb_id:X} out of range for an extended frame (0..0x1FFFFFFF)"
+    elif not 0 <= arb_id <= MAX_STD_ID:
+        return (
+            f"arbitration_id 0x{arb_id:X} out of range for a standard frame (0..0x7FF; "
+            "is_extended_id for 29 bits)"
+        )
+    if flags & IS_REMOTE_FRAME:
+        if flags & IS_FD or n_data or not 0 <= dlc <= MAX_DATA:
+            return f"dlc {dlc} with {n_data} data bytes: a remote frame has dlc 0..8, no data"
+        return None
+    most = MAX_FD_DATA if flags & IS_FD else MAX_DATA
+    if dlc != n_data or not 0 <= dlc <= most:
+        kind = "an FD" if flags & IS_FD else "a classic"
+        return f"dlc {dlc} with {n_data} data bytes: {kind} frame has dlc = data length, 0..{most}"
+    return None
 
 
 #: a frame waiting for the wire: (arbitration key, arrival, bits, the message's fields)
@@ -148,7 +175,8 @@ class ClientQueue:
         self.received = 0  # frames read from the client
         self.sent = 0  # frames the wire put on the bus
         self.lost = 0  # frames beyond what the bit rate carried (the highest ids)
-        self.send_errors = 0
+        self.send_errors = 0  # frames the bus refused
+        self.rejected = 0  # malformed frames refused before the wire (its reader counts them)
 
     def offer(self, frames: list[Pending]) -> None:
         """Add ``frames`` (the caller holds the wire's lock)."""
@@ -163,7 +191,8 @@ class ClientQueue:
 
     def stats(self) -> dict[str, Any]:
         return {"client": self.name, "received": self.received, "sent": self.sent,
-                "lost": self.lost}  # fmt: skip
+                "lost": self.lost, "rejected": self.rejected,
+                "send_errors": self.send_errors}  # fmt: skip
 
 
 class Wire:
@@ -277,4 +306,9 @@ class Wire:
             "frames_to_bus": self.frames,
             "frames_lost": sum(c["lost"] for c in clients) + self.lost_gone,
             "lost_by_client": {c["client"]: c["lost"] for c in clients if c["lost"]},
+            # malformed frames refused (each client told with an error event)
+            "frames_rejected": sum(c["rejected"] for c in clients),
+            "rejected_by_client": {c["client"]: c["rejected"] for c in clients if c["rejected"]},
+            # frames the wire let through that the bus refused
+            "send_errors": sum(c["send_errors"] for c in clients),
         }

@@ -81,6 +81,8 @@ CLIENT_SEND_BUFFER = 128 * 1024
 MIN_PERIOD_S = 0.001
 #: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
 MAX_PERIODIC_BIT_S = 100_000
+#: [bytes] a binary frame event before its data: type, then BINARY_MSG_STRUCT
+BINARY_HEAD = 1 + BINARY_MSG_STRUCT.size
 #: clients the server dropped for not reading, in this process (each also said on stderr)
 DROPPED_CLIENTS = [0]
 
@@ -196,7 +198,14 @@ def _event(self: Any, text: bytes) -> Pending | None:
             raise TypeError("Message must be a dictionary with a 'type' key")
         kind = event["type"]
         if kind == "message":
-            return pending_of(can.Message(**event["payload"]))
+            msg = can.Message(**event["payload"])
+            error = bus_wire.frame_error(
+                msg.arbitration_id, bus_wire.flags_of(msg), msg.dlc, len(msg.data)
+            )
+            if error is not None:
+                self.wire_queue.rejected += 1
+                raise ValueError(f"frame refused: {error}")
+            return pending_of(msg)
         if kind == "periodic_start":
             _periodic_start(self, event["payload"])
         elif kind == "periodic_stop":
@@ -217,11 +226,17 @@ def _receive_from_client(self: Any) -> None:
     queue: ClientQueue = self.wire_queue
     while self.running:
         frames: list[Pending] = []
+        refused: list[str] = []
         for opcode, payload in reader.read():
             if opcode == BINARY:
-                if len(payload) >= 15 and payload[0] == BINARY_MESSAGE_TYPE:
+                error = _binary_error(payload)
+                if error is None:
                     _, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
-                    frames.append(pending_frame(arb_id, flags, dlc, payload[15:]))
+                    error = bus_wire.frame_error(arb_id, flags, dlc, len(payload) - BINARY_HEAD)
+                    if error is None:
+                        frames.append(pending_frame(arb_id, flags, dlc, payload[BINARY_HEAD:]))
+                        continue
+                refused.append(error)
             elif opcode == TEXT:
                 frame = _event(self, payload)
                 if frame is not None:
@@ -232,10 +247,26 @@ def _receive_from_client(self: Any) -> None:
                 status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
                 if frames:
                     wire.offer(queue, frames)
+                queue.rejected += len(refused)
                 self._ws.close(status, "")
                 return
         if frames:
             wire.offer(queue, frames)
+        if refused:  # one error event per read, not per frame: a junk flood is not echoed
+            queue.rejected += len(refused)
+            more = (
+                f"{len(refused)} frames refused, the first" if len(refused) > 1 else "frame refused"
+            )
+            self.send_error(ValueError(f"{more}: {refused[0]}"))
+
+
+def _binary_error(payload: bytes) -> str | None:
+    """Why a binary event is not a CAN frame event of python-can-remote, or None."""
+    if len(payload) < BINARY_HEAD:
+        return f"binary event of {len(payload)} bytes, shorter than a frame's {BINARY_HEAD}"
+    if payload[0] != BINARY_MESSAGE_TYPE:
+        return f"binary event type {payload[0]} unknown ({BINARY_MESSAGE_TYPE}: a CAN frame)"
+    return None
 
 
 def _run(self: Any) -> None:

@@ -17,7 +17,7 @@ import time
 
 import can
 import pytest
-from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD
+from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD, IS_REMOTE_FRAME
 
 from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
 from firmware.states import Fault, State
@@ -27,6 +27,7 @@ from host_tools import protocol as hp
 from host_tools.remote_server import RemoteBusServer
 from host_tools.testing import EmulatorProcess
 from host_tools.transports import open_bus
+from host_tools.ws_frames import FrameReader
 
 _channels = itertools.count()
 FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
@@ -73,9 +74,17 @@ class RawClient:
         return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
 
     @classmethod
-    def can_frame(cls, arb_id: int, data: bytes) -> bytes:
-        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, len(data), 0) + data
+    def can_frame(cls, arb_id: int, data: bytes, flags: int = 0, dlc: int | None = None) -> bytes:
+        n = len(data) if dlc is None else dlc
+        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, n, flags) + data
         return cls._frame(0x82, payload)
+
+    def events(self, reader: FrameReader) -> list[dict]:  # type: ignore[type-arg]
+        """The server's next JSON events (waits for at least one)."""
+        while True:
+            got = [json.loads(p) for op, p in reader.read() if op == 0x1]
+            if got:
+                return got
 
     def close(self) -> None:
         self.sock.close()
@@ -386,3 +395,40 @@ def test_frames_handed_to_the_tick_beyond_its_bound_are_counted() -> None:
     finally:
         link.shutdown()
         theirs.close()
+
+
+def test_malformed_frames_are_refused_with_an_error_event_naming_the_field(server) -> None:  # type: ignore[no-untyped-def]
+    watcher = _watch(server.channel)
+    client = RawClient(server.url)
+    reader = FrameReader(client.sock)
+    try:
+        bad = [
+            (RawClient.can_frame(0x800, b"\x01"), "arbitration_id 0x800"),  # would rank as 0x000
+            (RawClient.can_frame(0x20000000, b"", IS_EXTENDED_ID), "arbitration_id 0x20000000"),
+            (RawClient.can_frame(0x061, b"\x01\x02", dlc=8), "dlc 8 with 2 data bytes"),
+            (RawClient.can_frame(0x061, bytes(9)), "dlc 9 with 9 data bytes"),
+            (RawClient._frame(0x82, b"\x01" + bytes(9)), "binary event of 10 bytes"),
+            (RawClient._frame(0x82, b"\x07" + bytes(14)), "binary event type 7"),
+            (
+                RawClient._frame(0x81, json.dumps({"type": "message", "payload": {
+                    "arbitration_id": 0x061, "data": [1, 2, 3], "dlc": 1}}).encode()),
+                "dlc 1 with 3 data bytes",
+            ),
+        ]  # fmt: skip
+        for frame, field in bad:
+            client.sock.sendall(frame)
+            (event,) = client.events(reader)
+            assert event["type"] == "error" and field in event["payload"], event
+        client.sock.sendall(RawClient.can_frame(0x061, b"\x01"))  # a valid one still goes
+        got = watcher.recv(10)
+        assert got is not None and got.arbitration_id == 0x061
+        assert watcher.recv(0.2) is None  # none of the malformed ones reached the bus
+        stats = server.stats()
+        assert stats["frames_rejected"] == len(bad)
+        assert stats["rejected_by_client"] == {client.name: len(bad)}
+        assert W.frame_error(0x7FF, 0, 8, 8) is None and W.frame_error(0x1FFFFFFF, 1, 0, 0) is None
+        assert W.frame_error(0x091, IS_REMOTE_FRAME, 8, 0) is None  # a remote frame has no data
+        assert W.frame_error(0x100, IS_FD, 64, 64) is None and W.frame_error(0x100, IS_FD, 65, 65)
+    finally:
+        client.close()
+        watcher.shutdown()
