@@ -208,3 +208,28 @@ def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # restored after the run
     r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--rt-priority", "100"])
     assert r.exit_code == 2
+
+
+def test_a_server_child_that_never_answers_does_not_hang_the_end_report(capsys) -> None:  # type: ignore[no-untyped-def]
+    import subprocess
+    import sys
+    import threading
+
+    srv = emulate_rt.ServerProcess.__new__(emulate_rt.ServerProcess)
+    srv.link, srv._stdout_rest = None, bytearray()
+    # a child that reads its stdin and never writes a line (a frozen server)
+    srv.proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys\nfor _ in sys.stdin: pass"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    got: list[dict] = []  # type: ignore[type-arg]
+    t = threading.Thread(target=lambda: got.append(srv.stats(timeout=0.2)), daemon=True)
+    t.start()
+    t.join(30)  # a guard against the hang itself, not a duration asserted
+    try:
+        assert not t.is_alive() and got == [{}]
+        assert "did not give its counts" in capsys.readouterr().err
+    finally:
+        srv.close()

@@ -36,6 +36,7 @@ import click
 from firmware.board.scheduler import LatenessHistogram
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
+from host_tools import bus_wire
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, warm_up_kernels
 from host_tools.transports import (
@@ -48,7 +49,8 @@ from host_tools.transports import (
 )
 
 CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
-DEFAULT_BITRATE = 1_000_000  # [bit/s] when neither options nor python-can's config give one
+#: [bit/s] when neither options nor python-can's config give one (the server's wire's default)
+DEFAULT_BITRATE = bus_wire.DEFAULT_BITRATE
 #: the emulator's own bus when nothing is configured (the remote fallback is its server)
 EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 

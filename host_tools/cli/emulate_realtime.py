@@ -26,9 +26,11 @@ import gc
 import json
 import os
 import platform
+import select
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -38,7 +40,10 @@ import can
 from firmware.config import PRESETS
 from firmware.states import ModeRequest
 from host_tools import protocol as hp
+from host_tools.bus_wire import DEFAULT_BITRATE
 
+#: [s] longest wait for the server child's counts at the end of a run
+STATS_TIMEOUT_S = 2.0
 #: [ns] scheduler slice the tick thread asks Linux for (EEVDF default: ~3 ms)
 REALTIME_SLICE_NS = 100_000
 #: (sched_setattr, sched_getattr) system call numbers
@@ -179,7 +184,7 @@ class ServerProcess:
         interface: str,
         channel: Any,
         *,
-        bitrate: int = 1_000_000,
+        bitrate: int = DEFAULT_BITRATE,
         token: str | None = None,
         link_nodes: list[int] | None = None,
     ) -> None:
@@ -187,6 +192,7 @@ class ServerProcess:
             "interface": interface, "channel": channel, "bitrate": bitrate, "token": token,
         }  # fmt: skip
         self.link: socket.socket | None = None
+        self._stdout_rest = bytearray()  # what the child wrote after the last line read
         fds: tuple[int, ...] = ()
         theirs = None
         if link_nodes is not None:
@@ -210,16 +216,42 @@ class ServerProcess:
             raise OSError(reply["error"])
         self.url: str = reply["url"]
 
-    def stats(self) -> dict[str, Any]:
-        """The server's counts (:meth:`RemoteBusServer.stats`), or {} if it does not answer."""
+    def stats(self, timeout: float = STATS_TIMEOUT_S) -> dict[str, Any]:
+        """The server's counts (:meth:`RemoteBusServer.stats`), or {} if it does not answer
+        within ``timeout`` [s] (then said on stderr: a frozen child must not hang the end of
+        the run)."""
         try:
             assert self.proc.stdin is not None and self.proc.stdout is not None
             self.proc.stdin.write("stats\n")
             self.proc.stdin.flush()
-            line = self.proc.stdout.readline()
+            line = self._read_line(self.proc.stdout.fileno(), timeout)
+            if line is None:
+                print(
+                    f"sandbot emulate: warning: the bus server did not give its counts within "
+                    f"{timeout:g} s; the end report has no served counts",
+                    file=sys.stderr,
+                )
+                return {}
             return dict(json.loads(line)) if line.startswith("{") else {}
         except (OSError, ValueError):
             return {}
+
+    def _read_line(self, fd: int, timeout: float) -> str | None:
+        """One line from the child's stdout, or None if none is complete within ``timeout``
+        (the raw fd, not the text wrapper: its readline cannot be bounded in time)."""
+        deadline = time.monotonic() + timeout
+        buf = self._stdout_rest
+        while b"\n" not in buf:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                return None
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                return None  # the child ended
+            buf += chunk
+        line, _, rest = bytes(buf).partition(b"\n")
+        self._stdout_rest = bytearray(rest)
+        return line.decode()
 
     def close(self) -> None:
         """Stop the server (idempotent)."""
