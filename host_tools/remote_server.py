@@ -61,12 +61,11 @@ from host_tools.ws_frames import (
     BINARY,
     CLOSE,
     MAX_MESSAGE_BYTES,
-    OPCODE_MASK,
     PING,
     PONG,
     TEXT,
     FrameReader,
-    unmask,
+    read_frame,
 )
 
 WebsocketClosed = _remote_websocket.WebsocketClosed
@@ -91,20 +90,8 @@ def _read_frame(self: Any) -> tuple[int, bytearray]:
     """python-can-remote's websocket frame reader (used for the bus request, before
     :class:`FrameReader` takes over), refusing a frame longer than MAX_MESSAGE_BYTES *before*
     allocating it (upstream allocates whatever the header claims: 256 MiB on a forged
-    header). Closes with 1009 (message too big)."""
-    b1, b2 = self._read_exactly(2)
-    opcode = b1 & OPCODE_MASK
-    mask_used = b2 & 0x80
-    length = b2 & 0x7F
-    if length == 126:
-        (length,) = struct.unpack(">H", self._read_exactly(2))
-    elif length == 127:
-        (length,) = struct.unpack(">Q", self._read_exactly(8))
-    if length > MAX_MESSAGE_BYTES:
-        raise WebsocketClosed(1009, f"message of {length} bytes > {MAX_MESSAGE_BYTES}")
-    mask = self._read_exactly(4) if mask_used else b""
-    data = self._read_exactly(length)
-    return opcode, bytearray(unmask(data, mask)) if mask_used else data
+    header): :func:`host_tools.ws_frames.read_frame`, the same header parse as FrameReader."""
+    return read_frame(self._read_exactly, MAX_MESSAGE_BYTES)
 
 
 def _set_send_timeout(sock: Any, seconds: float) -> None:

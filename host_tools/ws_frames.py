@@ -4,13 +4,23 @@ python-can-remote reads a websocket frame with two to four ``recv`` calls of a f
 each and unmasks it byte by byte in Python: the cost that made a flood expensive to read.
 :class:`FrameReader` reads what the socket holds (up to ``READ_CHUNK``) and cuts all the
 complete frames out of it; the server's reader (:mod:`host_tools.remote_server`) and the
-client bus (:mod:`host_tools.remote_bus`) both use it.
+client bus (:mod:`host_tools.remote_bus`) both use it. :func:`read_frame` reads one frame
+with blocking reads (the server's bus request, before :class:`FrameReader` takes over);
+both parse the header with :func:`parse_header`. :func:`encode_frame` writes a frame (the
+tests' and benchmarks' hand-written clients).
+
+A frame (RFC 6455 5.2)::
+
+    byte 0      byte 1          then                       then          then
+    FIN|opcode  MASK|len7       len16 (len7 = 126)         mask key (4)  payload
+                                or len64 (len7 = 127)      if MASK
 """
 
 from __future__ import annotations
 
 import socket
 import struct
+from collections.abc import Callable
 
 from can_remote.websocket import WebsocketClosed
 
@@ -28,6 +38,70 @@ def unmask(data: bytes | bytearray, mask: bytes | bytearray) -> bytes:
         return b""
     key = (bytes(mask) * (n // 4 + 1))[:n]
     return (int.from_bytes(data, "big") ^ int.from_bytes(key, "big")).to_bytes(n, "big")
+
+
+def header_size(b2: int) -> int:
+    """[bytes] a frame's header (length fields and mask key included), from its byte 1."""
+    length = b2 & 0x7F
+    return 2 + (2 if length == 126 else 8 if length == 127 else 0) + (4 if b2 & 0x80 else 0)
+
+
+#: header_size of every value of byte 1 (a lookup instead of a call per frame read)
+_HEADER_SIZE = bytes(header_size(b2) for b2 in range(256))
+
+
+def parse_header(
+    buf: bytes | bytearray, pos: int = 0, max_bytes: int = MAX_MESSAGE_BYTES
+) -> tuple[int, int, int, int] | None:
+    """The header of the frame at ``buf[pos:]``: (opcode, offset of the mask key or -1,
+    offset of the payload, payload length [bytes]), or None while ``buf`` does not hold the
+    whole header. A length above ``max_bytes`` raises WebsocketClosed (1009) before anything
+    is allocated for it."""
+    if len(buf) - pos < 2:
+        return None
+    b1, b2 = buf[pos], buf[pos + 1]
+    start = pos + _HEADER_SIZE[b2]
+    if len(buf) < start:
+        return None
+    length = b2 & 0x7F
+    if length == 126:
+        (length,) = struct.unpack_from(">H", buf, pos + 2)
+    elif length == 127:
+        (length,) = struct.unpack_from(">Q", buf, pos + 2)
+    if length > max_bytes:
+        raise WebsocketClosed(1009, f"message of {length} bytes > {max_bytes}")
+    return b1 & OPCODE_MASK, start - 4 if b2 & 0x80 else -1, start, length
+
+
+def read_frame(
+    read_exactly: Callable[[int], bytes | bytearray], max_bytes: int = MAX_MESSAGE_BYTES
+) -> tuple[int, bytearray]:
+    """One frame as ``(opcode, payload)`` (unmasked) through ``read_exactly(n)``, which
+    blocks until it has ``n`` bytes: python-can-remote's ``WebSocket.read_frame``, refusing
+    a frame longer than ``max_bytes`` before reading or allocating it (1009)."""
+    head = bytearray(read_exactly(2))
+    head += read_exactly(header_size(head[1]) - 2)
+    header = parse_header(head, 0, max_bytes)
+    assert header is not None  # the whole header was read
+    opcode, mask_at, start, length = header
+    data = read_exactly(length)
+    return opcode, bytearray(unmask(data, head[mask_at:start]) if mask_at >= 0 else data)
+
+
+def encode_frame(opcode: int, payload: bytes, mask: bytes | None = None) -> bytes:
+    """A final frame of ``opcode`` carrying ``payload``, masked with the 4-byte ``mask`` if
+    given (a client must mask, a server must not)."""
+    n = len(payload)
+    flag = 0x80 if mask is not None else 0
+    if n < 126:
+        head = bytes([0x80 | opcode, flag | n])
+    elif n < 1 << 16:
+        head = bytes([0x80 | opcode, flag | 126]) + struct.pack(">H", n)
+    else:
+        head = bytes([0x80 | opcode, flag | 127]) + struct.pack(">Q", n)
+    if mask is None:
+        return head + payload
+    return head + mask + unmask(payload, mask)
 
 
 class FrameReader:
@@ -49,29 +123,17 @@ class FrameReader:
         buf += chunk
         out = []
         pos, n = 0, len(buf)
-        while n - pos >= 2:
-            b1, b2 = buf[pos], buf[pos + 1]
-            length, head = b2 & 0x7F, pos + 2
-            if length == 126:
-                if n - head < 2:
-                    break
-                (length,) = struct.unpack_from(">H", buf, head)
-                head += 2
-            elif length == 127:
-                if n - head < 8:
-                    break
-                (length,) = struct.unpack_from(">Q", buf, head)
-                head += 8
-            if length > self.max_bytes:
-                raise WebsocketClosed(1009, f"message of {length} bytes > {self.max_bytes}")
-            start = head + 4 if b2 & 0x80 else head
+        while (header := parse_header(buf, pos, self.max_bytes)) is not None:
+            opcode, mask_at, start, length = header
             end = start + length
             if end > n:
                 break
             payload = (
-                unmask(buf[start:end], buf[head:start]) if b2 & 0x80 else bytes(buf[start:end])
+                unmask(buf[start:end], buf[mask_at:start])
+                if mask_at >= 0
+                else bytes(buf[start:end])
             )
-            out.append((b1 & OPCODE_MASK, payload))
+            out.append((opcode, payload))
             pos = end
         del buf[:pos]
         return out
