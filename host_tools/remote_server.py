@@ -6,9 +6,10 @@ here, and why (docs/reliability.md has the figures):
 
 - **A wire with arbitration.** A client's frames do not go on the bus as they arrive: the
   reader parses the client's stream as fast as it comes (:class:`FrameReader`, in chunks)
-  into the client's *pending* queue (:class:`ClientQueue`: lowest identifier first, at most
-  ``MAX_CLIENT_PENDING`` frames; beyond that the highest identifiers are lost and counted
-  against that client). One :class:`Wire` thread puts the pending frames of all clients on
+  into the client's *pending* queue (:class:`ClientQueue`: lowest identifier first; when it
+  reaches 2 x ``MAX_CLIENT_PENDING`` frames all but the ``MAX_CLIENT_PENDING`` lowest
+  identifiers are lost and counted against that client, so it holds up to
+  2 x ``MAX_CLIENT_PENDING`` - 1). One :class:`Wire` thread puts the pending frames of all clients on
   the bus lowest identifier first, within the bus's bit rate (worst-case stuffed lengths),
   as CAN arbitration would. So a client cannot put more on the bus than the bit rate carries
   (its excess is its own loss, counted and said on stderr), and an ESTOP written behind any
@@ -16,7 +17,10 @@ here, and why (docs/reliability.md has the figures):
   stream behind it.
 - Websocket messages of at most ``MAX_MESSAGE_BYTES`` (refused before allocation); periodic
   tasks of at least ``MIN_PERIOD_S`` and at most ``MAX_PERIODIC_BIT_S`` per client; a client
-  that stops reading is dropped and counted (``DROPPED_CLIENTS``).
+  that stops reading is dropped and counted (:class:`ServerCounts`, per server).
+- Malformed frames (an identifier out of its format's range, a dlc that disagrees with the
+  data, a binary event that is not a frame) are refused with an ``error`` event naming the
+  field, and counted against the client (:func:`host_tools.bus_wire.frame_error`).
 - **An optional per-run token**: the URL path (``ws://127.0.0.1:54701/<token>``), which the
   stock client sends in its upgrade request. A connection without it is answered
   ``403 Forbidden`` (counted in ``refused``) before any bus is opened.
@@ -82,8 +86,31 @@ MIN_PERIOD_S = 0.001
 MAX_PERIODIC_BIT_S = 100_000
 #: [bytes] a binary frame event before its data: type, then BINARY_MSG_STRUCT
 BINARY_HEAD = 1 + BINARY_MSG_STRUCT.size
-#: clients the server dropped for not reading, in this process (each also said on stderr)
-DROPPED_CLIENTS = [0]
+
+
+class ServerCounts:
+    """What one server's threads count (each client has two threads, and ``+=`` from several
+    threads can lose counts: every change is made under a lock)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.clients_dropped = 0  # clients dropped for not reading (each said on stderr)
+        self.connections_refused = 0  # upgrade requests without the token (403)
+
+    def client_dropped(self) -> None:
+        with self._lock:
+            self.clients_dropped += 1
+
+    def connection_refused(self) -> None:
+        with self._lock:
+            self.connections_refused += 1
+
+    def stats(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "clients_dropped": self.clients_dropped,
+                "connections_refused": self.connections_refused,
+            }
 
 
 def _read_frame(self: Any) -> tuple[int, bytearray]:
@@ -127,7 +154,7 @@ def _send_to_client(self: Any) -> None:
             if msg is not None:
                 self.send_msg(msg)
     except (BlockingIOError, TimeoutError) as exc:
-        DROPPED_CLIENTS[0] += 1
+        self.counts.client_dropped()
         print(f"remote server: dropped a client that stopped reading ({exc})", file=sys.stderr)
         self.running = False
         try:
@@ -295,7 +322,7 @@ def _do_get(self: Any) -> None:
     if token is not None:
         given = urlsplit(self.path).path.strip("/")
         if not hmac.compare_digest(given.encode(), token.encode()):
-            server.refused += 1
+            server.counts.connection_refused()
             print(
                 f"remote server: refused a connection from {self.address_string()} "
                 f"({'no' if not given else 'a wrong'} token)",
@@ -325,6 +352,7 @@ def _start_websocket(self: Any) -> None:
     client = _remote_server.RemoteServerProtocol(self.server.config, ws)
     wire: Wire = self.server.wire
     client.wire = wire
+    client.counts = self.server.counts
     client.wire_queue = wire.register(
         f"{self.client_address[0]}:{self.client_address[1]}", client.bus
     )
@@ -383,7 +411,7 @@ class RemoteBusServer:
         )
         self.server.handle_error = _handle_error
         self.server.token = token or None
-        self.server.refused = 0
+        self.counts = self.server.counts = ServerCounts()
         self.wire = self.server.wire = Wire(bitrate)
         self.wire.start()
         real_port = self.server.server_address[1]
@@ -403,8 +431,7 @@ class RemoteBusServer:
         return {
             **self.wire.stats(),
             "clients": len(self.server.clients),
-            "clients_dropped": DROPPED_CLIENTS[0],
-            "connections_refused": self.server.refused,
+            **self.counts.stats(),
         }
 
     def close(self) -> None:
@@ -454,6 +481,7 @@ def serve_in_child(url: str, options: dict[str, Any]) -> None:
             stats = server.stats()
             if pump is not None:
                 stats["link_dropped"] = pump.dropped
+                stats["link_send_errors"] = pump.send_errors  # the board's frames refused
             print(json.dumps(stats), flush=True)
     if pump is not None:
         pump.close()

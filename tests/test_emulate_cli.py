@@ -191,7 +191,9 @@ def test_a_token_is_checked_and_printed_with_the_url(clean_can_env: None) -> Non
     assert ready["token_required"] and len(token) >= 16
     # the end report says what the server counted (nobody joined: nothing lost or refused)
     assert end["served"]["frames_lost"] == 0 and end["served"]["connections_refused"] == 0
-    assert end["served"]["link_tx_dropped"] == end["served"]["link_handed_dropped"] == 0
+    served = end["served"]
+    assert served["link_tx_dropped"] == served["link_handed_dropped"] == 0
+    assert served["send_errors"] == served["link_send_errors"] == served["frames_rejected"] == 0
     assert end["cpu_s"] >= 0
     assert end["sched_fifo"] is False  # not asked for (--rt-priority not given)
 

@@ -103,7 +103,7 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
     stuck.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fills sooner
     reader = open_bus("remote", server.url, timeout=5)
     flood = can.Bus(interface="virtual", channel=server.channel)
-    before = T.DROPPED_CLIENTS[0]
+    assert server.stats()["clients_dropped"] == 0  # counted per server
     try:
         msg = can.Message(arbitration_id=0x0D1, data=bytes(8), is_extended_id=False)
 
@@ -112,7 +112,7 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
                 flood.send(msg)
             while reader.recv(0) is not None:
                 pass
-            return T.DROPPED_CLIENTS[0] > before
+            return bool(server.stats()["clients_dropped"] == 1)
 
         assert _wait(flood_and_read, 60.0)
         with open_bus("remote", server.url, timeout=5) as fresh:  # the server still serves
