@@ -212,6 +212,24 @@ def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
     assert r.exit_code == 2
 
 
+def test_options_that_do_nothing_together_are_said(clean_can_env: None) -> None:
+    # --rt-priority in lockstep: ignored, with the warning the help promises
+    r = CliRunner().invoke(
+        cli,
+        ["--lockstep", "--duration", "0.005", "--no-serve", "--json", "--terrain", "none",
+         "--rt-priority", "1"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "--rt-priority is for real time" in r.output
+    end = json.loads([line for line in r.output.splitlines() if line.startswith("{")][-1])
+    assert end["sched_fifo"] is False
+    # --token without a server: refused (it would protect nothing), before any tick
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--no-serve", "--token", "auto"]
+    )
+    assert r.exit_code == 2 and "--no-serve" in r.output and "stopped" not in r.output
+
+
 def test_a_server_child_that_never_answers_does_not_hang_the_end_report(capsys) -> None:  # type: ignore[no-untyped-def]
     import subprocess
     import sys

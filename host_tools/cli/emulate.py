@@ -133,7 +133,7 @@ LOCKSTEP_HOSTS_WARNING = (
     default=None,
     metavar="TOKEN|auto",
     help="Serve only clients whose URL path is this per-run token (auto: a random one); "
-    "the ready line prints the URL with it.",
+    "the ready line prints the URL with it. Refused with --no-serve (nothing to protect).",
 )
 @click.option(
     "--nodes",
@@ -169,7 +169,8 @@ LOCKSTEP_HOSTS_WARNING = (
     type=click.IntRange(1, 99),
     default=None,
     help="Run the tick thread under SCHED_FIFO at this priority (Linux; needs CAP_SYS_NICE, "
-    "else a warning): ticks then preempt every normal process, a flooding client's too.",
+    "else a warning): ticks then preempt every normal process, a flooding client's too. "
+    "Real time only (with --lockstep: a warning, ignored).",
 )
 def cli(
     interface: str | None,
@@ -188,6 +189,19 @@ def cli(
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
 
+    if token is not None and no_serve:
+        # refused, not ignored: with --no-serve there is no server to admit clients, and a
+        # shared interface (socketcan) is open to every process; a token that protects
+        # nothing must not look as if it did
+        raise click.UsageError(
+            "--token protects the served bus, and --no-serve serves none: give one or the other"
+        )
+    if rt_priority is not None and not realtime:
+        click.echo(
+            "sandbot emulate: warning: --rt-priority is for real time; --lockstep has no "
+            "deadlines to keep, so it runs at normal priority",
+            err=True,
+        )
     try:
         if not no_serve:
             parse_serve_url(serve_url)
