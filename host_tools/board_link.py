@@ -11,13 +11,15 @@ has its own discipline:
   outgoing buffer and writes what the socket takes. When the server stops reading, the
   buffer fills and further frames are lost and counted (``tx_dropped``), never waited for.
   Other threads of the emulator's process (the bench publisher) hand frames over through
-  :meth:`LinkBus.sender` (a deque the tick flushes), never a lock the tick would wait on.
+  :meth:`LinkBus.sender` (a deque the tick flushes), never a lock the tick would wait on;
+  at most ``MAX_HANDED`` wait, beyond that a send raises and is counted (``handed_dropped``).
 - the server's side, :class:`LinkPump`, runs two threads in the server's process: frames
   from the emulator go on the bus as they come (the board's own bus segment already paced
   them to the bit rate); frames for the boards (the acceptance filters given, applied by the
   bus) are written to the link in batches. Those are what the server's wire let through, so
-  at most what the bit rate carries; if the emulator ever stops reading, the oldest are
-  dropped beyond ``MAX_LINK_BACKLOG`` (counted).
+  at most what the bit rate carries. That thread never blocks on the emulator: it drains the
+  bus into its own buffer and writes only what the socket takes; if the emulator stops
+  reading, the oldest are dropped beyond ``MAX_LINK_BACKLOG`` (counted).
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ the receive thread, and shutdown always completes (issue 9, observation 7)."""
 from __future__ import annotations
 
 import logging
+import socket
 import time
 
 import can
@@ -65,6 +66,13 @@ def test_shutdown_with_half_a_frame_read_is_clean(monkeypatch: pytest.MonkeyPatc
                 sender.send(
                     can.Message(arbitration_id=0x91, data=bytes([0xFF] * 8), is_extended_id=False)
                 )
+            # the frames reach the client one by one (the wire paces them): wait until the
+            # socket holds at least two, so that the first read ends inside the second
+            deadline = time.monotonic() + 10.0
+            while (
+                len(bus.socket.recv(64, socket.MSG_PEEK)) < 2 * 25 and time.monotonic() < deadline
+            ):
+                time.sleep(0.01)
             first = bus.recv(5.0)
             assert first is not None and bytes(first.data) == bytes([0xFF] * 8)
             assert bus._reader.buf  # part of the next frame is in the reader's buffer
