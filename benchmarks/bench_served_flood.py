@@ -28,13 +28,13 @@ from can_remote.websocket import WebSocket
 import host_tools.remote_server  # noqa: F401  (the server's patches, as it runs)
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess
-from host_tools.ws_frames import FrameReader, encode_frame
+from host_tools.ws_frames import OPCODE_MASK, FrameReader, encode_frame
 
 MASK = b"\x5a\xa5\x0f\xf0"
 
 
 def ws_frame(opcode: int, payload: bytes) -> bytes:
-    return encode_frame(opcode & 0xF, payload, mask=MASK)
+    return encode_frame(opcode & OPCODE_MASK, payload, mask=MASK)
 
 
 def can_frame(arb_id: int, data: bytes) -> bytes:

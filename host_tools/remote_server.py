@@ -357,6 +357,8 @@ def _start_websocket(self: Any) -> None:
         f"{self.client_address[0]}:{self.client_address[1]}", client.bus
     )
     self.server.clients.append(client)
+    if getattr(self.server, "closing", False):  # close() ran while this client was joining
+        client.close()
     try:
         client.run()
     finally:
@@ -439,6 +441,9 @@ class RemoteBusServer:
         if self._closed:
             return
         self._closed = True
+        # a client whose bus response is sent but who is not yet in server.clients closes
+        # itself when it sees this (else it would be served on after close)
+        self.server.closing = True
         self.server.shutdown()
         for client in list(self.server.clients):
             try:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import socket
 import struct
+import threading
 import time
 
 import can
@@ -123,3 +124,30 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
         flood.shutdown()
         reader.shutdown()
         stuck.shutdown()
+
+
+def test_a_client_joining_while_the_server_closes_is_closed_too(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from host_tools.transports import bus_lost
+
+    srv = RemoteBusServer("ws://127.0.0.1:0/", "virtual", f"served-{next(_channels)}")
+    joined = threading.Event()
+    register = srv.wire.register
+
+    def late_register(*args):  # type: ignore[no-untyped-def]
+        joined.wait(10)  # the bus response is sent; the server closes before this client is listed
+        return register(*args)
+
+    monkeypatch.setattr(srv.wire, "register", late_register)
+    bus = open_bus("remote", srv.url, timeout=5)
+    try:
+        closer = threading.Thread(target=srv.close)
+        closer.start()
+        assert _wait(lambda: getattr(srv.server, "closing", False))
+        joined.set()
+        closer.join(10)
+        # not served on after close: the client sees the server's close frame
+        assert _wait(lambda: bus.recv(0.05) is None and bus_lost(bus) is not None)
+    finally:
+        joined.set()
+        bus.shutdown()
+    assert _wait(lambda: not srv.server.clients)  # its threads end with its connection

@@ -27,7 +27,7 @@ from host_tools import protocol as hp
 from host_tools.remote_server import RemoteBusServer
 from host_tools.testing import EmulatorProcess
 from host_tools.transports import open_bus
-from host_tools.ws_frames import FrameReader, encode_frame
+from host_tools.ws_frames import OPCODE_MASK, FrameReader, encode_frame
 
 _channels = itertools.count()
 FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
@@ -68,7 +68,7 @@ class RawClient:
 
     @staticmethod
     def _frame(opcode: int, payload: bytes) -> bytes:
-        return encode_frame(opcode & 0xF, payload, mask=b"\x5a\xa5\x0f\xf0")
+        return encode_frame(opcode & OPCODE_MASK, payload, mask=b"\x5a\xa5\x0f\xf0")
 
     @classmethod
     def can_frame(cls, arb_id: int, data: bytes, flags: int = 0, dlc: int | None = None) -> bytes:
