@@ -180,6 +180,11 @@ def _periodic_start(self: Any, payload: dict[str, Any]) -> None:
         load = self._periodic_load = {}
     msg = can.Message(**payload["msg"])
     arb_id = msg.arbitration_id
+    error = bus_wire.frame_error(arb_id, bus_wire.flags_of(msg), msg.dlc, len(msg.data))
+    if error is not None:  # a periodic task does not pass the wire: checked here
+        self.wire_queue.rejected += 1
+        self.send_error(ValueError(f"periodic frame refused: {error}"))
+        return
     try:
         period = float(payload["period"])
     except (TypeError, ValueError):

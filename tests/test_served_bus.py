@@ -88,6 +88,11 @@ def test_a_periodic_task_with_period_zero_is_refused(server) -> None:  # type: i
             m.arbitration_id for m in iter(lambda: watcher.recv(0.2), None)
         ]
         assert 0x061 not in ids  # no task was started
+        # nor one of a malformed frame (periodic tasks do not pass the wire: checked apart)
+        bad = can.Message(arbitration_id=0x800, data=b"\x01", is_extended_id=False)
+        bus.send_periodic(bad, 0.01)
+        assert _wait(lambda: server.stats()["frames_rejected"] == 1)
+        assert watcher.recv(0.2) is None
         assert T._periodic_bits_per_s(msg, 0.001) * 2 > T.MAX_PERIODIC_BIT_S  # two 1 ms: no
     finally:
         bus.shutdown()
