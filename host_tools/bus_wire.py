@@ -25,25 +25,28 @@ from typing import Any
 
 import can
 from can.interfaces.virtual import VirtualBus
+from can_remote.protocol import (
+    IS_BRS,
+    IS_ERROR_FRAME,
+    IS_ESI,
+    IS_EXTENDED_ID,
+    IS_FD,
+    IS_REMOTE_FRAME,
+)
 
 #: frames of one client waiting for the wire; beyond 2x this, all but the lowest ids are lost
 MAX_CLIENT_PENDING = 1024
 #: [s] period of the wire thread while frames wait
 WIRE_PERIOD_S = 0.001
-#: [s] most bus time the wire may bank when its thread ran late (never more than the bit rate)
+#: [s] most bus time the wire may bank when its thread ran late (never more than the bit rate);
+#: at a low bit rate at least the bits of the frames that wait, or none of them could ever go
 WIRE_MAX_BURST_S = 0.005
 #: [bit/s] the wire's bit rate when the server is not told the bus's
 DEFAULT_BITRATE = 1_000_000
 MAX_STD_ID = 0x7FF
-#: python-can-remote's binary flags
-_EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = (
-    0x1,
-    0x2,
-    0x4,
-    0x8,
-    0x10,
-    0x20,
-)  # python-can-remote flags
+MAX_EXT_ID = 0x1FFFFFFF
+#: [bytes] longest data field of a classic and of an FD frame
+MAX_DATA, MAX_FD_DATA = 8, 64
 
 
 def arbitration_key(can_id: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
@@ -62,6 +65,30 @@ def frame_bits(n_bytes: int, extended: bool) -> int:
     return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
 
 
+def frame_error(arb_id: int, flags: int, dlc: int, n_data: int) -> str | None:
+    """Why a client's frame (``flags`` as :func:`flags_of`, ``n_data`` data bytes) cannot go on
+    the bus, naming the field, or None if it can. An identifier beyond its format's range
+    would rank as another one (0x800 as 0x000, ahead of every heartbeat) and a dlc that
+    disagrees with the data would be charged and delivered as neither."""
+    if flags & IS_EXTENDED_ID:
+        if not 0 <= arb_id <= MAX_EXT_ID:
+            return f"arbitration_id 0x{arb_id:X} out of range for an extended frame (0..0x1FFFFFFF)"
+    elif not 0 <= arb_id <= MAX_STD_ID:
+        return (
+            f"arbitration_id 0x{arb_id:X} out of range for a standard frame (0..0x7FF; "
+            "is_extended_id for 29 bits)"
+        )
+    if flags & IS_REMOTE_FRAME:
+        if flags & IS_FD or n_data or not 0 <= dlc <= MAX_DATA:
+            return f"dlc {dlc} with {n_data} data bytes: a remote frame has dlc 0..8, no data"
+        return None
+    most = MAX_FD_DATA if flags & IS_FD else MAX_DATA
+    if dlc != n_data or not 0 <= dlc <= most:
+        kind = "an FD" if flags & IS_FD else "a classic"
+        return f"dlc {dlc} with {n_data} data bytes: {kind} frame has dlc = data length, 0..{most}"
+    return None
+
+
 #: a frame waiting for the wire: (arbitration key, arrival, bits, the message's fields)
 Pending = tuple[tuple[int, int, int, int], int, int, tuple[int, int, int, bytes]]
 _arrival = itertools.count()
@@ -70,22 +97,37 @@ _arrival = itertools.count()
 def pending_frame(arb_id: int, flags: int, dlc: int, data: bytes) -> Pending:
     """A client's frame as the wire holds it (``flags`` as python-can-remote's binary
     events carry them)."""
-    extended = bool(flags & _EXTENDED)
-    key = arbitration_key(arb_id, extended, bool(flags & _REMOTE))
-    bits = frame_bits(len(data) if flags & _FD else min(len(data), 8), extended)
+    extended = bool(flags & IS_EXTENDED_ID)
+    key = arbitration_key(arb_id, extended, bool(flags & IS_REMOTE_FRAME))
+    bits = frame_bits(len(data) if flags & IS_FD else min(len(data), 8), extended)
     return key, next(_arrival), bits, (arb_id, flags, dlc, data)
 
 
-def message_of(fields: tuple[int, int, int, bytes]) -> can.Message:
-    arb_id, flags, dlc, data = fields
+def flags_of(msg: can.Message) -> int:
+    """``msg``'s python-can-remote binary flags (``can_remote.protocol.IS_*``)."""
+    return (
+        (IS_EXTENDED_ID if msg.is_extended_id else 0)
+        | (IS_REMOTE_FRAME if msg.is_remote_frame else 0)
+        | (IS_ERROR_FRAME if msg.is_error_frame else 0)
+        | (IS_FD if msg.is_fd else 0)
+        | (IS_BRS if msg.bitrate_switch else 0)
+        | (IS_ESI if msg.error_state_indicator else 0)
+    )
+
+
+def message_of(
+    arb_id: int, flags: int, dlc: int, data: bytes, timestamp: float = 0.0
+) -> can.Message:
+    """The message of a frame's fields, ``flags`` as :func:`flags_of` gives them."""
     return can.Message(
+        timestamp=timestamp,
         arbitration_id=arb_id,
-        is_extended_id=bool(flags & _EXTENDED),
-        is_remote_frame=bool(flags & _REMOTE),
-        is_error_frame=bool(flags & _ERROR),
-        is_fd=bool(flags & _FD),
-        bitrate_switch=bool(flags & _BRS),
-        error_state_indicator=bool(flags & _ESI),
+        is_extended_id=bool(flags & IS_EXTENDED_ID),
+        is_remote_frame=bool(flags & IS_REMOTE_FRAME),
+        is_error_frame=bool(flags & IS_ERROR_FRAME),
+        is_fd=bool(flags & IS_FD),
+        bitrate_switch=bool(flags & IS_BRS),
+        error_state_indicator=bool(flags & IS_ESI),
         dlc=dlc,
         data=data,
         check=False,
@@ -102,7 +144,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
     queues = getattr(bus, "channel", None)
     own = getattr(bus, "queue", None)
     if not isinstance(bus, VirtualBus) or not isinstance(queues, list) or own is None:
-        bus.send(message_of(fields))
+        bus.send(message_of(*fields))
         return
     if not getattr(bus, "_open", True):
         raise can.CanOperationError("the client's bus is closed")
@@ -110,7 +152,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
     for q in list(queues):
         if q is own:
             continue
-        msg = message_of(fields)
+        msg = message_of(*fields)
         msg.timestamp, msg.channel, msg.is_rx = stamp, bus.channel_id, True
         try:
             q.put_nowait(msg)
@@ -119,15 +161,7 @@ def put_on_bus(bus: can.BusABC, fields: tuple[int, int, int, bytes]) -> None:
 
 
 def pending_of(msg: can.Message) -> Pending:
-    flags = (
-        (_EXTENDED if msg.is_extended_id else 0)
-        | (_REMOTE if msg.is_remote_frame else 0)
-        | (_ERROR if msg.is_error_frame else 0)
-        | (_FD if msg.is_fd else 0)
-        | (_BRS if msg.bitrate_switch else 0)
-        | (_ESI if msg.error_state_indicator else 0)
-    )
-    return pending_frame(msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
+    return pending_frame(msg.arbitration_id, flags_of(msg), msg.dlc, bytes(msg.data))
 
 
 class ClientQueue:
@@ -141,7 +175,8 @@ class ClientQueue:
         self.received = 0  # frames read from the client
         self.sent = 0  # frames the wire put on the bus
         self.lost = 0  # frames beyond what the bit rate carried (the highest ids)
-        self.send_errors = 0
+        self.send_errors = 0  # frames the bus refused
+        self.rejected = 0  # malformed frames refused before the wire (its reader counts them)
 
     def offer(self, frames: list[Pending]) -> None:
         """Add ``frames`` (the caller holds the wire's lock)."""
@@ -156,7 +191,8 @@ class ClientQueue:
 
     def stats(self) -> dict[str, Any]:
         return {"client": self.name, "received": self.received, "sent": self.sent,
-                "lost": self.lost}  # fmt: skip
+                "lost": self.lost, "rejected": self.rejected,
+                "send_errors": self.send_errors}  # fmt: skip
 
 
 class Wire:
@@ -201,7 +237,9 @@ class Wire:
     def step(self, now: float) -> list[tuple[ClientQueue, Pending]]:
         """The frames that win the bus between the last step and ``now`` [s], in bus order.
         Credit accrues only while frames wait (an idle bus banks nothing), at most
-        ``WIRE_MAX_BURST_S`` of it: the wire never carries more than ``bitrate``."""
+        ``WIRE_MAX_BURST_S`` of it or the bits of the longest frame at the head of a queue,
+        whichever is more (below ~32 kbit/s 5 ms of bus time is less than one 8-byte frame):
+        the wire never carries more than ``bitrate``."""
         out: list[tuple[ClientQueue, Pending]] = []
         with self.lock:
             waiting = [q for q in self.queues if q.heap]
@@ -210,7 +248,8 @@ class Wire:
                 return out
             elapsed = max(0.0, now - self.last)
             self.last = now
-            self.credit = min(self.credit + elapsed * self.bitrate, self.bitrate * WIRE_MAX_BURST_S)
+            cap = max(self.bitrate * WIRE_MAX_BURST_S, max(q.heap[0][2] for q in waiting))
+            self.credit = min(self.credit + elapsed * self.bitrate, cap)
             while waiting:
                 q = min(waiting, key=lambda c: c.heap[0])
                 bits = q.heap[0][2]
@@ -267,4 +306,9 @@ class Wire:
             "frames_to_bus": self.frames,
             "frames_lost": sum(c["lost"] for c in clients) + self.lost_gone,
             "lost_by_client": {c["client"]: c["lost"] for c in clients if c["lost"]},
+            # malformed frames refused (each client told with an error event)
+            "frames_rejected": sum(c["rejected"] for c in clients),
+            "rejected_by_client": {c["client"]: c["rejected"] for c in clients if c["rejected"]},
+            # frames the wire let through that the bus refused
+            "send_errors": sum(c["send_errors"] for c in clients),
         }

@@ -6,9 +6,10 @@ here, and why (docs/reliability.md has the figures):
 
 - **A wire with arbitration.** A client's frames do not go on the bus as they arrive: the
   reader parses the client's stream as fast as it comes (:class:`FrameReader`, in chunks)
-  into the client's *pending* queue (:class:`ClientQueue`: lowest identifier first, at most
-  ``MAX_CLIENT_PENDING`` frames; beyond that the highest identifiers are lost and counted
-  against that client). One :class:`Wire` thread puts the pending frames of all clients on
+  into the client's *pending* queue (:class:`ClientQueue`: lowest identifier first; when it
+  reaches 2 x ``MAX_CLIENT_PENDING`` frames all but the ``MAX_CLIENT_PENDING`` lowest
+  identifiers are lost and counted against that client, so it holds up to
+  2 x ``MAX_CLIENT_PENDING`` - 1). One :class:`Wire` thread puts the pending frames of all clients on
   the bus lowest identifier first, within the bus's bit rate (worst-case stuffed lengths),
   as CAN arbitration would. So a client cannot put more on the bus than the bit rate carries
   (its excess is its own loss, counted and said on stderr), and an ESTOP written behind any
@@ -16,7 +17,10 @@ here, and why (docs/reliability.md has the figures):
   stream behind it.
 - Websocket messages of at most ``MAX_MESSAGE_BYTES`` (refused before allocation); periodic
   tasks of at least ``MIN_PERIOD_S`` and at most ``MAX_PERIODIC_BIT_S`` per client; a client
-  that stops reading is dropped and counted (``DROPPED_CLIENTS``).
+  that stops reading is dropped and counted (:class:`ServerCounts`, per server).
+- Malformed frames (an identifier out of its format's range, a dlc that disagrees with the
+  data, a binary event that is not a frame) are refused with an ``error`` event naming the
+  field, and counted against the client (:func:`host_tools.bus_wire.frame_error`).
 - **An optional per-run token**: the URL path (``ws://127.0.0.1:54701/<token>``), which the
   stock client sends in its upgrade request. A connection without it is answered
   ``403 Forbidden`` (counted in ``refused``) before any bus is opened.
@@ -61,12 +65,11 @@ from host_tools.ws_frames import (
     BINARY,
     CLOSE,
     MAX_MESSAGE_BYTES,
-    OPCODE_MASK,
     PING,
     PONG,
     TEXT,
     FrameReader,
-    unmask,
+    read_frame,
 )
 
 WebsocketClosed = _remote_websocket.WebsocketClosed
@@ -81,28 +84,41 @@ CLIENT_SEND_BUFFER = 128 * 1024
 MIN_PERIOD_S = 0.001
 #: [bit/s] periodic traffic one client may ask for in all (worst-case stuffed frame lengths)
 MAX_PERIODIC_BIT_S = 100_000
-#: clients the server dropped for not reading, in this process (each also said on stderr)
-DROPPED_CLIENTS = [0]
+#: [bytes] a binary frame event before its data: type, then BINARY_MSG_STRUCT
+BINARY_HEAD = 1 + BINARY_MSG_STRUCT.size
+
+
+class ServerCounts:
+    """What one server's threads count (each client has two threads, and ``+=`` from several
+    threads can lose counts: every change is made under a lock)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.clients_dropped = 0  # clients dropped for not reading (each said on stderr)
+        self.connections_refused = 0  # upgrade requests without the token (403)
+
+    def client_dropped(self) -> None:
+        with self._lock:
+            self.clients_dropped += 1
+
+    def connection_refused(self) -> None:
+        with self._lock:
+            self.connections_refused += 1
+
+    def stats(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "clients_dropped": self.clients_dropped,
+                "connections_refused": self.connections_refused,
+            }
 
 
 def _read_frame(self: Any) -> tuple[int, bytearray]:
     """python-can-remote's websocket frame reader (used for the bus request, before
     :class:`FrameReader` takes over), refusing a frame longer than MAX_MESSAGE_BYTES *before*
     allocating it (upstream allocates whatever the header claims: 256 MiB on a forged
-    header). Closes with 1009 (message too big)."""
-    b1, b2 = self._read_exactly(2)
-    opcode = b1 & OPCODE_MASK
-    mask_used = b2 & 0x80
-    length = b2 & 0x7F
-    if length == 126:
-        (length,) = struct.unpack(">H", self._read_exactly(2))
-    elif length == 127:
-        (length,) = struct.unpack(">Q", self._read_exactly(8))
-    if length > MAX_MESSAGE_BYTES:
-        raise WebsocketClosed(1009, f"message of {length} bytes > {MAX_MESSAGE_BYTES}")
-    mask = self._read_exactly(4) if mask_used else b""
-    data = self._read_exactly(length)
-    return opcode, bytearray(unmask(data, mask)) if mask_used else data
+    header): :func:`host_tools.ws_frames.read_frame`, the same header parse as FrameReader."""
+    return read_frame(self._read_exactly, MAX_MESSAGE_BYTES)
 
 
 def _set_send_timeout(sock: Any, seconds: float) -> None:
@@ -138,7 +154,7 @@ def _send_to_client(self: Any) -> None:
             if msg is not None:
                 self.send_msg(msg)
     except (BlockingIOError, TimeoutError) as exc:
-        DROPPED_CLIENTS[0] += 1
+        self.counts.client_dropped()
         print(f"remote server: dropped a client that stopped reading ({exc})", file=sys.stderr)
         self.running = False
         try:
@@ -164,6 +180,11 @@ def _periodic_start(self: Any, payload: dict[str, Any]) -> None:
         load = self._periodic_load = {}
     msg = can.Message(**payload["msg"])
     arb_id = msg.arbitration_id
+    error = bus_wire.frame_error(arb_id, bus_wire.flags_of(msg), msg.dlc, len(msg.data))
+    if error is not None:  # a periodic task does not pass the wire: checked here
+        self.wire_queue.rejected += 1
+        self.send_error(ValueError(f"periodic frame refused: {error}"))
+        return
     try:
         period = float(payload["period"])
     except (TypeError, ValueError):
@@ -196,7 +217,14 @@ def _event(self: Any, text: bytes) -> Pending | None:
             raise TypeError("Message must be a dictionary with a 'type' key")
         kind = event["type"]
         if kind == "message":
-            return pending_of(can.Message(**event["payload"]))
+            msg = can.Message(**event["payload"])
+            error = bus_wire.frame_error(
+                msg.arbitration_id, bus_wire.flags_of(msg), msg.dlc, len(msg.data)
+            )
+            if error is not None:
+                self.wire_queue.rejected += 1
+                raise ValueError(f"frame refused: {error}")
+            return pending_of(msg)
         if kind == "periodic_start":
             _periodic_start(self, event["payload"])
         elif kind == "periodic_stop":
@@ -217,11 +245,17 @@ def _receive_from_client(self: Any) -> None:
     queue: ClientQueue = self.wire_queue
     while self.running:
         frames: list[Pending] = []
+        refused: list[str] = []
         for opcode, payload in reader.read():
             if opcode == BINARY:
-                if len(payload) >= 15 and payload[0] == BINARY_MESSAGE_TYPE:
+                error = _binary_error(payload)
+                if error is None:
                     _, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
-                    frames.append(pending_frame(arb_id, flags, dlc, payload[15:]))
+                    error = bus_wire.frame_error(arb_id, flags, dlc, len(payload) - BINARY_HEAD)
+                    if error is None:
+                        frames.append(pending_frame(arb_id, flags, dlc, payload[BINARY_HEAD:]))
+                        continue
+                refused.append(error)
             elif opcode == TEXT:
                 frame = _event(self, payload)
                 if frame is not None:
@@ -232,10 +266,26 @@ def _receive_from_client(self: Any) -> None:
                 status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
                 if frames:
                     wire.offer(queue, frames)
+                queue.rejected += len(refused)
                 self._ws.close(status, "")
                 return
         if frames:
             wire.offer(queue, frames)
+        if refused:  # one error event per read, not per frame: a junk flood is not echoed
+            queue.rejected += len(refused)
+            more = (
+                f"{len(refused)} frames refused, the first" if len(refused) > 1 else "frame refused"
+            )
+            self.send_error(ValueError(f"{more}: {refused[0]}"))
+
+
+def _binary_error(payload: bytes) -> str | None:
+    """Why a binary event is not a CAN frame event of python-can-remote, or None."""
+    if len(payload) < BINARY_HEAD:
+        return f"binary event of {len(payload)} bytes, shorter than a frame's {BINARY_HEAD}"
+    if payload[0] != BINARY_MESSAGE_TYPE:
+        return f"binary event type {payload[0]} unknown ({BINARY_MESSAGE_TYPE}: a CAN frame)"
+    return None
 
 
 def _run(self: Any) -> None:
@@ -277,7 +327,7 @@ def _do_get(self: Any) -> None:
     if token is not None:
         given = urlsplit(self.path).path.strip("/")
         if not hmac.compare_digest(given.encode(), token.encode()):
-            server.refused += 1
+            server.counts.connection_refused()
             print(
                 f"remote server: refused a connection from {self.address_string()} "
                 f"({'no' if not given else 'a wrong'} token)",
@@ -307,10 +357,13 @@ def _start_websocket(self: Any) -> None:
     client = _remote_server.RemoteServerProtocol(self.server.config, ws)
     wire: Wire = self.server.wire
     client.wire = wire
+    client.counts = self.server.counts
     client.wire_queue = wire.register(
         f"{self.client_address[0]}:{self.client_address[1]}", client.bus
     )
     self.server.clients.append(client)
+    if getattr(self.server, "closing", False):  # close() ran while this client was joining
+        client.close()
     try:
         client.run()
     finally:
@@ -365,7 +418,7 @@ class RemoteBusServer:
         )
         self.server.handle_error = _handle_error
         self.server.token = token or None
-        self.server.refused = 0
+        self.counts = self.server.counts = ServerCounts()
         self.wire = self.server.wire = Wire(bitrate)
         self.wire.start()
         real_port = self.server.server_address[1]
@@ -385,8 +438,7 @@ class RemoteBusServer:
         return {
             **self.wire.stats(),
             "clients": len(self.server.clients),
-            "clients_dropped": DROPPED_CLIENTS[0],
-            "connections_refused": self.server.refused,
+            **self.counts.stats(),
         }
 
     def close(self) -> None:
@@ -394,6 +446,9 @@ class RemoteBusServer:
         if self._closed:
             return
         self._closed = True
+        # a client whose bus response is sent but who is not yet in server.clients closes
+        # itself when it sees this (else it would be served on after close)
+        self.server.closing = True
         self.server.shutdown()
         for client in list(self.server.clients):
             try:
@@ -436,6 +491,7 @@ def serve_in_child(url: str, options: dict[str, Any]) -> None:
             stats = server.stats()
             if pump is not None:
                 stats["link_dropped"] = pump.dropped
+                stats["link_send_errors"] = pump.send_errors  # the board's frames refused
             print(json.dumps(stats), flush=True)
     if pump is not None:
         pump.close()

@@ -192,7 +192,11 @@ def test_a_token_is_checked_and_printed_with_the_url(clean_can_env: None) -> Non
     assert ready["token_required"] and len(token) >= 16
     # the end report says what the server counted (nobody joined: nothing lost or refused)
     assert end["served"]["frames_lost"] == 0 and end["served"]["connections_refused"] == 0
+    served = end["served"]
+    assert served["link_tx_dropped"] == served["link_handed_dropped"] == 0
+    assert served["send_errors"] == served["link_send_errors"] == served["frames_rejected"] == 0
     assert end["cpu_s"] >= 0
+    assert end["sched_fifo"] is False  # not asked for (--rt-priority not given)
 
 
 def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
@@ -202,8 +206,51 @@ def test_rt_priority_is_granted_or_warned_about(clean_can_env: None) -> None:
     )
     assert r.exit_code == 0, r.output
     end = json.loads([line for line in r.output.splitlines() if line.startswith("{")][-1])
-    assert end["sched_fifo"] in (True, False)
-    assert end["sched_fifo"] or "SCHED_FIFO not permitted" in r.output
+    # granted, or warned about: exactly one of the two
+    assert end["sched_fifo"] is ("SCHED_FIFO not permitted" not in r.output)
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # restored after the run
     r = CliRunner().invoke(cli, ["--lockstep", "--duration", "0.005", "--rt-priority", "100"])
     assert r.exit_code == 2
+
+
+def test_options_that_do_nothing_together_are_said(clean_can_env: None) -> None:
+    # --rt-priority in lockstep: ignored, with the warning the help promises
+    r = CliRunner().invoke(
+        cli,
+        ["--lockstep", "--duration", "0.005", "--no-serve", "--json", "--terrain", "none",
+         "--rt-priority", "1"],
+    )  # fmt: skip
+    assert r.exit_code == 0, r.output
+    assert "--rt-priority is for real time" in r.output
+    end = json.loads([line for line in r.output.splitlines() if line.startswith("{")][-1])
+    assert end["sched_fifo"] is False
+    # --token without a server: refused (it would protect nothing), before any tick
+    r = CliRunner().invoke(
+        cli, ["--lockstep", "--duration", "0.005", "--no-serve", "--token", "auto"]
+    )
+    assert r.exit_code == 2 and "--no-serve" in r.output and "stopped" not in r.output
+
+
+def test_a_server_child_that_never_answers_does_not_hang_the_end_report(capsys) -> None:  # type: ignore[no-untyped-def]
+    import subprocess
+    import sys
+    import threading
+
+    srv = emulate_rt.ServerProcess.__new__(emulate_rt.ServerProcess)
+    srv.link, srv._stdout_rest = None, bytearray()
+    # a child that reads its stdin and never writes a line (a frozen server)
+    srv.proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys\nfor _ in sys.stdin: pass"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    got: list[dict] = []  # type: ignore[type-arg]
+    t = threading.Thread(target=lambda: got.append(srv.stats(timeout=0.2)), daemon=True)
+    t.start()
+    t.join(30)  # a guard against the hang itself, not a duration asserted
+    try:
+        assert not t.is_alive() and got == [{}]
+        assert "did not give its counts" in capsys.readouterr().err
+    finally:
+        srv.close()

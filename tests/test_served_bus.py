@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import socket
 import struct
+import threading
 import time
 
 import can
@@ -87,6 +88,11 @@ def test_a_periodic_task_with_period_zero_is_refused(server) -> None:  # type: i
             m.arbitration_id for m in iter(lambda: watcher.recv(0.2), None)
         ]
         assert 0x061 not in ids  # no task was started
+        # nor one of a malformed frame (periodic tasks do not pass the wire: checked apart)
+        bad = can.Message(arbitration_id=0x800, data=b"\x01", is_extended_id=False)
+        bus.send_periodic(bad, 0.01)
+        assert _wait(lambda: server.stats()["frames_rejected"] == 1)
+        assert watcher.recv(0.2) is None
         assert T._periodic_bits_per_s(msg, 0.001) * 2 > T.MAX_PERIODIC_BIT_S  # two 1 ms: no
     finally:
         bus.shutdown()
@@ -103,7 +109,7 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
     stuck.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # fills sooner
     reader = open_bus("remote", server.url, timeout=5)
     flood = can.Bus(interface="virtual", channel=server.channel)
-    before = T.DROPPED_CLIENTS[0]
+    assert server.stats()["clients_dropped"] == 0  # counted per server
     try:
         msg = can.Message(arbitration_id=0x0D1, data=bytes(8), is_extended_id=False)
 
@@ -112,7 +118,7 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
                 flood.send(msg)
             while reader.recv(0) is not None:
                 pass
-            return T.DROPPED_CLIENTS[0] > before
+            return bool(server.stats()["clients_dropped"] == 1)
 
         assert _wait(flood_and_read, 60.0)
         with open_bus("remote", server.url, timeout=5) as fresh:  # the server still serves
@@ -123,3 +129,30 @@ def test_a_client_that_stops_reading_is_dropped_and_counted(
         flood.shutdown()
         reader.shutdown()
         stuck.shutdown()
+
+
+def test_a_client_joining_while_the_server_closes_is_closed_too(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from host_tools.transports import bus_lost
+
+    srv = RemoteBusServer("ws://127.0.0.1:0/", "virtual", f"served-{next(_channels)}")
+    joined = threading.Event()
+    register = srv.wire.register
+
+    def late_register(*args):  # type: ignore[no-untyped-def]
+        joined.wait(10)  # the bus response is sent; the server closes before this client is listed
+        return register(*args)
+
+    monkeypatch.setattr(srv.wire, "register", late_register)
+    bus = open_bus("remote", srv.url, timeout=5)
+    try:
+        closer = threading.Thread(target=srv.close)
+        closer.start()
+        assert _wait(lambda: getattr(srv.server, "closing", False))
+        joined.set()
+        closer.join(10)
+        # not served on after close: the client sees the server's close frame
+        assert _wait(lambda: bus.recv(0.05) is None and bus_lost(bus) is not None)
+    finally:
+        joined.set()
+        bus.shutdown()
+    assert _wait(lambda: not srv.server.clients)  # its threads end with its connection

@@ -17,7 +17,7 @@ import time
 
 import can
 import pytest
-from can_remote.protocol import BINARY_MSG_STRUCT
+from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD, IS_REMOTE_FRAME
 
 from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
 from firmware.states import Fault, State
@@ -27,6 +27,7 @@ from host_tools import protocol as hp
 from host_tools.remote_server import RemoteBusServer
 from host_tools.testing import EmulatorProcess
 from host_tools.transports import open_bus
+from host_tools.ws_frames import OPCODE_MASK, FrameReader, encode_frame
 
 _channels = itertools.count()
 FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
@@ -67,15 +68,20 @@ class RawClient:
 
     @staticmethod
     def _frame(opcode: int, payload: bytes) -> bytes:
-        n = len(payload)
-        head = bytes([opcode, 0x80 | n]) if n < 126 else bytes([opcode, 0x80 | 126]) + n.to_bytes(2)
-        mask = b"\x5a\xa5\x0f\xf0"
-        return head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+        return encode_frame(opcode & OPCODE_MASK, payload, mask=b"\x5a\xa5\x0f\xf0")
 
     @classmethod
-    def can_frame(cls, arb_id: int, data: bytes) -> bytes:
-        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, len(data), 0) + data
+    def can_frame(cls, arb_id: int, data: bytes, flags: int = 0, dlc: int | None = None) -> bytes:
+        n = len(data) if dlc is None else dlc
+        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, n, flags) + data
         return cls._frame(0x82, payload)
+
+    def events(self, reader: FrameReader) -> list[dict]:  # type: ignore[type-arg]
+        """The server's next JSON events (waits for at least one)."""
+        while True:
+            got = [json.loads(p) for op, p in reader.read() if op == 0x1]
+            if got:
+                return got
 
     def close(self) -> None:
         self.sock.close()
@@ -169,8 +175,6 @@ def test_a_flooding_client_loses_its_own_excess_and_the_operator_nothing(server)
         assert set(lost) == {flood.name}  # the loss is the flooder's, and only the flooder's
         assert lost[flood.name] + seen[FLOOD_ID] == n  # every frame accounted for
         assert seen[0x061] == 20  # every heartbeat of the operator reached the bus
-        # what crossed was within the bit rate (worst-case lengths) since the wire started
-        assert server.wire.bits <= 125_000 * (time.monotonic() - server.wire.started)
     finally:
         flood.close()
         operator.shutdown()
@@ -303,3 +307,123 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         assert "lost" in p.stderr
     finally:
         p.stop()
+
+
+def test_the_wire_carries_frames_at_the_lowest_bit_rate() -> None:
+    # 10 kbit/s (the lowest --bitrate): 5 ms of bus time is 50 bits, less than one 8-byte
+    # frame (135 bits worst case); the wire must still carry the bus's rate, not nothing
+    now = [0.0]
+    wire = W.Wire(10_000, clock=lambda: now[0])
+    q = wire.register("client", None)
+    wire.offer(q, [W.pending_frame(0x100, 0, 8, bytes(8)) for _ in range(200)])
+    sent = 0
+    for ms in range(1, 1001):
+        now[0] = ms / 1000
+        sent += len(wire.step(now[0]))
+    assert wire.bits == sent * W.frame_bits(8, False) <= 10_000 * now[0]  # within the bit rate
+    assert sent >= 0.9 * 10_000 * now[0] / W.frame_bits(8, False)  # and most of it used
+    # an extended FD frame of 64 bytes (the longest the wire holds) goes too
+    wire.offer(q, [W.pending_frame(0x1ABCDEF, IS_EXTENDED_ID | IS_FD, 64, bytes(64))])
+    while wire.pending() and now[0] < 10.0:
+        now[0] += 0.001
+        wire.step(now[0])
+    assert wire.pending() == 0
+
+
+def test_one_flags_codec_for_the_wire_the_link_and_the_client() -> None:
+    for flags in range(64):  # every combination of python-can-remote's six flag bits
+        msg = W.message_of(0x123, flags, 1, b"\x01")
+        assert W.flags_of(msg) == flags
+        rec = L.RECORD.unpack(L.pack(msg))
+        assert W.flags_of(L.unpack(*rec)) == flags  # the link carries all six
+
+
+def test_the_servers_link_end_is_bounded_when_the_emulator_stops_reading(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(L, "MAX_LINK_BACKLOG", 200)
+    ch = f"wire-link-{next(_channels)}"
+    ours, theirs = socket.socketpair()  # theirs: the emulator's end, never read
+    ours.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    pump_bus = can.Bus(interface="virtual", channel=ch)
+    sender = can.Bus(interface="virtual", channel=ch)
+    pump = L.LinkPump(ours, pump_bus)
+    try:
+        n = 5000
+        for i in range(n):
+            W.put_on_bus(sender, (0x100 + i % 0x600, 0, 8, bytes(8)))
+
+        def backlog() -> int:
+            return (len(pump._out) - len(pump._out) % L.RECORD.size) // L.RECORD.size
+
+        def settled() -> bool:
+            parted = 1 if len(pump._out) % L.RECORD.size else 0
+            done = pump.to_board + pump.dropped + backlog() + parted == n
+            return pump_bus.queue.qsize() == 0 and done
+
+        assert _wait(settled)
+        assert backlog() <= L.MAX_LINK_BACKLOG  # the server's memory for the boards is bounded
+        assert pump.dropped > 0  # and what it could not hold is counted
+        assert pump.to_board < n
+    finally:
+        pump.close()
+        sender.shutdown()
+        theirs.close()
+
+
+def test_frames_handed_to_the_tick_beyond_its_bound_are_counted() -> None:
+    ours, theirs = socket.socketpair()
+    link = L.LinkBus(ours)
+    try:
+        sender = link.sender()
+        msg = can.Message(arbitration_id=0x7E1, data=bytes(8), is_extended_id=False)
+        errors = 0
+        for _ in range(L.MAX_HANDED + 10):  # the tick has not flushed: the bound is reached
+            try:
+                sender.send(msg)
+            except can.CanOperationError:
+                errors += 1
+        assert errors == link.handed_dropped == 10  # lost, said and counted, not silent
+        link.recv(0)  # the tick flushes what was handed over
+        assert link.tx_frames == L.MAX_HANDED
+        sender.send(msg)  # room again
+        assert link.handed_dropped == 10
+        sender.shutdown()
+    finally:
+        link.shutdown()
+        theirs.close()
+
+
+def test_malformed_frames_are_refused_with_an_error_event_naming_the_field(server) -> None:  # type: ignore[no-untyped-def]
+    watcher = _watch(server.channel)
+    client = RawClient(server.url)
+    reader = FrameReader(client.sock)
+    try:
+        bad = [
+            (RawClient.can_frame(0x800, b"\x01"), "arbitration_id 0x800"),  # would rank as 0x000
+            (RawClient.can_frame(0x20000000, b"", IS_EXTENDED_ID), "arbitration_id 0x20000000"),
+            (RawClient.can_frame(0x061, b"\x01\x02", dlc=8), "dlc 8 with 2 data bytes"),
+            (RawClient.can_frame(0x061, bytes(9)), "dlc 9 with 9 data bytes"),
+            (RawClient._frame(0x82, b"\x01" + bytes(9)), "binary event of 10 bytes"),
+            (RawClient._frame(0x82, b"\x07" + bytes(14)), "binary event type 7"),
+            (
+                RawClient._frame(0x81, json.dumps({"type": "message", "payload": {
+                    "arbitration_id": 0x061, "data": [1, 2, 3], "dlc": 1}}).encode()),
+                "dlc 1 with 3 data bytes",
+            ),
+        ]  # fmt: skip
+        for frame, field in bad:
+            client.sock.sendall(frame)
+            (event,) = client.events(reader)
+            assert event["type"] == "error" and field in event["payload"], event
+        client.sock.sendall(RawClient.can_frame(0x061, b"\x01"))  # a valid one still goes
+        got = watcher.recv(10)
+        assert got is not None and got.arbitration_id == 0x061
+        assert watcher.recv(0.2) is None  # none of the malformed ones reached the bus
+        stats = server.stats()
+        assert stats["frames_rejected"] == len(bad)
+        assert stats["rejected_by_client"] == {client.name: len(bad)}
+        assert W.frame_error(0x7FF, 0, 8, 8) is None and W.frame_error(0x1FFFFFFF, 1, 0, 0) is None
+        assert W.frame_error(0x091, IS_REMOTE_FRAME, 8, 0) is None  # a remote frame has no data
+        assert W.frame_error(0x100, IS_FD, 64, 64) is None and W.frame_error(0x100, IS_FD, 65, 65)
+    finally:
+        client.close()
+        watcher.shutdown()

@@ -36,6 +36,7 @@ import click
 from firmware.board.scheduler import LatenessHistogram
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
+from host_tools import bus_wire
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, warm_up_kernels
 from host_tools.transports import (
@@ -48,7 +49,8 @@ from host_tools.transports import (
 )
 
 CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
-DEFAULT_BITRATE = 1_000_000  # [bit/s] when neither options nor python-can's config give one
+#: [bit/s] when neither options nor python-can's config give one (the server's wire's default)
+DEFAULT_BITRATE = bus_wire.DEFAULT_BITRATE
 #: the emulator's own bus when nothing is configured (the remote fallback is its server)
 EMULATOR_FALLBACK = ("virtual", DEFAULT_CHANNEL)
 
@@ -131,7 +133,7 @@ LOCKSTEP_HOSTS_WARNING = (
     default=None,
     metavar="TOKEN|auto",
     help="Serve only clients whose URL path is this per-run token (auto: a random one); "
-    "the ready line prints the URL with it.",
+    "the ready line prints the URL with it. Refused with --no-serve (nothing to protect).",
 )
 @click.option(
     "--nodes",
@@ -167,7 +169,8 @@ LOCKSTEP_HOSTS_WARNING = (
     type=click.IntRange(1, 99),
     default=None,
     help="Run the tick thread under SCHED_FIFO at this priority (Linux; needs CAP_SYS_NICE, "
-    "else a warning): ticks then preempt every normal process, a flooding client's too.",
+    "else a warning): ticks then preempt every normal process, a flooding client's too. "
+    "Real time only (with --lockstep: a warning, ignored).",
 )
 def cli(
     interface: str | None,
@@ -186,6 +189,19 @@ def cli(
     """Run the SandBot emulator (real time by default) and serve its CAN bus."""
     from firmware.emulator import Emulator
 
+    if token is not None and no_serve:
+        # refused, not ignored: with --no-serve there is no server to admit clients, and a
+        # shared interface (socketcan) is open to every process; a token that protects
+        # nothing must not look as if it did
+        raise click.UsageError(
+            "--token protects the served bus, and --no-serve serves none: give one or the other"
+        )
+    if rt_priority is not None and not realtime:
+        click.echo(
+            "sandbot emulate: warning: --rt-priority is for real time; --lockstep has no "
+            "deadlines to keep, so it runs at normal priority",
+            err=True,
+        )
     try:
         if not no_serve:
             parse_serve_url(serve_url)
@@ -342,6 +358,8 @@ def cli(
                 served = server.stats()
                 if link is not None:
                     served["link_tx_dropped"] = link.tx_dropped
+                    # the bench publisher's frames lost before the tick could take them
+                    served["link_handed_dropped"] = link.handed_dropped
                 end["served"] = served
                 if served.get("frames_lost"):
                     click.echo(
