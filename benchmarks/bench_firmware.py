@@ -10,7 +10,9 @@ Figures, each measured side by side in this one run:
   event-driven (one kernel call up to the next CAN event) and tick by tick (one call per
   tick), ticks/s and real-time factor;
 * the batch rig (firmware + board + terrain, no CAN, a thread per core) at N = 1, 100,
-  3321 and 100 000: robot-ticks/s and the memory its state takes;
+  3321 and 100 000: robot-ticks/s in RUN, steady (a second pass of the same length) and
+  the first pass beside it (which also pays the first touch of the body's ring buffers,
+  ~160 KiB a robot), and the memory its state takes;
 * ``sandbot demo`` wall time, cold (a fresh numba cache: compiling included) and warm
   (median of ``--demo-runs`` runs; this checkout, run as ``python -m host_tools.cli.main``)
   (``--no-demo`` skips it).
@@ -141,7 +143,7 @@ def _emulator_rate(rig: bool, chunk: int, ticks: int) -> float:
     return rate
 
 
-def _batch_rate(n: int, ticks: int) -> tuple[float, int]:
+def _batch_rate(n: int, ticks: int) -> tuple[float, float, int]:
     b = BatchRig(n, CFG)
     fw, g = b.firmware, PRESETS["sgk"]
     fw.stage_gait_arrays(np.arange(n), g.theta_s, g.theta_0, g.d_c, g.omega, 1)
@@ -157,12 +159,14 @@ def _batch_rate(n: int, ticks: int) -> tuple[float, int]:
             break
     else:
         raise RuntimeError("the batch did not reach RUN")
-    t0 = time.perf_counter()
-    b.run(ticks)
-    rate = n * ticks / (time.perf_counter() - t0)
+    rates = []
+    for _ in range(2):  # the first pass also pays the body's ring buffers' first touch
+        t0 = time.perf_counter()
+        b.run(ticks)
+        rates.append(n * ticks / (time.perf_counter() - t0))
     arrays = [*fw.fw, *fw.consts, *fw.clock.state[1:], *fw.clock.state.gait]
     arrays += [*b.board.state, *b.body.state]
-    return rate, sum(a.nbytes for a in arrays)
+    return rates[0], rates[1], sum(a.nbytes for a in arrays)
 
 
 def main() -> None:
@@ -194,8 +198,11 @@ def main() -> None:
 
     print(f"Batch rig, no CAN, both cores (numpy tick at N = 3321: {BEFORE['batch_3321']}):")
     for n, ticks in ((1, 20_000), (100, 5_000), (3321, 1_000), (100_000, 100)):
-        rate, mem = _batch_rate(n, ticks)
-        print(f"  N = {n:>7}: {rate:>14,.0f} robot-ticks/s   state {mem / 2**20:>9.1f} MiB")
+        first, steady, mem = _batch_rate(n, ticks)
+        print(
+            f"  N = {n:>7}: {steady:>14,.0f} robot-ticks/s (first pass {first:>12,.0f})"
+            f"   state {mem / 2**20:>9.1f} MiB"
+        )
 
     if not args.no_demo:
         cold, warm = _demo_walls(args.demo_runs)
