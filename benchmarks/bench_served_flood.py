@@ -28,7 +28,7 @@ from can_remote.websocket import WebSocket
 import host_tools.remote_server  # noqa: F401  (the server's patches, as it runs)
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess
-from host_tools.ws_frames import OPCODE_MASK, FrameReader, encode_frame
+from host_tools.ws_frames import OPCODE_MASK, FrameReader, client_handshake, encode_frame
 
 MASK = b"\x5a\xa5\x0f\xf0"
 
@@ -80,17 +80,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def handshake(url: str) -> socket.socket:
-    where = url[len("ws://") :].split("/")[0]
-    host, port = where.split(":")
-    s = socket.create_connection((host, int(port)), timeout=10)
-    s.sendall(
-        b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-        b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
-    )
-    reply = b""
-    while b"\r\n\r\n" not in reply:
-        reply += s.recv(4096)
+    s = client_handshake(url)
     s.sendall(
         ws_frame(0x81, json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode())
     )

@@ -6,8 +6,9 @@ each and unmasks it byte by byte in Python: the cost that made a flood expensive
 complete frames out of it; the server's reader (:mod:`host_tools.remote_server`) and the
 client bus (:mod:`host_tools.remote_bus`) both use it. :func:`read_frame` reads one frame
 with blocking reads (the server's bus request, before :class:`FrameReader` takes over);
-both parse the header with :func:`parse_header`. :func:`encode_frame` writes a frame (the
-tests' and benchmarks' hand-written clients).
+both parse the header with :func:`parse_header`. :func:`encode_frame` writes a frame and
+:func:`client_handshake` opens the connection (the tests' and benchmarks' hand-written
+clients).
 
 A frame (RFC 6455 5.2)::
 
@@ -137,3 +138,32 @@ class FrameReader:
             pos = end
         del buf[:pos]
         return out
+
+
+def client_handshake(
+    url: str, subprotocol: str = "can.binary+json.v1", timeout: float = 10.0
+) -> socket.socket:
+    """A raw websocket connection to the served bus at ``url`` (``ws://host:port/path``),
+    upgraded with ``subprotocol`` and nothing sent after: for hand-written clients (a flood
+    as one ``sendall``, forged frames). ``ConnectionError`` if the server does not upgrade."""
+    where, _, path = url[len("ws://") :].partition("/")
+    host, _, port = where.rpartition(":")
+    s = socket.create_connection((host, int(port)), timeout=timeout)
+    s.sendall(
+        f"GET /{path} HTTP/1.1\r\nHost: {where}\r\n".encode()
+        + b"Upgrade: websocket\r\nConnection: Upgrade\r\n"
+        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        + f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n".encode()
+    )
+    reply = b""
+    while b"\r\n\r\n" not in reply:
+        chunk = s.recv(4096)
+        if not chunk:
+            s.close()
+            raise ConnectionError(f"{url}: closed during the websocket handshake")
+        reply += chunk
+    status = reply.split(b"\r\n", 1)[0]
+    if b" 101 " not in status + b" ":
+        s.close()
+        raise ConnectionError(f"{url}: not upgraded ({status.decode(errors='replace')})")
+    return s

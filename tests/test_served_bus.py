@@ -17,6 +17,7 @@ import pytest
 from host_tools import remote_server as T
 from host_tools.remote_server import RemoteBusServer
 from host_tools.transports import open_bus
+from host_tools.ws_frames import client_handshake
 
 _channels = itertools.count()
 
@@ -39,18 +40,7 @@ def server():  # type: ignore[no-untyped-def]
 
 
 def _handshake(url: str) -> socket.socket:
-    host, port = url[len("ws://") :].rstrip("/").split(":")
-    s = socket.create_connection((host, int(port)), timeout=5)
-    s.sendall(
-        b"GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-        b"Sec-WebSocket-Protocol: can.json.v1\r\n\r\n"
-    )
-    reply = b""
-    while b"\r\n\r\n" not in reply:
-        reply += s.recv(4096)
-    assert b" 101 " in reply
-    return s
+    return client_handshake(url, "can.json.v1", timeout=5)
 
 
 def test_a_forged_256_mib_header_is_refused_before_allocation(server) -> None:  # type: ignore[no-untyped-def]

@@ -27,7 +27,7 @@ from host_tools import protocol as hp
 from host_tools.remote_server import RemoteBusServer
 from host_tools.testing import EmulatorProcess
 from host_tools.transports import open_bus
-from host_tools.ws_frames import OPCODE_MASK, FrameReader, encode_frame
+from host_tools.ws_frames import OPCODE_MASK, FrameReader, client_handshake, encode_frame
 
 _channels = itertools.count()
 FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
@@ -46,19 +46,7 @@ class RawClient:
     """A python-can-remote client written by hand, so that a flood is one sendall."""
 
     def __init__(self, url: str) -> None:
-        where, _, path = url[len("ws://") :].partition("/")
-        host, port = where.split(":")
-        self.sock = socket.create_connection((host, int(port)), timeout=10)
-        self.sock.sendall(
-            f"GET /{path} HTTP/1.1\r\n".encode()
-            + b"Host: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
-            b"Sec-WebSocket-Protocol: can.binary+json.v1\r\n\r\n"
-        )
-        reply = b""
-        while b"\r\n\r\n" not in reply:
-            reply += self.sock.recv(4096)
-        assert b" 101 " in reply
+        self.sock = client_handshake(url)
         request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
         self.sock.sendall(self._frame(0x81, request))
         got = self.sock.recv(4096)  # the bus response

@@ -65,3 +65,17 @@ def test_both_readers_refuse_an_oversized_frame_from_its_header() -> None:
         a.close()
         b.close()
     assert F.parse_header(forged[:5]) is None  # half a header: wait for the rest
+
+
+def test_the_raw_client_handshake_upgrades_or_says_why() -> None:
+    """The hand-written clients' handshake: upgraded on the served URL (token path and
+    all), a ConnectionError naming the status where the server refuses."""
+    from host_tools.remote_server import RemoteBusServer
+    from host_tools.ws_frames import client_handshake
+
+    with RemoteBusServer("ws://127.0.0.1:0/", channel="t-ws-handshake", token="run-7") as server:
+        assert server.url.endswith("/run-7")
+        client_handshake(server.url).close()
+        bare = server.url[: -len("run-7")]
+        with pytest.raises(ConnectionError, match="403"):
+            client_handshake(bare)
