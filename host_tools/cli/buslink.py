@@ -29,8 +29,11 @@ CLI_RETRIES = 1
 HOST_ERRORS: tuple[type[Exception], ...] = (SandbotError,)
 
 
-def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
-    """The shared bus, node, timeout and output options."""
+def link_options(
+    bitrate_help: str = "Bit rate [bit/s].",
+) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """The options that pick the bus (``--interface``, ``--channel``, ``--bitrate``), for
+    every command that opens one; ``bitrate_help`` where the bit rate means more."""
     options = [
         click.option(
             "--interface",
@@ -43,11 +46,21 @@ def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
             help="python-can channel (remote default ws://127.0.0.1:54701/).",
         ),
         click.option(
-            "--bitrate",
-            type=click.IntRange(10_000, 1_000_000),
-            default=None,
-            help="Bit rate [bit/s].",
+            "--bitrate", type=click.IntRange(10_000, 1_000_000), default=None, help=bitrate_help
         ),
+    ]
+
+    def decorate(f: Callable[..., Any]) -> Callable[..., Any]:
+        for option in reversed(options):
+            f = option(f)
+        return f
+
+    return decorate
+
+
+def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
+    """The shared bus, node, timeout and output options."""
+    options = [
         click.option(
             "--node",
             type=click.IntRange(1, 15),
@@ -66,7 +79,7 @@ def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
     ]
     for option in reversed(options):
         f = option(f)
-    return f
+    return link_options()(f)
 
 
 def open_checked(

@@ -26,7 +26,7 @@ import can
 import click
 
 from host_tools.busview import BusView
-from host_tools.cli.buslink import TIMEOUT, open_checked
+from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
 from host_tools.cli.params import Real
 
 REFRESH_HZ = 4
@@ -99,14 +99,7 @@ def quit_key(stop: threading.Event, fd: int) -> Iterator[None]:
 
 
 @click.command("monitor")
-@click.option(
-    "--interface", default=None, help="python-can interface (default: config/env, else remote)."
-)
-@click.option(
-    "--channel", default=None, help="python-can channel (remote default ws://127.0.0.1:54701/)."
-)
-@click.option("--bitrate", type=click.IntRange(10_000, 1_000_000), default=None,
-              help="Bit rate [bit/s] (also the base of the bus load; default 1000000).")  # fmt: skip
+@link_options("Bit rate [bit/s] (also the base of the bus load; default 1000000).")
 @click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
               help="Bound on connecting; with --once, how long to collect [s], 0.01..60.")  # fmt: skip
 @click.option("--once", is_flag=True, help="Print one snapshot and leave.")

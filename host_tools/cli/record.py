@@ -17,7 +17,7 @@ from types import FrameType
 
 import click
 
-from host_tools.cli.buslink import TIMEOUT, open_checked
+from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
 from host_tools.cli.params import Real
 from host_tools.recorder import check_suffix, record
 
@@ -26,15 +26,7 @@ from host_tools.recorder import check_suffix, record
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--duration", type=Real(0, 1e6, "s", lo_open=True), default=None,
               help="Stop after this many seconds [s] (default: until Ctrl-C).")  # fmt: skip
-@click.option(
-    "--interface", default=None, help="python-can interface (default: config/env, else remote)."
-)
-@click.option(
-    "--channel", default=None, help="python-can channel (remote default ws://127.0.0.1:54701/)."
-)
-@click.option(
-    "--bitrate", type=click.IntRange(10_000, 1_000_000), default=None, help="Bit rate [bit/s]."
-)
+@link_options()
 @click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
               help="Bound on connecting [s], 0.01..60.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No live count.")

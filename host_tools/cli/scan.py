@@ -18,7 +18,7 @@ import click
 
 from firmware.dbc import dbc_version
 from host_tools import protocol as hp
-from host_tools.cli.buslink import TIMEOUT, open_checked
+from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
 
 ALL_NODES = tuple(range(1, 16))
 
@@ -56,15 +56,7 @@ def device_dict(info: hp.DeviceInfo) -> dict[str, Any]:
 
 
 @click.command("scan")
-@click.option(
-    "--interface", default=None, help="python-can interface (default: config/env, else remote)."
-)
-@click.option(
-    "--channel", default=None, help="python-can channel (remote default ws://127.0.0.1:54701/)."
-)
-@click.option(
-    "--bitrate", type=click.IntRange(10_000, 1_000_000), default=None, help="Bit rate [bit/s]."
-)
+@link_options()
 @click.option("--timeout", type=TIMEOUT, default=0.5, show_default=True,
               help="How long to wait for answers [s], 0.01..60.")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
