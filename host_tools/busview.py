@@ -40,6 +40,19 @@ def wrap_angle(x: float) -> float:
     return (x + math.pi) % (2 * math.pi) - math.pi
 
 
+def leg_json(m: hp.MotorSample) -> dict[str, Any]:
+    """One leg's telemetry as ``monitor`` and ``status`` print it; the target is the angle
+    plus the tracking error, wrapped."""
+    return {
+        "leg": m.motor,
+        "angle_rad": m.angle_rad,
+        "target_rad": wrap_angle(m.angle_rad + m.tracking_error_rad),
+        "tracking_error_rad": m.tracking_error_rad,
+        "velocity_rad_s": m.velocity_rad_s,
+        "pwm": m.pwm,
+    }
+
+
 def message_name(arbitration_id: int, extended: bool = False) -> str:
     """The DBC message of a frame id (``ESTOP_ALL`` for 0, ``0x123`` if unknown)."""
     if extended:
@@ -72,18 +85,7 @@ class NodeView:
         legs = []
         for i in range(N_MOTORS):
             m = self.motors.get(i)
-            legs.append(
-                None
-                if m is None
-                else {
-                    "leg": i,
-                    "angle_rad": m.angle_rad,
-                    "target_rad": wrap_angle(m.angle_rad + m.tracking_error_rad),
-                    "tracking_error_rad": m.tracking_error_rad,
-                    "velocity_rad_s": m.velocity_rad_s,
-                    "pwm": m.pwm,
-                }
-            )
+            legs.append(None if m is None else leg_json(m))
         return {
             "node": self.node,
             "state": None if st is None else st.state.name,

@@ -20,7 +20,7 @@ import can
 import click
 
 from host_tools import protocol as hp
-from host_tools.busview import wrap_angle
+from host_tools.busview import leg_json
 from host_tools.cli.buslink import CLI_RETRIES, bus_options, connect, open_checked
 from host_tools.cli.ops import full_status
 from host_tools.cli.scan import device_dict, scan_nodes
@@ -65,17 +65,7 @@ def latest_legs(client: SandbotClient, wait_s: float = LEG_WAIT_S) -> dict[str, 
             motors[s.record.motor] = s.record
         elif isinstance(s.record, hp.ClockSample):
             clock = s.record
-    legs = [
-        {
-            "leg": i,
-            "angle_rad": m.angle_rad,
-            "target_rad": wrap_angle(m.angle_rad + m.tracking_error_rad),
-            "tracking_error_rad": m.tracking_error_rad,
-            "velocity_rad_s": m.velocity_rad_s,
-            "pwm": m.pwm,
-        }
-        for i, m in sorted(motors.items())
-    ]
+    legs = [leg_json(m) for _, m in sorted(motors.items())]
     return {
         "legs": legs,
         "clock": None
