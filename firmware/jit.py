@@ -30,12 +30,19 @@ float operation, so their results do not depend on the compiler's choices.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import numba
-from numba.core import types
+from numba.core import sigutils, types
+from numba.core.compiler_lock import global_compiler_lock
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: every process compiles for itself
+    fcntl = None  # type: ignore[assignment]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -76,9 +83,62 @@ def _one_version_per_type(dispatcher: Any) -> Any:
     return dispatcher
 
 
+@contextlib.contextmanager
+def _file_lock(path: str) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing); a no-op where the file
+    cannot be opened or there is no ``flock``. The kernel frees it if the process dies."""
+    if fcntl is None:
+        yield
+        return
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def _compiled_once_across_processes(dispatcher: Any) -> Any:
+    """Make processes that need the same kernel on a cold cache compile it once, not each.
+
+    Each kernel's compile runs under a file lock beside its on-disk cache. A process that
+    finds the lock held waits for it, and then numba loads the other process's machine code
+    from the cache instead of compiling it again. That happens when a program and its child
+    start together (``sandbot emulate`` and the CAN-side precompile, ``firmware.precompile``)
+    or when test workers start on a fresh clone: each kernel was compiled once per worker
+    before, ~40 s of CPU each on two cores.
+
+    Locks are taken inside numba's in-process compiler lock, so one thread of a process
+    holds them at a time, and always from caller to callee along the call graph, which has
+    no cycles: two processes cannot wait on each other.
+    """
+    if JIT_DISABLED:
+        return dispatcher
+    try:
+        lock_path = dispatcher._cache._cache_file._index_path + ".lock"
+    except AttributeError:  # no on-disk cache to share (a numba without one)
+        return dispatcher
+    compile_here = dispatcher.compile
+
+    def compile(sig: Any) -> Any:
+        with global_compiler_lock:
+            args, _ = sigutils.normalize_signature(sig)
+            if dispatcher.overloads.get(tuple(args)) is not None:
+                return compile_here(sig)  # compiled in this process already: no lock
+            with _file_lock(lock_path):
+                return compile_here(sig)
+
+    dispatcher.compile = compile
+    return dispatcher
+
+
 def kernel(fn: F) -> F:
     """Compile ``fn`` as a control-path kernel (see the module doc)."""
-    return _one_version_per_type(numba.njit(**_OPTIONS)(fn))
+    return _compiled_once_across_processes(_one_version_per_type(numba.njit(**_OPTIONS)(fn)))
 
 
 def inlined(fn: F) -> F:
@@ -91,7 +151,7 @@ def inlined(fn: F) -> F:
     a kernel of its own, ~31 s with the steps inlined. Called from Python it still works
     (numba compiles it then).
     """
-    return numba.njit(inline="always", **_OPTIONS)(fn)
+    return _compiled_once_across_processes(numba.njit(inline="always", **_OPTIONS)(fn))
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -1,6 +1,15 @@
-"""The kernel decorator's typing rule: one compiled version of a callee per argument type."""
+"""The kernel decorator: one compiled version of a callee per argument type, and one compile
+of a kernel across processes that need it at the same time."""
 
 from __future__ import annotations
+
+import fcntl
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
 
 import numba
 import pytest
@@ -34,3 +43,57 @@ def test_constants_passed_between_kernels_share_one_compiled_callee() -> None:
     assert caller(8) == raw_caller(8) == (8 | 1) + (8 | 2) + (8 | 4)
     assert len(raw_callee.signatures) == 3  # what the decorator avoids (fails if numba stops)
     assert callee.signatures == [(types.int64, types.int64)]
+
+
+KERNEL_MODULE = """
+from firmware.jit import kernel
+
+@kernel
+def triple(x: int) -> int:
+    return 3 * x
+"""
+
+CALLER = """
+import sys
+import lockmod
+print("calling", flush=True)
+assert lockmod.triple(14) == 42
+stats = lockmod.triple.stats
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), flush=True)
+"""
+
+
+def test_a_process_waiting_for_a_kernel_being_compiled_loads_it_from_the_cache(
+    tmp_path: Path,
+) -> None:
+    """While one process holds a kernel's compile lock, another that needs the kernel waits;
+    it then finds the machine code on disk and loads it (a cache hit, no compile).
+    Without the lock the second process compiles at once (a miss) and this test fails."""
+    (tmp_path / "lockmod.py").write_text(textwrap.dedent(KERNEL_MODULE))
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import lockmod
+    finally:
+        sys.path.remove(str(tmp_path))
+    lock_path = lockmod.triple._cache._cache_file._index_path + ".lock"
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path]))
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # "another process is compiling triple"
+        child = subprocess.Popen(
+            [sys.executable, "-c", CALLER], env=env, stdout=subprocess.PIPE, text=True
+        )
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "calling"
+        time.sleep(0.5)  # the child is now at the lock (or, without it, compiling)
+        assert child.poll() is None
+        # the holder's compile: numba's own, around the lock, written to the disk cache
+        type(lockmod.triple).compile(lockmod.triple, (types.int64,))
+        assert lockmod.triple.stats.cache_misses
+    finally:
+        os.close(fd)  # the holder is done
+        sys.modules.pop("lockmod", None)
+    out, _ = child.communicate(timeout=60)
+    assert child.returncode == 0
+    hits, misses = map(int, out.split())
+    assert (hits, misses) == (1, 0)
