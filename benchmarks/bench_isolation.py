@@ -10,7 +10,8 @@ Two conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://
   for it), and a client flooding random standard frames as fast as it can (ids 0x100..0x7FF:
   other nodes' and unassigned types, what a fuzzer sends).
 
-The emulator's end report gives the tick lateness p50 / p99 / max and resyncs, the frames
+The emulator's end report gives the tick lateness p50 / p99 / max and resyncs (and, second
+by second, each second's p99 and max, printed as lowest / median / highest), the frames
 that reached the emulator (received) and, where the server reports it, the flood's frames
 the server's wire lost (more than the bit rate carries) and the CPU time the emulator's own
 process used (cpu s: the tick's work, apart from waiting for a CPU); the server's stderr says whether it
@@ -101,12 +102,20 @@ def main() -> None:
     extra = [] if a.rt_priority is None else ["--rt-priority", str(a.rt_priority)]
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
           f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s}")  # fmt: skip
+    per_second = []
     for name, abusive in (("quiet", False), ("abusive", True)):
         r = run(a.seconds, abusive, extra)
+        per_second.append((name, r["lateness_per_s"]))
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
               f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
               f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "
               f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f}")  # fmt: skip
+    print("second by second (the emulator's lateness_per_s): lowest / median / highest")
+    for name, per_s in per_second:
+        for key in ("p99_us", "max_us"):
+            v = sorted(per_s[key])
+            print(f"{name:10s} {key:7s} {v[0]:7d} {v[len(v) // 2]:7d} {v[-1]:8d}"
+                  f"   ({len(v)} s, resyncs {sum(per_s['resyncs'])})")  # fmt: skip
     print(f"load average {os.getloadavg()}")
 
 

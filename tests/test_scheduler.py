@@ -265,9 +265,28 @@ def test_a_resync_counts_the_stall_once_and_warns() -> None:
     assert report.lateness.percentile(95) == 0 and report.max_lateness_us == 49_000
 
 
+def test_each_second_of_the_schedule_reports_its_own_lateness_and_resyncs() -> None:
+    """A stall in the second second shows in that second only: the seconds around it report
+    on-time ticks, and the resync it causes is counted where it happened."""
+    fake = FakeClock()
+    # tick 1500 overruns by 3 ms (caught up), tick 1700 stalls 300 ms (a resync)
+    step = ScriptedStep(fake, cost_us={1500: 4_000, 1700: 300_000})
+    report = realtime(fake, step, max_lag_us=200_000).run(3500)
+    secs = report.seconds
+    assert [s.second for s in secs] == [0, 1, 2, 3]
+    assert sum(s.ticks for s in secs) == 3500 and secs[0].ticks == 1000
+    # the stall's 299 ms of schedule were not run: second 1 lost them (a tick due in it
+    # counts there, however late it ran)
+    assert secs[1].ticks == 702 and secs[1].max_us == 299_000 and secs[1].resyncs == 1
+    assert secs[1].p99_us == 0  # 4 late ticks of 702: fewer than 1 %
+    assert (secs[0].max_us, secs[2].max_us, secs[3].max_us) == (0, 0, 0)
+    assert secs[0].resyncs == secs[2].resyncs == secs[3].resyncs == 0
+    assert max(s.max_us for s in secs) == report.max_lateness_us
+
+
 def test_lockstep_reports_no_lateness() -> None:
     report = LockstepScheduler(lambda: None, 1000).run(10)
-    assert report.lateness is None
+    assert report.lateness is None and report.seconds == ()
     assert report.lateness_p50_us == report.lateness_p99_us == report.max_lateness_us == 0
 
 

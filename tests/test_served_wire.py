@@ -293,6 +293,11 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         assert served["lost_by_client"][flood.name] > 0
         assert served["connections_refused"] == 1
         assert "lost" in p.stderr
+        # the tick was never stalled: every second of the run, the flood's included, ran
+        # its ticks without falling a resync's worth (200 ms) behind
+        per_s = end["lateness_per_s"]
+        assert sum(per_s["ticks"]) == end["ticks"] and len(per_s["ticks"]) >= 3
+        assert end["resyncs"] == 0 and set(per_s["resyncs"]) == {0}
     finally:
         p.stop()
 

@@ -16,7 +16,9 @@ lateness of a tick = (wall time when it starts) - (time it was due). With ``batc
 ticks of one ``step(n)`` call all start when the call does (tick j of the call is late by
 the call's lateness minus j periods). The real-time scheduler counts every tick's lateness in
 a :class:`LatenessHistogram` (bounded, whatever the run length), from which the report gives
-percentiles.
+percentiles, and summarises each second of its schedule (:class:`SecondLateness`), so a
+report shows *when* a run fell behind, e.g. the seconds a client flooded the bus against
+those before.
 """
 
 from __future__ import annotations
@@ -112,6 +114,19 @@ class LatenessHistogram:
 
 
 @dataclass(frozen=True)
+class SecondLateness:
+    """The ticks due in one second of a real-time run's schedule: ``second`` (0, 1, ... from
+    the run's start), how many ran, their p99 and worst lateness [us], and the resyncs in it.
+    A batch call counts in the second its first tick was due."""
+
+    second: int
+    ticks: int
+    p99_us: int
+    max_us: int
+    resyncs: int
+
+
+@dataclass(frozen=True)
 class RunReport:
     """What one ``run`` did. Times in integer microseconds.
 
@@ -121,7 +136,8 @@ class RunReport:
     end; 0 for lockstep); resyncs: times the schedule was re-anchored because the backlog
     exceeded ``max_lag_us``; wall_us / sim_us: wall time taken / simulated time covered;
     stopped: True when the stop event ended the run early; lateness: every tick's lateness
-    (real time only; None for lockstep), summarised by ``lateness_p50_us`` / ``_p99_us``.
+    (real time only; None for lockstep), summarised by ``lateness_p50_us`` / ``_p99_us``;
+    seconds: the same, second by second of the schedule (real time only; empty for lockstep).
     """
 
     ticks_run: int
@@ -133,6 +149,7 @@ class RunReport:
     sim_us: int
     stopped: bool
     lateness: LatenessHistogram | None = field(default=None, compare=False, repr=False)
+    seconds: tuple[SecondLateness, ...] = field(default=(), compare=False, repr=False)
 
     @property
     def lateness_p50_us(self) -> int:
@@ -148,6 +165,10 @@ class RunReport:
     def realtime_factor(self) -> float:
         """Simulated time per wall time (inf if no wall time elapsed)."""
         return self.sim_us / self.wall_us if self.wall_us > 0 else float("inf")
+
+
+def _second_of(second: int, hist: LatenessHistogram, resyncs: int) -> SecondLateness:
+    return SecondLateness(second, hist.n, hist.percentile(99), hist.max_us, resyncs)
 
 
 def _check_n_ticks(n_ticks: int) -> int:
@@ -286,6 +307,8 @@ class RealTimeScheduler(_Scheduler):
         anchor_tick = 0
         done = caught_up = resyncs = 0
         hist = LatenessHistogram()
+        second, second_hist, second_resyncs = 0, LatenessHistogram(), 0
+        seconds: list[SecondLateness] = []
         late = 0
         stopped = False
         warned = False
@@ -305,12 +328,18 @@ class RealTimeScheduler(_Scheduler):
                     if now_us >= due_us:
                         break
             behind = now_us - due_us  # this tick's lateness on the schedule it was due on
-            if self.max_lag_us is not None and behind > self.max_lag_us:
+            if due_us // US_PER_S != second:  # the first tick due in a new second
+                if second_hist.n:
+                    seconds.append(_second_of(second, second_hist, second_resyncs))
+                second, second_hist, second_resyncs = due_us // US_PER_S, LatenessHistogram(), 0
+            resync = self.max_lag_us is not None and behind > self.max_lag_us
+            if resync:
                 anchor_us, anchor_tick = now_us, k  # the stall is recorded, not run
                 due_us = now_us
                 resyncs += 1
             elif overdue:
                 caught_up += 1
+            second_resyncs += resync
             late = now_us - due_us
             n = 1
             if self.batch is not None:  # every tick already due, in one call
@@ -319,6 +348,7 @@ class RealTimeScheduler(_Scheduler):
             else:
                 step()
             hist.add_batch(behind, n, tick_us)
+            second_hist.add_batch(behind, n, tick_us)
             if self.late_warn_us is not None:
                 if behind > self.late_warn_us and not warned:
                     warned = True
@@ -329,6 +359,8 @@ class RealTimeScheduler(_Scheduler):
             done += n
             k += n
             caught_up += n - 1
+        if second_hist.n:
+            seconds.append(_second_of(second, second_hist, second_resyncs))
         wall_us = round((clock() - start) * US_PER_S)
         return RunReport(
             ticks_run=done,
@@ -340,4 +372,5 @@ class RealTimeScheduler(_Scheduler):
             sim_us=done * tick_us,
             stopped=stopped,
             lateness=hist,
+            seconds=tuple(seconds),
         )

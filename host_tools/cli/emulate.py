@@ -20,7 +20,9 @@ joins it over a non-blocking socket pair, ``host_tools.board_link``); see
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import dataclasses
 import json
 import math
 import secrets
@@ -33,7 +35,7 @@ import time
 import can
 import click
 
-from firmware.board.scheduler import LatenessHistogram
+from firmware.board.scheduler import LatenessHistogram, SecondLateness
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
 from host_tools import bus_wire
@@ -49,6 +51,8 @@ from host_tools.transports import (
 )
 
 CHUNK_S = 3600.0  # a run "until stopped" is a sequence of runs this long
+#: seconds of per-second lateness the end report keeps (the last ones of a longer run)
+PER_SECOND_KEPT = 3600
 #: [bit/s] when neither options nor python-can's config give one (the server's wire's default)
 DEFAULT_BITRATE = bus_wire.DEFAULT_BITRATE
 #: the emulator's own bus when nothing is configured (the remote fallback is its server)
@@ -306,6 +310,9 @@ def cli(
             ticks = caught_up = max_late = resyncs = final_drift = 0
             sched_fifo = False
             lateness = LatenessHistogram()  # every tick of every chunk (real time only)
+            per_second: collections.deque[SecondLateness] = collections.deque(
+                maxlen=PER_SECOND_KEPT
+            )
             remaining = duration
             with realtime_settings(rt_priority) if realtime else contextlib.nullcontext() as fifo:
                 sched_fifo = bool(fifo)
@@ -332,6 +339,11 @@ def cli(
                     final_drift = rep.final_drift_us
                     if rep.lateness is not None:
                         lateness.merge(rep.lateness)
+                    first_s = (ticks - rep.ticks_run) * emu.tick_us // 1_000_000
+                    per_second.extend(
+                        dataclasses.replace(sec, second=first_s + sec.second)
+                        for sec in rep.seconds
+                    )
                     if remaining is not None:
                         remaining -= chunk
             wall = time.perf_counter() - t0
@@ -347,6 +359,14 @@ def cli(
                 "lateness_p99_us": lateness.percentile(99),
                 "final_drift_us": final_drift,
                 "resyncs": resyncs,
+                # second by second of the schedule (real time; the last PER_SECOND_KEPT)
+                "lateness_per_s": {
+                    "first_s": per_second[0].second if per_second else 0,
+                    "ticks": [sec.ticks for sec in per_second],
+                    "p99_us": [sec.p99_us for sec in per_second],
+                    "max_us": [sec.max_us for sec in per_second],
+                    "resyncs": [sec.resyncs for sec in per_second],
+                },
                 "frames_sent": emu.bridge.tx_frames,
                 "frames_received": emu.bridge.rx_frames,
                 # [s] CPU time of the emulator's own process over the run (its threads; not
