@@ -341,8 +341,7 @@ def cli(
                         lateness.merge(rep.lateness)
                     first_s = (ticks - rep.ticks_run) * emu.tick_us // 1_000_000
                     per_second.extend(
-                        dataclasses.replace(sec, second=first_s + sec.second)
-                        for sec in rep.seconds
+                        dataclasses.replace(sec, second=first_s + sec.second) for sec in rep.seconds
                     )
                     if remaining is not None:
                         remaining -= chunk
