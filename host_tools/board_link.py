@@ -8,7 +8,9 @@ has its own discipline:
 - the emulator's side, :class:`LinkBus`, is used from the tick thread only and never waits:
   the socket is non-blocking; ``recv`` takes what the kernel holds (one ``recv`` of at most
   ``RECV_BYTES``, parsed in C by ``struct.iter_unpack``), ``send`` appends to a bounded
-  outgoing buffer and writes what the socket takes. When the server stops reading, the
+  outgoing buffer, and :meth:`LinkBus.flush_writes` writes what the socket takes: the bridge calls
+  it once per tick after its last frame (one system call a tick, not one a frame), as does
+  every ``recv``. When the server stops reading, the
   buffer fills and further frames are lost and counted (``tx_dropped``), never waited for.
   Other threads of the emulator's process (the bench publisher) hand frames over through
   :meth:`LinkBus.sender` (a deque the tick flushes), never a lock the tick would wait on;
@@ -100,7 +102,7 @@ class LinkBus(can.BusABC):
             self.lost.set()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        self.flush()
+        self.flush_writes()
         if not self._ready and not self.lost.is_set():
             self._fill()
             if not self._ready and timeout:  # only callers other than the tick wait
@@ -112,8 +114,11 @@ class LinkBus(can.BusABC):
         return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Queue ``msg`` for the server and write what the socket takes; raises
-        :class:`can.CanOperationError` (the frame lost, counted) when the buffer is full."""
+        """Queue ``msg`` for the server (written by the next :meth:`flush_writes`, which the bridge
+        calls at the end of its tick's frames); raises :class:`can.CanOperationError` (the
+        frame lost, counted) when the buffer is full."""
+        if len(self._out) + RECORD.size > MAX_OUT_BYTES:
+            self.flush_writes()  # make room if the socket takes some now
         if len(self._out) + RECORD.size > MAX_OUT_BYTES or self.lost.is_set():
             self.tx_dropped += 1
             raise can.CanOperationError(
@@ -121,9 +126,8 @@ class LinkBus(can.BusABC):
             )
         self._out += pack(msg)
         self.tx_frames += 1
-        self.flush()
 
-    def flush(self) -> None:
+    def flush_writes(self) -> None:
         """Write the frames handed over by other threads and what waits, as far as the socket
         takes them now."""
         handed = self._handed

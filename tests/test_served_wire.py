@@ -235,6 +235,45 @@ def test_the_emulators_link_never_waits_and_counts_what_it_loses() -> None:
         theirs.close()
 
 
+def test_a_ticks_frames_leave_the_link_in_one_write_when_the_bridge_flushes() -> None:
+    """LinkBus.send only buffers; the bridge's transmit ends with one flush_writes, so the
+    frames of a tick cross in one system call instead of one each."""
+    from firmware.board.bridge import CanBridge
+
+    ours, theirs = socket.socketpair()
+    theirs.setblocking(False)
+    try:
+        link = L.LinkBus(ours)
+        msg = can.Message(arbitration_id=0x091, data=bytes(8), is_extended_id=False)
+        for _ in range(3):
+            link.send(msg)
+        with pytest.raises(BlockingIOError):  # nothing written yet
+            theirs.recv(1000)
+        link.flush_writes()
+        assert len(theirs.recv(1000)) == 3 * L.RECORD.size
+        bridge = CanBridge(link, [], _Segment([0x101, 0x102]))
+        assert bridge.transmit() == 2 and link.tx_frames == 5
+        assert len(theirs.recv(1000)) == 2 * L.RECORD.size  # flushed by the bridge
+        link.shutdown()
+    finally:
+        theirs.close()
+
+
+class _Segment:
+    """A bus segment that released ``ids`` this tick (what CanBridge.transmit drains)."""
+
+    bitrate, tick_us = 1_000_000, 1000
+
+    def __init__(self, ids: list[int]) -> None:
+        from firmware.board.can_controller import Frame
+
+        self.frames = [(0, Frame(i, bytes(2), False, False)) for i in ids]
+
+    def drain(self) -> list:  # type: ignore[type-arg]
+        out, self.frames = self.frames, []
+        return out
+
+
 def test_a_token_is_required_when_given() -> None:
     ch = f"wire-token-{next(_channels)}"
     with RemoteBusServer("ws://127.0.0.1:0/", "virtual", ch, token="s3cret-token") as srv:

@@ -7,7 +7,10 @@ to the :class:`RxArbiter` (lowest identifier first, within the bit rate, bounded
 shows the frames that win this tick to every controller's acceptance filter. Error frames
 and CAN FD frames are dropped here and counted: the emulated controller is classic CAN
 only. ``transmit()`` sends, in bus order, the frames the :class:`BusSegment` lets through
-this tick. A python-can send error is counted, never raised into the tick.
+this tick, then calls the bus's ``flush_writes()`` if it has one (a bus that buffers its
+writes, as the served emulator's link does, so a tick's frames leave in one write; not
+``flush``, which some python-can interfaces define to discard their input). A python-can
+send error is counted, never raised into the tick.
 """
 
 from __future__ import annotations
@@ -61,6 +64,9 @@ class CanBridge:
         max_pending: int = 1024,
     ) -> None:
         self.bus = bus
+        #: a bus that buffers what it is sent writes it out when this is called (or None)
+        flush = getattr(bus, "flush_writes", None)
+        self._flush = flush if callable(flush) else None
         self.controllers = list(controllers)
         self.segment = segment
         self.max_rx_per_tick = max_rx_per_tick
@@ -124,5 +130,7 @@ class CanBridge:
                 self.tx_errors += 1
             else:
                 sent += 1
+        if sent and self._flush is not None:
+            self._flush()
         self.tx_frames += sent
         return sent
