@@ -136,22 +136,21 @@ class Emulator:
         if self.plant is not None:
             ran = self.plant.run_ticks(self, n_ticks)
         else:
-            ran = int(T.run_ticks(n_ticks, self.board.timer.ticks, *self._kernel_args()))
+            ticks = self.board.timer.ticks
+            ran = int(T.run_ticks(n_ticks, ticks, T.WHOLE_TICKS, *self._kernel_args()))
         self.board.timer.advance(ran)
         return ran
 
     def _step_one(self) -> None:
         """One tick through the same kernels, with the Python hooks in their places."""
         fw = self.firmware
-        T.tick_to_plant(
-            fw.fw, fw.consts, fw.staged, fw.staged_consts, fw.clock.state, self.board.state,
-            self.segment.tx, TX_LAYOUT, self.segment.wire, self.board.timer.ticks,
-        )  # fmt: skip
+        tick = self.board.timer.ticks
+        T.run_ticks(1, tick, T.TO_PLANT, *self._kernel_args())
         if self.plant is not None:
             self.plant.pre_step(self)
         for hook in self.pre_step_hooks:
             hook(self)
-        T.tick_from_plant(fw.fw, self.board.state, self.board.consts)
+        T.run_ticks(1, tick, T.FROM_PLANT, *self._kernel_args())  # what the hooks left
         self.board.timer.advance()
         fw.sync_configs()
         self.bridge.transmit()

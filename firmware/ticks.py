@@ -11,6 +11,9 @@ One emulator tick, for robots 0..N-1 on one bus segment::
 ``tick_to_plant`` runs the first three, ``tick_from_plant`` the last; a loop over ticks
 composes them with or without a plant (:func:`run_ticks` here, without; the rig's own
 loop, with). The Python CAN RX path runs between loops, only on ticks with a frame waiting.
+A tick stepped with Python hooks between its halves calls :func:`run_ticks` for one tick
+twice, with ``part`` TO_PLANT and then FROM_PLANT: the same compiled loop, not two more
+entry points (each entry point costs seconds of compile on a fresh install).
 """
 
 from __future__ import annotations
@@ -24,6 +27,9 @@ from firmware.staging import Staged
 
 #: stop a loop early when the wire buffer has less room than one tick can fill
 WIRE_MARGIN = cantx.MAX_FRAMES_PER_TICK
+
+#: what :func:`run_ticks` runs of each tick (``part``): all of it, or one half of it
+WHOLE_TICKS, TO_PLANT, FROM_PLANT = 0, 1, 2
 
 
 @inlined
@@ -61,6 +67,7 @@ def tick_from_plant(f: FirmwareState, b: BoardState, bk: BoardConsts) -> None:
 def run_ticks(
     n_ticks: int,
     tick0: int,
+    part: int,
     f: FirmwareState,
     k: FirmwareConsts,
     s: Staged,
@@ -73,10 +80,13 @@ def run_ticks(
     w: cantx.Wire,
 ) -> int:
     """Up to ``n_ticks`` emulator ticks without a plant; returns the ticks run (fewer only
-    when the wire buffer is nearly full and must be drained)."""
+    when the wire buffer is nearly full and must be drained). ``part``: WHOLE_TICKS, or
+    TO_PLANT / FROM_PLANT for one half of a tick (firmware, CAN and bus / the board)."""
     for t in range(n_ticks):
-        tick_to_plant(f, k, s, sk, c, b, q, lay, w, tick0 + t)
-        tick_from_plant(f, b, bk)
+        if part != FROM_PLANT:
+            tick_to_plant(f, k, s, sk, c, b, q, lay, w, tick0 + t)
+        if part != TO_PLANT:
+            tick_from_plant(f, b, bk)
         if w.n[0] > w.tick.shape[0] - WIRE_MARGIN:
             return t + 1
     return n_ticks
