@@ -20,12 +20,18 @@ has its own discipline:
   them to the bit rate); frames for the boards (the acceptance filters given, applied by the
   bus) are written to the link in batches. Those are what the server's wire let through, so
   at most what the bit rate carries. That thread never blocks on the emulator: it drains the
-  bus into its own buffer and writes only what the socket takes; if the emulator stops
-  reading, the oldest are dropped beyond ``MAX_LINK_BACKLOG`` (counted).
+  bus into its own queue and writes only what the socket takes.
+  While the emulator lags, frames for the boards wait in that queue **lowest identifier
+  first**, as they would for arbitration on the bus, and when 2 x ``MAX_LINK_BACKLOG``
+  wait all but the ``MAX_LINK_BACKLOG`` lowest identifiers are dropped (counted), never the
+  host's heartbeat behind a flood of higher ids. The kernel's buffer of the link, which is first come first served, is kept
+  to ``LINK_SEND_BUFFER`` (256 records): at most two ticks of the emulator's reading.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import select
 import socket
 import struct
@@ -35,7 +41,7 @@ from typing import Any
 
 import can
 
-from host_tools.bus_wire import flags_of, message_of
+from host_tools.bus_wire import arbitration_key, flags_of, message_of
 
 #: one frame on the link: id, flags (python-can-remote's bits: bus_wire.flags_of), dlc, 8 data bytes
 RECORD = struct.Struct("<IBB8s")
@@ -43,8 +49,12 @@ RECORD = struct.Struct("<IBB8s")
 RECV_BYTES = 128 * RECORD.size
 #: [bytes] outgoing frames the emulator's side holds while the server does not read
 MAX_OUT_BYTES = 64 * 1024
-#: frames waiting on the server's side for the emulator before the oldest are dropped
+#: frames waiting on the server's side for the emulator before the highest ids are dropped
 MAX_LINK_BACKLOG = 10_000
+#: frames the server writes to the link at once (what the emulator reads in a tick)
+LINK_BATCH = 128
+#: [bytes] SO_SNDBUF of the server's end (Linux doubles it: 256 records in the kernel)
+LINK_SEND_BUFFER = 4096
 #: frames other threads may hand to the link between two ticks
 MAX_HANDED = 1024
 
@@ -199,12 +209,20 @@ class LinkPump:
 
     def __init__(self, sock: socket.socket, bus: can.BusABC) -> None:
         self.sock = sock
+        try:  # a short first-come queue in the kernel: the order is decided in _pending
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, LINK_SEND_BUFFER)
+        except OSError:
+            pass
         self.bus = bus
-        self.to_board = 0
+        self.to_board = 0  # records written whole to the link
         self.from_board = 0
         self.dropped = 0  # frames for the boards dropped because the emulator did not read
         self.send_errors = 0  # the board's frames the bus refused (can.CanError)
-        self._out = bytearray()  # records for the emulator not yet written (to_board thread)
+        #: frames for the boards not yet written: a heap, lowest identifier first
+        self._pending: list[tuple[tuple[int, int, int, int], int, bytes]] = []
+        self._arrival = itertools.count()
+        self._unsent = b""  # the rest of a batch the socket took in part (goes first)
+        self._sent_bytes = 0
         self._running = True
         self._threads = [
             threading.Thread(target=self._from_board, name="sandbot-link-in", daemon=True),
@@ -212,6 +230,11 @@ class LinkPump:
         ]
         for t in self._threads:
             t.start()
+
+    @property
+    def backlog(self) -> int:
+        """Frames for the boards waiting in this process (a record written in part counts)."""
+        return len(self._pending) + -(-len(self._unsent) // RECORD.size)
 
     def _from_board(self) -> None:
         buf = bytearray()
@@ -233,50 +256,52 @@ class LinkPump:
             pass
         self._running = False
 
+    def _take(self, msg: can.Message) -> None:
+        key = arbitration_key(msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame)
+        heapq.heappush(self._pending, (key, next(self._arrival), pack(msg)))
+
     def _to_board(self) -> None:
         """Frames for the boards, from the bus to the link, never blocked by the emulator:
-        the bus is drained into :attr:`_out` (so its queue stays short), whose oldest whole
-        records beyond ``MAX_LINK_BACKLOG`` are dropped (counted) before each send, and a
-        send writes only what the socket takes now (``MSG_DONTWAIT``)."""
-        out = self._out
+        the bus is drained into :attr:`_pending` (so its queue stays short), trimmed by
+        dropping the highest identifiers (:meth:`_trim`), and written lowest
+        identifier first, ``LINK_BATCH`` at a time, as far as the socket takes them now."""
         size = RECORD.size
         try:
             while self._running:
-                if not out:
+                if not self._pending and not self._unsent:
                     msg = self.bus.recv(0.1)
                     if msg is None:
                         continue
-                    out += pack(msg)
+                    self._take(msg)
                 for _ in range(MAX_LINK_BACKLOG):  # what waits on the bus, at most a backlog
                     if (msg := self.bus.recv(0)) is None:
                         break
-                    out += pack(msg)
+                    self._take(msg)
                 self._trim()
                 if not select.select([], [self.sock], [], 0.05)[1]:
                     continue  # the emulator is not reading: keep draining the bus
+                if not self._unsent:
+                    k = min(LINK_BATCH, len(self._pending))
+                    self._unsent = b"".join(heapq.heappop(self._pending)[2] for _ in range(k))
                 try:
-                    n = self.sock.send(out, socket.MSG_DONTWAIT)
+                    n = self.sock.send(self._unsent, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
                     continue
-                lead = len(out) % size  # the rest of a record sent in part, if any
-                if lead:
-                    self.to_board += 1 + (n - lead) // size if n >= lead else 0
-                else:
-                    self.to_board += n // size
-                del out[:n]
+                self._unsent = self._unsent[n:]
+                self._sent_bytes += n
+                self.to_board = self._sent_bytes // size
         except (OSError, ValueError):
             pass
         self._running = False
 
     def _trim(self) -> None:
-        """Drop the oldest whole records beyond ``MAX_LINK_BACKLOG`` (one sent in part stays:
-        the stream would lose its framing)."""
-        out, size = self._out, RECORD.size
-        lead = len(out) % size
-        excess = (len(out) - lead) // size - MAX_LINK_BACKLOG
-        if excess > 0:
-            del out[lead : lead + excess * size]
-            self.dropped += excess
+        """When 2 x ``MAX_LINK_BACKLOG`` frames wait, drop all but the ``MAX_LINK_BACKLOG``
+        lowest identifiers (amortised, as the wire's client queues; a sorted list is a heap)."""
+        pending = self._pending
+        if len(pending) >= 2 * MAX_LINK_BACKLOG:
+            pending.sort()
+            self.dropped += len(pending) - MAX_LINK_BACKLOG
+            del pending[MAX_LINK_BACKLOG:]
 
     def close(self) -> None:
         self._running = False
