@@ -9,11 +9,13 @@ order, never durations (in-process servers on 127.0.0.1, port 0, except the last
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import random
 import socket
 import time
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -370,15 +372,26 @@ def test_one_flags_codec_for_the_wire_the_link_and_the_client() -> None:
         assert W.flags_of(L.unpack(*rec)) == flags  # the link carries all six
 
 
-def test_the_servers_link_end_is_bounded_when_the_emulator_stops_reading(monkeypatch) -> None:  # type: ignore[no-untyped-def]
-    monkeypatch.setattr(L, "MAX_LINK_BACKLOG", 200)
+@contextlib.contextmanager
+def _link_pump() -> Iterator[tuple[L.LinkPump, can.BusABC, can.BusABC, socket.socket]]:
+    """The server's end of a link on a fresh virtual channel: (the pump, its bus, a sender on
+    that channel, the emulator's end of the link, which nobody reads unless the test does)."""
     ch = f"wire-link-{next(_channels)}"
-    ours, theirs = socket.socketpair()  # theirs: the emulator's end, never read
-    ours.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    ours, theirs = socket.socketpair()
     pump_bus = can.Bus(interface="virtual", channel=ch)
     sender = can.Bus(interface="virtual", channel=ch)
     pump = L.LinkPump(ours, pump_bus)
     try:
+        yield pump, pump_bus, sender, theirs
+    finally:
+        pump.close()
+        sender.shutdown()
+        theirs.close()
+
+
+def test_the_servers_link_end_is_bounded_when_the_emulator_stops_reading(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setattr(L, "MAX_LINK_BACKLOG", 200)
+    with _link_pump() as (pump, pump_bus, sender, _):
         n = 5000
         for i in range(n):
             W.put_on_bus(sender, (0x100 + i % 0x600, 0, 8, bytes(8)))
@@ -388,15 +401,9 @@ def test_the_servers_link_end_is_bounded_when_the_emulator_stops_reading(monkeyp
             return pump_bus.queue.qsize() == 0 and done
 
         assert _wait(settled)
-        assert (
-            pump.backlog < 2 * L.MAX_LINK_BACKLOG
-        )  # the server's memory for the boards is bounded
+        assert pump.backlog < 2 * L.MAX_LINK_BACKLOG  # the server's memory is bounded
         assert pump.dropped > 0  # and what it could not hold is counted
         assert pump.to_board < n
-    finally:
-        pump.close()
-        sender.shutdown()
-        theirs.close()
 
 
 def test_a_heartbeat_overtakes_a_flood_waiting_on_the_link_for_a_lagging_emulator() -> None:
@@ -404,12 +411,7 @@ def test_a_heartbeat_overtakes_a_flood_waiting_on_the_link_for_a_lagging_emulato
     heartbeat behind 5,000 flood frames of a higher id is among the first the emulator reads
     (within what the kernel's short buffer already held), not the 5,001st. First come first
     served, it waited behind the whole flood (and, with oldest-first dropping, could be lost)."""
-    ch = f"wire-link-{next(_channels)}"
-    ours, theirs = socket.socketpair()  # theirs: the emulator's end, read only later
-    pump_bus = can.Bus(interface="virtual", channel=ch)
-    sender = can.Bus(interface="virtual", channel=ch)
-    pump = L.LinkPump(ours, pump_bus)
-    try:
+    with _link_pump() as (pump, pump_bus, sender, theirs):
         n = 5000
         for _ in range(n):
             W.put_on_bus(sender, (FLOOD_ID, 0, 8, bytes(8)))
@@ -427,10 +429,6 @@ def test_a_heartbeat_overtakes_a_flood_waiting_on_the_link_for_a_lagging_emulato
         assert position < 2 * L.LINK_BATCH + 256  # the kernel's buffer, then lowest id first
         assert order.count(FLOOD_ID) == n
         link.shutdown()
-    finally:
-        pump.close()
-        sender.shutdown()
-        theirs.close()
 
 
 def test_frames_handed_to_the_tick_beyond_its_bound_are_counted() -> None:
