@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
@@ -83,11 +84,23 @@ def _one_version_per_type(dispatcher: Any) -> Any:
     return dispatcher
 
 
+#: [s] longest a process waits for another's compile of a kernel before compiling it itself
+#: (a holder that was stopped or hangs must not stop every other process's compiles)
+COMPILE_LOCK_WAIT_S = 120.0
+#: [s] between two tries of a held lock
+_LOCK_POLL_S = 0.05
+#: lock files this process holds now (taken under numba's compiler lock, so one thread at a
+#: time): a nested compile that needs the same file again does not wait on itself
+_HELD: set[str] = set()
+
+
 @contextlib.contextmanager
 def _file_lock(path: str) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``path`` (created if missing); a no-op where the file
-    cannot be opened or there is no ``flock``. The kernel frees it if the process dies."""
-    if fcntl is None:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing), waiting at most
+    ``COMPILE_LOCK_WAIT_S`` for another process to release it; a no-op where the file cannot
+    be opened, there is no ``flock``, this process holds it already, or the wait ran out.
+    The kernel frees the lock if the holder dies."""
+    if fcntl is None or path in _HELD:
         yield
         return
     try:
@@ -96,8 +109,22 @@ def _file_lock(path: str) -> Iterator[None]:
         yield
         return
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
+        deadline = time.monotonic() + COMPILE_LOCK_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    break  # compile here after all: the same machine code, written twice
+                time.sleep(_LOCK_POLL_S)
+            except OSError:  # no locks on this file system: compile without one
+                break
+        _HELD.add(path)
+        try:
+            yield
+        finally:
+            _HELD.discard(path)
     finally:
         os.close(fd)  # closing the descriptor releases the lock
 
@@ -114,7 +141,9 @@ def _compiled_once_across_processes(dispatcher: Any) -> Any:
 
     Locks are taken inside numba's in-process compiler lock, so one thread of a process
     holds them at a time, and always from caller to callee along the call graph, which has
-    no cycles: two processes cannot wait on each other.
+    no cycles: two processes cannot wait on each other. A process never waits on a lock it
+    holds itself (a nested compile of the same kernel), and waits at most
+    ``COMPILE_LOCK_WAIT_S`` for another (a stopped or hung holder), then compiles itself.
     """
     if JIT_DISABLED:
         return dispatcher

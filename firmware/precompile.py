@@ -5,8 +5,9 @@ process they compile one after another, but the firmware tick and the CAN transm
 (frame queue, mailboxes, bus arbitration) do not depend on each other: on a cold cache
 :func:`start` runs a child process that compiles the CAN side into the shared cache while
 this process compiles the firmware; when this process reaches the CAN side it finds it in
-the cache. A lost race costs only the child's CPU time: numba then compiles the CAN side
-here, as it would have anyway, and the result is the same machine code.
+the cache, or waits for the child to finish it (the kernels' compile lock, ``firmware.jit``)
+and then loads it. If the child has not started on it yet, this process compiles it
+itself, as it would have anyway, and the result is the same machine code.
 
 ``python -m firmware.precompile [KERNEL ...]`` is the child.
 """

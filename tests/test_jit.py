@@ -97,3 +97,44 @@ def test_a_process_waiting_for_a_kernel_being_compiled_loads_it_from_the_cache(
     assert child.returncode == 0
     hits, misses = map(int, out.split())
     assert (hits, misses) == (1, 0)
+
+
+def test_the_compile_lock_never_waits_on_itself_and_gives_up_on_a_stuck_holder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A nested compile that needs the lock this process holds goes on at once; a lock held
+    by someone who never lets go is waited for COMPILE_LOCK_WAIT_S, then compiled without."""
+    import threading
+
+    from firmware import jit
+
+    path = str(tmp_path / "k.lock")
+    monkeypatch.setattr(jit, "COMPILE_LOCK_WAIT_S", 1e9)  # only re-entry can end this
+    done = threading.Event()
+
+    def nested() -> None:
+        with jit._file_lock(path), jit._file_lock(path):
+            done.set()
+
+    t = threading.Thread(target=nested, daemon=True)
+    t.start()
+    t.join(30)
+    assert done.is_set() and not t.is_alive()
+    assert not jit._HELD  # released on the way out
+
+    monkeypatch.setattr(jit, "COMPILE_LOCK_WAIT_S", 0.2)
+    stuck = os.open(path, os.O_RDWR)
+    try:
+        fcntl.flock(stuck, fcntl.LOCK_EX)  # a holder that never lets go
+        entered = threading.Event()
+
+        def waiter() -> None:
+            with jit._file_lock(path):
+                entered.set()
+
+        w = threading.Thread(target=waiter, daemon=True)
+        w.start()
+        w.join(30)
+        assert entered.is_set()  # gave up waiting, went on without the lock
+    finally:
+        os.close(stuck)
