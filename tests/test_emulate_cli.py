@@ -99,7 +99,7 @@ def test_the_end_report_gives_lateness_percentiles_in_real_time(clean_can_env: N
     p50, p99, worst = end["lateness_p50_us"], end["lateness_p99_us"], end["max_lateness_us"]
     assert all(isinstance(v, int) for v in (p50, p99, worst)) and 0 <= p50 <= p99 <= worst
     per_s = end["lateness_per_s"]  # one second of schedule: its 20 ticks
-    assert per_s["first_s"] == 0 and per_s["ticks"] == [20] and per_s["resyncs"] == [0]
+    assert per_s["second"] == [0] and per_s["ticks"] == [20] and per_s["resyncs"] == [0]
     assert per_s["max_us"] == [worst] and 0 <= per_s["p99_us"][0] <= worst
     code, out, _ = emulate()  # lockstep: nothing is late
     end = json.loads(out.splitlines()[-1])

@@ -284,6 +284,19 @@ def test_each_second_of_the_schedule_reports_its_own_lateness_and_resyncs() -> N
     assert max(s.max_us for s in secs) == report.max_lateness_us
 
 
+def test_a_stall_longer_than_a_second_leaves_its_seconds_out_and_the_rest_named() -> None:
+    fake = FakeClock()
+    step = ScriptedStep(fake, cost_us={500: 2_300_000})  # tick 500 stalls 2.3 s
+    report = realtime(fake, step, max_lag_us=200_000).run(1500)
+    secs = report.seconds
+    # ticks 0..501 were due in second 0 (501, found at 2.8 s, 2.3 s late: a resync); the
+    # schedule restarts at 2.8 s: second 1 had no tick due, 2 and 3 hold the rest
+    assert [s.second for s in secs] == [0, 2, 3]
+    assert [s.ticks for s in secs] == [502, 199, 799]
+    assert secs[0].resyncs == 1 and secs[0].max_us == 2_299_000
+    assert secs[1].max_us == secs[2].max_us == 0
+
+
 def test_lockstep_reports_no_lateness() -> None:
     report = LockstepScheduler(lambda: None, 1000).run(10)
     assert report.lateness is None and report.seconds == ()

@@ -327,6 +327,7 @@ def cli(
                 cpu0 = time.process_time()
                 while not stop.is_set() and (remaining is None or remaining > 0):
                     chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
+                    chunk_start_s = int(time.perf_counter() - t0)  # [s] of wall time
                     if realtime:
                         rep = emu.run_realtime(chunk, stop_event=stop, on_late=_late)
                     else:
@@ -339,9 +340,9 @@ def cli(
                     final_drift = rep.final_drift_us
                     if rep.lateness is not None:
                         lateness.merge(rep.lateness)
-                    first_s = (ticks - rep.ticks_run) * emu.tick_us // 1_000_000
-                    per_second.extend(
-                        dataclasses.replace(sec, second=first_s + sec.second) for sec in rep.seconds
+                    per_second.extend(  # seconds of this chunk, from the run's start
+                        dataclasses.replace(sec, second=chunk_start_s + sec.second)
+                        for sec in rep.seconds
                     )
                     if remaining is not None:
                         remaining -= chunk
@@ -358,9 +359,11 @@ def cli(
                 "lateness_p99_us": lateness.percentile(99),
                 "final_drift_us": final_drift,
                 "resyncs": resyncs,
-                # second by second of the schedule (real time; the last PER_SECOND_KEPT)
+                # second by second of the schedule (real time; the last PER_SECOND_KEPT):
+                # "second" [s from the start] names each column entry; a second in which no
+                # tick was due (a stall longer than a second) has no entry
                 "lateness_per_s": {
-                    "first_s": per_second[0].second if per_second else 0,
+                    "second": [sec.second for sec in per_second],
                     "ticks": [sec.ticks for sec in per_second],
                     "p99_us": [sec.p99_us for sec in per_second],
                     "max_us": [sec.max_us for sec in per_second],
