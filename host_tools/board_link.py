@@ -41,7 +41,7 @@ from typing import Any
 
 import can
 
-from host_tools.bus_wire import arbitration_key, flags_of, message_of
+from host_tools.bus_wire import arbitration_key, cut_to_lowest, flags_of, message_of
 
 #: one frame on the link: id, flags (python-can-remote's bits: bus_wire.flags_of), dlc, 8 data bytes
 RECORD = struct.Struct("<IBB8s")
@@ -296,12 +296,8 @@ class LinkPump:
 
     def _trim(self) -> None:
         """When 2 x ``MAX_LINK_BACKLOG`` frames wait, drop all but the ``MAX_LINK_BACKLOG``
-        lowest identifiers (amortised, as the wire's client queues; a sorted list is a heap)."""
-        pending = self._pending
-        if len(pending) >= 2 * MAX_LINK_BACKLOG:
-            pending.sort()
-            self.dropped += len(pending) - MAX_LINK_BACKLOG
-            del pending[MAX_LINK_BACKLOG:]
+        lowest identifiers (as the wire's client queues do)."""
+        self.dropped += cut_to_lowest(self._pending, MAX_LINK_BACKLOG)
 
     def close(self) -> None:
         self._running = False

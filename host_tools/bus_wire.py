@@ -164,6 +164,18 @@ def pending_of(msg: can.Message) -> Pending:
     return pending_frame(msg.arbitration_id, flags_of(msg), msg.dlc, bytes(msg.data))
 
 
+def cut_to_lowest(heap: list[Any], bound: int) -> int:
+    """When ``heap`` holds 2 x ``bound`` items or more, keep its ``bound`` lowest and return
+    how many were dropped (else 0). Amortised: one sort per ``bound`` pushes at most, and a
+    sorted list is still a heap. The wire's client queues and the link's backlog use it."""
+    if len(heap) < 2 * bound:
+        return 0
+    heap.sort()
+    dropped = len(heap) - bound
+    del heap[bound:]
+    return dropped
+
+
 class ClientQueue:
     """One client's frames waiting for the wire (lowest id first), and its counts."""
 
@@ -184,10 +196,7 @@ class ClientQueue:
         self.received += len(frames)
         for f in frames:
             heapq.heappush(heap, f)
-        if len(heap) >= 2 * self.max_pending:  # amortised: a sorted list is a heap; cut
-            heap.sort()
-            self.lost += len(heap) - self.max_pending
-            del heap[self.max_pending :]
+        self.lost += cut_to_lowest(heap, self.max_pending)
 
     def stats(self) -> dict[str, Any]:
         return {"client": self.name, "received": self.received, "sent": self.sent,
