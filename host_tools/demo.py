@@ -52,6 +52,8 @@ from host_tools.rig import TerrainRig, run_ticks_with_rig
 from host_tools.speed import Segment, speed_from_log
 
 GAIT_ORDER = ("hgk", "sgk", "opt")
+#: [s] longest the demo waits at the end for its recorder to write what the board sent
+RECORDER_CATCH_UP_S = 60.0
 #: The demo's watchdog timeout [ms] (the largest CONFIG_COMM allows; see the module doc).
 WATCHDOG_MS = 60_000
 
@@ -292,6 +294,7 @@ def _run_demo(
         if board_thread.ident is not None:  # started
             board_thread.join(10.0)
         client.close()
+        _let_recorder_catch_up(rec_bus)
         recorder.stop(timeout=2.0)
         writer.stop()
         ticks = int(emulator.firmware.tick_count[0])
@@ -320,6 +323,18 @@ def _run_demo(
         log_path=str(log_path),
         plot_path=plot_path,
     )
+
+
+def _let_recorder_catch_up(rec_bus: can.BusABC) -> None:
+    """Wait (at most ``RECORDER_CATCH_UP_S``) until the recorder has taken every frame the
+    board sent: the board has stopped, so they all wait in its bus's queue now, and stopping
+    the recorder drops what it has not read, the end of the log (the last gait's cycles)."""
+    pending = getattr(rec_bus, "queue", None)  # python-can's virtual bus: its receive queue
+    if pending is None:
+        return
+    deadline = time.monotonic() + RECORDER_CATCH_UP_S
+    while pending.qsize() and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 def _results(
