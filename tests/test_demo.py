@@ -69,15 +69,24 @@ def test_sweep_speeds_match_the_demo_rig_within_2_percent(demo_json: dict) -> No
 
 
 @pytest.mark.slow
-def test_a_slow_log_writer_still_logs_every_frame(tmp_path, monkeypatch) -> None:
-    """The recorder may fall behind the board (a busy machine); the demo waits for it to
-    write what the board sent before it stops it, so the log, and the cycles measured from
-    it, keep their end. Stopped at once, the last gait lost cycles from the log."""
+def test_a_slow_host_still_measures_the_cycles_asked_for(tmp_path, monkeypatch) -> None:
+    """The board is leashed to the host's decoding: a host slowed down (a busy machine)
+    stops each gait after the cycles it asked for, not cycles later. And the log writer
+    may fall behind the board too: the demo waits for it to write what the board sent
+    before stopping it, so the log, which the cycles are counted from, keeps its end
+    (stopped at once, the last gait lost its cycles from the log)."""
     import time
 
     import can
 
+    from host_tools.client import SandbotClient
     from host_tools.demo import run_demo
+
+    on_message = SandbotClient._on_message
+
+    def slow(self, msg):  # ~3x the client's own cost per frame
+        time.sleep(50e-6)
+        on_message(self, msg)
 
     real_logger = can.Logger
 
@@ -89,32 +98,11 @@ def test_a_slow_log_writer_still_logs_every_frame(tmp_path, monkeypatch) -> None
             time.sleep(100e-6)
             self._inner(msg)
 
-        def on_message_received(self, msg: can.Message) -> None:
-            self(msg)
-
         def stop(self) -> None:
             self._inner.stop()
 
-    monkeypatch.setattr(can, "Logger", SlowLogger)
-    report = run_demo(cycles=2, out_dir=tmp_path, plot=False, progress=False)
-    assert [g.cycles for g in report.gaits] == [2, 2, 2]
-
-
-def test_a_slow_host_still_measures_the_cycles_asked_for(tmp_path, monkeypatch) -> None:
-    """The board is leashed to the host's decoding: a host slowed down (a busy machine)
-    stops each gait after the cycles it asked for, not cycles later."""
-    import time
-
-    from host_tools.client import SandbotClient
-    from host_tools.demo import run_demo
-
-    on_message = SandbotClient._on_message
-
-    def slow(self, msg):  # ~3x the client's own cost per frame
-        time.sleep(50e-6)
-        on_message(self, msg)
-
     monkeypatch.setattr(SandbotClient, "_on_message", slow)
+    monkeypatch.setattr(can, "Logger", SlowLogger)
     report = run_demo(cycles=2, out_dir=tmp_path, plot=False, progress=False)
     assert [g.cycles for g in report.gaits] == [2, 2, 2]
     assert report.emulated_s < 20.0  # ~11.5 s on a quiet machine
