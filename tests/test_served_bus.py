@@ -9,10 +9,10 @@ import itertools
 import socket
 import struct
 import threading
-import time
 
 import can
 import pytest
+from polling import wait_until
 
 from host_tools import remote_server as T
 from host_tools.remote_server import RemoteBusServer
@@ -23,12 +23,7 @@ _channels = itertools.count()
 
 
 def _wait(pred, seconds: float = 20.0) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
+    return wait_until(pred, seconds, poll_s=0.02)
 
 
 @pytest.fixture

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 import can
 import pytest
 from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD, IS_REMOTE_FRAME
+from polling import wait_until
 
 from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
 from firmware.states import Fault, State
@@ -36,12 +37,7 @@ FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard fra
 
 
 def _wait(pred, seconds: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
+    return wait_until(pred, seconds, poll_s=0.01)
 
 
 class RawClient:
