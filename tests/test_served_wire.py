@@ -78,12 +78,25 @@ def _watch(channel: str) -> can.BusABC:
 
 
 def test_wire_key_and_lengths_are_the_boards() -> None:
+    """The wire's key (one integer) orders frames as the board's arbiter does (a tuple):
+    every pair compares the same, ties included (same base ids are common: 2,000 frames
+    drawn from a few base ids)."""
     rng = random.Random(1)
+    frames = []
     for _ in range(2000):
         ext = rng.random() < 0.5
-        can_id = rng.randrange(1 << 29 if ext else 1 << 11)
-        rtr = rng.random() < 0.2
-        assert W.arbitration_key(can_id, ext, rtr) == RxArbiter.key(Frame(can_id, b"", ext, rtr))
+        base = rng.choice([0x000, 0x061, 0x0A1, 0x7FF])
+        can_id = base << 18 | rng.randrange(4) if ext else base
+        frames.append((can_id, ext, rng.random() < 0.2))
+    wire = [W.arbitration_key(*f) for f in frames]
+    board = [RxArbiter.key(Frame(c, b"", e, r)) for c, e, r in frames]
+    for i in range(len(frames) - 1):
+        a, b = i, rng.randrange(len(frames))
+        assert (wire[a] < wire[b], wire[a] == wire[b]) == (
+            board[a] < board[b],
+            board[a] == board[b],
+        )
+    assert sorted(range(2000), key=wire.__getitem__) == sorted(range(2000), key=board.__getitem__)
     for dlc in range(9):
         assert W.frame_bits(dlc, False) == FRAME_BITS_WORST[dlc]
         assert W.frame_bits(dlc, True) == frame_bits_worst_ext(dlc)
@@ -482,6 +495,47 @@ def test_malformed_frames_are_refused_with_an_error_event_naming_the_field(serve
         assert W.frame_error(0x7FF, 0, 8, 8) is None and W.frame_error(0x1FFFFFFF, 1, 0, 0) is None
         assert W.frame_error(0x091, IS_REMOTE_FRAME, 8, 0) is None  # a remote frame has no data
         assert W.frame_error(0x100, IS_FD, 64, 64) is None and W.frame_error(0x100, IS_FD, 65, 65)
+    finally:
+        client.close()
+        watcher.shutdown()
+
+
+def test_one_read_of_frames_events_and_junk_is_sorted_out_as_each_alone(server) -> None:  # type: ignore[no-untyped-def]
+    """The server's reader checks a whole read at once (compiled): in one ``sendall``, valid
+    frames (ids shuffled), two malformed ones, a JSON message event and a ping. Every valid
+    frame reaches the bus lowest id first, the JSON one included; one error event counts the
+    two refused and names the first; the ping is answered."""
+    watcher = _watch(server.channel)
+    client = RawClient(server.url)
+    reader = FrameReader(client.sock)
+    try:
+        ids = [0x100 + 16 * i + 1 for i in range(40)]
+        random.Random(3).shuffle(ids)
+        text = json.dumps({"type": "message", "payload": {
+            "arbitration_id": 0x0F1, "data": [9], "dlc": 1}}).encode()  # fmt: skip
+        blob = [RawClient.can_frame(i, bytes([i & 0xFF])) for i in ids[:20]]
+        blob += [RawClient.can_frame(0x061, b"\x01\x02", dlc=8), RawClient._frame(0x81, text)]
+        blob += [RawClient._frame(0x89, b"are you there"), RawClient.can_frame(0x900, b"")]
+        blob += [RawClient.can_frame(i, bytes([i & 0xFF])) for i in ids[20:]]
+        client.sock.sendall(b"".join(blob))
+        got = []
+        while len(got) < 41 and (m := watcher.recv(10)) is not None:
+            got.append(m)
+        assert [m.arbitration_id for m in got] == [0x0F1, *sorted(ids)]
+        assert all(bytes(m.data) == bytes([m.arbitration_id & 0xFF]) for m in got[1:])
+        assert watcher.recv(0.2) is None  # neither malformed frame reached the bus
+        pong, events = None, []
+        while pong is None or not events:
+            for op, payload in reader.read():
+                if op == 0xA:
+                    pong = payload
+                elif op == 0x1:
+                    events.append(json.loads(payload))
+        assert pong == b"are you there"
+        (event,) = events
+        assert event["type"] == "error"
+        assert event["payload"].startswith("2 frames refused, the first: dlc 8 with 2 data bytes")
+        assert server.stats()["rejected_by_client"] == {client.name: 2}
     finally:
         client.close()
         watcher.shutdown()
