@@ -219,7 +219,7 @@ class LinkPump:
         self.dropped = 0  # frames for the boards dropped because the emulator did not read
         self.send_errors = 0  # the board's frames the bus refused (can.CanError)
         #: frames for the boards not yet written: a heap, lowest identifier first
-        self._pending: list[tuple[int, int, bytes]] = []
+        self._pending: list[tuple[tuple[int, int, int, int], int, bytes]] = []
         self._arrival = itertools.count()
         self._unsent = b""  # the rest of a batch the socket took in part (goes first)
         self._sent_bytes = 0

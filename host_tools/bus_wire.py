@@ -10,10 +10,7 @@ arbitration without I/O (tests drive it with their own clock); :meth:`Wire.start
 a thread that sends each winner on its client's bus.
 
 The order is the board's (:meth:`firmware.board.can_controller.RxArbiter.key`, restated
-here as one integer so that the server's process does not import the firmware's logic, only
-its compile options, ``firmware.jit``; a test checks they order frames alike). The key, the
-frame check and the frame lengths are plain functions, also compiled into the server's
-reader (:func:`host_tools.remote_server.frame_events`).
+here so that the server's process does not import the firmware; a test checks they agree).
 """
 
 from __future__ import annotations
@@ -37,8 +34,6 @@ from can_remote.protocol import (
     IS_REMOTE_FRAME,
 )
 
-from firmware.jit import inlined
-
 #: frames of one client waiting for the wire; beyond 2x this, all but the lowest ids are lost
 MAX_CLIENT_PENDING = 1024
 #: [s] period of the wire thread while frames wait
@@ -54,13 +49,12 @@ MAX_EXT_ID = 0x1FFFFFFF
 MAX_DATA, MAX_FD_DATA = 8, 64
 
 
-def arbitration_key(can_id: int, extended: bool, remote: bool) -> int:
-    """Arbitration order (smaller wins), as one integer: the 11-bit base id; a standard frame
-    beats an extended one of the same base id, a data frame a remote one. Plain Python here,
-    compiled into the server's reader (:data:`arbitration_key_k`)."""
+def arbitration_key(can_id: int, extended: bool, remote: bool) -> tuple[int, int, int, int]:
+    """Arbitration order (smaller wins): 11-bit base id; a standard frame beats an extended
+    one of the same base id, a data frame a remote one."""
     if extended:
-        return (can_id >> 18 & MAX_STD_ID) << 20 | 1 << 19 | (can_id & 0x3FFFF) << 1 | int(remote)
-    return (can_id & MAX_STD_ID) << 20 | int(remote)
+        return (can_id >> 18 & MAX_STD_ID, 1, can_id & 0x3FFFF, int(remote))
+    return (can_id & MAX_STD_ID, 0, 0, int(remote))
 
 
 def frame_bits(n_bytes: int, extended: bool) -> int:
@@ -71,59 +65,32 @@ def frame_bits(n_bytes: int, extended: bool) -> int:
     return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
 
 
-#: what :func:`frame_check` finds: a frame that can go on the bus, or the field that is wrong
-FRAME_OK, BAD_STD_ID, BAD_EXT_ID, BAD_REMOTE, BAD_DLC = range(5)
-
-
-def frame_check(arb_id: int, flags: int, dlc: int, n_data: int) -> int:
-    """FRAME_OK if a client's frame (``flags`` as :func:`flags_of`, ``n_data`` data bytes) can
-    go on the bus, else the code of what is wrong (:func:`frame_error` says it in words).
-    An identifier beyond its format's range would rank as another one (0x800 as 0x000,
-    ahead of every heartbeat) and a dlc that disagrees with the data would be charged and
-    delivered as neither. Plain Python here, compiled into the server's reader
-    (:data:`frame_check_k`)."""
+def frame_error(arb_id: int, flags: int, dlc: int, n_data: int) -> str | None:
+    """Why a client's frame (``flags`` as :func:`flags_of`, ``n_data`` data bytes) cannot go on
+    the bus, naming the field, or None if it can. An identifier beyond its format's range
+    would rank as another one (0x800 as 0x000, ahead of every heartbeat) and a dlc that
+    disagrees with the data would be charged and delivered as neither."""
     if flags & IS_EXTENDED_ID:
         if not 0 <= arb_id <= MAX_EXT_ID:
-            return BAD_EXT_ID
+            return f"arbitration_id 0x{arb_id:X} out of range for an extended frame (0..0x1FFFFFFF)"
     elif not 0 <= arb_id <= MAX_STD_ID:
-        return BAD_STD_ID
-    if flags & IS_REMOTE_FRAME:
-        if flags & IS_FD or n_data or not 0 <= dlc <= MAX_DATA:
-            return BAD_REMOTE
-        return FRAME_OK
-    most = MAX_FD_DATA if flags & IS_FD else MAX_DATA
-    if dlc != n_data or not 0 <= dlc <= most:
-        return BAD_DLC
-    return FRAME_OK
-
-
-def frame_error(arb_id: int, flags: int, dlc: int, n_data: int) -> str | None:
-    """Why a client's frame cannot go on the bus (:func:`frame_check`), naming the field, or
-    None if it can."""
-    code = frame_check(arb_id, flags, dlc, n_data)
-    if code == BAD_EXT_ID:
-        return f"arbitration_id 0x{arb_id:X} out of range for an extended frame (0..0x1FFFFFFF)"
-    if code == BAD_STD_ID:
         return (
             f"arbitration_id 0x{arb_id:X} out of range for a standard frame (0..0x7FF; "
             "is_extended_id for 29 bits)"
         )
-    if code == BAD_REMOTE:
-        return f"dlc {dlc} with {n_data} data bytes: a remote frame has dlc 0..8, no data"
-    if code == BAD_DLC:
-        fd = flags & IS_FD
-        kind, most = ("an FD", MAX_FD_DATA) if fd else ("a classic", MAX_DATA)
+    if flags & IS_REMOTE_FRAME:
+        if flags & IS_FD or n_data or not 0 <= dlc <= MAX_DATA:
+            return f"dlc {dlc} with {n_data} data bytes: a remote frame has dlc 0..8, no data"
+        return None
+    most = MAX_FD_DATA if flags & IS_FD else MAX_DATA
+    if dlc != n_data or not 0 <= dlc <= most:
+        kind = "an FD" if flags & IS_FD else "a classic"
         return f"dlc {dlc} with {n_data} data bytes: {kind} frame has dlc = data length, 0..{most}"
     return None
 
 
-#: the same functions compiled, for the server's reader (one implementation, two ways to run)
-arbitration_key_k = inlined(arbitration_key)
-frame_check_k = inlined(frame_check)
-
-
 #: a frame waiting for the wire: (arbitration key, arrival, bits, the message's fields)
-Pending = tuple[int, int, int, tuple[int, int, int, bytes]]
+Pending = tuple[tuple[int, int, int, int], int, int, tuple[int, int, int, bytes]]
 _arrival = itertools.count()
 
 

@@ -43,26 +43,16 @@ from urllib.parse import urlsplit
 import can
 import can_remote.server as _remote_server
 import can_remote.websocket as _remote_websocket
-import numpy as np
 from can_remote import RemoteServer
-from can_remote.protocol import (
-    BINARY_MESSAGE_TYPE,
-    BINARY_MSG_STRUCT,
-    IS_EXTENDED_ID,
-    IS_REMOTE_FRAME,
-)
+from can_remote.protocol import BINARY_MESSAGE_TYPE, BINARY_MSG_STRUCT
 from can_remote.websocket import get_accept_key
 
-from firmware.jit import kernel
 from host_tools import bus_wire
 from host_tools.bus_wire import (
     DEFAULT_BITRATE,
-    FRAME_OK,
     ClientQueue,
     Pending,
     Wire,
-    arbitration_key_k,
-    frame_check_k,
     pending_frame,
     pending_of,
 )
@@ -97,10 +87,11 @@ MIN_PERIOD_S = 0.001
 MAX_PERIODIC_BIT_S = 100_000
 #: [s] a client's reads that come this close together, each of fewer than
 #: READ_COALESCE_FRAMES frames, are a stream arriving frame by frame: the reader waits this
-#: long before its next read so that one read takes many frames (a read costs ~10 us
-#: whatever it holds: a client writing 100,000 frames/s one by one kept the reader busy ~50 %
-#: of a core, taken from the emulator's tick on 2 cores). A frame after a quiet spell (a
-#: heartbeat, an ESTOP) is read at once; in a stream, it waits at most this long.
+#: long before its next read, so that one read takes many frames (a read costs ~10 us of
+#: CPU whatever it holds: a client writing 95,000 frames/s one by one kept the reader at
+#: ~50 % of a core, 36 % with the wait, CPU taken from the emulator's tick on 2 cores). A
+#: frame after a quiet spell (a heartbeat, an ESTOP) is read at once; in a stream, it
+#: waits at most this long more.
 READ_COALESCE_S = 0.0005
 READ_COALESCE_FRAMES = 64
 #: [bytes] a binary frame event before its data: type, then BINARY_MSG_STRUCT
@@ -256,134 +247,52 @@ def _event(self: Any, text: bytes) -> Pending | None:
     return None
 
 
-#: columns of :func:`frame_events`' rows
-EV_STATUS, EV_ARB_ID, EV_FLAGS, EV_DLC, EV_KEY = range(5)
-#: an event's status beside frame_check's codes (FRAME_OK: a frame for the wire)
-EV_NOT_BINARY, EV_NOT_A_FRAME = -1, -2
-
-
-@kernel
-def frame_events(buf: np.ndarray, heads: np.ndarray, out: np.ndarray) -> int:
-    """The CAN frame events among a read's websocket frames (``heads``: rows of opcode,
-    payload offset, payload length into ``buf``), in one compiled pass: per row of ``out``
-    the status (FRAME_OK, a :func:`~host_tools.bus_wire.frame_check` code, EV_NOT_A_FRAME
-    for a binary event that is not a frame, EV_NOT_BINARY for any other websocket frame),
-    the identifier, flags, dlc and arbitration key. Returns how many are FRAME_OK."""
-    ok = 0
-    for i in range(heads.shape[0]):
-        opcode, start, length = heads[i, 0], heads[i, 1], heads[i, 2]
-        for c in range(out.shape[1]):
-            out[i, c] = 0
-        if opcode != BINARY:
-            out[i, EV_STATUS] = EV_NOT_BINARY
-            continue
-        if length < BINARY_HEAD or buf[start] != BINARY_MESSAGE_TYPE:
-            out[i, EV_STATUS] = EV_NOT_A_FRAME
-            continue
-        at = start + 9  # after the event type and the timestamp (a double)
-        arb_id = int(buf[at]) << 24 | int(buf[at + 1]) << 16 | int(buf[at + 2]) << 8
-        arb_id |= int(buf[at + 3])
-        dlc, flags = int(buf[at + 4]), int(buf[at + 5])
-        status = frame_check_k(arb_id, flags, dlc, length - BINARY_HEAD)
-        out[i, EV_STATUS] = status
-        out[i, EV_ARB_ID] = arb_id
-        out[i, EV_FLAGS] = flags
-        out[i, EV_DLC] = dlc
-        if status == FRAME_OK:
-            out[i, EV_KEY] = arbitration_key_k(
-                arb_id, flags & IS_EXTENDED_ID != 0, flags & IS_REMOTE_FRAME != 0
-            )
-            ok += 1
-    return ok
-
-
-def _lowest(rows: np.ndarray, keys: np.ndarray, bound: int) -> np.ndarray:
-    """Of ``rows``, the ``bound`` with the lowest ``keys`` (the earlier of equal keys), in
-    their order: the only ones of a read that a client queue of ``bound`` could keep."""
-    if len(rows) <= bound:
-        return rows
-    return np.sort(rows[np.argsort(keys[rows], kind="stable")[:bound]])
-
-
 def _receive_from_client(self: Any) -> None:
     """The per-client receive loop: the client's stream read in chunks, its frames into its
-    queue on the wire (the wire puts them on the bus), its other events handled here.
-
-    A flood is read at a few hundred ns a frame: the websocket frames are cut out and the
-    CAN frame events checked in compiled passes (:meth:`FrameReader.read_heads`,
-    :func:`frame_events`), and only the frames the client's queue could keep (the
-    ``max_pending`` lowest identifiers of a read) become Python objects; the rest are lost
-    and counted against the client at once, as the queue would have cut them."""
+    queue on the wire (the wire puts them on the bus), its other events handled here."""
     reader = FrameReader(self._ws.socket)
     wire: Wire = self.wire
     queue: ClientQueue = self.wire_queue
-    events = np.zeros((len(reader._heads), 5), np.int64)
-    buf = reader.buf
     last = 0.0
     while self.running:
-        heads = reader.read_heads()
-        n = len(heads)
+        frames: list[Pending] = []
+        refused: list[str] = []
+        read = reader.read()
         now = time.monotonic()
-        if now - last < READ_COALESCE_S and n < READ_COALESCE_FRAMES:
+        if now - last < READ_COALESCE_S and len(read) < READ_COALESCE_FRAMES:
             time.sleep(READ_COALESCE_S)  # a stream in small pieces: let it gather (below)
         last = now
-        if not n:
-            continue
-        ev = events[:n]
-        frame_events(buf, heads, ev)
-        status = ev[:, EV_STATUS]
-        closed = np.flatnonzero(heads[:, 0] == CLOSE)
-        end = int(closed[0]) if len(closed) else n  # nothing counts after a close
-        frames: list[Pending] = []
-        ok = np.flatnonzero(status[:end] == FRAME_OK)
-        keep = _lowest(ok, ev[:, EV_KEY], queue.max_pending)
-        for arb_id, flags, dlc, start, length in zip(
-            ev[keep, EV_ARB_ID].tolist(),
-            ev[keep, EV_FLAGS].tolist(),
-            ev[keep, EV_DLC].tolist(),
-            heads[keep, 1].tolist(),
-            heads[keep, 2].tolist(),
-            strict=True,
-        ):
-            data = buf[start + BINARY_HEAD : start + length].tobytes()
-            frames.append(pending_frame(arb_id, flags, dlc, data))
-        unkept = len(ok) - len(keep)
-        for i in np.flatnonzero(status[: end + 1] == EV_NOT_BINARY).tolist():
-            opcode, start, length = heads[i].tolist()
-            payload = buf[start : start + length].tobytes()
-            if opcode == TEXT:
+        for opcode, payload in read:
+            if opcode == BINARY:
+                error = _binary_error(payload)
+                if error is None:
+                    _, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
+                    error = bus_wire.frame_error(arb_id, flags, dlc, len(payload) - BINARY_HEAD)
+                    if error is None:
+                        frames.append(pending_frame(arb_id, flags, dlc, payload[BINARY_HEAD:]))
+                        continue
+                refused.append(error)
+            elif opcode == TEXT:
                 frame = _event(self, payload)
                 if frame is not None:
                     frames.append(frame)
             elif opcode == PING:
                 self._ws.send_frame(PONG, payload)
-        bad = np.flatnonzero((status[:end] != FRAME_OK) & (status[:end] != EV_NOT_BINARY))
-        if frames or unkept:
-            with wire.lock:  # the read's excess: lost as the queue would lose it
-                queue.received += unkept
-                queue.lost += unkept
+            elif opcode == CLOSE:
+                status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
+                if frames:
+                    wire.offer(queue, frames)
+                queue.rejected += len(refused)
+                self._ws.close(status, "")
+                return
+        if frames:
             wire.offer(queue, frames)
-        queue.rejected += len(bad)
-        if len(bad) and end == n:  # one error event per read, not per frame: not echoed
-            self.send_error(ValueError(_refused(buf, heads[bad[0]], ev[bad[0]], len(bad))))
-        if end < n:
-            start, length = heads[end, 1:].tolist()
-            status_code = int(buf[start]) << 8 | int(buf[start + 1]) if length >= 2 else 1000
-            self._ws.close(status_code, "")
-            return
-
-
-def _refused(buf: np.ndarray, head: np.ndarray, event: np.ndarray, count: int) -> str:
-    """The error event's text for ``count`` refused frames, naming the first one's fault."""
-    start, length = int(head[1]), int(head[2])
-    if event[EV_STATUS] == EV_NOT_A_FRAME:
-        why = _binary_error(buf[start : start + length].tobytes())
-    else:
-        why = bus_wire.frame_error(
-            int(event[EV_ARB_ID]), int(event[EV_FLAGS]), int(event[EV_DLC]), length - BINARY_HEAD
-        )
-    more = f"{count} frames refused, the first" if count > 1 else "frame refused"
-    return f"{more}: {why}"
+        if refused:  # one error event per read, not per frame: a junk flood is not echoed
+            queue.rejected += len(refused)
+            more = (
+                f"{len(refused)} frames refused, the first" if len(refused) > 1 else "frame refused"
+            )
+            self.send_error(ValueError(f"{more}: {refused[0]}"))
 
 
 def _binary_error(payload: bytes) -> str | None:

@@ -170,8 +170,13 @@ class FuzzRig:
         self.violations.append(what)
 
     def _drain(self) -> list[hp.Ack]:
+        """The acks the board sent since the last drain (its STATUS and telemetry frames, ~700
+        a second, are not decoded: only acks are checked here)."""
         acks = []
+        ack_type = MT["CMD_ACK"]
         while (m := self.host.recv(0)) is not None:
+            if msg_type_of(m.arbitration_id) != ack_type:
+                continue
             rec = hp.parse(m)
             if isinstance(rec, hp.Ack):
                 acks.append(rec)

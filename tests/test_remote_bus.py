@@ -75,7 +75,7 @@ def test_shutdown_with_half_a_frame_read_is_clean(monkeypatch: pytest.MonkeyPatc
                 time.sleep(0.01)
             first = bus.recv(5.0)
             assert first is not None and bytes(first.data) == bytes([0xFF] * 8)
-            assert bus._reader.partial  # part of the next frame is in the reader's buffer
+            assert bus._reader.buf  # part of the next frame is in the reader's buffer
         finally:
             sender.shutdown()
             bus.shutdown()  # no exception, whatever the rest of the stream holds

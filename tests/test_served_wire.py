@@ -78,25 +78,12 @@ def _watch(channel: str) -> can.BusABC:
 
 
 def test_wire_key_and_lengths_are_the_boards() -> None:
-    """The wire's key (one integer) orders frames as the board's arbiter does (a tuple):
-    every pair compares the same, ties included (same base ids are common: 2,000 frames
-    drawn from a few base ids)."""
     rng = random.Random(1)
-    frames = []
     for _ in range(2000):
         ext = rng.random() < 0.5
-        base = rng.choice([0x000, 0x061, 0x0A1, 0x7FF])
-        can_id = base << 18 | rng.randrange(4) if ext else base
-        frames.append((can_id, ext, rng.random() < 0.2))
-    wire = [W.arbitration_key(*f) for f in frames]
-    board = [RxArbiter.key(Frame(c, b"", e, r)) for c, e, r in frames]
-    for i in range(len(frames) - 1):
-        a, b = i, rng.randrange(len(frames))
-        assert (wire[a] < wire[b], wire[a] == wire[b]) == (
-            board[a] < board[b],
-            board[a] == board[b],
-        )
-    assert sorted(range(2000), key=wire.__getitem__) == sorted(range(2000), key=board.__getitem__)
+        can_id = rng.randrange(1 << 29 if ext else 1 << 11)
+        rtr = rng.random() < 0.2
+        assert W.arbitration_key(can_id, ext, rtr) == RxArbiter.key(Frame(can_id, b"", ext, rtr))
     for dlc in range(9):
         assert W.frame_bits(dlc, False) == FRAME_BITS_WORST[dlc]
         assert W.frame_bits(dlc, True) == frame_bits_worst_ext(dlc)
@@ -501,7 +488,7 @@ def test_malformed_frames_are_refused_with_an_error_event_naming_the_field(serve
 
 
 def test_one_read_of_frames_events_and_junk_is_sorted_out_as_each_alone(server) -> None:  # type: ignore[no-untyped-def]
-    """The server's reader checks a whole read at once (compiled): in one ``sendall``, valid
+    """The server's reader takes what one read holds: in one ``sendall``, valid
     frames (ids shuffled), two malformed ones, a JSON message event and a ping. Every valid
     frame reaches the bus lowest id first, the JSON one included; one error event counts the
     two refused and names the first; the ping is answered."""

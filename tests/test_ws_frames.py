@@ -65,10 +65,6 @@ def test_both_readers_refuse_an_oversized_frame_from_its_header() -> None:
         a.close()
         b.close()
     assert F.parse_header(forged[:5]) is None  # half a header: wait for the rest
-    beyond = bytes([0x82, 0x80 | 127]) + b"\xff" * 8 + MASK  # a length past 63 bits
-    with pytest.raises(WebsocketClosed, match="2\\*\\*63 bytes or more") as exc:
-        F.read_frame(_exactly(beyond))
-    assert exc.value.code == 1009
 
 
 def test_the_raw_client_handshake_upgrades_or_says_why() -> None:
