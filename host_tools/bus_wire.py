@@ -94,11 +94,20 @@ Pending = tuple[tuple[int, int, int, int], int, int, tuple[int, int, int, bytes]
 _arrival = itertools.count()
 
 
-def pending_frame(arb_id: int, flags: int, dlc: int, data: bytes) -> Pending:
+def key_of(arb_id: int, flags: int) -> tuple[int, int, int, int]:
+    """The arbitration key of a frame (``flags`` as python-can-remote's binary events carry
+    them)."""
+    return arbitration_key(arb_id, bool(flags & IS_EXTENDED_ID), bool(flags & IS_REMOTE_FRAME))
+
+
+def pending_frame(
+    arb_id: int, flags: int, dlc: int, data: bytes, key: tuple[int, int, int, int] | None = None
+) -> Pending:
     """A client's frame as the wire holds it (``flags`` as python-can-remote's binary
-    events carry them)."""
+    events carry them; ``key``, :func:`key_of`, if the caller has it already)."""
     extended = bool(flags & IS_EXTENDED_ID)
-    key = arbitration_key(arb_id, extended, bool(flags & IS_REMOTE_FRAME))
+    if key is None:
+        key = key_of(arb_id, flags)
     bits = frame_bits(len(data) if flags & IS_FD else min(len(data), 8), extended)
     return key, next(_arrival), bits, (arb_id, flags, dlc, data)
 
@@ -189,14 +198,33 @@ class ClientQueue:
         self.lost = 0  # frames beyond what the bit rate carried (the highest ids)
         self.send_errors = 0  # frames the bus refused
         self.rejected = 0  # malformed frames refused before the wire (its reader counts them)
+        # the highest key kept by the last cut, while the queue holds >= max_pending // 2
+        # frames (all at or below it): the client sends more than the wire takes, and a
+        # frame above it would all but surely be cut next time
+        self.cutoff: tuple[int, int, int, int] | None = None
 
-    def offer(self, frames: list[Pending]) -> None:
-        """Add ``frames`` (the caller holds the wire's lock)."""
+    def doomed(self, key: tuple[int, int, int, int]) -> bool:
+        """True if a frame of ``key`` is lost at once: the last cut kept only lower ids and the
+        queue still holds at least half its bound of them, so the client sends more than the
+        wire takes and the next cut would all but surely drop it. Its reader counts it lost
+        instead of making it a Pending for that cut (under a flood, most of a client's
+        frames: ~2 us of the reader's ~5 us a frame). Read without the lock: a stale answer
+        keeps a frame the cut then drops, or drops one the wire had just made room for."""
+        cutoff = self.cutoff
+        return cutoff is not None and key > cutoff
+
+    def offer(self, frames: list[Pending], doomed: int = 0) -> None:
+        """Add ``frames``, and count ``doomed`` more read and lost (the caller holds the
+        wire's lock)."""
         heap = self.heap
-        self.received += len(frames)
+        self.received += len(frames) + doomed
+        self.lost += doomed
         for f in frames:
             heapq.heappush(heap, f)
-        self.lost += cut_to_lowest(heap, self.max_pending)
+        dropped = cut_to_lowest(heap, self.max_pending)
+        if dropped:
+            self.lost += dropped
+            self.cutoff = heap[-1][0]  # sorted by the cut
 
     def stats(self) -> dict[str, Any]:
         return {"client": self.name, "received": self.received, "sent": self.sent,
@@ -238,9 +266,9 @@ class Wire:
                 q.heap.clear()
                 self.finished.append(q.stats())
 
-    def offer(self, q: ClientQueue, frames: list[Pending]) -> None:
+    def offer(self, q: ClientQueue, frames: list[Pending], doomed: int = 0) -> None:
         with self.lock:
-            q.offer(frames)
+            q.offer(frames, doomed)
         self._work.set()
 
     def step(self, now: float) -> list[tuple[ClientQueue, Pending]]:
@@ -267,6 +295,8 @@ class Wire:
                 self.credit -= bits
                 out.append((q, heapq.heappop(q.heap)))
                 q.sent += 1
+                if len(q.heap) < q.max_pending // 2:
+                    q.cutoff = None  # the wire keeps up again: any frame may be kept
                 self.bits += bits
                 if not q.heap:
                     waiting.remove(q)

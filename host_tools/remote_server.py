@@ -53,6 +53,7 @@ from host_tools.bus_wire import (
     ClientQueue,
     Pending,
     Wire,
+    key_of,
     pending_frame,
     pending_of,
 )
@@ -262,6 +263,7 @@ def _receive_from_client(self: Any) -> None:
         if now - last < READ_COALESCE_S and len(read) < READ_COALESCE_FRAMES:
             time.sleep(READ_COALESCE_S)  # a stream in small pieces: let it gather (below)
         last = now
+        doomed = 0
         for opcode, payload in read:
             if opcode == BINARY:
                 error = _binary_error(payload)
@@ -269,7 +271,13 @@ def _receive_from_client(self: Any) -> None:
                     _, arb_id, dlc, flags = BINARY_MSG_STRUCT.unpack_from(payload, 1)
                     error = bus_wire.frame_error(arb_id, flags, dlc, len(payload) - BINARY_HEAD)
                     if error is None:
-                        frames.append(pending_frame(arb_id, flags, dlc, payload[BINARY_HEAD:]))
+                        key = key_of(arb_id, flags)
+                        if queue.doomed(key):
+                            doomed += 1  # the queue is full of lower ids: lost, counted
+                        else:
+                            frames.append(
+                                pending_frame(arb_id, flags, dlc, payload[BINARY_HEAD:], key)
+                            )
                         continue
                 refused.append(error)
             elif opcode == TEXT:
@@ -280,13 +288,13 @@ def _receive_from_client(self: Any) -> None:
                 self._ws.send_frame(PONG, payload)
             elif opcode == CLOSE:
                 status = struct.unpack_from(">H", payload)[0] if len(payload) >= 2 else 1000
-                if frames:
-                    wire.offer(queue, frames)
+                if frames or doomed:
+                    wire.offer(queue, frames, doomed)
                 queue.rejected += len(refused)
                 self._ws.close(status, "")
                 return
-        if frames:
-            wire.offer(queue, frames)
+        if frames or doomed:
+            wire.offer(queue, frames, doomed)
         if refused:  # one error event per read, not per frame: a junk flood is not echoed
             queue.rejected += len(refused)
             more = (

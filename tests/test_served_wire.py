@@ -526,3 +526,30 @@ def test_one_read_of_frames_events_and_junk_is_sorted_out_as_each_alone(server) 
     finally:
         client.close()
         watcher.shutdown()
+
+
+def test_a_full_queue_dooms_higher_ids_at_once_and_forgets_it_when_the_wire_makes_room() -> None:
+    """After a cut, the queue holds only ids at or below the highest it kept: while it holds
+    at least half its bound of them, a higher id would all but surely be cut next time, so
+    its reader counts it lost without queueing it. Once the wire has taken the queue below
+    half its bound, any id is kept again."""
+    now = [0.0]
+    wire = W.Wire(125_000, clock=lambda: now[0])
+    q = wire.register("flood", None)
+    q.max_pending = 4
+    key = lambda i: W.key_of(i, 0)  # noqa: E731
+    assert not q.doomed(key(0x7FF))  # nothing cut yet: nothing is doomed
+    wire.offer(q, [W.pending_frame(i, 0, 0, b"") for i in range(0x117, 0x10F, -1)])  # 8 frames
+    assert q.lost == 4 and q.cutoff == key(0x113)  # kept 0x110..0x113
+    assert q.doomed(key(0x114)) and not q.doomed(key(0x113)) and not q.doomed(key(0x061))
+    wire.offer(q, [], doomed=3)  # what a reader found doomed in one read
+    assert (q.received, q.lost) == (11, 7)
+    now[0] = 0.0005  # 62 bits: one frame of 0 bytes (55 bits worst case)
+    assert [f[3][0] for _, f in wire.step(now[0])] == [0x110]
+    assert q.doomed(key(0x114))  # 3 left of 4: still at least half full
+    now[0] = 0.001
+    assert [f[3][0] for _, f in wire.step(now[0])] == [0x111]
+    assert q.doomed(key(0x114))  # 2 left of 4: half full
+    now[0] = 0.0015
+    assert [f[3][0] for _, f in wire.step(now[0])] == [0x112]
+    assert q.cutoff is None and not q.doomed(key(0x7FF))  # 1 left: the wire keeps up
