@@ -30,7 +30,10 @@ ACK_TYPE = hp.MSG_TYPE["CMD_ACK"]
 INFO_TYPE = hp.MSG_TYPE["BOARD_INFO"]
 QUERY_TYPE = hp.MSG_TYPE["BOARD_QUERY"]
 HEARTBEAT_TYPE = hp.MSG_TYPE["HOST_HEARTBEAT"]
-TIMEOUT_S = 0.1  # a lost frame costs one ack timeout
+# a lost frame costs one ack timeout; an ack later than this without a loss would be taken
+# for one and retried (the bench runs in real time: on a cold test run, with every core
+# compiling, its thread was once >100 ms behind)
+TIMEOUT_S = 0.25
 
 
 class LossyBus(can.BusABC):
