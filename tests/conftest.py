@@ -5,15 +5,50 @@ the same for virtual channels)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
 import pytest
 
 pytest_plugins = ["pytester"]
+
+_PRECOMPILE = Path(__file__).with_name("precompile_kernels.py")
+_precompiling: list[subprocess.Popen[bytes]] = []
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """On a cold kernel cache, compile the kernels in two background processes while the
+    test workers start (tests/precompile_kernels.py); only in the controlling process, and
+    not with SANDBOT_NO_PRECOMPILE=1 (to compare)."""
+    if hasattr(session.config, "workerinput") or os.environ.get("SANDBOT_NO_PRECOMPILE") == "1":
+        return
+    from firmware.core import firmware_tick_all
+    from firmware.jit import is_cached
+
+    if is_cached(firmware_tick_all):
+        return
+    for side in ("firmware", "plant"):
+        _precompiling.append(
+            subprocess.Popen(
+                [sys.executable, str(_PRECOMPILE), side],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    for proc in _precompiling:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+
 
 # strong references: a bus dropped without shutdown() must not escape by being collected
 _OPEN_BUSES: list[can.BusABC] = []

@@ -1,0 +1,40 @@
+"""Compile the suite's kernels into their on-disk cache ahead of the tests that need them.
+
+``python tests/precompile_kernels.py firmware|plant``. On a cold cache (a fresh clone) the
+test session starts both in the background (tests/conftest.py): one compiles the firmware
+tick and the loops built on it, the other the plant first, while the test workers are still
+collecting. A worker that needs a kernel meanwhile waits for its compile lock and loads it
+from the cache (firmware/jit.py), so nothing is compiled twice; what these children do not
+reach in time, the workers compile as before. The machine code is the same either way.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+
+def firmware_side() -> None:
+    from firmware.board.board import Board
+    from firmware.config import FirmwareConfig
+    from firmware.core import Firmware
+    from host_tools.cli.emulate_realtime import warm_up_kernels
+    from host_tools.rig import BatchRig
+
+    Firmware(FirmwareConfig(), 1).tick(Board(1).encoder_counts)  # firmware_tick(_all)
+    warm_up_kernels("none")  # run_ticks and the CAN side, as the emulator calls them
+    BatchRig(2).run(2, threads=1)  # the batch kernel of sweeps
+
+
+def plant_side() -> None:
+    from host_tools.cli.emulate_realtime import warm_up_kernels
+    from host_tools.plant.body import BodyIntegrator
+
+    body = BodyIntegrator(1)
+    body.update(0.0, np.zeros((1, 6)), np.zeros((1, 6)))  # the body kernels
+    warm_up_kernels("aniso")  # the emulator on the rig
+
+
+if __name__ == "__main__":
+    {"firmware": firmware_side, "plant": plant_side}[sys.argv[1]]()
