@@ -106,7 +106,7 @@ def test_another_clients_junk_never_starves_the_hosts_heartbeat() -> None:
         fuzz = can.Bus(interface="virtual", channel=ch)
         try:
             _running(emu)
-            for t in range(3000):  # 3 s
+            for t in range(1500):  # 1.5 s: six watchdog periods
                 for _ in range(6):
                     m = hp.build_config_pd(5.0, 0.05, 0.9, seq=rng.randrange(256))
                     data = bytearray(m.data)
