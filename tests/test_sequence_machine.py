@@ -14,6 +14,8 @@ it: a rejected command whose CMD_ACK was lost is sent, and counted, twice).
 
 from __future__ import annotations
 
+import time
+
 import can
 import pytest
 from hypothesis import HealthCheck, settings
@@ -30,10 +32,7 @@ ACK_TYPE = hp.MSG_TYPE["CMD_ACK"]
 INFO_TYPE = hp.MSG_TYPE["BOARD_INFO"]
 QUERY_TYPE = hp.MSG_TYPE["BOARD_QUERY"]
 HEARTBEAT_TYPE = hp.MSG_TYPE["HOST_HEARTBEAT"]
-# a lost frame costs one ack timeout; an ack later than this without a loss would be taken
-# for one and retried (the bench runs in real time: on a cold test run, with every core
-# compiling, its thread was once >100 ms behind)
-TIMEOUT_S = 0.25
+TIMEOUT_S = 0.1  # a lost frame costs one ack timeout
 
 
 class LossyBus(can.BusABC):
@@ -47,7 +46,23 @@ class LossyBus(can.BusABC):
         self.lost: list[str] = []
         self._last_command: tuple[int, int] | None = None  # (msg_type, seq) sent last
         self._awaiting_reply = False
+        # [s, monotonic] when this exchange's command was first sent and its first ack read
+        self.command_sent_at: float | None = None
+        self.ack_read_at: float | None = None
         super().__init__(channel=channel)
+
+    def new_exchange(self) -> None:
+        self.lost.clear()
+        self.command_sent_at = self.ack_read_at = None
+
+    def ack_was_late(self) -> bool:
+        """True if the first ack of this exchange was read after the client's timeout (the
+        bench runs in real time: on a loaded machine its thread or the client's can be
+        >100 ms behind, and the client then retries, as it should, without a frame lost)."""
+        if self.command_sent_at is None:
+            return False
+        read = self.ack_read_at if self.ack_read_at is not None else time.monotonic()
+        return read - self.command_sent_at > TIMEOUT_S
 
     def _drop(self, kind: str) -> bool:
         if kind in self.lose:
@@ -63,6 +78,8 @@ class LossyBus(can.BusABC):
             self._awaiting_reply = True
         elif kind == "command":
             self._last_command = (t, msg.data[6] if len(msg.data) > 6 else msg.data[0])
+            if self.command_sent_at is None:
+                self.command_sent_at = time.monotonic()
         if kind and self._drop(kind):
             return
         self._inner.send(msg, timeout)
@@ -74,6 +91,8 @@ class LossyBus(can.BusABC):
             kind = ""
             if t == ACK_TYPE and (msg.data[0], msg.data[1]) == self._last_command:
                 kind = "ack"
+                if self.ack_read_at is None:
+                    self.ack_read_at = time.monotonic()
             elif t == INFO_TYPE and self._awaiting_reply:
                 kind = "reply"
             if kind and self._drop(kind):
@@ -120,7 +139,7 @@ class SequenceMachine(RuleBasedStateMachine):
     def _run(self, i: int, send, expect: ResultCode) -> None:  # type: ignore[no-untyped-def]
         client, bus = self.clients[i], self.buses[i]
         assert client is not None and bus is not None
-        bus.lost.clear()
+        bus.new_exchange()
         try:
             ack = send(client)
             result = ack.result
@@ -129,7 +148,8 @@ class SequenceMachine(RuleBasedStateMachine):
         assert result != ResultCode.BAD_SEQUENCE
         assert result == expect, (result, expect)
         command_lost = {"command", "ack"} & set(bus.lost)
-        assert 1 <= client.last_attempts <= (2 if command_lost else 1)  # within one retry
+        retry_due = command_lost or bus.ack_was_late()
+        assert 1 <= client.last_attempts <= (2 if retry_due else 1)  # within one retry
         if result != ResultCode.ACCEPTED:  # each copy that reached the board was rejected
             self.rejected += client.last_attempts - ("command" in bus.lost)
 
