@@ -62,7 +62,7 @@ from firmware.fixedpoint import (
     shift_round,
     wrap_u32,
 )
-from firmware.jit import kernel
+from firmware.jit import inlined, kernel
 
 N_LEGS = 6
 TRIPOD_A = (0, 3, 4)  # left front, right middle, left rear
@@ -99,47 +99,84 @@ class GaitQ(NamedTuple):
 GAITQ_FIELDS = GaitQ._fields
 
 
-def quantize_gaits(
-    theta_s: ArrayLike, theta_0: ArrayLike, d_c: ArrayLike, omega: ArrayLike, tick_hz: ArrayLike
-) -> GaitQ:
-    """Quantise gaits (SI floats, any broadcastable shapes) for a tick rate [Hz].
+#: PHASE_EXT's scale as a float (a kernel's constant)
+_PHASE_EXT_SCALE = float(PHASE_EXT.scale)
 
-    Inputs must already be range-checked (config.validate_gait does it). Rounding: half up
-    for every quantity. Runs at acceptance time, never in the tick.
-    """
-    ts, t0, dc, om, hz = np.broadcast_arrays(
-        *(np.asarray(v, dtype=np.float64) for v in (theta_s, theta_0, d_c, omega, tick_hz))
-    )
-    s = np.floor(ts / TURN_RAD * ANGLE_ONE + 0.5).astype(np.int64)
-    a0 = np.floor((t0 - ts / 2.0) / TURN_RAD * ANGLE_ONE + 0.5).astype(np.int64)
-    pd = np.floor(dc * PHASE_ONE + 0.5).astype(np.int64)
+
+#: one quantised gait: the fields of GaitQ, in order
+GaitFields = tuple[np.int64, np.int64, np.int64, np.int64, np.int64, np.int64, np.int64]
+
+
+@inlined
+def quantize_gait(
+    theta_s: float, theta_0: float, d_c: float, omega: float, tick_hz: float
+) -> GaitFields:
+    """One gait (SI floats, range-checked) quantised for a tick rate [Hz]: the fields of
+    :class:`GaitQ`, in order. Rounding: half up for every quantity."""
+    s = np.int64(np.floor(theta_s / TURN_RAD * ANGLE_ONE + 0.5))
+    a0 = np.int64(np.floor((theta_0 - theta_s / 2.0) / TURN_RAD * ANGLE_ONE + 0.5))
+    pd = np.int64(np.floor(d_c * PHASE_ONE + 0.5))
     # Q56 advance per tick: omega <= 20 rad/s and tick_hz >= 250 keep it below 2**50, where a
     # float64 holds every integer exactly
-    inc56 = np.floor(om / TURN_RAD * float(PHASE_EXT.scale) / hz + 0.5).astype(np.int64)
+    inc56 = np.int64(np.floor(omega / TURN_RAD * _PHASE_EXT_SCALE / tick_hz + 0.5))
     inc = inc56 >> PHASE_EXT_BITS
-    inc_ext = np.bitwise_and(inc56, PHASE_EXT_MASK)
-    hz_i = hz.astype(np.int64)
-    fast = ANGLE_ONE - s
-    span = PHASE_ONE - pd
+    inc_ext = inc56 & PHASE_EXT_MASK
+    hz = np.int64(tick_hz)
     # K = slope * tick_hz * 2**24 (see module doc); numerators < 2**24 * 10**4 * 2**24 < 2**62
-    k_slow = (2 * s * hz_i * ANGLE_ONE + pd) // (2 * pd)
-    k_fast = (2 * fast * hz_i * ANGLE_ONE + span) // (2 * span)
-    return GaitQ(a0, s, pd, inc, inc_ext, k_slow, k_fast)
+    k_slow = (2 * s * hz * ANGLE_ONE + pd) // (2 * pd)
+    k_fast = (2 * (ANGLE_ONE - s) * hz * ANGLE_ONE + (PHASE_ONE - pd)) // (2 * (PHASE_ONE - pd))
+    return a0, s, pd, inc, inc_ext, k_slow, k_fast
 
 
-def leg_speed_ok(q: GaitQ, max_step_q24: ArrayLike) -> np.ndarray:
-    """True where neither segment moves a leg more than ``max_step_q24`` ANGLE LSB per tick.
+@inlined
+def leg_speed_ok(
+    s_q24: np.int64, pd_q32: np.int64, inc_q32: np.int64, inc_ext: np.int64, max_step_q24: np.int64
+) -> bool:
+    """True if neither segment of a quantised gait moves a leg more than ``max_step_q24``
+    ANGLE LSB per tick.
 
-    Exact integer test on the quantised gait with the largest whole-LSB advance of a tick,
+    Exact integer test with the largest whole-LSB advance of a tick,
     ``inc = inc_q32 + (inc_ext > 0)``: inc * S <= max_step * Pd and
     inc * (2**24 - S) <= max_step * (2**32 - Pd). The commanded step can then exceed max_step
     by at most 1 LSB (the floor in ``rel``).
     """
-    m = np.asarray(max_step_q24, dtype=np.int64)
-    inc = q.inc_q32 + (q.inc_ext > 0)
-    slow_ok = inc * q.s_q24 <= m * q.pd_q32
-    fast_ok = inc * (ANGLE_ONE - q.s_q24) <= m * (PHASE_ONE - q.pd_q32)
-    return slow_ok & fast_ok
+    inc = inc_q32 + (1 if inc_ext > 0 else 0)
+    slow_ok = inc * s_q24 <= max_step_q24 * pd_q32
+    fast_ok = inc * (ANGLE_ONE - s_q24) <= max_step_q24 * (PHASE_ONE - pd_q32)
+    return bool(slow_ok and fast_ok)
+
+
+@kernel
+def _quantize_all(
+    ts: np.ndarray, t0: np.ndarray, dc: np.ndarray, om: np.ndarray, hz: np.ndarray,
+    a0: np.ndarray, s: np.ndarray, pd: np.ndarray, inc: np.ndarray, inc_ext: np.ndarray,
+    k_slow: np.ndarray, k_fast: np.ndarray,
+) -> None:  # fmt: skip
+    for i in range(ts.shape[0]):
+        a0[i], s[i], pd[i], inc[i], inc_ext[i], k_slow[i], k_fast[i] = quantize_gait(
+            ts[i], t0[i], dc[i], om[i], hz[i]
+        )
+
+
+def flat_float64(*values: ArrayLike) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """``values`` broadcast together: their shape, and each as a flat float64 array."""
+    arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
+    return arrays[0].shape, [np.array(a).ravel() for a in arrays]  # owned, writeable copies
+
+
+def quantize_gaits(
+    theta_s: ArrayLike, theta_0: ArrayLike, d_c: ArrayLike, omega: ArrayLike, tick_hz: ArrayLike
+) -> GaitQ:
+    """Quantise gaits (SI floats, any broadcastable shapes) for a tick rate [Hz]
+    (:func:`quantize_gait` for each).
+
+    Inputs must already be range-checked (config.validate_gait does it). Runs at acceptance
+    time, never in the tick.
+    """
+    shape, flat = flat_float64(theta_s, theta_0, d_c, omega, tick_hz)
+    out = [np.empty(flat[0].shape, np.int64) for _ in GaitQ._fields]
+    _quantize_all(*flat, *out)
+    return GaitQ(*(o.reshape(shape) for o in out))
 
 
 class ClockState(NamedTuple):

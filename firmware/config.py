@@ -17,7 +17,7 @@ from typing import Any, TypeGuard
 import numpy as np
 from numpy.typing import ArrayLike
 
-from firmware.clock import N_LEGS, GaitQ, leg_speed_ok, quantize_gaits
+from firmware.clock import N_LEGS, GaitQ, flat_float64, leg_speed_ok, quantize_gait
 from firmware.fixedpoint import (
     ANGLE,
     ANGLE_ONE,
@@ -27,6 +27,7 @@ from firmware.fixedpoint import (
     SPEED,
     TURN_RAD,
 )
+from firmware.jit import kernel
 from firmware.pd import VEL_SCALE_BITS
 from firmware.states import ResultCode
 
@@ -348,6 +349,47 @@ PRESETS: dict[str, Gait] = {
 }
 
 
+_ACCEPTED = int(ResultCode.ACCEPTED)
+_THETA_S_BAD = int(ResultCode.THETA_S_OUT_OF_RANGE)
+_THETA_0_BAD = int(ResultCode.THETA_0_OUT_OF_RANGE)
+_D_C_BAD = int(ResultCode.DUTY_OUT_OF_RANGE)
+_OMEGA_BAD = int(ResultCode.OMEGA_OUT_OF_RANGE)
+_TOO_FAST = int(ResultCode.LEG_SPEED_TOO_HIGH)
+_TS_LO, _TS_HI = THETA_S_RANGE
+_T0_LO, _T0_HI = THETA_0_RANGE
+_DC_LO, _DC_HI = D_C_RANGE
+
+
+@kernel
+def _check_gaits(
+    ts: np.ndarray, t0: np.ndarray, dc: np.ndarray, om: np.ndarray, hz: np.ndarray,
+    max_step: np.ndarray, codes: np.ndarray, a0: np.ndarray, s: np.ndarray, pd: np.ndarray,
+    inc: np.ndarray, inc_ext: np.ndarray, k_slow: np.ndarray, k_fast: np.ndarray,
+) -> None:  # fmt: skip
+    """Each gait's result code (the first failing check, in the order theta_s, theta_0,
+    d_c, omega, leg speed; NaN fails its range) and its quantised fields (placeholders
+    0, 0, 0.5, 1.0 quantised where a range check failed, never NaN or a zero duty cycle)."""
+    for i in range(ts.shape[0]):
+        x_ts, x_t0, x_dc, x_om = ts[i], t0[i], dc[i], om[i]
+        if not _TS_LO <= x_ts <= _TS_HI:
+            code = _THETA_S_BAD
+        elif not _T0_LO <= x_t0 <= _T0_HI:
+            code = _THETA_0_BAD
+        elif not _DC_LO <= x_dc <= _DC_HI:
+            code = _D_C_BAD
+        elif not 0.0 < x_om <= OMEGA_MAX:
+            code = _OMEGA_BAD
+        else:
+            code = _ACCEPTED
+        if code != _ACCEPTED:
+            x_ts, x_t0, x_dc, x_om = 0.0, 0.0, 0.5, 1.0
+        q = quantize_gait(x_ts, x_t0, x_dc, x_om, hz[i])
+        if code == _ACCEPTED and not leg_speed_ok(q[1], q[2], q[3], q[4], np.int64(max_step[i])):
+            code = _TOO_FAST
+        codes[i] = code
+        a0[i], s[i], pd[i], inc[i], inc_ext[i], k_slow[i], k_fast[i] = q
+
+
 def check_gait_arrays(
     theta_s: ArrayLike,
     theta_0: ArrayLike,
@@ -356,39 +398,22 @@ def check_gait_arrays(
     tick_hz: ArrayLike,
     max_step_q24: ArrayLike,
 ) -> tuple[np.ndarray, GaitQ]:
-    """Validate and quantise gaits elementwise (any broadcastable shapes).
+    """Validate and quantise gaits elementwise (any broadcastable shapes), in one kernel.
 
     Returns (codes, GaitQ): codes is an int64 array of ResultCode values (the first failing
     check, in the order theta_s, theta_0, d_c, omega, leg speed); GaitQ holds the quantised
     gait where the code is ACCEPTED (placeholder values elsewhere). The leg-speed check is
     exact on the quantised gait, in both segments (fast and slow), against max_step_q24.
     """
-    ts, t0, dc, om, hz, ms = np.broadcast_arrays(
-        *[np.asarray(v, dtype=np.float64) for v in (theta_s, theta_0, d_c, omega)],
-        np.asarray(tick_hz, dtype=np.int64),
-        np.asarray(max_step_q24, dtype=np.int64),
-    )
-    codes = np.full(ts.shape, int(ResultCode.ACCEPTED), dtype=np.int64)
-    checks = (
-        (~((ts >= THETA_S_RANGE[0]) & (ts <= THETA_S_RANGE[1])), ResultCode.THETA_S_OUT_OF_RANGE),
-        (~((t0 >= THETA_0_RANGE[0]) & (t0 <= THETA_0_RANGE[1])), ResultCode.THETA_0_OUT_OF_RANGE),
-        (~((dc >= D_C_RANGE[0]) & (dc <= D_C_RANGE[1])), ResultCode.DUTY_OUT_OF_RANGE),
-        (~((om > 0.0) & (om <= OMEGA_MAX)), ResultCode.OMEGA_OUT_OF_RANGE),
-    )
-    for bad, code in reversed(checks):  # the first failing check wins
-        codes[bad] = int(code)
-    ok = codes == int(ResultCode.ACCEPTED)
-    # placeholders where rejected, so quantisation never sees NaN or a zero duty cycle
-    q = quantize_gaits(
-        np.where(ok, ts, 0.0),
-        np.where(ok, t0, 0.0),
-        np.where(ok, dc, 0.5),
-        np.where(ok, om, 1.0),
-        hz,
-    )
-    too_fast = ok & ~leg_speed_ok(q, ms)
-    codes[too_fast] = int(ResultCode.LEG_SPEED_TOO_HIGH)
-    return codes, q
+    shape, flat = flat_float64(theta_s, theta_0, d_c, omega, tick_hz, max_step_q24)
+    n = flat[0].shape
+    codes = np.empty(n, np.int64)
+    q = [np.empty(n, np.int64) for _ in GaitQ._fields]
+    ts, t0, dc, om, hz, max_step = flat
+    a0, s, pd, inc, inc_ext, k_slow, k_fast = q
+    _check_gaits(ts, t0, dc, om, hz, max_step.astype(np.int64), codes,
+                 a0, s, pd, inc, inc_ext, k_slow, k_fast)  # fmt: skip
+    return codes.reshape(shape), GaitQ(*(f.reshape(shape) for f in q))
 
 
 def _float_or_nan(v: object) -> float:
