@@ -148,9 +148,15 @@ class StagingMixin:
         """
         idx = self._robots(robots)
         sq = self._seqs(seq, idx.shape)
-        ts, t0, dc, om = (
-            np.broadcast_to(np.asarray(v), idx.shape) for v in (theta_s, theta_0, d_c, omega)
-        )
+        given = np.empty((len(idx), 4), np.float64)  # one row per entry: ts, t0, dc, omega
+        for col, v in enumerate((theta_s, theta_0, d_c, omega)):
+            try:
+                given[:, col] = v
+            except ValueError:
+                raise ValueError(
+                    f"gait fields must be numbers, one or one per robot (got {v!r})"
+                ) from None
+        ts, t0, dc, om = given.T
         codes, q = check_gait_arrays(ts, t0, dc, om, self.tick_hz, self._max_step[idx])
         # the state is the last check (docs/protocol.md): a gait that fails a range or the
         # leg-speed check is refused for that reason in any state
@@ -161,7 +167,7 @@ class StagingMixin:
         for f in GAITQ_FIELDS:
             self._st_q[f][lanes] = getattr(q, f)[ok]
         self._st_seq[lanes] = sq[ok]
-        values = np.stack([ts[ok], t0[ok], dc[ok], om[ok]], axis=-1).astype(np.float64)
+        values = given[ok]
         self.staged.raws[lanes] = gaits_to_protocol(values)
         slots = 1 - self._slot[lanes]
         self._gait_slots[lanes, slots] = values
