@@ -209,7 +209,12 @@ class ClientQueue:
         wire takes and the next cut would all but surely drop it. Its reader counts it lost
         instead of making it a Pending for that cut (under a flood, most of a client's
         frames: ~2 us of the reader's ~5 us a frame). Read without the lock: a stale answer
-        keeps a frame the cut then drops, or drops one the wire had just made room for."""
+        keeps a frame the cut then drops, or drops one the wire had just made room for.
+
+        The price: when a flood *ends* with the queue still at least half full, the client's
+        next frames above the cutoff are lost too, where without the rule they would have
+        gone after the queue's backlog (~70 ms of it at 1 Mbit/s). Only the flooding
+        client's own frames: each client has its own queue."""
         cutoff = self.cutoff
         return cutoff is not None and key > cutoff
 
@@ -295,7 +300,7 @@ class Wire:
                 self.credit -= bits
                 out.append((q, heapq.heappop(q.heap)))
                 q.sent += 1
-                if len(q.heap) < q.max_pending // 2:
+                if len(q.heap) < max(1, q.max_pending // 2):
                     q.cutoff = None  # the wire keeps up again: any frame may be kept
                 self.bits += bits
                 if not q.heap:

@@ -260,8 +260,8 @@ def _receive_from_client(self: Any) -> None:
         refused: list[str] = []
         read = reader.read()
         now = time.monotonic()
-        if now - last < READ_COALESCE_S and len(read) < READ_COALESCE_FRAMES:
-            time.sleep(READ_COALESCE_S)  # a stream in small pieces: let it gather (below)
+        # a stream in small pieces: after this read's frames are offered, let it gather
+        gather = now - last < READ_COALESCE_S and len(read) < READ_COALESCE_FRAMES
         last = now
         doomed = 0
         for opcode, payload in read:
@@ -295,6 +295,9 @@ def _receive_from_client(self: Any) -> None:
                 return
         if frames or doomed:
             wire.offer(queue, frames, doomed)
+        if gather:
+            time.sleep(READ_COALESCE_S)
+            last = time.monotonic()  # the next read follows at once: it gathers again if small
         if refused:  # one error event per read, not per frame: a junk flood is not echoed
             queue.rejected += len(refused)
             more = (
