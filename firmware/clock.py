@@ -158,10 +158,15 @@ def _quantize_all(
         )
 
 
-def flat_float64(*values: ArrayLike) -> tuple[tuple[int, ...], list[np.ndarray]]:
-    """``values`` broadcast together: their shape, and each as a flat float64 array."""
-    arrays = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in values))
-    return arrays[0].shape, [np.array(a).ravel() for a in arrays]  # owned, writeable copies
+def flat_arrays(
+    values: tuple[ArrayLike, ...], dtypes: tuple[type, ...]
+) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """``values``, each converted to its dtype, broadcast together: their shape, and each
+    as a flat array (owned and writeable, as a kernel's argument)."""
+    arrays = np.broadcast_arrays(
+        *(np.asarray(v, dtype=t) for v, t in zip(values, dtypes, strict=True))
+    )
+    return arrays[0].shape, [np.array(a).ravel() for a in arrays]
 
 
 def quantize_gaits(
@@ -173,7 +178,7 @@ def quantize_gaits(
     Inputs must already be range-checked (config.validate_gait does it). Runs at acceptance
     time, never in the tick.
     """
-    shape, flat = flat_float64(theta_s, theta_0, d_c, omega, tick_hz)
+    shape, flat = flat_arrays((theta_s, theta_0, d_c, omega, tick_hz), (np.float64,) * 5)
     out = [np.empty(flat[0].shape, np.int64) for _ in GaitQ._fields]
     _quantize_all(*flat, *out)
     return GaitQ(*(o.reshape(shape) for o in out))

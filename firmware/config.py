@@ -17,7 +17,7 @@ from typing import Any, TypeGuard
 import numpy as np
 from numpy.typing import ArrayLike
 
-from firmware.clock import N_LEGS, GaitQ, flat_float64, leg_speed_ok, quantize_gait
+from firmware.clock import N_LEGS, GaitQ, flat_arrays, leg_speed_ok, quantize_gait
 from firmware.fixedpoint import (
     ANGLE,
     ANGLE_ONE,
@@ -383,8 +383,8 @@ def _check_gaits(
             code = _ACCEPTED
         if code != _ACCEPTED:
             x_ts, x_t0, x_dc, x_om = 0.0, 0.0, 0.5, 1.0
-        q = quantize_gait(x_ts, x_t0, x_dc, x_om, hz[i])
-        if code == _ACCEPTED and not leg_speed_ok(q[1], q[2], q[3], q[4], np.int64(max_step[i])):
+        q = quantize_gait(x_ts, x_t0, x_dc, x_om, np.float64(hz[i]))
+        if code == _ACCEPTED and not leg_speed_ok(q[1], q[2], q[3], q[4], max_step[i]):
             code = _TOO_FAST
         codes[i] = code
         a0[i], s[i], pd[i], inc[i], inc_ext[i], k_slow[i], k_fast[i] = q
@@ -405,14 +405,15 @@ def check_gait_arrays(
     gait where the code is ACCEPTED (placeholder values elsewhere). The leg-speed check is
     exact on the quantised gait, in both segments (fast and slow), against max_step_q24.
     """
-    shape, flat = flat_float64(theta_s, theta_0, d_c, omega, tick_hz, max_step_q24)
+    shape, flat = flat_arrays(
+        (theta_s, theta_0, d_c, omega, tick_hz, max_step_q24), (np.float64,) * 4 + (np.int64,) * 2
+    )
     n = flat[0].shape
     codes = np.empty(n, np.int64)
     q = [np.empty(n, np.int64) for _ in GaitQ._fields]
     ts, t0, dc, om, hz, max_step = flat
     a0, s, pd, inc, inc_ext, k_slow, k_fast = q
-    _check_gaits(ts, t0, dc, om, hz, max_step.astype(np.int64), codes,
-                 a0, s, pd, inc, inc_ext, k_slow, k_fast)  # fmt: skip
+    _check_gaits(ts, t0, dc, om, hz, max_step, codes, a0, s, pd, inc, inc_ext, k_slow, k_fast)
     return codes.reshape(shape), GaitQ(*(f.reshape(shape) for f in q))
 
 
