@@ -24,19 +24,34 @@ _precompiling: list[subprocess.Popen[bytes]] = []
 
 def pytest_sessionstart(session: pytest.Session) -> None:
     """On a cold kernel cache, compile the kernels in two background processes while the
-    test workers start (tests/precompile_kernels.py); only in the controlling process, and
-    not with SANDBOT_NO_PRECOMPILE=1 (to compare)."""
-    if hasattr(session.config, "workerinput") or os.environ.get("SANDBOT_NO_PRECOMPILE") == "1":
+    test workers start (tests/precompile_kernels.py). Only for the whole suite (the README's
+    command: the testpaths, on several workers), in the controlling process, and not with
+    SANDBOT_NO_PRECOMPILE=1 (to compare): a run of a few tests would pay for compiles it
+    does not need, on the cores its real-time tests use."""
+    config = session.config
+    if (
+        hasattr(config, "workerinput")
+        or os.environ.get("SANDBOT_NO_PRECOMPILE") == "1"
+        or config.args_source != pytest.Config.ArgsSource.TESTPATHS
+        or config.getoption("numprocesses", None) in (None, 0)
+    ):
         return
     from firmware.core import firmware_tick_all
     from firmware.jit import is_cached
 
     if is_cached(firmware_tick_all):
         return
+    root = _PRECOMPILE.parents[1]
+    env = dict(
+        os.environ,
+        PYTHONPATH=os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")])),
+    )
     for side in ("firmware", "plant"):
         _precompiling.append(
             subprocess.Popen(
                 [sys.executable, str(_PRECOMPILE), side],
+                cwd=root,  # this checkout's code, installed or not
+                env=env,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
