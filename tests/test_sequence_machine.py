@@ -32,7 +32,9 @@ ACK_TYPE = hp.MSG_TYPE["CMD_ACK"]
 INFO_TYPE = hp.MSG_TYPE["BOARD_INFO"]
 QUERY_TYPE = hp.MSG_TYPE["BOARD_QUERY"]
 HEARTBEAT_TYPE = hp.MSG_TYPE["HOST_HEARTBEAT"]
-TIMEOUT_S = 0.1  # a lost frame costs one ack timeout
+# a lost frame costs one ack timeout; an ack later than this is retried (the bench runs in
+# real time: under the full suite its thread or the client's was seen >100 ms behind)
+TIMEOUT_S = 0.3
 
 
 class LossyBus(can.BusABC):
