@@ -46,7 +46,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from firmware.fixedpoint import (
     ANGLE,
@@ -144,44 +143,6 @@ def leg_speed_ok(
     slow_ok = inc * s_q24 <= max_step_q24 * pd_q32
     fast_ok = inc * (ANGLE_ONE - s_q24) <= max_step_q24 * (PHASE_ONE - pd_q32)
     return bool(slow_ok and fast_ok)
-
-
-@kernel
-def _quantize_all(
-    ts: np.ndarray, t0: np.ndarray, dc: np.ndarray, om: np.ndarray, hz: np.ndarray,
-    a0: np.ndarray, s: np.ndarray, pd: np.ndarray, inc: np.ndarray, inc_ext: np.ndarray,
-    k_slow: np.ndarray, k_fast: np.ndarray,
-) -> None:  # fmt: skip
-    for i in range(ts.shape[0]):
-        a0[i], s[i], pd[i], inc[i], inc_ext[i], k_slow[i], k_fast[i] = quantize_gait(
-            ts[i], t0[i], dc[i], om[i], hz[i]
-        )
-
-
-def flat_arrays(
-    values: tuple[ArrayLike, ...], dtypes: tuple[type, ...]
-) -> tuple[tuple[int, ...], list[np.ndarray]]:
-    """``values``, each converted to its dtype, broadcast together: their shape, and each
-    as a flat array (owned and writeable, as a kernel's argument)."""
-    arrays = np.broadcast_arrays(
-        *(np.asarray(v, dtype=t) for v, t in zip(values, dtypes, strict=True))
-    )
-    return arrays[0].shape, [np.array(a).ravel() for a in arrays]
-
-
-def quantize_gaits(
-    theta_s: ArrayLike, theta_0: ArrayLike, d_c: ArrayLike, omega: ArrayLike, tick_hz: ArrayLike
-) -> GaitQ:
-    """Quantise gaits (SI floats, any broadcastable shapes) for a tick rate [Hz]
-    (:func:`quantize_gait` for each).
-
-    Inputs must already be range-checked (config.validate_gait does it). Runs at acceptance
-    time, never in the tick.
-    """
-    shape, flat = flat_arrays((theta_s, theta_0, d_c, omega, tick_hz), (np.float64,) * 5)
-    out = [np.empty(flat[0].shape, np.int64) for _ in GaitQ._fields]
-    _quantize_all(*flat, *out)
-    return GaitQ(*(o.reshape(shape) for o in out))
 
 
 class ClockState(NamedTuple):

@@ -17,7 +17,7 @@ from typing import Any, TypeGuard
 import numpy as np
 from numpy.typing import ArrayLike
 
-from firmware.clock import N_LEGS, GaitQ, flat_arrays, leg_speed_ok, quantize_gait
+from firmware.clock import N_LEGS, GaitQ, leg_speed_ok, quantize_gait
 from firmware.fixedpoint import (
     ANGLE,
     ANGLE_ONE,
@@ -360,6 +360,17 @@ _T0_LO, _T0_HI = THETA_0_RANGE
 _DC_LO, _DC_HI = D_C_RANGE
 
 
+def _flat_arrays(
+    values: tuple[ArrayLike, ...], dtypes: tuple[type, ...]
+) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """``values``, each converted to its dtype, broadcast together: their shape, and each
+    as a flat array (owned and writeable, as a kernel's argument)."""
+    arrays = np.broadcast_arrays(
+        *(np.asarray(v, dtype=t) for v, t in zip(values, dtypes, strict=True))
+    )
+    return arrays[0].shape, [np.array(a).ravel() for a in arrays]
+
+
 @kernel
 def _check_gaits(
     ts: np.ndarray, t0: np.ndarray, dc: np.ndarray, om: np.ndarray, hz: np.ndarray,
@@ -405,7 +416,7 @@ def check_gait_arrays(
     gait where the code is ACCEPTED (placeholder values elsewhere). The leg-speed check is
     exact on the quantised gait, in both segments (fast and slow), against max_step_q24.
     """
-    shape, flat = flat_arrays(
+    shape, flat = _flat_arrays(
         (theta_s, theta_0, d_c, omega, tick_hz, max_step_q24), (np.float64,) * 4 + (np.int64,) * 2
     )
     n = flat[0].shape
@@ -415,6 +426,20 @@ def check_gait_arrays(
     a0, s, pd, inc, inc_ext, k_slow, k_fast = q
     _check_gaits(ts, t0, dc, om, hz, max_step, codes, a0, s, pd, inc, inc_ext, k_slow, k_fast)
     return codes.reshape(shape), GaitQ(*(f.reshape(shape) for f in q))
+
+
+def quantize_gaits(
+    theta_s: ArrayLike, theta_0: ArrayLike, d_c: ArrayLike, omega: ArrayLike, tick_hz: ArrayLike
+) -> GaitQ:
+    """Quantise gaits (SI, any broadcastable shapes; ``tick_hz`` integer) for a tick rate:
+    the acceptance's quantisation (:func:`check_gait_arrays`) without its verdict on the leg
+    speed. ValueError if a gait fails a range check (check it first: ``validate_gait``)."""
+    codes, q = check_gait_arrays(theta_s, theta_0, d_c, omega, tick_hz, 0)
+    out_of_range = (codes != _ACCEPTED) & (codes != _TOO_FAST)
+    if out_of_range.any():
+        first = ResultCode(int(codes[out_of_range].flat[0]))
+        raise ValueError(f"gait out of range ({first.name}): quantize range-checked gaits only")
+    return q
 
 
 def _float_or_nan(v: object) -> float:

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware.clock import BuehlerClock, quantize_gaits
+from firmware.clock import BuehlerClock
+from firmware.config import quantize_gaits
 from firmware.fixedpoint import ANGLE_ONE
 from host_tools.plant import body, ideal, model
 from host_tools.plant.body import interval_step

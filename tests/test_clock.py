@@ -16,12 +16,12 @@ from firmware.clock import (
     TRIPOD_B,
     BuehlerClock,
     GaitQ,
-    quantize_gaits,
 )
 from firmware.config import (
     PRESETS,
     FirmwareConfig,
     Gait,
+    quantize_gaits,
     validate_gait,
     validate_gait_protocol,
 )
