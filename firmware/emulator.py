@@ -43,6 +43,7 @@ from firmware.board.scheduler import LockstepScheduler, RealTimeScheduler, RunRe
 from firmware.canstack import TX_LAYOUT, CanStack
 from firmware.config import FirmwareConfig
 from firmware.core import Firmware
+from firmware.jit import BoundKernel
 
 Hook = Callable[["Emulator"], None]
 
@@ -121,6 +122,7 @@ class Emulator:
         #: largest number of ticks one kernel call may run (1: step tick by tick)
         self.max_chunk_ticks = MAX_CHUNK_TICKS
         self.kernel_calls = 0  # kernel calls made by step() (for the event-loop figures)
+        self._run_ticks = BoundKernel(T.run_ticks, self._kernel_args)
         self._closed = False
 
     # -- stepping -----------------------------------------------------------------------------
@@ -137,7 +139,7 @@ class Emulator:
             ran = self.plant.run_ticks(self, n_ticks)
         else:
             ticks = self.board.timer.ticks
-            ran = int(T.run_ticks(n_ticks, ticks, T.WHOLE_TICKS, *self._kernel_args()))
+            ran = int(self._run_ticks(n_ticks, ticks, T.WHOLE_TICKS))
         self.board.timer.advance(ran)
         return ran
 
@@ -145,12 +147,12 @@ class Emulator:
         """One tick through the same kernels, with the Python hooks in their places."""
         fw = self.firmware
         tick = self.board.timer.ticks
-        T.run_ticks(1, tick, T.TO_PLANT, *self._kernel_args())
+        self._run_ticks(1, tick, T.TO_PLANT)
         if self.plant is not None:
             self.plant.pre_step(self)
         for hook in self.pre_step_hooks:
             hook(self)
-        T.run_ticks(1, tick, T.FROM_PLANT, *self._kernel_args())  # what the hooks left
+        self._run_ticks(1, tick, T.FROM_PLANT)  # what the hooks left
         self.board.timer.advance()
         fw.sync_configs()
         self.bridge.transmit()

@@ -183,6 +183,52 @@ def inlined(fn: F) -> F:
     return _compiled_once_across_processes(numba.njit(inline="always", **_OPTIONS)(fn))
 
 
+class BoundKernel:
+    """A kernel called again and again from Python with the same trailing arguments (an
+    emulator's named state), straight to its machine code while those stay the same objects.
+
+    On every call numba's dispatcher works out the type of each argument to pick the machine
+    code. For the tick's named-state tuples (NamedTuples of arrays, ~190 arrays in all) that
+    takes ~40 us in Python, where a tick itself takes ~1 us: at one kernel call per real-time
+    tick it was a fifth of the emulator's CPU. ``state()`` returns the trailing arguments;
+    while it returns the same objects as on the last dispatched call, their types cannot
+    have changed, and the call goes to the entry point of the machine code the dispatcher
+    chose then (~2 us). When any of them was replaced (a test swaps ``board.consts`` for a
+    sagging supply), the call goes through the dispatcher again, which checks the types.
+
+    The leading arguments (``head``) are passed on each call and must keep the kinds they had
+    on the first call: Python ints stay ints, arrays keep their dtype, rank and layout.
+    """
+
+    __slots__ = ("_dispatcher", "_state", "_tail", "_entry")
+
+    def __init__(self, dispatcher: Callable[..., Any], state: Callable[[], tuple]) -> None:
+        self._dispatcher = dispatcher
+        self._state = state
+        self._tail: tuple = ()
+        self._entry: Callable[..., Any] | None = None
+
+    def __call__(self, *head: Any) -> Any:
+        tail = self._state()
+        entry = self._entry
+        if entry is not None and len(tail) == len(self._tail):
+            for now, then in zip(tail, self._tail, strict=True):
+                if now is not then:
+                    break
+            else:
+                return entry(*head, *tail)
+        args = head + tail
+        result = self._dispatcher(*args)
+        if JIT_DISABLED:  # a plain Python function: nothing to skip
+            self._entry = self._dispatcher
+        else:
+            typeof = self._dispatcher.typeof_pyval  # type: ignore[attr-defined]
+            sig = tuple(typeof(a) for a in args)
+            self._entry = self._dispatcher.overloads[sig].entry_point  # type: ignore[attr-defined]
+        self._tail = tail
+        return result
+
+
 def is_cached(dispatcher: Any) -> bool:
     """True if ``dispatcher`` (a kernel) has machine code in its on-disk cache already."""
     try:

@@ -37,7 +37,7 @@ from firmware.config import FirmwareConfig
 from firmware.core import FAULT, RUN, Firmware, FirmwareConsts, FirmwareState, firmware_tick
 from firmware.emulator import board_config_for
 from firmware.fixedpoint import ANGLE
-from firmware.jit import inlined, kernel
+from firmware.jit import BoundKernel, inlined, kernel
 from firmware.staging import Staged
 from host_tools.plant.body import (
     DEFAULT_OVERLAP_RULE,
@@ -83,6 +83,9 @@ def run_ticks_with_rig(
     tick0: int,
     now0_us: int,
     tick_us: int,
+    terrain: bool,
+    trace_angle: np.ndarray,
+    trace_pos: np.ndarray,
     f: FirmwareState,
     k: FirmwareConsts,
     s: Staged,
@@ -95,9 +98,6 @@ def run_ticks_with_rig(
     w: cantx.Wire,
     body: BodyState,
     bodyk: BodyConsts,
-    terrain: bool,
-    trace_angle: np.ndarray,
-    trace_pos: np.ndarray,
 ) -> int:
     """Up to ``n_ticks`` emulator ticks with the rig as the plant; returns the ticks run.
 
@@ -145,7 +145,11 @@ class TerrainRig:
         self._no_trace = (np.zeros((0, n, N_LEGS)), np.zeros((0, n)))
         if emulator.plant is not None:
             raise ValueError("the emulator already has a plant attached")
+        self._ticks_kernel = BoundKernel(run_ticks_with_rig, self._kernel_args)
         emulator.plant = self
+
+    def _kernel_args(self) -> tuple:
+        return (*self.emulator._kernel_args(), self.body.state, self.body.consts)
 
     # -- recording ------------------------------------------------------------------------------
     def record(self, on: bool = True) -> None:
@@ -167,17 +171,9 @@ class TerrainRig:
             trace = (np.zeros((n_ticks, n, N_LEGS)), np.zeros((n_ticks, n)))
         now0, tick_us = board.now_us, board.tick_us
         ran = int(
-            run_ticks_with_rig(  # type: ignore[call-arg]
-                n_ticks,
-                board.timer.ticks,
-                now0,
-                tick_us,
-                *emulator._kernel_args(),
-                self.body.state,
-                self.body.consts,
-                self.terrain,
-                *trace,
-            )  # fmt: skip
+            self._ticks_kernel(
+                n_ticks, board.timer.ticks, now0, tick_us, bool(self.terrain), *trace
+            )
         )
         if self.history is not None:
             for t in range(ran):

@@ -1,5 +1,6 @@
-"""The kernel decorator: one compiled version of a callee per argument type, and one compile
-of a kernel across processes that need it at the same time."""
+"""The kernel decorator: one compiled version of a callee per argument type, one compile of
+a kernel across processes that need it at the same time, and bound calls that skip the
+dispatcher's typing only while their state objects stay the same."""
 
 from __future__ import annotations
 
@@ -10,12 +11,14 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numba
+import numpy as np
 import pytest
 from numba.core import types
 
-from firmware.jit import JIT_DISABLED, _one_version_per_type
+from firmware.jit import JIT_DISABLED, BoundKernel, _one_version_per_type
 
 pytestmark = pytest.mark.skipif(JIT_DISABLED, reason="NUMBA_DISABLE_JIT: nothing is compiled")
 
@@ -138,3 +141,31 @@ def test_the_compile_lock_never_waits_on_itself_and_gives_up_on_a_stuck_holder(
         assert entered.is_set()  # gave up waiting, went on without the lock
     finally:
         os.close(stuck)
+
+
+class _Pair(NamedTuple):
+    scale: np.ndarray
+    offset: np.ndarray
+
+
+@numba.njit(nogil=True)
+def _affine(i: int, p: _Pair) -> float:
+    return p.scale.ravel()[i] * 10 + p.offset.ravel()[i]
+
+
+def test_a_bound_kernel_follows_state_that_was_replaced_with_other_types() -> None:
+    """The same results as calling the kernel, also after the state object is swapped for
+    one whose arrays have another dtype and rank (which the machine code chosen for the
+    first state would misread): the swap sends the call through the dispatcher again."""
+    box = [_Pair(np.array([1.5, 2.5]), np.array([0.25, 0.5]))]
+    bound = BoundKernel(_affine, lambda: (box[0],))
+    assert [bound(i) for i in (0, 1, 1)] == [15.25, 25.5, 25.5]
+    box[0] = _Pair(
+        np.array([[3, 4], [5, 6]], dtype=np.int32), np.array([[1, 2], [3, 4]], dtype=np.int32)
+    )
+    assert (
+        [bound(i) for i in range(4)] == [_affine(i, box[0]) for i in range(4)] == [31, 42, 53, 64]
+    )
+    box[0] = box[0]._replace(offset=np.array([[7, 7], [7, 7]], dtype=np.int32))  # fields only
+    assert bound(3) == 67
+    assert len(_affine.overloads) == 2
