@@ -7,7 +7,7 @@ Clones this repository's ``--before`` and ``--after`` revisions (default: ``HEAD
 times each, and runs the README's test command in each (``python -m pytest -q``: cold numba
 cache, as CI sees it). Printed per run: the revision, a reference figure of this machine's
 speed at that moment (CPU seconds of a fixed pure-Python loop), the pytest time and its
-summary line.
+summary line, and under it the tests that failed, if any.
 
 Why alternate, and why the reference: on the project's shared 2-core machine the same loop
 took 0.69 to 1.22 s of CPU within one hour, and the same suite 96 to 141 s with it; only
@@ -40,7 +40,8 @@ def reference_s() -> float:
 
 
 def suite(rev: str) -> tuple[float, str]:
-    """(wall seconds, pytest's summary line) of the suite on a fresh clone of ``rev``."""
+    """(wall seconds, pytest's summary line and a line per failed test) of the suite on a
+    fresh clone of ``rev``."""
     with tempfile.TemporaryDirectory(prefix="sandbot-suite-") as tmp:
         clone = Path(tmp) / "clone"
         subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
@@ -52,8 +53,11 @@ def suite(rev: str) -> tuple[float, str]:
             cwd=clone, env=env, capture_output=True, text=True,
         )  # fmt: skip
         wall = time.perf_counter() - t0
-    lines = [ln for ln in proc.stdout.splitlines() if re.search(r"\d+ (passed|failed)", ln)]
-    return wall, lines[-1] if lines else f"exit {proc.returncode}: no summary"
+    out = proc.stdout.splitlines()
+    lines = [ln for ln in out if re.search(r"\d+ (passed|failed)", ln)]
+    failed = [ln.split(" - ")[0] for ln in out if ln.startswith(("FAILED ", "ERROR "))]
+    summary = lines[-1] if lines else f"exit {proc.returncode}: no summary"
+    return wall, "\n".join([summary, *(f"{'':33s}{f}" for f in failed)])
 
 
 def main() -> None:
