@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
@@ -49,6 +50,38 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: True when NUMBA_DISABLE_JIT is set: kernels run as plain Python.
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+
+
+def _numpy_support_without_scipy() -> None:
+    """Load numba's numpy function library without importing scipy.linalg (0.27 s of CPU in
+    every process that loads a kernel, ~1/3 of its start: each ``sandbot`` command, each
+    emulator, each test worker).
+
+    When numba first loads or compiles a kernel it imports ``numba.np.arraymath``, which
+    imports ``scipy.linalg`` only to learn whether a BLAS is there for the inner product of
+    ``np.correlate``/``np.convolve``/``np.cov`` in kernels (our kernels use none of them;
+    without it numba uses a plain loop for them). ``np.dot`` and ``np.linalg`` in kernels
+    are not affected: they look for the BLAS themselves, when compiled.
+    """
+    try:
+        import numba.np.linalg as linalg
+    except ImportError:  # another numba layout: leave it to numba
+        return
+    look_for_blas = getattr(linalg, "ensure_blas", None)
+    if look_for_blas is None or "numba.np.arraymath" in sys.modules:
+        return
+
+    def not_looked_for() -> None:
+        raise ImportError("BLAS not looked for (firmware.jit)")
+
+    linalg.ensure_blas = not_looked_for
+    try:
+        import numba.np.arraymath  # noqa: F401  (binds the stand-in at its import)
+    finally:
+        linalg.ensure_blas = look_for_blas
+
+
+_numpy_support_without_scipy()
 
 
 _OPTIONS: dict[str, Any] = {

@@ -169,3 +169,33 @@ def test_a_bound_kernel_follows_state_that_was_replaced_with_other_types() -> No
     box[0] = box[0]._replace(offset=np.array([[7, 7], [7, 7]], dtype=np.int32))  # fields only
     assert bound(3) == 67
     assert len(_affine.overloads) == 2
+
+
+def test_loading_kernels_does_not_import_scipy_and_np_dot_still_compiles() -> None:
+    """numba's numpy library would import scipy.linalg (0.27 s per process) to look for a
+    BLAS; the firmware's kernels need none, and a kernel that does use ``np.dot`` gets it."""
+    code = textwrap.dedent(
+        """
+        import sys
+        import numba
+        import numpy as np
+        from firmware.emulator import Emulator
+
+        with Emulator(channel="scipy-check") as emu:
+            emu.step(3)
+        print("scipy.linalg" in sys.modules)
+
+        @numba.njit
+        def dot(a, b):
+            return np.dot(a, b)
+
+        print(dot(np.arange(3.0), np.arange(3.0)))
+        """
+    )
+    repo = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=repo,
+        env={**os.environ, "PYTHONPATH": str(repo)},
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "5.0"]
