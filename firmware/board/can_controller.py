@@ -271,6 +271,8 @@ class BusSegment:
         """Take the frames sent since the last drain: (tick, frame) in bus order."""
         w = self.wire
         n = int(w.n[0])
+        if n == 0:  # most ticks: no numpy work for nothing
+            return []
         # whole columns at once: numpy scalar indexing per frame cost ~4 us a frame
         width = w.data.shape[1]
         data = w.data[:n].astype(np.uint8).tobytes()
