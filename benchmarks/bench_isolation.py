@@ -2,13 +2,20 @@
 
     python benchmarks/bench_isolation.py [--seconds 20] [--rt-priority N]
 
-Two conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://127.0.0.1:0/
+Four conditions, each a fresh ``sandbot emulate --interface virtual --serve ws://127.0.0.1:0/
 --json --duration S`` (real time, one node) in a child process:
 
 * ``quiet``: nobody joins;
 * ``abusive``: a client that connects and never reads (the server must drop it, not buffer
   for it), and a client flooding random standard frames as fast as it can (ids 0x100..0x7FF:
-  other nodes' and unassigned types, what a fuzzer sends).
+  other nodes' and unassigned types, what a fuzzer sends), through python-can-remote's
+  client: that flooder alone takes ~85 % of a core;
+* ``raw flood``: the client that never reads, and one writing the same kind of frames as
+  pre-built websocket messages, 4096 per ``sendall`` as fast as the server takes them (the
+  flood costs the flooder little CPU; the server reads every frame);
+* ``burners``: nobody joins, but two CPU-bound processes (one busy all the time, one 60 %
+  of it) take about the CPU the abusive condition's flooder and server take: the lateness
+  the machine's load alone gives, without any client.
 
 The emulator's end report gives the tick lateness p50 / p99 / max and resyncs (and, second
 by second, each second's p99 and max, printed as lowest / median / highest), the frames
@@ -44,7 +51,56 @@ def _emulate(seconds: float, extra: list[str]) -> subprocess.Popen[str]:
                             env=env, cwd=REPO)  # fmt: skip
 
 
-def run(seconds: float, abusive: bool, extra: list[str] | None = None) -> dict[str, Any]:
+#: each burner: busy this fraction of every 10 ms
+BURNER = "import sys, time\nd = float(sys.argv[1])\nwhile True:\n    t = time.perf_counter()\n    while time.perf_counter() - t < d * 0.01: pass\n    time.sleep((1 - d) * 0.01)\n"
+
+
+def _raw_flooder(url: str, stop: threading.Event, sent: list[int]) -> threading.Thread:
+    """A hand-written client writing 4096 pre-built CAN frames per sendall until ``stop``
+    (and reading what the server sends it)."""
+    from can_remote.protocol import BINARY_MSG_STRUCT
+
+    from host_tools.ws_frames import client_handshake, encode_frame
+
+    sock = client_handshake(url)
+    mask = b"\x5a\xa5\x0f\xf0"
+    request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
+    sock.sendall(encode_frame(0x1, request, mask=mask))
+    sock.recv(4096)  # the bus response
+    rng = random.Random(2)
+    frames = []
+    for _ in range(4096):
+        data = rng.randbytes(rng.randrange(9))
+        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, rng.randrange(0x100, 0x800), len(data), 0)
+        frames.append(encode_frame(0x2, payload + data, mask=mask))
+    block = b"".join(frames)
+
+    def drain() -> None:  # read what the server sends, so it keeps this client
+        try:
+            while sock.recv(1 << 16):
+                pass
+        except OSError:
+            pass
+
+    def flood() -> None:
+        threading.Thread(target=drain, daemon=True).start()
+        try:
+            while not stop.is_set():
+                sock.sendall(block)
+                sent[0] += len(frames)
+        except OSError:
+            pass  # dropped by the server
+        finally:
+            sock.close()
+
+    return threading.Thread(target=flood, daemon=True)
+
+
+def run(
+    seconds: float, abusive: bool, extra: list[str] | None = None, kind: str = "remote"
+) -> dict[str, Any]:
+    """One emulator run; ``kind`` of abuse: ``remote`` (python-can-remote flooder), ``raw``
+    (pre-built websocket frames) or ``burners`` (CPU load, no client)."""
     from host_tools.transports import open_bus
 
     proc = _emulate(seconds, extra or [])
@@ -55,7 +111,14 @@ def run(seconds: float, abusive: bool, extra: list[str] | None = None) -> dict[s
     sent = [0]
     buses: list[can.BusABC] = []
     threads: list[threading.Thread] = []
-    if abusive:
+    burners: list[subprocess.Popen[bytes]] = []
+    if abusive and kind == "burners":
+        burners = [subprocess.Popen([sys.executable, "-c", BURNER, d]) for d in ("1.0", "0.6")]
+    elif abusive and kind == "raw":
+        stuck = open_bus("remote", url, timeout=5)  # never reads
+        buses.append(stuck)
+        threads.append(_raw_flooder(url, stop, sent))
+    elif abusive:
         stuck = open_bus("remote", url, timeout=5)  # never reads
         buses.append(stuck)
         flood = open_bus("remote", url, timeout=5)
@@ -79,7 +142,12 @@ def run(seconds: float, abusive: bool, extra: list[str] | None = None) -> dict[s
     t0 = time.perf_counter()
     for t in threads:
         t.start()
-    out, err = proc.communicate(timeout=seconds + 60)
+    try:
+        out, err = proc.communicate(timeout=seconds + 60)
+    finally:
+        for burner in burners:
+            burner.kill()
+            burner.wait()
     stop.set()
     wall = time.perf_counter() - t0
     for t in threads:
@@ -103,8 +171,12 @@ def main() -> None:
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
           f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s}")  # fmt: skip
     per_second = []
-    for name, abusive in (("quiet", False), ("abusive", True)):
-        r = run(a.seconds, abusive, extra)
+    conditions = (
+        ("quiet", False, "remote"), ("abusive", True, "remote"), ("raw flood", True, "raw"),
+        ("burners", True, "burners"),
+    )  # fmt: skip
+    for name, abusive, kind in conditions:
+        r = run(a.seconds, abusive, extra, kind)
         per_second.append((name, r["lateness_per_s"]))
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
               f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
