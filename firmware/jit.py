@@ -233,32 +233,33 @@ class BoundKernel:
     on the first call: Python ints stay ints, arrays keep their dtype, rank and layout.
     """
 
-    __slots__ = ("_dispatcher", "_state", "_tail", "_entry")
+    __slots__ = ("_dispatcher", "_state", "_bound")
 
     def __init__(self, dispatcher: Callable[..., Any], state: Callable[[], tuple]) -> None:
         self._dispatcher = dispatcher
         self._state = state
-        self._tail: tuple = ()
-        self._entry: Callable[..., Any] | None = None
+        #: (entry point, the state it was chosen for): one attribute, replaced whole, so a
+        #: thread never pairs one call's entry point with another call's state
+        self._bound: tuple[Callable[..., Any], tuple] | None = None
 
     def __call__(self, *head: Any) -> Any:
         tail = self._state()
-        entry = self._entry
-        if entry is not None and len(tail) == len(self._tail):
-            for now, then in zip(tail, self._tail, strict=True):
+        bound = self._bound
+        if bound is not None and len(tail) == len(bound[1]):
+            for now, then in zip(tail, bound[1], strict=True):
                 if now is not then:
                     break
             else:
-                return entry(*head, *tail)
+                return bound[0](*head, *tail)
         args = head + tail
         result = self._dispatcher(*args)
         if JIT_DISABLED:  # a plain Python function: nothing to skip
-            self._entry = self._dispatcher
+            self._bound = (self._dispatcher, tail)
         else:
             typeof = self._dispatcher.typeof_pyval  # type: ignore[attr-defined]
             sig = tuple(typeof(a) for a in args)
-            self._entry = self._dispatcher.overloads[sig].entry_point  # type: ignore[attr-defined]
-        self._tail = tail
+            entry = self._dispatcher.overloads[sig].entry_point  # type: ignore[attr-defined]
+            self._bound = (entry, tail)
         return result
 
 
