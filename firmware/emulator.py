@@ -28,6 +28,7 @@ The tick period is the firmware configuration's at construction.
 from __future__ import annotations
 
 import dataclasses
+import operator
 import threading
 from collections.abc import Callable, Sequence
 from typing import Protocol
@@ -163,6 +164,7 @@ class Emulator:
         """Run ``n_ticks`` control ticks back-to-back (event-driven: see the module doc)."""
         if self._closed:
             raise RuntimeError("emulator is closed")
+        n_ticks = operator.index(n_ticks)  # an int (a float raises TypeError)
         done = 0
         while done < n_ticks:
             more = self.bridge.receive()

@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 import numba
+import numpy as np
 from numba.core import sigutils, types
 from numba.core.compiler_lock import global_compiler_lock
 
@@ -59,8 +60,8 @@ def _numpy_support_without_scipy() -> None:
 
     When numba first loads or compiles a kernel it imports ``numba.np.arraymath``, which
     imports ``scipy.linalg`` only to learn whether a BLAS is there for the inner product of
-    ``np.correlate``/``np.convolve``/``np.cov`` in kernels (our kernels use none of them;
-    without it numba uses a plain loop for them). ``np.dot`` and ``np.linalg`` in kernels
+    ``np.correlate``/``np.convolve`` in kernels (our kernels use neither; without it numba
+    uses a plain loop for them, whose float sums may differ in the last bits). ``np.dot`` and ``np.linalg`` in kernels
     are not affected: they look for the BLAS themselves, when compiled.
     """
     try:
@@ -229,8 +230,11 @@ class BoundKernel:
     chose then (~2 us). When any of them was replaced (a test swaps ``board.consts`` for a
     sagging supply), the call goes through the dispatcher again, which checks the types.
 
-    The leading arguments (``head``) are passed on each call and must keep the kinds they had
-    on the first call: Python ints stay ints, arrays keep their dtype, rank and layout.
+    The leading arguments (``head``) are passed on each call. The machine code converts them
+    without checking (a float where an int was is truncated, an array of another rank is
+    misread), so the call also goes through the dispatcher whenever their kinds differ
+    from the last dispatched call's: the type of each, and for an array its dtype, rank,
+    C order and writeability (:func:`_kinds`, ~1 us).
     """
 
     __slots__ = ("_dispatcher", "_state", "_bound")
@@ -238,14 +242,14 @@ class BoundKernel:
     def __init__(self, dispatcher: Callable[..., Any], state: Callable[[], tuple]) -> None:
         self._dispatcher = dispatcher
         self._state = state
-        #: (entry point, the state it was chosen for): one attribute, replaced whole, so a
-        #: thread never pairs one call's entry point with another call's state
-        self._bound: tuple[Callable[..., Any], tuple] | None = None
+        #: (entry point, the state it was chosen for, the heads' kinds then): one attribute,
+        #: replaced whole, so a thread never pairs one call's entry point with another's state
+        self._bound: tuple[Callable[..., Any], tuple, tuple] | None = None
 
     def __call__(self, *head: Any) -> Any:
         tail = self._state()
         bound = self._bound
-        if bound is not None and len(tail) == len(bound[1]):
+        if bound is not None and len(tail) == len(bound[1]) and _kinds(head) == bound[2]:
             for now, then in zip(tail, bound[1], strict=True):
                 if now is not then:
                     break
@@ -254,13 +258,24 @@ class BoundKernel:
         args = head + tail
         result = self._dispatcher(*args)
         if JIT_DISABLED:  # a plain Python function: nothing to skip
-            self._bound = (self._dispatcher, tail)
+            self._bound = (self._dispatcher, tail, _kinds(head))
         else:
             typeof = self._dispatcher.typeof_pyval  # type: ignore[attr-defined]
             sig = tuple(typeof(a) for a in args)
             entry = self._dispatcher.overloads[sig].entry_point  # type: ignore[attr-defined]
-            self._bound = (entry, tail)
+            self._bound = (entry, tail, _kinds(head))
         return result
+
+
+def _kinds(head: tuple) -> tuple:
+    """What the machine code chosen for ``head`` assumes of it: each argument's type, and
+    for an array its dtype, rank, C order and writeability."""
+    return tuple(
+        (h.dtype, h.ndim, h.flags.c_contiguous, h.flags.writeable)
+        if isinstance(h, np.ndarray)
+        else type(h)
+        for h in head
+    )
 
 
 def is_cached(dispatcher: Any) -> bool:

@@ -199,3 +199,32 @@ def test_loading_kernels_does_not_import_scipy_and_np_dot_still_compiles() -> No
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "5.0"]
+
+
+@numba.njit(nogil=True)
+def _head_sum(x: np.ndarray, p: _Pair) -> float:
+    return x.sum() + p.offset.ravel()[0]
+
+
+def test_a_bound_kernel_redispatches_when_a_leading_argument_changes_kind() -> None:
+    """The machine code converts its arguments unchecked: a head of another rank, layout or
+    type goes through the dispatcher again instead of being misread or truncated."""
+    state = (_Pair(np.zeros(1), np.array([0.5])),)
+    bound = BoundKernel(_head_sum, lambda: state)
+    assert bound(np.arange(3.0)) == 3.5
+    assert bound(np.ones((2, 3))) == 6.5  # rank 2: not read as the rank-1 array it was
+    assert bound(np.arange(6.0)[::2]) == 6.5  # 0 + 2 + 4, strided
+    affine = BoundKernel(_affine, lambda: (_Pair(np.array([1.5, 2.5]), np.zeros(2)),))
+    assert affine(1) == 25.0
+    with pytest.raises(numba.core.errors.TypingError):
+        affine(1.5)  # a float index: refused, as a plain call refuses it, not truncated to 1
+
+
+def test_stepping_a_fractional_number_of_ticks_is_refused() -> None:
+    from firmware.emulator import Emulator
+
+    with Emulator(channel="fractional-step") as emu:
+        emu.step(2)
+        with pytest.raises(TypeError):
+            emu.step(2.5)  # type: ignore[arg-type]
+        assert emu.board.timer.ticks == 2
