@@ -14,14 +14,16 @@ Four conditions, each a fresh ``sandbot emulate --interface virtual --serve ws:/
   pre-built websocket messages, 4096 per ``sendall`` as fast as the server takes them (the
   flood costs the flooder little CPU; the server reads every frame);
 * ``burners``: nobody joins, but two CPU-bound processes (one busy all the time, one 60 %
-  of it) take about the CPU the abusive condition's flooder and server take: the lateness
-  the machine's load alone gives, without any client.
+  of it) take about the CPU the abusive condition's flooder and server take (compare the
+  ``others s`` column): the lateness the machine's load alone gives, without any client.
 
 The emulator's end report gives the tick lateness p50 / p99 / max and resyncs (and, second
 by second, each second's p99 and max, printed as lowest / median / highest), the frames
 that reached the emulator (received) and, where the server reports it, the flood's frames
 the server's wire lost (more than the bit rate carries) and the CPU time the emulator's own
-process used (cpu s: the tick's work, apart from waiting for a CPU); the server's stderr says whether it
+process used (cpu s: the tick's work, apart from waiting for a CPU) and the CPU time of
+everything else the condition ran (others s: the flooder's threads in this process, the
+burners, the server's process, and the emulator's start-up); the server's stderr says whether it
 dropped the client that stopped reading; the flood's rate is printed. On a shared 2-core machine the figures depend on what else runs.
 """
 
@@ -31,6 +33,7 @@ import argparse
 import json
 import os
 import random
+import resource
 import subprocess
 import sys
 import threading
@@ -55,14 +58,18 @@ def _emulate(seconds: float, extra: list[str]) -> subprocess.Popen[str]:
 BURNER = "import sys, time\nd = float(sys.argv[1])\nwhile True:\n    t = time.perf_counter()\n    while time.perf_counter() - t < d * 0.01: pass\n    time.sleep((1 - d) * 0.01)\n"
 
 
-def _raw_flooder(url: str, stop: threading.Event, sent: list[int]) -> threading.Thread:
+def _raw_flooder(
+    url: str, stop: threading.Event, sent: list[int], ended: list[tuple[float, str]]
+) -> threading.Thread:
     """A hand-written client writing 4096 pre-built CAN frames per sendall until ``stop``
-    (and reading what the server sends it)."""
+    (and reading what the server sends it); why it stopped early, if it did, goes in
+    ``ended``."""
     from can_remote.protocol import BINARY_MSG_STRUCT
 
     from host_tools.ws_frames import client_handshake, encode_frame
 
     sock = client_handshake(url)
+    sock.settimeout(None)  # a sendall the server is slow to take waits, it does not end the flood
     mask = b"\x5a\xa5\x0f\xf0"
     request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
     sock.sendall(encode_frame(0x1, request, mask=mask))
@@ -88,12 +95,22 @@ def _raw_flooder(url: str, stop: threading.Event, sent: list[int]) -> threading.
             while not stop.is_set():
                 sock.sendall(block)
                 sent[0] += len(frames)
-        except OSError:
-            pass  # dropped by the server
+        except OSError as exc:  # dropped by the server, or the emulator ended
+            if not stop.is_set():
+                ended.append((time.perf_counter(), f"raw flood ended early: {exc!r}"))
         finally:
             sock.close()
 
     return threading.Thread(target=flood, daemon=True)
+
+
+def _cpu() -> tuple[float, float]:
+    """(this process's CPU time, its waited-for children's) [s]."""
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
 
 
 def run(
@@ -109,6 +126,7 @@ def run(
     url = ready["serve"]
     stop = threading.Event()
     sent = [0]
+    ended: list[tuple[float, str]] = []  # (when, why) a flood stopped before ``stop``
     buses: list[can.BusABC] = []
     threads: list[threading.Thread] = []
     burners: list[subprocess.Popen[bytes]] = []
@@ -117,7 +135,7 @@ def run(
     elif abusive and kind == "raw":
         stuck = open_bus("remote", url, timeout=5)  # never reads
         buses.append(stuck)
-        threads.append(_raw_flooder(url, stop, sent))
+        threads.append(_raw_flooder(url, stop, sent, ended))
     elif abusive:
         stuck = open_bus("remote", url, timeout=5)  # never reads
         buses.append(stuck)
@@ -134,27 +152,39 @@ def run(
                 )
                 try:
                     flood.send(msg)
-                except can.CanError:
+                except can.CanError as exc:
+                    if not stop.is_set():
+                        ended.append((time.perf_counter(), f"flood ended early: {exc!r}"))
                     return
                 sent[0] += 1
 
         threads.append(threading.Thread(target=flooder, daemon=True))
     t0 = time.perf_counter()
+    own0, kids0 = _cpu()
     for t in threads:
         t.start()
     try:
         out, err = proc.communicate(timeout=seconds + 60)
     finally:
-        for burner in burners:
-            burner.kill()
-            burner.wait()
-    stop.set()
+        stop.set()
+        children: list[subprocess.Popen[Any]] = [*burners, proc]
+        for child in children:
+            if child.poll() is None:
+                child.kill()
+            child.wait()
     wall = time.perf_counter() - t0
+    own1, kids1 = _cpu()
     for t in threads:
         t.join(5)
     for b in buses:
         b.shutdown()
     end = json.loads(out.strip().splitlines()[-1])
+    # everything's CPU but the emulator's own: this process (the flooder's threads), the
+    # burners, the emulator's process and its server's (waited for), minus the emulator's
+    # own run; the emulator's start-up (~1 s) is in it too
+    end["others_cpu_s"] = round(own1 - own0 + kids1 - kids0 - end.get("cpu_s", 0.0), 2)
+    # a flood that ends as the emulator does (its server closes) ended on time
+    end["ended_early"] = [why for when, why in ended if when < t0 + seconds - 0.5]
     end["flood_frames_per_s"] = round(sent[0] / wall) if abusive else 0
     end["server_dropped_clients"] = err.count("dropped a client that stopped reading")
     end["server_lost_frames"] = end.get("served", {}).get("frames_lost", 0)
@@ -169,7 +199,8 @@ def main() -> None:
     a = ap.parse_args()
     extra = [] if a.rt_priority is None else ["--rt-priority", str(a.rt_priority)]
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
-          f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s}")  # fmt: skip
+          f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s} "
+          f"{'others s':>8s}")  # fmt: skip
     per_second = []
     conditions = (
         ("quiet", False, "remote"), ("abusive", True, "remote"), ("raw flood", True, "raw"),
@@ -181,7 +212,10 @@ def main() -> None:
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
               f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
               f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "
-              f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f}")  # fmt: skip
+              f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f} "
+              f"{r['others_cpu_s']:8.2f}")  # fmt: skip
+        for why in r["ended_early"]:
+            print(f"{'':10s} {why}")
     print("second by second (the emulator's lateness_per_s): lowest / median / highest")
     for name, per_s in per_second:
         for key in ("p99_us", "max_us"):
