@@ -135,19 +135,6 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     return (cores or 1) + 1
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests marked ``slow`` or ``long`` first, the rest in their order (a stable sort).
-
-    pytest-xdist hands tests to the workers in this order. In file order the cold mypy run
-    (test_typecheck.py, ~11 s on a fresh clone) started 85 s into a 96 s session, and one
-    worker ran it while the other two had finished: longest first, the others' short tests
-    fill in around the long ones instead.
-    """
-    items.sort(
-        key=lambda item: not (item.get_closest_marker("slow") or item.get_closest_marker("long"))
-    )
-
-
 def pytest_configure(config: pytest.Config) -> None:
     # the package's own pytest plugin (host_tools.testing): loaded by its pytest11 entry point
     # once installed; registered here under the same name when it is not (a plain checkout)

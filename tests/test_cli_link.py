@@ -19,8 +19,6 @@ from firmware.states import Fault
 from host_tools.client import SandbotClient
 from host_tools.transports import open_bus
 
-pytestmark = pytest.mark.long  # an emulator process and a CLI child per test: started first
-
 #: [s] bound on a child given --timeout 1: the timeout plus time to start Python and import on
 #: a loaded shared machine; what is tested is that it ends at all, not how fast
 BOUND_S = 1 + 10

@@ -21,8 +21,6 @@ import pytest
 
 from host_tools.testing import SandbotBench
 
-pytestmark = pytest.mark.long  # builds and installs a wheel: started first
-
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "firmware", "host_tools")
 

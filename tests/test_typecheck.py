@@ -12,10 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-pytestmark = pytest.mark.long  # a cold run (a fresh clone) takes ~11 s: started first
-
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
