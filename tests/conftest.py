@@ -135,6 +135,17 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     return (cores or 1) + 1
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests marked ``first`` go to the front, the rest keep their order (a stable sort).
+
+    In file order the cold mypy run (test_typecheck.py, ~11 s on a fresh clone) started 85 s
+    into a 96 s session, with the other two workers done ~10 s before: at the front it
+    runs while they work. (Moving all slow tests to the front was worse: pytest-xdist hands
+    its first batch out in chunks, and they piled up on one worker.)
+    """
+    items.sort(key=lambda item: item.get_closest_marker("first") is None)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     # the package's own pytest plugin (host_tools.testing): loaded by its pytest11 entry point
     # once installed; registered here under the same name when it is not (a plain checkout)

@@ -21,6 +21,8 @@ import pytest
 
 from host_tools.testing import SandbotBench
 
+pytestmark = pytest.mark.first  # builds and installs a wheel
+
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "firmware", "host_tools")
 

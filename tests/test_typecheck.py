@@ -12,6 +12,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.first  # a cold run (a fresh clone) takes ~11 s
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
