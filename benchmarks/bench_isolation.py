@@ -64,22 +64,15 @@ def _raw_flooder(
     """A hand-written client writing 4096 pre-built CAN frames per sendall until ``stop``
     (and reading what the server sends it); why it stopped early, if it did, goes in
     ``ended``."""
-    from can_remote.protocol import BINARY_MSG_STRUCT
+    from host_tools.testing import RawClient
 
-    from host_tools.ws_frames import client_handshake, encode_frame
-
-    sock = client_handshake(url)
+    sock = RawClient(url).sock
     sock.settimeout(None)  # a sendall the server is slow to take waits, it does not end the flood
-    mask = b"\x5a\xa5\x0f\xf0"
-    request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
-    sock.sendall(encode_frame(0x1, request, mask=mask))
-    sock.recv(4096)  # the bus response
     rng = random.Random(2)
-    frames = []
-    for _ in range(4096):
-        data = rng.randbytes(rng.randrange(9))
-        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, rng.randrange(0x100, 0x800), len(data), 0)
-        frames.append(encode_frame(0x2, payload + data, mask=mask))
+    frames = [
+        RawClient.can_frame(rng.randrange(0x100, 0x800), rng.randbytes(rng.randrange(9)))
+        for _ in range(4096)
+    ]
     block = b"".join(frames)
 
     def drain() -> None:  # read what the server sends, so it keeps this client

@@ -16,33 +16,23 @@ Prints, asserts nothing; on a shared machine the figures depend on what else run
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import socket
 import threading
 import time
 
-from can_remote.protocol import BINARY_MSG_STRUCT, RemoteProtocolBase
+from can_remote.protocol import RemoteProtocolBase
 from can_remote.websocket import WebSocket
 
 import host_tools.remote_server  # noqa: F401  (the server's patches, as it runs)
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import ServerProcess
-from host_tools.ws_frames import OPCODE_MASK, FrameReader, client_handshake, encode_frame
-
-MASK = b"\x5a\xa5\x0f\xf0"
-
-
-def ws_frame(opcode: int, payload: bytes) -> bytes:
-    return encode_frame(opcode & OPCODE_MASK, payload, mask=MASK)
-
-
-def can_frame(arb_id: int, data: bytes) -> bytes:
-    return ws_frame(0x82, b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, len(data), 0) + data)
+from host_tools.testing import RawClient
+from host_tools.ws_frames import FrameReader
 
 
 def flood_blob(n: int) -> bytes:
-    return b"".join(can_frame(0x100 + (i % 0x700), bytes(i % 9)) for i in range(n))
+    return b"".join(RawClient.can_frame(0x100 + (i % 0x700), bytes(i % 9)) for i in range(n))
 
 
 def readers(n: int) -> None:
@@ -79,20 +69,11 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def handshake(url: str) -> socket.socket:
-    s = client_handshake(url)
-    s.sendall(
-        ws_frame(0x81, json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode())
-    )
-    s.recv(4096)
-    return s
-
-
 def server_flood(seconds: float) -> None:
     srv = ServerProcess("ws://127.0.0.1:0/", "virtual", "bench-flood", link_nodes=[1])
     assert srv.link is not None
     link = LinkBus(srv.link)
-    flood = handshake(srv.url)
+    flood = RawClient(srv.url).sock
     blob = flood_blob(20_000)
     stop = time.monotonic() + seconds
     crossed = [0]

@@ -298,6 +298,55 @@ class EmulatorProcess:
         return self.proc.returncode, out
 
 
+class RawClient:
+    """A python-can-remote client written by hand on a socket: a flood is one ``sendall`` of
+    frames built beforehand, and frames python-can would refuse to build can be sent
+    (tests of the served bus, its benchmarks). Raises ConnectionError if the server does not
+    give it a bus."""
+
+    #: the client-to-server masking key (any fixed one does: RFC 6455 only asks for one)
+    MASK = b"\x5a\xa5\x0f\xf0"
+
+    def __init__(self, url: str) -> None:
+        from host_tools.ws_frames import client_handshake
+
+        self.sock = client_handshake(url)
+        request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
+        self.sock.sendall(self.ws_frame(0x81, request))
+        if b"bus_response" not in self.sock.recv(4096):
+            self.sock.close()
+            raise ConnectionError(f"{url} gave no bus_response")
+        host, port = self.sock.getsockname()[:2]
+        self.name = f"{host}:{port}"  # as the server names this client in its counts
+
+    @classmethod
+    def ws_frame(cls, opcode: int, payload: bytes) -> bytes:
+        """One masked websocket frame (``opcode`` with its FIN bit, e.g. 0x82: binary)."""
+        from host_tools.ws_frames import OPCODE_MASK, encode_frame
+
+        return encode_frame(opcode & OPCODE_MASK, payload, mask=cls.MASK)
+
+    @classmethod
+    def can_frame(cls, arb_id: int, data: bytes, flags: int = 0, dlc: int | None = None) -> bytes:
+        """A CAN frame as python-can-remote's binary message, in a websocket frame
+        (``dlc`` other than ``len(data)`` makes a malformed one)."""
+        from can_remote.protocol import BINARY_MSG_STRUCT
+
+        n = len(data) if dlc is None else dlc
+        return cls.ws_frame(0x82, b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, n, flags) + data)
+
+    def events(self, reader: Any) -> list[dict[str, Any]]:
+        """The server's next JSON events read through ``reader`` (a
+        :class:`host_tools.ws_frames.FrameReader` on :attr:`sock`; waits for at least one)."""
+        while True:
+            got = [json.loads(p) for op, p in reader.read() if op == 0x1]
+            if got:
+                return got
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 # -- the pytest plugin ---------------------------------------------------------------------
 try:
     import pytest

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from can_remote.protocol import BINARY_MSG_STRUCT, IS_EXTENDED_ID, IS_FD, IS_REMOTE_FRAME
+from can_remote.protocol import IS_EXTENDED_ID, IS_FD, IS_REMOTE_FRAME
 from polling import wait_until
 
 from firmware.board.can_controller import FRAME_BITS_WORST, Frame, RxArbiter, frame_bits_worst_ext
@@ -28,9 +28,9 @@ from host_tools import board_link as L
 from host_tools import bus_wire as W
 from host_tools import protocol as hp
 from host_tools.remote_server import RemoteBusServer
-from host_tools.testing import EmulatorProcess
+from host_tools.testing import EmulatorProcess, RawClient
 from host_tools.transports import open_bus
-from host_tools.ws_frames import OPCODE_MASK, FrameReader, client_handshake, encode_frame
+from host_tools.ws_frames import FrameReader
 
 _channels = itertools.count()
 FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard frame has
@@ -38,39 +38,6 @@ FLOOD_ID = 0x7F1  # message type 127, node 1: the lowest priority a standard fra
 
 def _wait(pred, seconds: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
     return wait_until(pred, seconds, poll_s=0.01)
-
-
-class RawClient:
-    """A python-can-remote client written by hand, so that a flood is one sendall."""
-
-    def __init__(self, url: str) -> None:
-        self.sock = client_handshake(url)
-        request = json.dumps({"type": "bus_request", "payload": {"config": {}}}).encode()
-        self.sock.sendall(self._frame(0x81, request))
-        got = self.sock.recv(4096)  # the bus response
-        assert b"bus_response" in got
-        host, port = self.sock.getsockname()[:2]
-        self.name = f"{host}:{port}"
-
-    @staticmethod
-    def _frame(opcode: int, payload: bytes) -> bytes:
-        return encode_frame(opcode & OPCODE_MASK, payload, mask=b"\x5a\xa5\x0f\xf0")
-
-    @classmethod
-    def can_frame(cls, arb_id: int, data: bytes, flags: int = 0, dlc: int | None = None) -> bytes:
-        n = len(data) if dlc is None else dlc
-        payload = b"\x01" + BINARY_MSG_STRUCT.pack(0.0, arb_id, n, flags) + data
-        return cls._frame(0x82, payload)
-
-    def events(self, reader: FrameReader) -> list[dict]:  # type: ignore[type-arg]
-        """The server's next JSON events (waits for at least one)."""
-        while True:
-            got = [json.loads(p) for op, p in reader.read() if op == 0x1]
-            if got:
-                return got
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 def _watch(channel: str) -> can.BusABC:
@@ -460,10 +427,10 @@ def test_malformed_frames_are_refused_with_an_error_event_naming_the_field(serve
             (RawClient.can_frame(0x20000000, b"", IS_EXTENDED_ID), "arbitration_id 0x20000000"),
             (RawClient.can_frame(0x061, b"\x01\x02", dlc=8), "dlc 8 with 2 data bytes"),
             (RawClient.can_frame(0x061, bytes(9)), "dlc 9 with 9 data bytes"),
-            (RawClient._frame(0x82, b"\x01" + bytes(9)), "binary event of 10 bytes"),
-            (RawClient._frame(0x82, b"\x07" + bytes(14)), "binary event type 7"),
+            (RawClient.ws_frame(0x82, b"\x01" + bytes(9)), "binary event of 10 bytes"),
+            (RawClient.ws_frame(0x82, b"\x07" + bytes(14)), "binary event type 7"),
             (
-                RawClient._frame(0x81, json.dumps({"type": "message", "payload": {
+                RawClient.ws_frame(0x81, json.dumps({"type": "message", "payload": {
                     "arbitration_id": 0x061, "data": [1, 2, 3], "dlc": 1}}).encode()),
                 "dlc 1 with 3 data bytes",
             ),
@@ -501,8 +468,8 @@ def test_one_read_of_frames_events_and_junk_is_sorted_out_as_each_alone(server) 
         text = json.dumps({"type": "message", "payload": {
             "arbitration_id": 0x0F1, "data": [9], "dlc": 1}}).encode()  # fmt: skip
         blob = [RawClient.can_frame(i, bytes([i & 0xFF])) for i in ids[:20]]
-        blob += [RawClient.can_frame(0x061, b"\x01\x02", dlc=8), RawClient._frame(0x81, text)]
-        blob += [RawClient._frame(0x89, b"are you there"), RawClient.can_frame(0x900, b"")]
+        blob += [RawClient.can_frame(0x061, b"\x01\x02", dlc=8), RawClient.ws_frame(0x81, text)]
+        blob += [RawClient.ws_frame(0x89, b"are you there"), RawClient.can_frame(0x900, b"")]
         blob += [RawClient.can_frame(i, bytes([i & 0xFF])) for i in ids[20:]]
         client.sock.sendall(b"".join(blob))
         got = []
