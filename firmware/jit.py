@@ -61,8 +61,9 @@ def _numpy_support_without_scipy() -> None:
     When numba first loads or compiles a kernel it imports ``numba.np.arraymath``, which
     imports ``scipy.linalg`` only to learn whether a BLAS is there for the inner product of
     ``np.correlate``/``np.convolve`` in kernels (our kernels use neither; without it numba
-    uses a plain loop for them, whose float sums may differ in the last bits). ``np.dot`` and ``np.linalg`` in kernels
-    are not affected: they look for the BLAS themselves, when compiled.
+    uses a plain loop for them, whose float sums may differ in the last bits). ``np.dot``
+    and ``np.linalg`` in kernels are not affected: they look for the BLAS themselves, when
+    compiled.
     """
     try:
         import numba.np.linalg as linalg
@@ -248,8 +249,9 @@ class BoundKernel:
 
     def __call__(self, *head: Any) -> Any:
         tail = self._state()
+        kinds = _kinds(head)
         bound = self._bound
-        if bound is not None and len(tail) == len(bound[1]) and _kinds(head) == bound[2]:
+        if bound is not None and len(tail) == len(bound[1]) and kinds == bound[2]:
             for now, then in zip(tail, bound[1], strict=True):
                 if now is not then:
                     break
@@ -258,12 +260,12 @@ class BoundKernel:
         args = head + tail
         result = self._dispatcher(*args)
         if JIT_DISABLED:  # a plain Python function: nothing to skip
-            self._bound = (self._dispatcher, tail, _kinds(head))
+            self._bound = (self._dispatcher, tail, kinds)
         else:
             typeof = self._dispatcher.typeof_pyval  # type: ignore[attr-defined]
             sig = tuple(typeof(a) for a in args)
             entry = self._dispatcher.overloads[sig].entry_point  # type: ignore[attr-defined]
-            self._bound = (entry, tail, _kinds(head))
+            self._bound = (entry, tail, kinds)
         return result
 
 
