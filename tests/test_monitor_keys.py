@@ -48,13 +48,6 @@ def test_other_keys_do_not(keys: bytes) -> None:
     assert not _watch(keys)  # watch_keys returned at EOF, stop still clear
 
 
-#: ``python -c`` this, then the CLI's arguments: the ``sandbot`` CLI with Ctrl-C restored
-_WITH_CTRL_C = (
-    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-    "from host_tools.cli.main import main; sys.argv[0] = 'sandbot'; main()"
-)
-
-
 def _until(what: str, done: object) -> None:
     deadline = time.monotonic() + GUARD_S
     while not done():  # type: ignore[operator]
@@ -72,10 +65,7 @@ def test_monitor_in_a_terminal_leaves_and_restores_it(
     before = termios.tcgetattr(slave)
     assert before[3] & termios.ICANON and before[3] & termios.ECHO  # a line-mode terminal
     env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "120", "LINES": "40"}
-    # Ctrl-C at its default, as in a terminal's foreground job: a suite started in the
-    # background by a shell without job control inherits SIGINT ignored, and so would the
-    # monitor (Python installs its KeyboardInterrupt only where SIGINT is not ignored)
-    cmd = [sys.executable, "-c", _WITH_CTRL_C, "monitor",
+    cmd = [sys.executable, "-m", "host_tools.cli.main", "monitor",
            "--interface", "remote", "--channel", sandbot_emulator.url]  # fmt: skip
     proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env)
     screen = bytearray()

@@ -28,6 +28,7 @@ import click
 from host_tools.busview import BusView
 from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
 from host_tools.cli.params import Real
+from host_tools.cli.signals import interruptible
 
 REFRESH_HZ = 4
 
@@ -157,6 +158,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
         try:
             with (
                 keys,
+                interruptible(),  # Ctrl-C even if started with SIGINT ignored; SIGTERM too
                 Live(render(view, source), console=console, refresh_per_second=REFRESH_HZ) as live,
             ):
                 last = 0.0

@@ -18,11 +18,8 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from typing import Any
 
 import can
@@ -34,6 +31,7 @@ from host_tools.cli.buslink import bus_options, connect, latest_status, lost_mes
 from host_tools.cli.hints import state_text
 from host_tools.cli.ops import ack_dict, no_gait
 from host_tools.cli.params import Real
+from host_tools.cli.signals import interruptible
 from host_tools.client import CommandRejected, CommandTimeout, SandbotClient
 from host_tools.protocol import Status
 
@@ -72,28 +70,6 @@ class _Run:
         if not first:
             self.say(f"at {t:.2f} s: {state_text(st)}{why}")
         return True
-
-
-def _terminate(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM (kill, a service manager): stop as for Ctrl-C
-
-
-@contextmanager
-def _interruptible() -> Iterator[None]:
-    """Ctrl-C (even if the shell started us ignoring SIGINT) and SIGTERM raise
-    KeyboardInterrupt here, so the hold ends with a normal stop."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = (
-        signal.signal(signal.SIGINT, signal.default_int_handler),
-        signal.signal(signal.SIGTERM, _terminate),
-    )
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous[0])
-        signal.signal(signal.SIGTERM, previous[1])
 
 
 def _watch(
@@ -305,7 +281,7 @@ def _hold(
     client: SandbotClient, run: _Run, hold: float, stale_s: float, seq: int
 ) -> tuple[bool, str, float, bool]:
     """Keep running ``hold`` s, then stop normally. (ok, last line, seconds run, interrupted)."""
-    with _interruptible():
+    with interruptible():
         interrupted = False
         run.hold_t0 = time.monotonic()
         try:
