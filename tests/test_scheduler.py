@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -10,7 +14,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware.board.board import Board
-from firmware.board.scheduler import LatenessHistogram, LockstepScheduler, RealTimeScheduler
+from firmware.board.scheduler import (
+    LatenessHistogram,
+    LockstepScheduler,
+    RealTimeScheduler,
+    ThreadCpuWait,
+    thread_switches,
+)
 
 
 class FakeClock:
@@ -359,3 +369,155 @@ def test_merged_histograms_equal_one_of_all_the_ticks() -> None:
     assert LatenessHistogram().percentile(99) == 0  # nothing recorded
     with pytest.raises(ValueError, match=r"\[0, 100\]"):
         a.percentile(101)
+
+
+class WaitingStep(ScriptedStep):
+    """A tick whose cost is partly spent waiting, runnable, for a CPU: ``wait_us(k)`` of its
+    ``cost_us(k)`` advance the fake CPU-wait counter too (another process had the core)."""
+
+    def __init__(self, fake: FakeClock, cost_us: dict[int, int], wait_us: dict[int, int]) -> None:
+        super().__init__(fake, cost_us)
+        self.wait_us = wait_us
+        self.waited_ns = 0
+
+    def __call__(self) -> None:
+        self.waited_ns += 1000 * self.wait_us.get(len(self.starts_us), 0)
+        super().__call__()
+
+    def counter(self) -> int:
+        return self.waited_ns
+
+
+def test_lateness_is_split_into_cpu_waits_and_the_ticks_own() -> None:
+    fake = FakeClock()
+    # tick 10: 3.5 ms, 3 ms of it waiting for a CPU; tick 20: 3.5 ms, 1 ms of it waiting
+    step = WaitingStep(fake, cost_us={10: 3500, 20: 3500}, wait_us={10: 3000, 20: 1000})
+    report = realtime(fake, step, cpu_wait_ns=step.counter).run(30)
+    assert report.cpu_wait_us == 4000
+    assert report.lateness is not None and report.own_lateness is not None
+    # ticks 11, 12, 13 start at 13.5 ms (2.5, 1.5, 0.5 ms late): all of it the wait's
+    # ticks 21, 22, 23 start at 23.5 ms: without the 1 ms wait tick 20 would have taken
+    # 2.5 ms, so 1.5 and 0.5 ms of their lateness are their own and tick 23 none of it
+    assert step.starts_us[21:24] == [23_500] * 3
+    late = sorted([2500, 1500, 500, 2500, 1500, 500] + [0] * 24)
+    own = sorted([1500, 500] + [0] * 28)
+    for p in (50, 95, 100):  # exact below 1 ms, and at the maximum
+        assert report.lateness.percentile(p) == _nearest_rank(late, p)
+        assert report.own_lateness.percentile(p) == _nearest_rank(own, p)
+    assert report.max_lateness_us == 2500 and report.own_lateness.max_us == 1500
+    assert report.sleeps == len(fake.sleeps_us) == 23  # all but tick 0 and the 6 caught up
+    (sec,) = report.seconds
+    assert sec.cpu_wait_us == 4000 and sec.own_p99_us == 1500 and sec.p99_us == 2500
+
+
+def test_a_wait_before_a_sleep_explains_no_lateness() -> None:
+    """A tick that waited for a CPU but still finished early leaves the next one, on time,
+    owing nothing to that wait: a late wake-up after it is the tick's own (timer slack) unless
+    the counter says the wake-up itself waited for a CPU."""
+    # the sleep before tick 6 wakes 0.3 ms late, the one before tick 8 0.7 ms late
+    fake = OvershootingSleep([0] * 5 + [300, 0, 700])
+    step = WaitingStep(fake, cost_us={5: 600}, wait_us={5: 400})  # tick 5 waited 0.4 ms
+
+    def counter() -> int:  # the 0.7 ms wake-up was a wait for a CPU; the 0.3 ms one was not
+        return step.waited_ns + (700_000 if len(fake.sleeps_us) >= 8 else 0)
+
+    report = realtime(fake, step, cpu_wait_ns=counter).run(10)
+    assert report.max_lateness_us == 700 and report.cpu_wait_us == 1100
+    assert report.own_lateness is not None and report.own_lateness.max_us == 300
+    assert report.own_lateness.percentile(90) == 0  # only tick 6 of 10 is late by itself
+
+
+def test_without_a_counter_there_is_no_split() -> None:
+    fake = FakeClock()
+    report = realtime(fake, ScriptedStep(fake, cost_us=200)).run(10)
+    assert report.own_lateness is None and report.cpu_wait_us is None
+    assert report.sleeps == 9 and report.seconds[0].cpu_wait_us == 0
+
+
+@given(
+    costs=st.lists(
+        st.tuples(st.integers(0, 5_000), st.integers(0, 5_000)), min_size=1, max_size=80
+    ),
+    batch=st.sampled_from([None, 50]),
+)
+@settings(max_examples=60, deadline=None)
+def test_a_ticks_own_lateness_never_exceeds_its_lateness(
+    costs: list[tuple[int, int]], batch: int | None
+) -> None:
+    fake = FakeClock()
+    cost = {k: c + w for k, (c, w) in enumerate(costs)}
+    wait = {k: w for k, (_, w) in enumerate(costs)}
+    waited = [0]
+    calls = [0]
+
+    def step(n: int = 1) -> None:
+        waited[0] += 1000 * wait.get(calls[0], 0)
+        fake.now_us += cost.get(calls[0], 0)
+        calls[0] += 1
+
+    sched = RealTimeScheduler(
+        step, 1000, clock=fake.clock, sleep=fake.sleep, batch=batch, max_lag_us=20_000,
+        cpu_wait_ns=lambda: waited[0],
+    )  # fmt: skip
+    report = sched.run(len(costs))
+    assert report.lateness is not None and report.own_lateness is not None
+    assert report.own_lateness.n == report.lateness.n == report.ticks_run
+    for p in (50, 99, 100):
+        assert report.own_lateness.percentile(p) <= report.lateness.percentile(p)
+    assert report.cpu_wait_us == waited[0] // 1000
+    assert report.cpu_wait_us - len(report.seconds) < sum(s.cpu_wait_us for s in report.seconds)
+    assert sum(s.cpu_wait_us for s in report.seconds) <= report.cpu_wait_us
+    # with no wait at all, the whole lateness is the ticks' own
+    if not any(w for _, w in costs):
+        assert (report.own_lateness.counts == report.lateness.counts).all()
+
+
+def _linux_probe_available() -> bool:
+    probe = ThreadCpuWait.open()
+    if probe is None:
+        return False
+    probe.close()
+    return thread_switches() is not None and hasattr(os, "sched_setaffinity")
+
+
+@pytest.mark.skipif(
+    not _linux_probe_available(),
+    reason="needs Linux's /proc/<tid>/schedstat and status (run-queue delay, context switches)",
+)
+def test_the_thread_probes_see_a_wait_for_a_shared_cpu_and_every_sleep() -> None:
+    """A thread sharing one CPU with a busy process waits, runnable, for it (Linux's
+    run-queue delay), and its sleeps are voluntary context switches."""
+    cpu = min(os.sched_getaffinity(0))
+    spin = f"import os\nos.sched_setaffinity(0, {{{cpu}}})\nprint(1, flush=True)\nwhile True: pass"
+    busy = subprocess.Popen([sys.executable, "-c", spin], stdout=subprocess.PIPE)
+    seen: dict[str, int] = {}
+
+    def measure() -> None:
+        os.sched_setaffinity(0, {cpu})  # this thread only
+        probe = ThreadCpuWait.open()
+        assert probe is not None
+        try:
+            before, switches = probe(), thread_switches()
+            t0 = time.thread_time()
+            while time.thread_time() - t0 < 0.2:  # 200 ms of this thread's own CPU time
+                pass
+            seen["waited_ns"] = probe() - before
+            for _ in range(20):
+                time.sleep(0.001)
+            after = thread_switches()
+            assert switches is not None and after is not None
+            seen["voluntary"] = after[0] - switches[0]
+        finally:
+            probe.close()
+
+    try:
+        assert busy.stdout is not None and busy.stdout.readline().strip() == b"1"  # it runs
+        t = threading.Thread(target=measure)
+        t.start()
+        t.join(30)
+    finally:
+        busy.kill()
+        busy.wait()
+    # sharing the CPU: waiting for it about as long as running, and at least a tenth of that
+    assert seen["waited_ns"] > 20_000_000
+    assert seen["voluntary"] >= 20  # each sleep gave the CPU up

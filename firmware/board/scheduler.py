@@ -19,10 +19,20 @@ a :class:`LatenessHistogram` (bounded, whatever the run length), from which the 
 percentiles, and summarises each second of its schedule (:class:`SecondLateness`), so a
 report shows *when* a run fell behind, e.g. the seconds a client flooded the bus against
 those before.
+
+Given ``cpu_wait_ns`` (a counter of the time the tick thread has waited, runnable, for a CPU:
+:class:`ThreadCpuWait` reads Linux's), it also splits each tick's lateness. The time the
+thread waited for a CPU since the schedule was last on time (since it last went to sleep, or
+for a tick found overdue, since the sleep before it) is the machine's load (other processes
+on the cores); what is left, the tick's *own* lateness, is what the run itself caused: its
+steps overrunning, or waiting on anything else (a lock, a socket, a pipe). The own lateness
+of a tick is never more than its lateness. The thread's sleeps
+are counted, so a caller can check that it blocked nowhere else (:func:`thread_switches`).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -117,13 +127,17 @@ class LatenessHistogram:
 class SecondLateness:
     """The ticks due in one second of a real-time run's schedule: ``second`` (0, 1, ... from
     the run's start), how many ran, their p99 and worst lateness [us], and the resyncs in it.
-    A batch call counts in the second its first tick was due."""
+    A batch call counts in the second its first tick was due. With a CPU-wait counter, also
+    the p99 of the ticks' own lateness and the time [us] the tick thread waited for a CPU
+    (0 without one)."""
 
     second: int
     ticks: int
     p99_us: int
     max_us: int
     resyncs: int
+    own_p99_us: int = 0
+    cpu_wait_us: int = 0
 
 
 @dataclass(frozen=True)
@@ -137,7 +151,10 @@ class RunReport:
     exceeded ``max_lag_us``; wall_us / sim_us: wall time taken / simulated time covered;
     stopped: True when the stop event ended the run early; lateness: every tick's lateness
     (real time only; None for lockstep), summarised by ``lateness_p50_us`` / ``_p99_us``;
-    seconds: the same, second by second of the schedule (real time only; empty for lockstep).
+    seconds: the same, second by second of the schedule (real time only; empty for lockstep);
+    sleeps: calls of the sleep function; own_lateness / cpu_wait_us: each tick's lateness
+    less the CPU waits before it, and the tick thread's CPU waits in all (only with a
+    ``cpu_wait_ns`` counter; None otherwise).
     """
 
     ticks_run: int
@@ -150,6 +167,9 @@ class RunReport:
     stopped: bool
     lateness: LatenessHistogram | None = field(default=None, compare=False, repr=False)
     seconds: tuple[SecondLateness, ...] = field(default=(), compare=False, repr=False)
+    sleeps: int = 0
+    own_lateness: LatenessHistogram | None = field(default=None, compare=False, repr=False)
+    cpu_wait_us: int | None = None
 
     @property
     def lateness_p50_us(self) -> int:
@@ -167,8 +187,62 @@ class RunReport:
         return self.sim_us / self.wall_us if self.wall_us > 0 else float("inf")
 
 
-def _second_of(second: int, hist: LatenessHistogram, resyncs: int) -> SecondLateness:
-    return SecondLateness(second, hist.n, hist.percentile(99), hist.max_us, resyncs)
+def _second_of(
+    second: int, hist: LatenessHistogram, resyncs: int, own: LatenessHistogram, wait_us: int
+) -> SecondLateness:
+    return SecondLateness(
+        second, hist.n, hist.percentile(99), hist.max_us, resyncs, own.percentile(99), wait_us
+    )
+
+
+class ThreadCpuWait:
+    """The time [ns] the thread that made it has spent runnable but waiting for a CPU, from
+    Linux's ``/proc/thread-self/schedstat`` (its second field: run-queue delay), read with
+    one ``pread`` (~1 us). :meth:`open` returns None where that file is not available (other
+    systems, or a kernel without schedstats). Call it from the thread it measures."""
+
+    __slots__ = ("_fd",)
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+
+    @classmethod
+    def open(cls) -> ThreadCpuWait | None:
+        try:
+            fd = os.open(f"/proc/self/task/{threading.get_native_id()}/schedstat", os.O_RDONLY)
+        except OSError:
+            return None
+        probe = cls(fd)
+        try:
+            probe()
+        except (OSError, ValueError, IndexError):
+            probe.close()
+            return None
+        return probe
+
+    def __call__(self) -> int:
+        return int(os.pread(self._fd, 128, 0).split()[1])
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+def thread_switches() -> tuple[int, int] | None:
+    """(voluntary, involuntary) context switches of the calling thread so far, from Linux's
+    ``/proc/thread-self/status``; None where not available. A voluntary switch is a wait the
+    thread chose (a sleep, a lock, a blocking read or write); an involuntary one, the OS
+    handing its CPU to another thread."""
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/status") as f:
+            fields = dict(line.split(":", 1) for line in f if "ctxt_switches" in line)
+        return (
+            int(fields["voluntary_ctxt_switches"]),
+            int(fields["nonvoluntary_ctxt_switches"]),
+        )
+    except (OSError, KeyError, ValueError):
+        return None
 
 
 def _check_n_ticks(n_ticks: int) -> int:
@@ -272,7 +346,9 @@ class RealTimeScheduler(_Scheduler):
     instead of running the whole backlog, e.g. after the process was suspended. With
     ``batch``, all the ticks already due run in one ``step(n)`` call. ``on_late(late_us)`` is
     called the moment lateness exceeds ``late_warn_us``, once per episode (again only after
-    lateness has fallen back below a tenth of it).
+    lateness has fallen back below a tenth of it). ``cpu_wait_ns()`` (e.g. a
+    :class:`ThreadCpuWait` opened by the thread that runs, or a fake in tests), when given, is
+    read once a tick to split its lateness (see the module's docstring).
     """
 
     def __init__(
@@ -286,8 +362,10 @@ class RealTimeScheduler(_Scheduler):
         batch: int | None = None,
         late_warn_us: int | None = None,
         on_late: Callable[[int], None] | None = None,
+        cpu_wait_ns: Callable[[], int] | None = None,
     ) -> None:
         super().__init__(step, tick_us, clock, stop_event, batch)
+        self.cpu_wait_ns = cpu_wait_ns
         self.late_warn_us = late_warn_us
         self.on_late = on_late
         if max_lag_us is not None and (
@@ -307,8 +385,15 @@ class RealTimeScheduler(_Scheduler):
         anchor_tick = 0
         done = caught_up = resyncs = 0
         hist = LatenessHistogram()
+        cpu_wait_ns = self.cpu_wait_ns
+        own_hist = LatenessHistogram()  # lateness less the CPU waits (with a counter only)
+        waited_ns = cpu_wait_ns() if cpu_wait_ns is not None else 0  # at the last reading
+        credit_ns = 0  # CPU waits since the schedule was last on time: they explain lateness
+        wait_total_ns = 0
         second, second_hist, second_resyncs = 0, LatenessHistogram(), 0
+        second_own, second_wait_ns = LatenessHistogram(), 0
         seconds: list[SecondLateness] = []
+        sleeps = 0
         late = 0
         stopped = False
         warned = False
@@ -321,17 +406,34 @@ class RealTimeScheduler(_Scheduler):
             now_us = round((clock() - start) * US_PER_S)
             overdue = now_us > due_us  # found overdue: runs at once, without sleeping
             if now_us < due_us:
+                if cpu_wait_ns is not None:  # waits before an early tick's sleep delayed nothing
+                    reading = cpu_wait_ns()
+                    wait_total_ns += reading - waited_ns
+                    second_wait_ns += reading - waited_ns
+                    waited_ns, credit_ns = reading, 0
                 # a sleep may wake a microsecond early; a few retries, never an endless loop
                 for _ in range(4):
                     sleep((due_us - now_us) / US_PER_S)
+                    sleeps += 1
                     now_us = round((clock() - start) * US_PER_S)
                     if now_us >= due_us:
                         break
             behind = now_us - due_us  # this tick's lateness on the schedule it was due on
+            waited_ns_now = 0
+            if cpu_wait_ns is not None:
+                reading = cpu_wait_ns()
+                waited_ns_now, waited_ns = reading - waited_ns, reading
+                credit_ns += waited_ns_now
+                wait_total_ns += waited_ns_now
             if due_us // US_PER_S != second:  # the first tick due in a new second
                 if second_hist.n:
-                    seconds.append(_second_of(second, second_hist, second_resyncs))
+                    seconds.append(
+                        _second_of(
+                            second, second_hist, second_resyncs, second_own, second_wait_ns // 1000
+                        )
+                    )
                 second, second_hist, second_resyncs = due_us // US_PER_S, LatenessHistogram(), 0
+                second_own, second_wait_ns = LatenessHistogram(), 0
             resync = self.max_lag_us is not None and behind > self.max_lag_us
             if resync:
                 anchor_us, anchor_tick = now_us, k  # the stall is recorded, not run
@@ -349,6 +451,13 @@ class RealTimeScheduler(_Scheduler):
                 step()
             hist.add_batch(behind, n, tick_us)
             second_hist.add_batch(behind, n, tick_us)
+            if cpu_wait_ns is not None:
+                own_us = behind - credit_ns // 1000  # the counter never goes back: <= behind
+                own_hist.add_batch(own_us, n, tick_us)
+                second_own.add_batch(own_us, n, tick_us)
+                second_wait_ns += waited_ns_now
+                if resync:
+                    credit_ns = 0  # a new schedule, anchored now: on time
             if self.late_warn_us is not None:
                 if behind > self.late_warn_us and not warned:
                     warned = True
@@ -359,8 +468,14 @@ class RealTimeScheduler(_Scheduler):
             done += n
             k += n
             caught_up += n - 1
+        if cpu_wait_ns is not None:  # the last tick's own waits
+            reading = cpu_wait_ns()
+            wait_total_ns += reading - waited_ns
+            second_wait_ns += reading - waited_ns
         if second_hist.n:
-            seconds.append(_second_of(second, second_hist, second_resyncs))
+            seconds.append(
+                _second_of(second, second_hist, second_resyncs, second_own, second_wait_ns // 1000)
+            )
         wall_us = round((clock() - start) * US_PER_S)
         return RunReport(
             ticks_run=done,
@@ -373,4 +488,7 @@ class RealTimeScheduler(_Scheduler):
             stopped=stopped,
             lateness=hist,
             seconds=tuple(seconds),
+            sleeps=sleeps,
+            own_lateness=own_hist if cpu_wait_ns is not None else None,
+            cpu_wait_us=wait_total_ns // 1000 if cpu_wait_ns is not None else None,
         )
