@@ -24,7 +24,15 @@ the server's wire lost (more than the bit rate carries) and the CPU time the emu
 process used (cpu s: the tick's work, apart from waiting for a CPU) and the CPU time of
 everything else the condition ran (others s: the flooder's threads in this process, the
 burners, the server's process, and the emulator's start-up); the server's stderr says whether it
-dropped the client that stopped reading; the flood's rate is printed. On a shared 2-core machine the figures depend on what else runs.
+dropped the client that stopped reading; the flood's rate is printed. On a shared 2-core
+machine the figures depend on what else runs.
+
+Where Linux tells, the report also splits the lateness (columns ``own p99``, ``wait ms``,
+``waits``): the tick thread's time waiting, runnable, for a CPU (the machine's load: the
+flooder's processes, the server's, the burners), and each tick's *own* lateness, what is
+left of it once the CPU waits before it are taken out (what the emulator and its link
+caused); ``waits`` is the tick thread's voluntary context switches that were not its own
+sleeps (a wait on a lock, a socket or another thread: 0 when nothing but its timer held it).
 """
 
 from __future__ import annotations
@@ -192,6 +200,7 @@ def main() -> None:
     a = ap.parse_args()
     extra = [] if a.rt_priority is None else ["--rt-priority", str(a.rt_priority)]
     print(f"{'condition':10s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'resyncs':>7s} "
+          f"{'own p99':>7s} {'wait ms':>7s} {'waits':>5s} "
           f"{'flood f/s':>9s} {'dropped':>7s} {'received':>9s} {'lost':>8s} {'cpu s':>6s} "
           f"{'others s':>8s}")  # fmt: skip
     per_second = []
@@ -202,8 +211,11 @@ def main() -> None:
     for name, abusive, kind in conditions:
         r = run(a.seconds, abusive, extra, kind)
         per_second.append((name, r["lateness_per_s"]))
+        tt = r["tick_thread"]
+        other_waits = max(0, tt["voluntary_switches"] - tt["sleeps"])  # a sleep may not block
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
-              f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['flood_frames_per_s']:9d} "
+              f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['lateness_own_p99_us']:7d} "
+              f"{tt['cpu_wait_us'] / 1000:7.0f} {other_waits:5d} {r['flood_frames_per_s']:9d} "
               f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "
               f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f} "
               f"{r['others_cpu_s']:8.2f}")  # fmt: skip
@@ -211,9 +223,9 @@ def main() -> None:
             print(f"{'':10s} {why}")
     print("second by second (the emulator's lateness_per_s): lowest / median / highest")
     for name, per_s in per_second:
-        for key in ("p99_us", "max_us"):
+        for key in ("p99_us", "own_p99_us", "max_us"):
             v = sorted(per_s[key])
-            print(f"{name:10s} {key:7s} {v[0]:7d} {v[len(v) // 2]:7d} {v[-1]:8d}"
+            print(f"{name:10s} {key:10s} {v[0]:7d} {v[len(v) // 2]:7d} {v[-1]:8d}"
                   f"   ({len(v)} s, resyncs {sum(per_s['resyncs'])})")  # fmt: skip
     print(f"load average {os.getloadavg()}")
 

@@ -40,7 +40,12 @@ from firmware import ticks as T
 from firmware.board.board import Board, BoardConfig
 from firmware.board.bridge import CanBridge
 from firmware.board.can_controller import BusSegment, CanController
-from firmware.board.scheduler import LockstepScheduler, RealTimeScheduler, RunReport
+from firmware.board.scheduler import (
+    LockstepScheduler,
+    RealTimeScheduler,
+    RunReport,
+    ThreadCpuWait,
+)
 from firmware.canstack import TX_LAYOUT, CanStack
 from firmware.config import FirmwareConfig
 from firmware.core import Firmware
@@ -196,17 +201,25 @@ class Emulator:
 
         ``on_late(lateness_us)`` is called once each time the run falls more than
         ``LATE_WARN_US`` behind (once per episode: again only after it has caught up).
+        Where Linux tells, the report splits lateness into the calling thread's waits for a
+        CPU and the rest (``RunReport.own_lateness``, ``cpu_wait_us``).
         """
-        sched = RealTimeScheduler(
-            self.step,
-            self.tick_us,
-            stop_event=stop_event if stop_event is not None else self.stop_event,
-            max_lag_us=MAX_LAG_US,
-            batch=self.max_chunk_ticks,
-            late_warn_us=LATE_WARN_US,
-            on_late=on_late,
-        )
-        return sched.run_for(seconds)
+        probe = ThreadCpuWait.open()
+        try:
+            sched = RealTimeScheduler(
+                self.step,
+                self.tick_us,
+                stop_event=stop_event if stop_event is not None else self.stop_event,
+                max_lag_us=MAX_LAG_US,
+                batch=self.max_chunk_ticks,
+                late_warn_us=LATE_WARN_US,
+                on_late=on_late,
+                cpu_wait_ns=probe,
+            )
+            return sched.run_for(seconds)
+        finally:
+            if probe is not None:
+                probe.close()
 
     # -- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:

@@ -35,7 +35,7 @@ import time
 import can
 import click
 
-from firmware.board.scheduler import LatenessHistogram, SecondLateness
+from firmware.board.scheduler import LatenessHistogram, SecondLateness, thread_switches
 from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
 from host_tools import bus_wire
@@ -79,6 +79,11 @@ class FiniteFloatRange(click.FloatRange):
 
 TOKEN_CHARS = frozenset(string.ascii_letters + string.digits + "-_.~")
 TOKEN_LENGTH = (8, 128)
+
+
+def _delta(a: tuple[int, int] | None, b: tuple[int, int] | None, i: int) -> int | None:
+    """Entry ``i`` of ``b - a`` (two readings of the thread's switches), None if either is."""
+    return b[i] - a[i] if a is not None and b is not None else None
 
 
 def check_token(token: str | None) -> str | None:
@@ -310,6 +315,9 @@ def cli(
             ticks = caught_up = max_late = resyncs = final_drift = 0
             sched_fifo = False
             lateness = LatenessHistogram()  # every tick of every chunk (real time only)
+            own_lateness = LatenessHistogram()  # the same, less the tick thread's CPU waits
+            cpu_wait_us: int | None = None  # [us] those waits (where Linux tells)
+            sleeps = 0
             per_second: collections.deque[SecondLateness] = collections.deque(
                 maxlen=PER_SECOND_KEPT
             )
@@ -325,6 +333,7 @@ def cli(
                     )
                 t0 = time.perf_counter()  # after the settings' GC pass, as the ticks' clock
                 cpu0 = time.process_time()
+                switches0 = thread_switches()
                 while not stop.is_set() and (remaining is None or remaining > 0):
                     chunk = CHUNK_S if remaining is None else min(CHUNK_S, remaining)
                     chunk_start_s = int(time.perf_counter() - t0)  # [s] of wall time
@@ -338,14 +347,19 @@ def cli(
                     max_late = max(max_late, rep.max_lateness_us)
                     resyncs += rep.resyncs
                     final_drift = rep.final_drift_us
+                    sleeps += rep.sleeps
                     if rep.lateness is not None:
                         lateness.merge(rep.lateness)
+                    if rep.own_lateness is not None and rep.cpu_wait_us is not None:
+                        own_lateness.merge(rep.own_lateness)
+                        cpu_wait_us = (cpu_wait_us or 0) + rep.cpu_wait_us
                     per_second.extend(  # seconds of this chunk, from the run's start
                         dataclasses.replace(sec, second=chunk_start_s + sec.second)
                         for sec in rep.seconds
                     )
                     if remaining is not None:
                         remaining -= chunk
+                switches1 = thread_switches()
             wall = time.perf_counter() - t0
             cpu = time.process_time() - cpu0
             end = {
@@ -368,6 +382,21 @@ def cli(
                     "p99_us": [sec.p99_us for sec in per_second],
                     "max_us": [sec.max_us for sec in per_second],
                     "resyncs": [sec.resyncs for sec in per_second],
+                    "own_p99_us": [sec.own_p99_us for sec in per_second],
+                    "cpu_wait_us": [sec.cpu_wait_us for sec in per_second],
+                },
+                # the tick thread over the run (real time; null where Linux does not tell):
+                # lateness less its waits for a CPU (what the machine's other work cost it),
+                # its sleeps, and its voluntary / involuntary context switches (a voluntary
+                # switch that is not a sleep is a wait on something else: a lock, a socket)
+                "lateness_own_p99_us": own_lateness.percentile(99)
+                if cpu_wait_us is not None
+                else None,
+                "tick_thread": {
+                    "cpu_wait_us": cpu_wait_us,
+                    "sleeps": sleeps,
+                    "voluntary_switches": _delta(switches0, switches1, 0),
+                    "involuntary_switches": _delta(switches0, switches1, 1),
                 },
                 "frames_sent": emu.bridge.tx_frames,
                 "frames_received": emu.bridge.rx_frames,
