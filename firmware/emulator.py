@@ -20,7 +20,10 @@ state, so they need no event. Frames reach the python-can bus at the end of the 
 bus order, each with the tick it left the controller in (``bridge.frame_log`` keeps them
 when set to a list); the sequence of (tick, frame) is the same as when stepping one tick
 at a time (tests/test_event_loop.py).
-Python hooks (``pre_step_hooks`` / ``post_tick_hooks``) make every tick an event.
+Python hooks (``pre_step_hooks`` / ``post_tick_hooks``) make every tick an event;
+``after_step`` hooks run once at the end of each :meth:`Emulator.step` call, in the thread
+that steps, and do not (e.g. the bench's BENCH_BODY publisher: the tick thread does it
+between two ticks, instead of another thread taking the GIL from it).
 
 The tick period is the firmware configuration's at construction.
 """
@@ -122,6 +125,7 @@ class Emulator:
         self.bitrate = bitrate
         self.pre_step_hooks: list[Hook] = []
         self.post_tick_hooks: list[Hook] = []
+        self.after_step: list[Hook] = []  # once per step() call, after its ticks
         self.stop_event = threading.Event()
         self.last_pwm: np.ndarray = self.firmware.pwm_q15  # PWM of the last tick, (N, 6)
         self.plant: Plant | None = None
@@ -183,6 +187,8 @@ class Emulator:
             self.kernel_calls += 1
             self.firmware.sync_configs()
             self.bridge.transmit()
+        for hook in self.after_step:
+            hook(self)
 
     def run_lockstep(self, n_ticks: int) -> RunReport:
         """Run ``n_ticks`` ticks as fast as possible (stops early if ``stop_event`` is set)."""

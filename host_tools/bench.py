@@ -11,7 +11,6 @@ and it reads only the rig's body, never the firmware. ``sandbot monitor`` shows 
 
 from __future__ import annotations
 
-import threading
 from collections import deque
 from collections.abc import Callable
 
@@ -26,12 +25,16 @@ from host_tools.rig import TerrainRig, run_ticks_with_rig
 TERRAINS = ("aniso", "iso", "none")
 #: [s] BENCH_BODY period (the DBC's cycle time)
 PERIOD_S = (BENCH.cycle_time or 100) / 1000
+PERIOD_US = round(PERIOD_S * 1_000_000)
 #: [s] the published speed is the body's advance over this long
 SPEED_WINDOW_S = 1.0
 
 
 class Bench:
-    """The rig on ``emulator`` and, with ``bus``, its BENCH_BODY publisher thread."""
+    """The rig on ``emulator`` and, with ``bus``, its BENCH_BODY publisher: every 100 ms of
+    emulated time, at the end of the emulator's step (an ``after_step`` hook, in the thread
+    that steps: no thread of its own to take the GIL from the tick). Frames the bus refuses
+    are lost (a measurement missed) and counted in :attr:`frames_lost`."""
 
     def __init__(self, emulator: Emulator, terrain: str, bus: can.BusABC | None) -> None:
         if terrain not in TERRAINS:
@@ -41,13 +44,12 @@ class Bench:
         self.rig = None if terrain == "none" else TerrainRig(emulator, law=PRESETS[terrain])
         self.terrain = terrain
         self.bus = bus
-        self._stop = threading.Event()
         self._seen: list[deque[tuple[float, float]]] = [deque() for _ in emulator.node_ids]
         self.frames_sent = 0
-        self._thread: threading.Thread | None = None
-        if bus is not None:
-            self._thread = threading.Thread(target=self._loop, name="sandbot-bench", daemon=True)
-            self._thread.start()
+        self.frames_lost = 0
+        self._next_us = 0  # [us] emulated time of the next BENCH_BODY
+        if bus is not None and self.rig is not None:
+            emulator.after_step.append(self._publish_due)
 
     def messages(self) -> list[can.Message]:
         """One BENCH_BODY per board, measured now (sans-IO; the thread sends these)."""
@@ -67,20 +69,21 @@ class Bench:
             out.append(build_bench_body(x, speed, tick, node))
         return out
 
-    def _loop(self) -> None:
-        assert self.bus is not None
-        while not self._stop.wait(PERIOD_S):
-            for msg in self.messages():
-                try:
-                    self.bus.send(msg)
-                    self.frames_sent += 1
-                except can.CanError:
-                    pass  # a bench frame lost is a measurement missed, nothing more
+    def _publish_due(self, emulator: Emulator) -> None:
+        now_us = emulator.board.now_us
+        if now_us < self._next_us or self.bus is None:
+            return
+        self._next_us = now_us - now_us % PERIOD_US + PERIOD_US
+        for msg in self.messages():
+            try:
+                self.bus.send(msg, timeout=0)  # never waits: the tick thread is sending
+                self.frames_sent += 1
+            except can.CanError:
+                self.frames_lost += 1  # a measurement missed, nothing more
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(2.0)
+        if self._publish_due in self.emulator.after_step:
+            self.emulator.after_step.remove(self._publish_due)
         if self.bus is not None:
             self.bus.shutdown()
         if self.rig is not None:

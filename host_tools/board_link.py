@@ -160,8 +160,9 @@ class LinkBus(can.BusABC):
         del self._out[:n]
 
     def sender(self) -> can.BusABC:
-        """A bus for another thread of this process: its sends are handed to the tick (at
-        most ``MAX_HANDED`` waiting; beyond, lost and counted in :attr:`handed_dropped`)."""
+        """A bus for another thread of this process, or for a hook between two steps: its
+        sends are handed to the tick (at most ``MAX_HANDED`` waiting; beyond, lost and counted
+        in :attr:`handed_dropped`)."""
         bus = _HandedBus(self._handed)
         self._senders.append(bus)
         return bus

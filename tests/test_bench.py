@@ -54,3 +54,35 @@ def test_sgk_walks_on_the_bench_and_the_board_never_takes_its_frames(
 def test_emulate_rejects_an_unknown_terrain() -> None:
     r = CliRunner().invoke(main, ["emulate", "--terrain", "mud"])
     assert r.exit_code == 2 and "'aniso', 'iso', 'none'" in r.output
+
+
+def test_the_bench_publishes_every_100_ms_of_emulated_time_from_the_stepping_thread() -> None:
+    """BENCH_BODY goes out between two steps, from the thread that steps (no thread of the
+    bench's own to take the GIL from the tick), once per 100 ms of the board's time."""
+    import threading
+
+    import can
+
+    from firmware.emulator import Emulator
+    from host_tools.bench import Bench
+
+    channel = f"bench-publisher-{id(object())}"
+    listener = can.Bus(interface="virtual", channel=channel)
+    with Emulator(channel=channel) as emu:
+        threads = threading.active_count()
+        bench = Bench(emu, "aniso", can.Bus(interface="virtual", channel=channel))
+        try:
+            assert threading.active_count() == threads
+            for _ in range(999):  # to 999 ms of emulated time, one tick per step() call
+                emu.step(1)
+        finally:
+            bench.close()
+        emu.step(200)  # closed: nothing more
+    ticks = []
+    while (msg := listener.recv(timeout=0)) is not None:
+        if is_bench_frame(msg):
+            ticks.append(decode_bench_body(msg)["tick_lo"])
+    listener.shutdown()
+    # after the first tick, then at 100, 200, ..., 900 ms
+    assert ticks == [1] + [100 * k for k in range(1, 10)]
+    assert bench.frames_sent == 10 and bench.frames_lost == 0
