@@ -263,7 +263,8 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
     from firmware.config import PRESETS
     from host_tools.client import SandbotClient
 
-    p = EmulatorProcess("--duration", "60", "--token", "auto", "--terrain", "none")
+    # the default terrain: the rig, and the bench publishing BENCH_BODY beside the tick
+    p = EmulatorProcess("--duration", "60", "--token", "auto")
     try:
         assert p.ready["token_required"] and len(p.url.rsplit("/", 1)[1]) >= 16
         with pytest.raises(ConnectionError):
@@ -302,6 +303,20 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         per_s = end["lateness_per_s"]
         assert sum(per_s["ticks"]) == end["ticks"] and len(per_s["ticks"]) >= 3
         assert sum(per_s["resyncs"]) == end["resyncs"]
+        # the tick never waited on the clients: its thread's only voluntary context switches
+        # were its own sleeps (a wait on a socket, a lock or another thread would be one more;
+        # the stop signal may land in a sleep, which Python then sleeps again: one more)
+        tick = end["tick_thread"]
+        if tick["voluntary_switches"] is not None:  # Linux tells
+            assert 0 < tick["voluntary_switches"] <= tick["sleeps"] + 1
+        # and it took no more frames than the bus carries in the time the run took
+        bus_frames = (end["wall_s"] + 0.005) * served["bitrate"] / W.frame_bits(0, False)
+        assert end["frames_received"] <= bus_frames
+        # the lateness split: the tick's own (less its waits for a CPU) never above its whole
+        if end["lateness_own_p99_us"] is not None:
+            assert end["lateness_own_p99_us"] <= end["lateness_p99_us"]
+            assert all(o <= p for o, p in zip(per_s["own_p99_us"], per_s["p99_us"], strict=True))
+            assert sum(per_s["cpu_wait_us"]) <= tick["cpu_wait_us"]
     finally:
         p.stop()
 
