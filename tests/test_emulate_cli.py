@@ -161,6 +161,17 @@ def test_the_thread_slice_is_set_and_restored_where_linux_offers_it() -> None:
         emulate_rt.set_thread_slice(previous)
 
 
+def test_the_tick_threads_timer_slack_is_1_ns_while_the_loop_runs_and_restored_after() -> None:
+    before = emulate_rt.set_timer_slack(emulate_rt.REALTIME_TIMER_SLACK_NS)
+    if before is None:
+        pytest.skip("no PR_SET_TIMERSLACK here (not Linux)")
+    emulate_rt.set_timer_slack(before)  # as it was: the setter returns what it replaces
+    with emulate_rt.realtime_settings():
+        during = emulate_rt.set_timer_slack(emulate_rt.REALTIME_TIMER_SLACK_NS)
+    after = emulate_rt.set_timer_slack(before)
+    assert during == emulate_rt.REALTIME_TIMER_SLACK_NS and after == before > 1
+
+
 def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(
     clean_can_env: None,
 ) -> None:

@@ -16,7 +16,11 @@ a probe timed clock_nanosleep's wake-up apart from the moment Python had the GIL
   :func:`realtime_settings` freezes them first.
 - the OS: on a busy machine a woken thread waits for a CPU. :func:`set_thread_slice` asks
   Linux (EEVDF, >= 6.12) for a short slice, so the tick thread preempts CPU-bound tasks
-  sooner; what remains is the machine's load.
+  sooner; what remains is the machine's load (the scheduler's report counts it apart: the
+  tick thread's waits for a CPU, and the lateness that is the tick's own).
+- the timer: Linux lets a normal thread's sleep end up to 50 us late (its timer slack) to
+  group wake-ups. :func:`set_timer_slack` asks for 1 ns for the tick thread: on a quiet
+  machine a 1 ms sleep then wakes p50 / p99 46 / 191 us late instead of 101 / 343 us.
 """
 
 from __future__ import annotations
@@ -46,6 +50,10 @@ from host_tools.bus_wire import DEFAULT_BITRATE
 STATS_TIMEOUT_S = 2.0
 #: [ns] scheduler slice the tick thread asks Linux for (EEVDF default: ~3 ms)
 REALTIME_SLICE_NS = 100_000
+#: [ns] timer slack the tick thread asks for (Linux's default for a normal thread: 50 us)
+REALTIME_TIMER_SLACK_NS = 1
+#: prctl options (include/uapi/linux/prctl.h)
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 #: (sched_setattr, sched_getattr) system call numbers
 _SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
 
@@ -95,6 +103,22 @@ def set_thread_slice(slice_ns: int) -> int | None:
         return None
 
 
+def set_timer_slack(slack_ns: int) -> int | None:
+    """Set the calling thread's timer slack (how late Linux may end its sleeps to group
+    wake-ups) to ``slack_ns``; return the previous one [ns] to restore, or None where this is
+    not available (no error). Any thread may do this to itself."""
+    if sys.platform != "linux":
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        previous = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        if previous < 0 or libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0):
+            return None
+        return previous
+    except (OSError, AttributeError):
+        return None
+
+
 def set_fifo_priority(priority: int) -> tuple[int, int] | None:
     """Put the calling thread under SCHED_FIFO at ``priority`` (1..99); return its previous
     (policy, priority) to restore, or None where not permitted or not available (Linux needs
@@ -113,13 +137,15 @@ def set_fifo_priority(priority: int) -> tuple[int, int] | None:
 def realtime_settings(rt_priority: int | None = None) -> Iterator[bool]:
     """While the real-time loop runs (all undone after): the objects that exist now move to
     the GC's permanent generation, so a full collection only scans what the run allocates;
-    the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`) and, with
+    the calling (tick) thread asks for a short OS slice (:func:`set_thread_slice`) and a
+    timer slack of 1 ns (:func:`set_timer_slack`) and, with
     ``rt_priority``, for SCHED_FIFO at that priority (:func:`set_fifo_priority`: it then
     preempts every normal task, a flooding client's included, as soon as a tick is due).
     Yields whether SCHED_FIFO was granted."""
     gc.collect()
     gc.freeze()
     old_slice = set_thread_slice(REALTIME_SLICE_NS)
+    old_slack = set_timer_slack(REALTIME_TIMER_SLACK_NS)
     old_policy = set_fifo_priority(rt_priority) if rt_priority is not None else None
     try:
         yield old_policy is not None
@@ -131,6 +157,8 @@ def realtime_settings(rt_priority: int | None = None) -> Iterator[bool]:
                 pass
         if old_slice is not None:
             set_thread_slice(old_slice)
+        if old_slack is not None:
+            set_timer_slack(old_slack)
         gc.unfreeze()
 
 
