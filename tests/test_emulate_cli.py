@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import os
+import select
+import threading
 
 import can
 import pytest
@@ -170,6 +172,91 @@ def test_the_tick_threads_timer_slack_is_1_ns_while_the_loop_runs_and_restored_a
         during = emulate_rt.set_timer_slack(emulate_rt.REALTIME_TIMER_SLACK_NS)
     after = emulate_rt.set_timer_slack(before)
     assert during == emulate_rt.REALTIME_TIMER_SLACK_NS and after == before > 1
+
+
+def test_a_warning_from_the_tick_never_waits_on_a_full_stderr_pipe() -> None:
+    """The lateness warning is written from the tick thread: to a pipe whose reader stopped
+    reading it is dropped (and counted by the caller), instead of blocking the tick."""
+    read_end, write_end = os.pipe()
+    os.set_blocking(write_end, False)
+    try:
+        while True:  # fill the pipe
+            os.write(write_end, b"x" * 4096)
+    except BlockingIOError:
+        pass
+    os.set_blocking(write_end, True)  # as stderr is: a write would now wait for the reader
+    stream = os.fdopen(write_end, "w")
+    said: list[bool] = []
+    try:
+        t = threading.Thread(
+            target=lambda: said.append(emulate_rt.say_without_waiting("late\n", stream))
+        )
+        t.start()
+        t.join(5)
+        assert not t.is_alive() and said == [False]  # returned at once, not written
+        while select.select([read_end], [], [], 0)[0]:  # the reader reads again: drained
+            os.read(read_end, 65536)
+        assert emulate_rt.say_without_waiting("late\n", stream)
+        assert os.read(read_end, 100) == b"late\n"
+    finally:
+        stream.close()
+        os.close(read_end)
+
+
+def test_the_emulator_keeps_time_when_stderrs_reader_stops_reading(clean_can_env: None) -> None:
+    """sandbot emulate whose stderr pipe is full (its reader stopped reading): a stall (the
+    process stopped 100 ms, SIGSTOP) makes it warn that it is late, from the tick thread;
+    the warning is dropped and counted instead of blocking the tick until someone reads
+    (which here is 3 s later: a blocked tick would be that late, and resync)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    read_end, write_end = os.pipe()
+    cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--interface", "virtual",
+           "--no-serve", "--terrain", "none", "--json", "--duration", "4"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=write_end, text=True)
+    os.close(write_end)
+    drained = threading.Event()
+    try:
+        assert proc.stdout is not None and json.loads(proc.stdout.readline())["event"] == "ready"
+        os.set_blocking(read_end, False)  # our end only: the child's stays blocking
+        while select.select([read_end], [], [], 0)[0]:  # what start-up wrote
+            os.read(read_end, 65536)
+        # fill the pipe from a second writer on the same pipe (its own file description)
+        filler = os.open(f"/proc/{proc.pid}/fd/2", os.O_WRONLY | os.O_NONBLOCK)
+        try:
+            while True:
+                os.write(filler, b"x" * 4096)
+        except BlockingIOError:
+            pass
+        finally:
+            os.close(filler)
+        time.sleep(0.5)  # the clock has started (ready comes before the run's settings)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.1)
+        proc.send_signal(signal.SIGCONT)
+
+        def drain_later() -> None:  # the reader comes back after 3 s
+            time.sleep(3)
+            os.set_blocking(read_end, True)
+            while os.read(read_end, 65536):
+                pass
+            drained.set()
+
+        threading.Thread(target=drain_later, daemon=True).start()
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    drained.wait(10)
+    os.close(read_end)
+    assert proc.returncode == 0
+    end = json.loads(out.strip().splitlines()[-1])
+    assert end["late_messages_lost"] >= 1  # the warning had no room: dropped, counted
+    assert end["resyncs"] == 0 and end["max_lateness_us"] < 2_500_000  # never waited for it
 
 
 def test_the_server_runs_in_its_own_process_and_stops_with_the_emulator(

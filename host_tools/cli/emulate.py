@@ -40,7 +40,12 @@ from firmware.jit import announce_first_compile
 from firmware.ticks import run_ticks
 from host_tools import bus_wire
 from host_tools.board_link import LinkBus
-from host_tools.cli.emulate_realtime import ServerProcess, realtime_settings, warm_up_kernels
+from host_tools.cli.emulate_realtime import (
+    ServerProcess,
+    realtime_settings,
+    say_without_waiting,
+    warm_up_kernels,
+)
 from host_tools.transports import (
     DEFAULT_CHANNEL,
     DEFAULT_REMOTE_URL,
@@ -277,13 +282,15 @@ def cli(
             if watchdog_ms > 0:
                 click.echo(LOCKSTEP_HOSTS_WARNING.format(watchdog_ms=watchdog_ms), err=True)
 
+        late_warnings_lost = [0]
+
         def _late(late_us: int) -> None:  # once per episode, the moment it happens
-            click.echo(
+            said = say_without_waiting(  # from the tick thread: never waits on stderr's reader
                 f"sandbot emulate: warning: {late_us / 1000:.1f} ms behind the wall clock at "
                 f"{emu.board.timer.now_us / 1e6:.3f} s emulated (the machine is too busy for "
-                "real time)",
-                err=True,
+                "real time)\n"
             )
+            late_warnings_lost[0] += not said
 
         def _stop(signum: int, frame: object) -> None:
             stop.set()
@@ -404,6 +411,8 @@ def cli(
                 # the server's process): the work the tick did, apart from waiting for a CPU
                 "cpu_s": round(cpu, 3),
                 "sched_fifo": sched_fifo,  # --rt-priority granted
+                # lateness messages not written: stderr's reader was not reading (a pipe full)
+                "late_messages_lost": late_warnings_lost[0],
             }
             if server is not None:
                 served = server.stats()

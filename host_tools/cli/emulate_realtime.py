@@ -37,7 +37,7 @@ import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TextIO
 
 import can
 
@@ -117,6 +117,30 @@ def set_timer_slack(slack_ns: int) -> int | None:
         return previous
     except (OSError, AttributeError):
         return None
+
+
+def say_without_waiting(text: str, stream: TextIO | None = None) -> bool:
+    """Write ``text`` (one line, < 4 KiB) to ``stream`` (default: stderr) only if that cannot
+    block, for the tick thread: a pipe whose reader stopped reading, or a frozen terminal,
+    must not stop the control tick. Returns False when it was not written (no room now). A
+    stream without a file descriptor (e.g. a test runner's buffer) is written as usual."""
+    stream = stream if stream is not None else sys.stderr
+    try:
+        fd = stream.fileno()
+    except (OSError, ValueError, AttributeError):
+        stream.write(text)
+        return True
+    data = text.encode(errors="replace")[: select.PIPE_BUF]
+    try:
+        stream.flush()  # what was written before goes first
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        if not poller.poll(0):  # a pipe with a free slot takes PIPE_BUF bytes at once
+            return False
+        os.write(fd, data)
+    except (OSError, ValueError, AttributeError):
+        return False
+    return True
 
 
 def set_fifo_priority(priority: int) -> tuple[int, int] | None:
