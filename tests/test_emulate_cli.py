@@ -203,6 +203,9 @@ def test_a_warning_from_the_tick_never_waits_on_a_full_stderr_pipe() -> None:
         os.close(read_end)
 
 
+@pytest.mark.skipif(
+    not os.path.isdir("/proc/self/fd"), reason="fills the child's stderr pipe through /proc (Linux)"
+)
 def test_the_emulator_keeps_time_when_stderrs_reader_stops_reading(clean_can_env: None) -> None:
     """sandbot emulate whose stderr pipe is full (its reader stopped reading): a stall (the
     process stopped 100 ms, SIGSTOP) makes it warn that it is late, from the tick thread;
