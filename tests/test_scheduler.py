@@ -431,7 +431,56 @@ def test_without_a_counter_there_is_no_split() -> None:
     fake = FakeClock()
     report = realtime(fake, ScriptedStep(fake, cost_us=200)).run(10)
     assert report.own_lateness is None and report.cpu_wait_us is None
-    assert report.sleeps == 9 and report.seconds[0].cpu_wait_us == 0
+    assert report.sleeps == 9
+    assert report.seconds[0].cpu_wait_us is None and report.seconds[0].own_p99_us is None
+
+
+def test_a_wait_longer_than_the_lateness_it_left_explains_no_more_than_that() -> None:
+    """Tick 10 waits 5 ms for a CPU (4 ms of lateness: the other 1 ms it would have slept),
+    then tick 11 overruns 3 ms by itself: without the wait tick 12 would start 2 ms late,
+    and that is its own lateness (not 1 ms: the wait's fifth millisecond explains nothing)."""
+    fake = FakeClock()
+    step = WaitingStep(fake, cost_us={10: 5000, 11: 3000}, wait_us={10: 5000})
+    report = realtime(fake, step, cpu_wait_ns=step.counter).run(20)
+    assert report.max_lateness_us == 6000
+    assert report.own_lateness is not None and report.own_lateness.max_us == 2000
+
+
+def _lateness_counts(costs: list[int], wait_us: list[int] | None) -> tuple[np.ndarray, ...]:
+    """(lateness, own lateness) bin counts of a run whose k-th tick costs ``costs[k]`` [us],
+    ``wait_us[k]`` of it waiting for a CPU (None: no counter, and no own counts)."""
+    fake = FakeClock()
+    waited = [0]
+    starts: list[int] = []
+
+    def step() -> None:
+        k = len(starts)
+        starts.append(fake.now_us)
+        waited[0] += 1000 * (wait_us[k] if wait_us else 0)
+        fake.now_us += costs[k]
+
+    counter = (lambda: waited[0]) if wait_us is not None else None
+    report = RealTimeScheduler(
+        step, 1000, clock=fake.clock, sleep=fake.sleep, cpu_wait_ns=counter
+    ).run(len(costs))
+    assert report.lateness is not None
+    if report.own_lateness is None:
+        return (report.lateness.counts,)
+    return report.lateness.counts, report.own_lateness.counts
+
+
+@given(costs=st.lists(st.tuples(st.integers(0, 5_000), st.integers(0, 5_000)), max_size=80))
+@settings(max_examples=200, deadline=None)
+def test_the_own_lateness_is_the_lateness_of_the_same_run_without_its_waits(
+    costs: list[tuple[int, int]],
+) -> None:
+    """Tick k works ``c`` us and waits ``w`` us for a CPU: its own lateness is exactly the
+    lateness tick k has in a run where each tick only works its ``c``."""
+    costs = [(0, 0), *costs]  # at least one tick
+    with_waits, own = _lateness_counts([c + w for c, w in costs], [w for _, w in costs])
+    (without_waits,) = _lateness_counts([c for c, _ in costs], None)
+    assert (own == without_waits).all()
+    assert own.sum() == with_waits.sum() == len(costs)
 
 
 @given(
@@ -465,8 +514,10 @@ def test_a_ticks_own_lateness_never_exceeds_its_lateness(
     for p in (50, 99, 100):
         assert report.own_lateness.percentile(p) <= report.lateness.percentile(p)
     assert report.cpu_wait_us == waited[0] // 1000
-    assert report.cpu_wait_us - len(report.seconds) < sum(s.cpu_wait_us for s in report.seconds)
-    assert sum(s.cpu_wait_us for s in report.seconds) <= report.cpu_wait_us
+    per_second = [s.cpu_wait_us for s in report.seconds]
+    total = sum(w for w in per_second if w is not None)
+    assert None not in per_second
+    assert report.cpu_wait_us - len(report.seconds) < total <= report.cpu_wait_us
     # with no wait at all, the whole lateness is the ticks' own
     if not any(w for _, w in costs):
         assert (report.own_lateness.counts == report.lateness.counts).all()

@@ -129,15 +129,15 @@ class SecondLateness:
     the run's start), how many ran, their p99 and worst lateness [us], and the resyncs in it.
     A batch call counts in the second its first tick was due. With a CPU-wait counter, also
     the p99 of the ticks' own lateness and the time [us] the tick thread waited for a CPU
-    (0 without one)."""
+    (None without one)."""
 
     second: int
     ticks: int
     p99_us: int
     max_us: int
     resyncs: int
-    own_p99_us: int = 0
-    cpu_wait_us: int = 0
+    own_p99_us: int | None = None
+    cpu_wait_us: int | None = None
 
 
 @dataclass(frozen=True)
@@ -188,18 +188,23 @@ class RunReport:
 
 
 def _second_of(
-    second: int, hist: LatenessHistogram, resyncs: int, own: LatenessHistogram, wait_us: int
+    second: int, hist: LatenessHistogram, resyncs: int, own: LatenessHistogram, wait_ns: int | None
 ) -> SecondLateness:
+    """One second's summary; ``wait_ns`` None: no CPU-wait counter, no split."""
+    if wait_ns is None:
+        return SecondLateness(second, hist.n, hist.percentile(99), hist.max_us, resyncs)
     return SecondLateness(
-        second, hist.n, hist.percentile(99), hist.max_us, resyncs, own.percentile(99), wait_us
-    )
+        second, hist.n, hist.percentile(99), hist.max_us, resyncs, own.percentile(99),
+        wait_ns // 1000,
+    )  # fmt: skip
 
 
 class ThreadCpuWait:
     """The time [ns] the thread that made it has spent runnable but waiting for a CPU, from
-    Linux's ``/proc/thread-self/schedstat`` (its second field: run-queue delay), read with
-    one ``pread`` (~1 us). :meth:`open` returns None where that file is not available (other
-    systems, or a kernel without schedstats). Call it from the thread it measures."""
+    Linux's ``/proc/self/task/<tid>/schedstat`` (its second field: run-queue delay), read
+    with one ``pread`` (~1 us). :meth:`open` returns None where that file is not available
+    (other systems) or tells nothing (a kernel without scheduler statistics prints zeros,
+    even for the time the thread has run). Open it in the thread it measures."""
 
     __slots__ = ("_fd",)
 
@@ -214,8 +219,11 @@ class ThreadCpuWait:
             return None
         probe = cls(fd)
         try:
+            ran_ns = int(os.pread(fd, 128, 0).split()[0])  # this thread has run: > 0 if told
             probe()
         except (OSError, ValueError, IndexError):
+            ran_ns = 0
+        if ran_ns <= 0:
             probe.close()
             return None
         return probe
@@ -348,7 +356,8 @@ class RealTimeScheduler(_Scheduler):
     called the moment lateness exceeds ``late_warn_us``, once per episode (again only after
     lateness has fallen back below a tenth of it). ``cpu_wait_ns()`` (e.g. a
     :class:`ThreadCpuWait` opened by the thread that runs, or a fake in tests), when given, is
-    read once a tick to split its lateness (see the module's docstring).
+    read as each tick starts and before each sleep, to split the lateness (see the module's
+    docstring).
     """
 
     def __init__(
@@ -426,11 +435,10 @@ class RealTimeScheduler(_Scheduler):
                 credit_ns += waited_ns_now
                 wait_total_ns += waited_ns_now
             if due_us // US_PER_S != second:  # the first tick due in a new second
+                split_ns = second_wait_ns if cpu_wait_ns is not None else None
                 if second_hist.n:
                     seconds.append(
-                        _second_of(
-                            second, second_hist, second_resyncs, second_own, second_wait_ns // 1000
-                        )
+                        _second_of(second, second_hist, second_resyncs, second_own, split_ns)
                     )
                 second, second_hist, second_resyncs = due_us // US_PER_S, LatenessHistogram(), 0
                 second_own, second_wait_ns = LatenessHistogram(), 0
@@ -452,7 +460,10 @@ class RealTimeScheduler(_Scheduler):
             hist.add_batch(behind, n, tick_us)
             second_hist.add_batch(behind, n, tick_us)
             if cpu_wait_ns is not None:
-                own_us = behind - credit_ns // 1000  # the counter never goes back: <= behind
+                # a wait explains at most the lateness it left (the rest of it fell in time
+                # the tick would have slept): what stays explains the catch-up ticks after
+                credit_ns = min(credit_ns, max(behind, 0) * 1000)
+                own_us = behind - credit_ns // 1000  # as late as the run without the waits
                 own_hist.add_batch(own_us, n, tick_us)
                 second_own.add_batch(own_us, n, tick_us)
                 second_wait_ns += waited_ns_now
@@ -474,7 +485,13 @@ class RealTimeScheduler(_Scheduler):
             second_wait_ns += reading - waited_ns
         if second_hist.n:
             seconds.append(
-                _second_of(second, second_hist, second_resyncs, second_own, second_wait_ns // 1000)
+                _second_of(
+                    second,
+                    second_hist,
+                    second_resyncs,
+                    second_own,
+                    second_wait_ns if cpu_wait_ns is not None else None,
+                )  # fmt: skip
             )
         wall_us = round((clock() - start) * US_PER_S)
         return RunReport(
