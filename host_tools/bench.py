@@ -50,9 +50,14 @@ class Bench:
         self._next_us = 0  # [us] emulated time of the next BENCH_BODY
         if bus is not None and self.rig is not None:
             emulator.after_step.append(self._publish_due)
+            # one kernel call covers at most one period, so a lockstep run (calls of up to
+            # MAX_CHUNK_TICKS) publishes every 100 ms of emulated time too
+            emulator.max_chunk_ticks = max(
+                1, min(emulator.max_chunk_ticks, PERIOD_US // emulator.tick_us)
+            )
 
     def messages(self) -> list[can.Message]:
-        """One BENCH_BODY per board, measured now (sans-IO; the thread sends these)."""
+        """One BENCH_BODY per board, measured now (sans-IO; the publisher sends these)."""
         if self.rig is None:
             return []
         board = self.emulator.board
@@ -82,6 +87,8 @@ class Bench:
                 self.frames_lost += 1  # a measurement missed, nothing more
 
     def close(self) -> None:
+        """Stop publishing and close the bus and the rig: from the thread that steps the
+        emulator, or once it no longer steps."""
         if self._publish_due in self.emulator.after_step:
             self.emulator.after_step.remove(self._publish_due)
         if self.bus is not None:

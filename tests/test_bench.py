@@ -3,9 +3,15 @@ robot's frames (never taken by the board), and `sandbot speed` comparing the two
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
+
+import can
 import pytest
 from click.testing import CliRunner
 
+from firmware.emulator import Emulator
+from host_tools.bench import Bench
 from host_tools.bench_frame import build_bench_body, decode_bench_body, is_bench_frame
 from host_tools.busview import BusView
 from host_tools.cli.main import main
@@ -56,25 +62,17 @@ def test_emulate_rejects_an_unknown_terrain() -> None:
     assert r.exit_code == 2 and "'aniso', 'iso', 'none'" in r.output
 
 
-def test_the_bench_publishes_every_100_ms_of_emulated_time_from_the_stepping_thread() -> None:
-    """BENCH_BODY goes out between two steps, from the thread that steps (no thread of the
-    bench's own to take the GIL from the tick), once per 100 ms of the board's time."""
-    import threading
-
-    import can
-
-    from firmware.emulator import Emulator
-    from host_tools.bench import Bench
-
+def _bench_ticks(run: Callable[[Emulator], object]) -> tuple[list[int], Bench, set[str]]:
+    """The tick_lo of every BENCH_BODY an emulator with a bench published while ``run``
+    stepped it, the bench, and the names of threads that appeared meanwhile."""
     channel = f"bench-publisher-{id(object())}"
     listener = can.Bus(interface="virtual", channel=channel)
     with Emulator(channel=channel) as emu:
-        threads = threading.active_count()
+        before = {t.name for t in threading.enumerate()}
         bench = Bench(emu, "aniso", can.Bus(interface="virtual", channel=channel))
         try:
-            assert threading.active_count() == threads
-            for _ in range(999):  # to 999 ms of emulated time, one tick per step() call
-                emu.step(1)
+            run(emu)
+            appeared = {t.name for t in threading.enumerate()} - before
         finally:
             bench.close()
         emu.step(200)  # closed: nothing more
@@ -83,6 +81,22 @@ def test_the_bench_publishes_every_100_ms_of_emulated_time_from_the_stepping_thr
         if is_bench_frame(msg):
             ticks.append(decode_bench_body(msg)["tick_lo"])
     listener.shutdown()
+    return ticks, bench, appeared
+
+
+def test_the_bench_publishes_every_100_ms_of_emulated_time_from_the_stepping_thread() -> None:
+    """BENCH_BODY goes out between two steps, from the thread that steps (no thread of the
+    bench's own to take the GIL from the tick), once per 100 ms of the board's time."""
+
+    def tick_by_tick(emu: Emulator) -> None:
+        for _ in range(999):  # to 999 ms of emulated time, one tick per step() call
+            emu.step(1)
+
+    ticks, bench, appeared = _bench_ticks(tick_by_tick)
+    assert not appeared  # no thread of its own
     # after the first tick, then at 100, 200, ..., 900 ms
     assert ticks == [1] + [100 * k for k in range(1, 10)]
     assert bench.frames_sent == 10 and bench.frames_lost == 0
+    # a lockstep run (the scheduler's kernel calls: at most one period each) publishes as often
+    ticks, _, _ = _bench_ticks(lambda emu: emu.run_lockstep(1000))
+    assert ticks == [100 * k for k in range(1, 11)]
