@@ -212,10 +212,14 @@ def main() -> None:
         r = run(a.seconds, abusive, extra, kind)
         per_second.append((name, r["lateness_per_s"]))
         tt = r["tick_thread"]
-        other_waits = max(0, tt["voluntary_switches"] - tt["sleeps"])  # a sleep may not block
+        told = tt["voluntary_switches"] is not None and tt["cpu_wait_us"] is not None
+        # a sleep may not block; n/a where Linux does not tell
+        waits = f"{max(0, tt['voluntary_switches'] - tt['sleeps']):5d}" if told else "  n/a"
+        wait_ms = f"{tt['cpu_wait_us'] / 1000:7.0f}" if told else "    n/a"
+        own = f"{r['lateness_own_p99_us']:7d}" if told else "    n/a"
         print(f"{name:10s} {r['lateness_p50_us']:7d} {r['lateness_p99_us']:7d} "
-              f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {r['lateness_own_p99_us']:7d} "
-              f"{tt['cpu_wait_us'] / 1000:7.0f} {other_waits:5d} {r['flood_frames_per_s']:9d} "
+              f"{r['max_lateness_us']:8d} {r['resyncs']:7d} {own} "
+              f"{wait_ms} {waits} {r['flood_frames_per_s']:9d} "
               f"{r['server_dropped_clients']:7d} {r['frames_received']:9d} "
               f"{r['server_lost_frames']:8d} {r.get('cpu_s', float('nan')):6.2f} "
               f"{r['others_cpu_s']:8.2f}")  # fmt: skip
@@ -224,7 +228,9 @@ def main() -> None:
     print("second by second (the emulator's lateness_per_s): lowest / median / highest")
     for name, per_s in per_second:
         for key in ("p99_us", "own_p99_us", "max_us"):
-            v = sorted(per_s[key])
+            v = sorted(x for x in per_s[key] if x is not None)
+            if not v:
+                continue
             print(f"{name:10s} {key:10s} {v[0]:7d} {v[len(v) // 2]:7d} {v[-1]:8d}"
                   f"   ({len(v)} s, resyncs {sum(per_s['resyncs'])})")  # fmt: skip
     print(f"load average {os.getloadavg()}")

@@ -12,8 +12,9 @@ has its own discipline:
   it once per tick after its last frame (one system call a tick, not one a frame), as does
   every ``recv``. When the server stops reading, the
   buffer fills and further frames are lost and counted (``tx_dropped``), never waited for.
-  Other threads of the emulator's process (the bench publisher) hand frames over through
-  :meth:`LinkBus.sender` (a deque the tick flushes), never a lock the tick would wait on;
+  Senders other than the bridge (the bench publisher, a hook between two steps; or another
+  thread) hand frames over through :meth:`LinkBus.sender` (a deque the tick flushes, never
+  a lock the tick would wait on);
   at most ``MAX_HANDED`` wait, beyond that a send raises and is counted (``handed_dropped``).
 - the server's side, :class:`LinkPump`, runs two threads in the server's process: frames
   from the emulator go on the bus as they come (the board's own bus segment already paced

@@ -392,7 +392,8 @@ def cli(
                     "own_p99_us": [sec.own_p99_us for sec in per_second],
                     "cpu_wait_us": [sec.cpu_wait_us for sec in per_second],
                 },
-                # the tick thread over the run (real time; null where Linux does not tell):
+                # the tick thread over the run (null where Linux does not tell; cpu_wait_us and
+                # the lateness split in real time only):
                 # lateness less its waits for a CPU (what the machine's other work cost it),
                 # its sleeps, and its voluntary / involuntary context switches (a voluntary
                 # switch that is not a sleep is a wait on something else: a lock, a socket)
@@ -418,7 +419,7 @@ def cli(
                 served = server.stats()
                 if link is not None:
                     served["link_tx_dropped"] = link.tx_dropped
-                    # the bench publisher's frames lost before the tick could take them
+                    # the bench publisher's frames lost: more than MAX_HANDED waited for the tick
                     served["link_handed_dropped"] = link.handed_dropped
                 end["served"] = served
                 if served.get("frames_lost"):

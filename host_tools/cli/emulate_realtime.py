@@ -26,6 +26,7 @@ a probe timed clock_nanosleep's wake-up apart from the moment Python had the GIL
 from __future__ import annotations
 
 import ctypes
+import functools
 import gc
 import json
 import os
@@ -58,6 +59,12 @@ _PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
 _SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL:
+    """The C library of this process (raises OSError where there is none to load)."""
+    return ctypes.CDLL(None)
+
+
 class _SchedAttr(ctypes.Structure):
     """Linux ``struct sched_attr`` (include/uapi/linux/sched/types.h)."""
 
@@ -87,7 +94,7 @@ def set_thread_slice(slice_ns: int) -> int | None:
     if sys.platform != "linux" or calls is None:
         return None
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
+        libc = _libc()
         attr = _SchedAttr()
         size = ctypes.sizeof(attr)
         if libc.syscall(calls[1], 0, ctypes.byref(attr), size, 0) != 0:
@@ -110,7 +117,7 @@ def set_timer_slack(slack_ns: int) -> int | None:
     if sys.platform != "linux":
         return None
     try:
-        libc = ctypes.CDLL(None, use_errno=True)
+        libc = _libc()
         previous = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
         if previous < 0 or libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0):
             return None
@@ -198,6 +205,7 @@ def warm_up_kernels(terrain: str = "none") -> None:
     try:
         with Emulator(channel=channel) as emu:
             bench = start_bench(emu, terrain, None)
+            bench.messages()  # the publisher's first encoding, before the clock starts
             host.send(hp.build_heartbeat(1))
             g = PRESETS["sgk"]
             host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1))
