@@ -312,11 +312,9 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         # and it took no more frames than the bus carries in the time the run took
         bus_frames = (end["wall_s"] + 0.005) * served["bitrate"] / W.frame_bits(0, False)
         assert end["frames_received"] <= bus_frames
-        # the lateness split: the tick's own (less its waits for a CPU) never above its whole
-        if end["lateness_own_p99_us"] is not None:
-            assert end["lateness_own_p99_us"] <= end["lateness_p99_us"]
-            assert all(o <= p for o, p in zip(per_s["own_p99_us"], per_s["p99_us"], strict=True))
-            assert sum(per_s["cpu_wait_us"]) <= tick["cpu_wait_us"]
+        # the lateness split, second by second (its figures are bench_isolation.py's)
+        if tick["cpu_wait_us"] is not None:
+            assert len(per_s["own_p99_us"]) == len(per_s["cpu_wait_us"]) == len(per_s["ticks"])
     finally:
         p.stop()
 
