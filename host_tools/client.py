@@ -75,6 +75,17 @@ SEQ_WINDOW = 127
 DEFAULT_RETRIES = 2
 
 InfoRecord = DeviceInfo | Sequences | ConfigPage
+#: [s] a frame's timestamp within this of the wall clock (or behind it) is taken to be on
+#: the wall clock's epoch (virtual, socketcan, the served bus); hardware interfaces that
+#: count from their own start are not, and their frames are not compared with it
+_WALL_CLOCK_AHEAD_S = 60.0
+
+
+def _sent_before(msg: can.Message, t_wall: float) -> bool:
+    """Whether ``msg`` was on the bus before the wall-clock time ``t_wall`` (False when its
+    timestamp is not on the wall clock's epoch: then nothing can be said)."""
+    ts = msg.timestamp
+    return 1e9 < ts < time.time() + _WALL_CLOCK_AHEAD_S and ts < t_wall
 
 
 class _SendGate:
@@ -106,12 +117,13 @@ class _SendGate:
 
 
 class _Waiter:
-    __slots__ = ("event", "ack", "info")
+    __slots__ = ("event", "ack", "info", "asked_at")
 
-    def __init__(self) -> None:
+    def __init__(self, asked_at: float = 0.0) -> None:
         self.event = threading.Event()
         self.ack: Ack | None = None
         self.info: InfoRecord | None = None
+        self.asked_at = asked_at  # [s, wall clock] when its query was sent
 
 
 class SandbotClient:
@@ -206,10 +218,17 @@ class SandbotClient:
                 waiter.ack = rec
                 waiter.event.set()
         elif isinstance(rec, DeviceInfo | Sequences | ConfigPage):
+            # a BOARD_INFO answers the queries sent before it was: one already on the bus
+            # when a query went out (another host's answer, or this one's to an earlier
+            # try, still in this client's receive queue) is older than what was asked and
+            # would give a stale counter (BAD_SEQUENCE, or a "retransmission" not applied)
             page = rec.page if isinstance(rec, ConfigPage) else _PAGE_OF[type(rec)]
             with self._pending_lock:
-                waiters = self._info_waiters.pop(page, [])
-            for w in waiters:
+                waiting = self._info_waiters.get(page, [])
+                answered = [w for w in waiting if not _sent_before(msg, w.asked_at)]
+                for w in answered:
+                    waiting.remove(w)
+            for w in answered:
                 w.info = rec
                 w.event.set()
         elif isinstance(rec, MotorSample | ClockSample):
@@ -292,7 +311,8 @@ class SandbotClient:
             raise ClientClosed("client is closed")
         msg = hp.build_query(*pages, node_id=self.node_id)
         for _ in range(1 + self.retries):
-            waiters = {p: _Waiter() for p in pages}
+            asked_at = time.time()  # the board's answer is on the bus after this
+            waiters = {p: _Waiter(asked_at) for p in pages}
             with self._pending_lock:
                 for p, w in waiters.items():
                     self._info_waiters.setdefault(p, []).append(w)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import threading
+import time
 from collections.abc import Iterator
 
 import can
@@ -307,3 +309,65 @@ def test_rejected_commands_consume_no_board_counter_and_never_share_one(
         # each rejected command had its own counter, so a late CMD_ACK of one cannot be
         # taken for the answer to the next
         assert seqs == [2, 3] and ok.seq == 4 and ok.accepted and c.last_attempts == 1
+
+
+class _HeldBus(can.BusABC):
+    """A virtual bus whose frames this client reads only once :attr:`release` is set: a
+    receive thread behind (under load), with frames already queued for it."""
+
+    def __init__(self, channel: str) -> None:
+        self._inner = can.Bus(interface="virtual", channel=channel)
+        self.release = threading.Event()
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self.release.wait(timeout):
+            return None, False
+        return self._inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+MT = hp.MSG_TYPE
+
+
+def _sequences_frame(last_mode_seq: int) -> can.Message:
+    from firmware.canstack_info import PAGE_SEQUENCES, page_frame
+    from firmware.config import FirmwareConfig
+
+    data = page_frame(PAGE_SEQUENCES, FirmwareConfig(), {MT["MODE_CMD"]: last_mode_seq}, False, 2)
+    return can.Message(arbitration_id=hp.frame_id("BOARD_INFO", 1), data=data, is_extended_id=False)
+
+
+def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None:
+    """Another host's answer (or one to this client's earlier try) still in this client's
+    receive queue when it asks again is older than the question: the counters come from
+    the answer the board sends after the query (before: the stale one, whose counter gave
+    BAD_SEQUENCE or a 'retransmission' the board did not apply)."""
+    channel = f"stale-info-{id(object())}"
+    board = can.Bus(interface="virtual", channel=channel)
+    held = _HeldBus(channel)
+    client = SandbotClient(held, heartbeat=False, ack_timeout_s=5.0)
+    try:
+        board.send(_sequences_frame(2))  # answered someone else: MODE's last counter was 2
+        time.sleep(0.01)
+        got: list[int] = []
+        asker = threading.Thread(
+            target=lambda: got.append(client.read_sequences().next_seq(MT["MODE_CMD"]))
+        )
+        asker.start()
+        query = board.recv(timeout=5)
+        assert query is not None and hp.msg_type_of(query.arbitration_id) == MT["BOARD_QUERY"]
+        board.send(_sequences_frame(3))  # the answer to this query: MODE 3 accepted since
+        held.release.set()  # the receive thread catches up: the stale frame first
+        asker.join(10)
+        assert got == [4]
+    finally:
+        client.close()
+        held.shutdown()
+        board.shutdown()
