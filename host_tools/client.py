@@ -31,6 +31,7 @@ import contextlib
 import dataclasses
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 
 import can
@@ -75,17 +76,37 @@ SEQ_WINDOW = 127
 DEFAULT_RETRIES = 2
 
 InfoRecord = DeviceInfo | Sequences | ConfigPage
-#: [s] a frame's timestamp within this of the wall clock (or behind it) is taken to be on
-#: the wall clock's epoch (virtual, socketcan, the served bus); hardware interfaces that
-#: count from their own start are not, and their frames are not compared with it
-_WALL_CLOCK_AHEAD_S = 60.0
+#: frames whose delay (read time - timestamp) the client keeps, to know the bus's clock
+_DELAYS_KEPT = 256
+#: [s] the bus stamps frames on this machine's wall clock when the least delay of the last
+#: frames read is in [0, this] (virtual, socketcan, the served bus: microseconds); a
+#: hardware clock of its own epoch or offset is not compared with the wall clock at all
+_HOST_CLOCK_WITHIN_S = 0.005
+#: [s] a frame counts as sent before a query only if it was this much earlier still
+_BEFORE_MARGIN_S = 0.001
 
 
-def _sent_before(msg: can.Message, t_wall: float) -> bool:
-    """Whether ``msg`` was on the bus before the wall-clock time ``t_wall`` (False when its
-    timestamp is not on the wall clock's epoch: then nothing can be said)."""
-    ts = msg.timestamp
-    return 1e9 < ts < time.time() + _WALL_CLOCK_AHEAD_S and ts < t_wall
+class _BusClock:
+    """Whether a received frame was on the bus before a moment of this machine's wall
+    clock, from its timestamp, where the bus's timestamps are that clock's. Fed every frame
+    read (by the receive thread); "don't know" (False) is the answer elsewhere."""
+
+    __slots__ = ("_delays",)
+
+    def __init__(self) -> None:
+        self._delays: deque[float] = deque(maxlen=_DELAYS_KEPT)
+
+    def read(self, msg: can.Message) -> None:
+        if msg.timestamp > 0:
+            self._delays.append(time.time() - msg.timestamp)
+
+    def sent_before(self, msg: can.Message, t_wall: float) -> bool:
+        if msg.timestamp <= 0 or not self._delays:
+            return False
+        least = min(self._delays)  # the least delay: the stamps' offset, plus latency
+        if not 0 <= least <= _HOST_CLOCK_WITHIN_S:
+            return False
+        return msg.timestamp + least < t_wall - _BEFORE_MARGIN_S
 
 
 class _SendGate:
@@ -163,6 +184,7 @@ class SandbotClient:
         self._pending_lock = threading.Lock()
         self._next_seq: dict[int, int] = {}
         self._info_waiters: dict[str, list[_Waiter]] = {}
+        self._bus_clock = _BusClock()  # which BOARD_INFO came after a query
         #: per type: (the board's next counter, counters skipped) while commands are rejected
         self._rejected_run: dict[int, tuple[int, int]] = {}
         self._status_cond = threading.Condition()
@@ -207,6 +229,7 @@ class SandbotClient:
 
     # -- receive ------------------------------------------------------------------------------
     def _on_message(self, msg: can.Message) -> None:
+        self._bus_clock.read(msg)
         rec = hp.parse(msg)
         if rec is None or rec.node_id != self.node_id:
             return
@@ -225,7 +248,7 @@ class SandbotClient:
             page = rec.page if isinstance(rec, ConfigPage) else _PAGE_OF[type(rec)]
             with self._pending_lock:
                 waiting = self._info_waiters.get(page, [])
-                answered = [w for w in waiting if not _sent_before(msg, w.asked_at)]
+                answered = [w for w in waiting if not self._bus_clock.sent_before(msg, w.asked_at)]
                 for w in answered:
                     waiting.remove(w)
             for w in answered:

@@ -318,6 +318,8 @@ class _HeldBus(can.BusABC):
     def __init__(self, channel: str) -> None:
         self._inner = can.Bus(interface="virtual", channel=channel)
         self.release = threading.Event()
+        self.release.set()
+        self.read = 0
         super().__init__(channel=channel)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -326,7 +328,9 @@ class _HeldBus(can.BusABC):
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self.release.wait(timeout):
             return None, False
-        return self._inner.recv(timeout), False
+        msg = self._inner.recv(timeout)
+        self.read += msg is not None
+        return msg, False
 
     def shutdown(self) -> None:
         self._inner.shutdown()
@@ -354,6 +358,13 @@ def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None
     held = _HeldBus(channel)
     client = SandbotClient(held, heartbeat=False, ack_timeout_s=5.0)
     try:
+        for _ in range(5):  # frames read as they come: the client learns the bus's clock
+            board.send(can.Message(arbitration_id=hp.frame_id("STATUS", 2), data=bytes(8)))
+        deadline = time.monotonic() + 5
+        while held.read < 5 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        held.release.clear()  # now its receive thread falls behind
+        time.sleep(0.1)  # (its current wait for a frame ends)
         board.send(_sequences_frame(2))  # answered someone else: MODE's last counter was 2
         time.sleep(0.01)
         got: list[int] = []
@@ -371,3 +382,30 @@ def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None
         client.close()
         held.shutdown()
         board.shutdown()
+
+
+def test_frames_are_compared_with_a_query_only_where_the_bus_stamps_the_host_clock() -> None:
+    from host_tools.client import _BusClock
+
+    def frame(ts: float) -> can.Message:
+        return can.Message(arbitration_id=0x0E1, data=bytes(8), timestamp=ts)
+
+    now = time.time()
+    host = _BusClock()  # virtual / socketcan: stamped on this clock, read within microseconds
+    for _ in range(10):
+        host.read(frame(time.time() - 1e-5))
+    assert host.sent_before(frame(now - 0.005), now)  # 5 ms before the query: stale
+    assert not host.sent_before(frame(now + 0.0001), now)  # after it: an answer
+    # a board clock 3 ms behind this one: its answers to the query are not taken as stale
+    behind = _BusClock()
+    for _ in range(10):
+        behind.read(frame(time.time() - 0.003))
+    assert not behind.sent_before(frame(now - 0.0029), now)  # put on the bus just after
+    # a hardware clock counting from its own start, or 2 s off: never compared
+    for ts in (12.5, now - 2.0, now + 2.0):
+        other = _BusClock()
+        for _ in range(10):
+            other.read(frame(ts))
+        assert not other.sent_before(frame(ts - 10.0), now)
+    assert not _BusClock().sent_before(frame(now - 1.0), now)  # nothing read yet: no clock
+    assert not host.sent_before(frame(0.0), now)  # an unstamped frame: nothing to say
