@@ -76,37 +76,56 @@ SEQ_WINDOW = 127
 DEFAULT_RETRIES = 2
 
 InfoRecord = DeviceInfo | Sequences | ConfigPage
-#: frames whose delay (read time - timestamp) the client keeps, to know the bus's clock
-_DELAYS_KEPT = 256
-#: [s] the bus stamps frames on this machine's wall clock when the least delay of the last
-#: frames read is in [0, this] (virtual, socketcan, the served bus: microseconds); a
-#: hardware clock of its own epoch or offset is not compared with the wall clock at all
+#: buses (by class, or a base class) that stamp each frame with this machine's wall clock
+#: when it is put on the bus or received (virtual, socketcan's kernel stamps, the served
+#: bus's server, UDP multicast): their stamps are compared with a query's send time as such
+HOST_CLOCK_BUSES = frozenset({"VirtualBus", "SocketcanBus", "RemoteBus", "UdpMulticastBus"})
+#: [s] on other buses, the delays (read time - stamp) of the frames read this long ago
+#: at most tell the stamps' offset from this machine's clock (a short horizon: clocks drift)
+_DELAY_HORIZON_S = 1.0
+#: [s] ... and the stamps count as this machine's clock when the least of them is in [0, this]
 _HOST_CLOCK_WITHIN_S = 0.005
 #: [s] a frame counts as sent before a query only if it was this much earlier still
 _BEFORE_MARGIN_S = 0.001
 
 
 class _BusClock:
-    """Whether a received frame was on the bus before a moment of this machine's wall
-    clock, from its timestamp, where the bus's timestamps are that clock's. Fed every frame
-    read (by the receive thread); "don't know" (False) is the answer elsewhere."""
+    """Whether a received frame was on the bus before a query, from its timestamp, where
+    the bus's stamps are this machine's wall clock: always for :data:`HOST_CLOCK_BUSES`;
+    for another bus, when the least delay of the frames read in the last second is within
+    0-5 ms (a hardware clock set to this machine's when the bus opened), moved by that
+    delay. Fed every frame read, by the receive thread; "don't know" (no comparison)
+    elsewhere, and across a step of the wall clock."""
 
-    __slots__ = ("_delays",)
+    __slots__ = ("_delays", "_host_clock")
 
-    def __init__(self) -> None:
-        self._delays: deque[float] = deque(maxlen=_DELAYS_KEPT)
+    def __init__(self, bus: can.BusABC) -> None:
+        self._host_clock = any(c.__name__ in HOST_CLOCK_BUSES for c in type(bus).__mro__)
+        self._delays: deque[tuple[float, float]] = deque(maxlen=4096)  # (monotonic, delay)
 
     def read(self, msg: can.Message) -> None:
-        if msg.timestamp > 0:
-            self._delays.append(time.time() - msg.timestamp)
+        if msg.timestamp > 0 and not self._host_clock:
+            self._delays.append((time.monotonic(), time.time() - msg.timestamp))
 
-    def sent_before(self, msg: can.Message, t_wall: float) -> bool:
-        if msg.timestamp <= 0 or not self._delays:
+    def offset(self) -> float | None:
+        """[s] what to add to a stamp to put it on this machine's clock; None: unknown."""
+        if self._host_clock:
+            return 0.0
+        since = time.monotonic() - _DELAY_HORIZON_S
+        recent = [delay for at, delay in self._delays if at >= since]
+        least = min(recent) if recent else None
+        return least if least is not None and 0 <= least <= _HOST_CLOCK_WITHIN_S else None
+
+    @staticmethod
+    def sent_before(msg: can.Message, offset: float | None, waiter: _Waiter) -> bool:
+        """Whether ``msg`` (stamps moved by ``offset``) was on the bus before ``waiter``'s
+        query went out; False when that cannot be told."""
+        if offset is None or msg.timestamp <= 0:
             return False
-        least = min(self._delays)  # the least delay: the stamps' offset, plus latency
-        if not 0 <= least <= _HOST_CLOCK_WITHIN_S:
+        stepped = (time.time() - waiter.asked_at) - (time.monotonic() - waiter.asked_mono)
+        if abs(stepped) > _BEFORE_MARGIN_S:  # the wall clock was set meanwhile
             return False
-        return msg.timestamp + least < t_wall - _BEFORE_MARGIN_S
+        return msg.timestamp + offset < waiter.asked_at - _BEFORE_MARGIN_S
 
 
 class _SendGate:
@@ -138,13 +157,14 @@ class _SendGate:
 
 
 class _Waiter:
-    __slots__ = ("event", "ack", "info", "asked_at")
+    __slots__ = ("event", "ack", "info", "asked_at", "asked_mono")
 
-    def __init__(self, asked_at: float = 0.0) -> None:
+    def __init__(self, asked_at: float = 0.0, asked_mono: float = 0.0) -> None:
         self.event = threading.Event()
         self.ack: Ack | None = None
         self.info: InfoRecord | None = None
         self.asked_at = asked_at  # [s, wall clock] when its query was sent
+        self.asked_mono = asked_mono  # [s, time.monotonic()] the same moment
 
 
 class SandbotClient:
@@ -184,7 +204,7 @@ class SandbotClient:
         self._pending_lock = threading.Lock()
         self._next_seq: dict[int, int] = {}
         self._info_waiters: dict[str, list[_Waiter]] = {}
-        self._bus_clock = _BusClock()  # which BOARD_INFO came after a query
+        self._bus_clock = _BusClock(bus)  # which BOARD_INFO came after a query
         #: per type: (the board's next counter, counters skipped) while commands are rejected
         self._rejected_run: dict[int, tuple[int, int]] = {}
         self._status_cond = threading.Condition()
@@ -248,7 +268,8 @@ class SandbotClient:
             page = rec.page if isinstance(rec, ConfigPage) else _PAGE_OF[type(rec)]
             with self._pending_lock:
                 waiting = self._info_waiters.get(page, [])
-                answered = [w for w in waiting if not self._bus_clock.sent_before(msg, w.asked_at)]
+                offset = self._bus_clock.offset() if waiting else None
+                answered = [w for w in waiting if not _BusClock.sent_before(msg, offset, w)]
                 for w in answered:
                     waiting.remove(w)
             for w in answered:
@@ -334,8 +355,8 @@ class SandbotClient:
             raise ClientClosed("client is closed")
         msg = hp.build_query(*pages, node_id=self.node_id)
         for _ in range(1 + self.retries):
-            asked_at = time.time()  # the board's answer is on the bus after this
-            waiters = {p: _Waiter(asked_at) for p in pages}
+            asked_at, asked_mono = time.time(), time.monotonic()  # the answer comes after
+            waiters = {p: _Waiter(asked_at, asked_mono) for p in pages}
             with self._pending_lock:
                 for p, w in waiters.items():
                     self._info_waiters.setdefault(p, []).append(w)

@@ -358,11 +358,13 @@ def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None
     held = _HeldBus(channel)
     client = SandbotClient(held, heartbeat=False, ack_timeout_s=5.0)
     try:
-        for _ in range(5):  # frames read as they come: the client learns the bus's clock
-            board.send(can.Message(arbitration_id=hp.frame_id("STATUS", 2), data=bytes(8)))
+        # frames read as they come: the client learns the bus's clock (a bus of no known
+        # kind: from the delays of what it read in the last second)
         deadline = time.monotonic() + 5
-        while held.read < 5 and time.monotonic() < deadline:
-            time.sleep(0.001)
+        while client._bus_clock.offset() is None and time.monotonic() < deadline:
+            board.send(can.Message(arbitration_id=hp.frame_id("STATUS", 2), data=bytes(8)))
+            time.sleep(0.002)
+        assert client._bus_clock.offset() is not None
         held.release.clear()  # now its receive thread falls behind
         time.sleep(0.1)  # (its current wait for a frame ends)
         board.send(_sequences_frame(2))  # answered someone else: MODE's last counter was 2
@@ -384,28 +386,51 @@ def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None
         board.shutdown()
 
 
+class _OtherBus(can.BusABC):
+    """A bus of no known kind (e.g. a hardware interface): its stamps say nothing by class."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
 def test_frames_are_compared_with_a_query_only_where_the_bus_stamps_the_host_clock() -> None:
-    from host_tools.client import _BusClock
+    from host_tools.client import _BusClock, _Waiter
 
     def frame(ts: float) -> can.Message:
         return can.Message(arbitration_id=0x0E1, data=bytes(8), timestamp=ts)
 
     now = time.time()
-    host = _BusClock()  # virtual / socketcan: stamped on this clock, read within microseconds
-    for _ in range(10):
-        host.read(frame(time.time() - 1e-5))
-    assert host.sent_before(frame(now - 0.005), now)  # 5 ms before the query: stale
-    assert not host.sent_before(frame(now + 0.0001), now)  # after it: an answer
-    # a board clock 3 ms behind this one: its answers to the query are not taken as stale
-    behind = _BusClock()
+    asked = _Waiter(now, time.monotonic())
+    virtual = can.Bus(interface="virtual", channel=f"clock-{id(object())}")
+    try:
+        host = _BusClock(virtual)  # stamped on this machine's clock by construction
+        assert host.offset() == 0.0
+        assert _BusClock.sent_before(frame(now - 0.005), 0.0, asked)  # 5 ms before: stale
+        assert not _BusClock.sent_before(frame(now + 0.0001), 0.0, asked)  # after: an answer
+        assert not _BusClock.sent_before(frame(now - 0.0005), 0.0, asked)  # within the margin
+    finally:
+        virtual.shutdown()
+    # another bus: a clock set to this machine's, 3 ms behind: moved by its least delay
+    unknown = _OtherBus(channel="other")
+    unknown.shutdown()  # only its class is looked at
+    behind = _BusClock(unknown)
+    assert behind.offset() is None  # nothing read yet: nothing can be told
     for _ in range(10):
         behind.read(frame(time.time() - 0.003))
-    assert not behind.sent_before(frame(now - 0.0029), now)  # put on the bus just after
-    # a hardware clock counting from its own start, or 2 s off: never compared
+    offset = behind.offset()
+    assert offset is not None and 0.003 <= offset < 0.005
+    assert not _BusClock.sent_before(frame(now - 0.0029), offset, asked)  # just after it
+    assert _BusClock.sent_before(frame(now - 0.008), offset, asked)  # 5 ms before it
+    # a clock counting from the interface's start, or 2 s off either way: never compared
     for ts in (12.5, now - 2.0, now + 2.0):
-        other = _BusClock()
+        other = _BusClock(unknown)
         for _ in range(10):
             other.read(frame(ts))
-        assert not other.sent_before(frame(ts - 10.0), now)
-    assert not _BusClock().sent_before(frame(now - 1.0), now)  # nothing read yet: no clock
-    assert not host.sent_before(frame(0.0), now)  # an unstamped frame: nothing to say
+        assert other.offset() is None
+    assert not _BusClock.sent_before(frame(0.0), 0.0, asked)  # an unstamped frame
+    # the wall clock stepped since the query (wall and monotonic disagree): no comparison
+    stepped = _Waiter(now - 10.0, time.monotonic())
+    assert not _BusClock.sent_before(frame(now - 20.0), 0.0, stepped)
