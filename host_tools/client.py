@@ -78,15 +78,18 @@ DEFAULT_RETRIES = 2
 InfoRecord = DeviceInfo | Sequences | ConfigPage
 #: buses (by class, or a base class) that stamp each frame with this machine's wall clock
 #: when it is put on the bus or received (virtual, socketcan's kernel stamps, the served
-#: bus's server, UDP multicast): their stamps are compared with a query's send time as such
+#: bus's server, UDP multicast): their stamps are compared with a query's send time as such.
+#: A bus that wraps one of them says so with a true ``stamps_host_clock`` attribute.
 HOST_CLOCK_BUSES = frozenset({"VirtualBus", "SocketcanBus", "RemoteBus", "UdpMulticastBus"})
 #: [s] on other buses, the delays (read time - stamp) of the frames read this long ago
 #: at most tell the stamps' offset from this machine's clock (a short horizon: clocks drift)
 _DELAY_HORIZON_S = 1.0
 #: [s] ... and the stamps count as this machine's clock when the least of them is in [0, this]
 _HOST_CLOCK_WITHIN_S = 0.005
-#: [s] a frame counts as sent before a query only if it was this much earlier still
-_BEFORE_MARGIN_S = 0.001
+#: [s] on such another bus, a frame counts as sent before a query only if it was this much
+#: earlier still (its clock may have drifted since the delays were read); and the wall
+#: clock counts as set meanwhile when it and the monotonic clock disagree by more
+_BEFORE_MARGIN_S = 0.0005
 
 
 class _BusClock:
@@ -100,32 +103,38 @@ class _BusClock:
     __slots__ = ("_delays", "_host_clock")
 
     def __init__(self, bus: can.BusABC) -> None:
-        self._host_clock = any(c.__name__ in HOST_CLOCK_BUSES for c in type(bus).__mro__)
+        self._host_clock = bool(getattr(bus, "stamps_host_clock", False)) or any(
+            c.__name__ in HOST_CLOCK_BUSES for c in type(bus).__mro__
+        )
         self._delays: deque[tuple[float, float]] = deque(maxlen=4096)  # (monotonic, delay)
 
     def read(self, msg: can.Message) -> None:
         if msg.timestamp > 0 and not self._host_clock:
             self._delays.append((time.monotonic(), time.time() - msg.timestamp))
 
-    def offset(self) -> float | None:
-        """[s] what to add to a stamp to put it on this machine's clock; None: unknown."""
-        if self._host_clock:
-            return 0.0
+    def offset(self) -> tuple[float, float] | None:
+        """[s] (what to add to a stamp to put it on this machine's clock, the margin to
+        leave); None: unknown."""
+        if self._host_clock:  # a frame stamped before the query was sent was sent before it
+            return 0.0, 0.0
         since = time.monotonic() - _DELAY_HORIZON_S
         recent = [delay for at, delay in self._delays if at >= since]
         least = min(recent) if recent else None
-        return least if least is not None and 0 <= least <= _HOST_CLOCK_WITHIN_S else None
+        if least is None or not 0 <= least <= _HOST_CLOCK_WITHIN_S:
+            return None
+        return least, _BEFORE_MARGIN_S
 
     @staticmethod
-    def sent_before(msg: can.Message, offset: float | None, waiter: _Waiter) -> bool:
-        """Whether ``msg`` (stamps moved by ``offset``) was on the bus before ``waiter``'s
-        query went out; False when that cannot be told."""
+    def sent_before(msg: can.Message, offset: tuple[float, float] | None, waiter: _Waiter) -> bool:
+        """Whether ``msg`` (its stamp moved by ``offset``) was on the bus before
+        ``waiter``'s query went out; False when that cannot be told."""
         if offset is None or msg.timestamp <= 0:
             return False
         stepped = (time.time() - waiter.asked_at) - (time.monotonic() - waiter.asked_mono)
         if abs(stepped) > _BEFORE_MARGIN_S:  # the wall clock was set meanwhile
             return False
-        return msg.timestamp + offset < waiter.asked_at - _BEFORE_MARGIN_S
+        shift, margin = offset
+        return msg.timestamp + shift < waiter.asked_at - margin
 
 
 class _SendGate:

@@ -407,10 +407,11 @@ def test_frames_are_compared_with_a_query_only_where_the_bus_stamps_the_host_clo
     virtual = can.Bus(interface="virtual", channel=f"clock-{id(object())}")
     try:
         host = _BusClock(virtual)  # stamped on this machine's clock by construction
-        assert host.offset() == 0.0
-        assert _BusClock.sent_before(frame(now - 0.005), 0.0, asked)  # 5 ms before: stale
-        assert not _BusClock.sent_before(frame(now + 0.0001), 0.0, asked)  # after: an answer
-        assert not _BusClock.sent_before(frame(now - 0.0005), 0.0, asked)  # within the margin
+        exact = host.offset()
+        assert exact == (0.0, 0.0)
+        assert _BusClock.sent_before(frame(now - 0.005), exact, asked)  # 5 ms before: stale
+        assert _BusClock.sent_before(frame(now - 0.0002), exact, asked)  # 0.2 ms: stale too
+        assert not _BusClock.sent_before(frame(now + 0.0001), exact, asked)  # after: an answer
     finally:
         virtual.shutdown()
     # another bus: a clock set to this machine's, 3 ms behind: moved by its least delay
@@ -421,7 +422,7 @@ def test_frames_are_compared_with_a_query_only_where_the_bus_stamps_the_host_clo
     for _ in range(10):
         behind.read(frame(time.time() - 0.003))
     offset = behind.offset()
-    assert offset is not None and 0.003 <= offset < 0.005
+    assert offset is not None and 0.003 <= offset[0] < 0.005 and offset[1] > 0
     assert not _BusClock.sent_before(frame(now - 0.0029), offset, asked)  # just after it
     assert _BusClock.sent_before(frame(now - 0.008), offset, asked)  # 5 ms before it
     # a clock counting from the interface's start, or 2 s off either way: never compared
@@ -430,7 +431,10 @@ def test_frames_are_compared_with_a_query_only_where_the_bus_stamps_the_host_clo
         for _ in range(10):
             other.read(frame(ts))
         assert other.offset() is None
-    assert not _BusClock.sent_before(frame(0.0), 0.0, asked)  # an unstamped frame
+    assert not _BusClock.sent_before(frame(0.0), exact, asked)  # an unstamped frame
     # the wall clock stepped since the query (wall and monotonic disagree): no comparison
     stepped = _Waiter(now - 10.0, time.monotonic())
-    assert not _BusClock.sent_before(frame(now - 20.0), 0.0, stepped)
+    assert not _BusClock.sent_before(frame(now - 20.0), exact, stepped)
+    # a bus wrapping a virtual one says that it stamps this machine's clock
+    unknown.stamps_host_clock = True  # type: ignore[attr-defined]
+    assert _BusClock(unknown).offset() == (0.0, 0.0)

@@ -42,6 +42,8 @@ class LossyBus(can.BusABC):
     command or query, the CMD_ACK of its last command, the BOARD_INFO answering its query
     (frames answering the other client pass: they belong to that client's exchange)."""
 
+    stamps_host_clock = True  # the virtual bus's stamps: the client can tell stale answers
+
     def __init__(self, channel: str) -> None:
         self._inner = can.Bus(interface="virtual", channel=channel)
         self.lose: set[str] = set()  # "command", "query", "ack", "reply"
