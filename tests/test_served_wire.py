@@ -308,10 +308,10 @@ def test_served_emulator_keeps_running_beside_a_flooder_and_a_stuck_client() -> 
         # the stop signal may land in a sleep, which Python then sleeps again: one more)
         tick = end["tick_thread"]
         if tick["voluntary_switches"] is not None:  # Linux tells
-            assert 0 < tick["voluntary_switches"] <= tick["sleeps"] + 1
+            assert 0 < tick["voluntary_switches"] <= tick["sleeps"] + 1, tick
         # and it took no more frames than the bus carries in the time the run took
         bus_frames = (end["wall_s"] + 0.005) * served["bitrate"] / W.frame_bits(0, False)
-        assert end["frames_received"] <= bus_frames
+        assert end["frames_received"] <= bus_frames, (end["frames_received"], end["wall_s"])
         # the lateness split, second by second (its figures are bench_isolation.py's)
         if tick["cpu_wait_us"] is not None:
             assert len(per_s["own_p99_us"]) == len(per_s["cpu_wait_us"]) == len(per_s["ticks"])
