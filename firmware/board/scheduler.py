@@ -26,8 +26,8 @@ thread waited for a CPU since the schedule was last on time (since it last went 
 for a tick found overdue, since the sleep before it) is the machine's load (other processes
 on the cores); what is left, the tick's *own* lateness, is what the run itself caused: its
 steps overrunning, or waiting on anything else (a lock, a socket, a pipe). The own lateness
-of a tick is never more than its lateness. The thread's sleeps
-are counted, so a caller can check that it blocked nowhere else (:func:`thread_switches`).
+of a tick is never more than its lateness. The thread's sleeps are counted, so a caller can
+check that it blocked nowhere else (:func:`thread_switches`).
 """
 
 from __future__ import annotations
@@ -239,7 +239,7 @@ class ThreadCpuWait:
 
 def thread_switches() -> tuple[int, int] | None:
     """(voluntary, involuntary) context switches of the calling thread so far, from Linux's
-    ``/proc/thread-self/status``; None where not available. A voluntary switch is a wait the
+    ``/proc/self/task/<tid>/status``; None where not available. A voluntary switch is a wait the
     thread chose (a sleep, a lock, a blocking read or write); an involuntary one, the OS
     handing its CPU to another thread."""
     try:
@@ -396,9 +396,8 @@ class RealTimeScheduler(_Scheduler):
         hist = LatenessHistogram()
         cpu_wait_ns = self.cpu_wait_ns
         own_hist = LatenessHistogram()  # lateness less the CPU waits (with a counter only)
-        waited_ns = cpu_wait_ns() if cpu_wait_ns is not None else 0  # at the last reading
+        first_ns = waited_ns = cpu_wait_ns() if cpu_wait_ns is not None else 0  # last reading
         credit_ns = 0  # CPU waits since the schedule was last on time: they explain lateness
-        wait_total_ns = 0
         second, second_hist, second_resyncs = 0, LatenessHistogram(), 0
         second_own, second_wait_ns = LatenessHistogram(), 0
         seconds: list[SecondLateness] = []
@@ -417,7 +416,6 @@ class RealTimeScheduler(_Scheduler):
             if now_us < due_us:
                 if cpu_wait_ns is not None:  # waits before an early tick's sleep delayed nothing
                     reading = cpu_wait_ns()
-                    wait_total_ns += reading - waited_ns
                     second_wait_ns += reading - waited_ns
                     waited_ns, credit_ns = reading, 0
                 # a sleep may wake a microsecond early; a few retries, never an endless loop
@@ -433,7 +431,6 @@ class RealTimeScheduler(_Scheduler):
                 reading = cpu_wait_ns()
                 waited_ns_now, waited_ns = reading - waited_ns, reading
                 credit_ns += waited_ns_now
-                wait_total_ns += waited_ns_now
             if due_us // US_PER_S != second:  # the first tick due in a new second
                 split_ns = second_wait_ns if cpu_wait_ns is not None else None
                 if second_hist.n:
@@ -479,20 +476,13 @@ class RealTimeScheduler(_Scheduler):
             done += n
             k += n
             caught_up += n - 1
+        split_ns = None
         if cpu_wait_ns is not None:  # the last tick's own waits
             reading = cpu_wait_ns()
-            wait_total_ns += reading - waited_ns
-            second_wait_ns += reading - waited_ns
+            split_ns = second_wait_ns + reading - waited_ns
+            waited_ns = reading
         if second_hist.n:
-            seconds.append(
-                _second_of(
-                    second,
-                    second_hist,
-                    second_resyncs,
-                    second_own,
-                    second_wait_ns if cpu_wait_ns is not None else None,
-                )  # fmt: skip
-            )
+            seconds.append(_second_of(second, second_hist, second_resyncs, second_own, split_ns))
         wall_us = round((clock() - start) * US_PER_S)
         return RunReport(
             ticks_run=done,
@@ -507,5 +497,5 @@ class RealTimeScheduler(_Scheduler):
             seconds=tuple(seconds),
             sleeps=sleeps,
             own_lateness=own_hist if cpu_wait_ns is not None else None,
-            cpu_wait_us=wait_total_ns // 1000 if cpu_wait_ns is not None else None,
+            cpu_wait_us=(waited_ns - first_ns) // 1000 if cpu_wait_ns is not None else None,
         )
