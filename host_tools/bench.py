@@ -75,8 +75,9 @@ class Bench:
         return out
 
     def _publish_due(self, emulator: Emulator) -> None:
+        assert self.bus is not None  # the hook is added only with a bus
         now_us = emulator.board.now_us
-        if now_us < self._next_us or self.bus is None:
+        if now_us < self._next_us:
             return
         self._next_us = now_us - now_us % PERIOD_US + PERIOD_US
         for msg in self.messages():

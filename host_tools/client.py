@@ -87,9 +87,11 @@ _DELAY_HORIZON_S = 1.0
 #: [s] ... and the stamps count as this machine's clock when the least of them is in [0, this]
 _HOST_CLOCK_WITHIN_S = 0.005
 #: [s] on such another bus, a frame counts as sent before a query only if it was this much
-#: earlier still (its clock may have drifted since the delays were read); and the wall
-#: clock counts as set meanwhile when it and the monotonic clock disagree by more
+#: earlier still (its clock may have drifted since the delays were read)
 _BEFORE_MARGIN_S = 0.0005
+#: [s] the wall clock counts as set since a query when it and the monotonic clock disagree
+#: by more than this on the time since
+_CLOCK_STEP_S = 0.0005
 
 
 class _BusClock:
@@ -131,7 +133,7 @@ class _BusClock:
         if offset is None or msg.timestamp <= 0:
             return False
         stepped = (time.time() - waiter.asked_at) - (time.monotonic() - waiter.asked_mono)
-        if abs(stepped) > _BEFORE_MARGIN_S:  # the wall clock was set meanwhile
+        if abs(stepped) > _CLOCK_STEP_S:  # the wall clock was set meanwhile
             return False
         shift, margin = offset
         return msg.timestamp + shift < waiter.asked_at - margin

@@ -282,7 +282,7 @@ def cli(
             if watchdog_ms > 0:
                 click.echo(LOCKSTEP_HOSTS_WARNING.format(watchdog_ms=watchdog_ms), err=True)
 
-        late_warnings_lost = [0]
+        late_messages_lost = [0]
 
         def _late(late_us: int) -> None:  # once per episode, the moment it happens
             said = say_without_waiting(  # from the tick thread: never waits on stderr's reader
@@ -290,7 +290,7 @@ def cli(
                 f"{emu.board.timer.now_us / 1e6:.3f} s emulated (the machine is too busy for "
                 "real time)\n"
             )
-            late_warnings_lost[0] += not said
+            late_messages_lost[0] += not said
 
         def _stop(signum: int, frame: object) -> None:
             stop.set()
@@ -413,7 +413,7 @@ def cli(
                 "cpu_s": round(cpu, 3),
                 "sched_fifo": sched_fifo,  # --rt-priority granted
                 # lateness messages not written: stderr's reader was not reading (a pipe full)
-                "late_messages_lost": late_warnings_lost[0],
+                "late_messages_lost": late_messages_lost[0],
             }
             if server is not None:
                 served = server.stats()
