@@ -7,6 +7,6 @@ from firmware.dbc import DBC_PATH
 
 #: Firmware version (major, minor, patch), reported in BOARD_INFO page DEVICE_INFO; the
 #: package version in pyproject.toml is the same (a test checks it).
-FIRMWARE_VERSION = (0, 2, 0)
+FIRMWARE_VERSION = (0, 3, 0)
 
 __all__ = ["DBC_PATH", "FIRMWARE_VERSION"]

@@ -3,7 +3,7 @@
 Per control tick (the emulator calls these around ``Firmware.tick``):
 
 ``before_tick()``, for each robot: drain the controller's RX FIFO; for each frame check, in
-this order, DLC, CRC, sequence counter, DBC value ranges, then hand the complete command to
+this order, DLC, session and CRC, sequence counter, DBC value ranges, then hand the complete command to
 the firmware's staging API (which checks values and state and applies at the tick
 boundary). Every command gets a CMD_ACK with ACCEPTED or the first failed check, the
 board's state, its sequence memory for that type and, for some reasons, the limit or the
@@ -12,6 +12,14 @@ for a type, sent again (a host's retransmission after a lost CMD_ACK), is acknow
 ACCEPTED again and not applied twice. HOST_HEARTBEAT feeds the watchdog; ESTOP is never
 refused; BOARD_QUERY is answered with the BOARD_INFO pages it asks for
 (``firmware.canstack_info``).
+
+Session (docs/protocol.md, "Session"): each boot draws a 32-bit nonce from the board's
+random source; every command's CRC covers it and MODE_CMD carries it, so a frame of another
+boot, or of a host that never read the nonce, is refused (BAD_SESSION) and never applied.
+After ``SESSION_COMMANDS`` accepted commands of one type the board draws a new nonce and
+forgets its counters, so no frame of an earlier session comes back into the counter window.
+A frame with one of the board's own board-to-host identifiers can only come from another
+source: it is counted (``id_conflicts``, BOARD_INFO SESSION) and flagged in STATUS.
 
 After each tick, for each robot: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every
 100 ms of firmware ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate
@@ -30,8 +38,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import secrets
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from fractions import Fraction
 from typing import Any
 
@@ -42,7 +51,7 @@ from firmware import protocol as P
 from firmware.board.can_controller import BusSegment, CanController, Frame
 from firmware.canstack_tx import ACK_TYPE, STATUS_TYPES, TELEMETRY_TYPES, TxQueue
 from firmware.config import ConfigError, Gait
-from firmware.states import ModeRequest, ResultCode
+from firmware.states import ModeRequest, ResultCode, State
 
 __all__ = [
     "ACK_TYPE",
@@ -83,7 +92,7 @@ for _i in range(6):
     ]
 assert tuple(s.name for s in P.STATUS.signals) == (
     "State", "TickPeriodUs", "FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog",
-    "StatusGaitSeq", "Tick",
+    "RunPending", "IdConflict", "StatusGaitSeq", "Tick",
 )  # fmt: skip
 #: the layouts and maps the TX kernels pack with (order: cantx.M_* and cantx.X_*)
 TX_LAYOUT = cantx.make_layout((_MAP_PWM, _MAP_VEL, _MAP_ANGLE, _MAP_ERR, _MAP_PHASE))
@@ -114,8 +123,16 @@ _ACK = P.CMD_ACK
 #: e-stop acknowledgements that may wait for TX room (more e-stops than that in a row share one)
 OWED_ACKS_MAX = 64
 _STATUS_TYPE_SET = frozenset(int(t) for t in STATUS_TYPES)
-#: CMD_ACK.AckMaxLegSpeed LSB [rad/s]
-_ACK_SPEED_LSB = _ACK.signal("AckMaxLegSpeed").scale
+#: accepted commands of one type a session takes; then the board draws a new nonce. Below
+#: the counter window (127), so a frame of this session is never ahead of the counter again
+SESSION_COMMANDS = 128
+#: where a board draws its session nonces (the MCU's random number generator)
+NonceSource = Callable[[], int]
+_NO_SESSION = bytes(4)
+_MODE_SESSION = P.MODE_CMD.signal("ModeSession")
+assert _MODE_SESSION.start % 8 == 0 and _MODE_SESSION.length == 32
+#: the bytes of MODE_CMD that carry the nonce (little-endian, as the CRC takes it)
+_SESSION_BYTES = slice(_MODE_SESSION.start // 8, _MODE_SESSION.start // 8 + 4)
 
 
 def seq_is_fresh(last: int | None, seq: int) -> bool:
@@ -124,32 +141,47 @@ def seq_is_fresh(last: int | None, seq: int) -> bool:
 
 
 class _RobotComm:
-    """Per-robot RX state: sequence memory (last accepted counter and frame per type); the
-    counters and the TX queue are kernel state."""
+    """Per-robot RX state: the session (nonce, commands accepted in it) and the sequence
+    memory (last accepted counter and frame per type); the counters and the TX queue are
+    kernel state."""
 
-    def __init__(self, robot: int, node_id: int, txq: TxQueue) -> None:
+    def __init__(self, robot: int, node_id: int, txq: TxQueue, draw: NonceSource) -> None:
         self.robot = robot
         self.node_id = node_id
         self.txq = txq
-        self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
-        self.last_frame: dict[int, bytes] = {}
+        self._draw = draw
         #: CMD_ACKs of e-stops already staged, waiting for room in the TX queue
         self.owed_estop_acks: deque[int] = deque(maxlen=OWED_ACKS_MAX)
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
+        self.last_frame: dict[int, bytes] = {}
+        self.sessions = 0
+        self.new_session()
+
+    def new_session(self) -> None:
+        """Draw a nonce (never 0: 0 is a host that never joined) and forget the counters;
+        the frames last accepted stay known, so their retransmissions are still answered."""
+        nonce = 0
+        while nonce == 0:
+            nonce = int(self._draw()) & 0xFFFFFFFF
+        self.session = nonce
+        self.session_bytes = nonce.to_bytes(4, "little")
+        self.sessions += 1
+        self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
+        self.accepted = dict.fromkeys(P.SEQUENCED_TYPES, 0)
 
 
 class _Outcome:
     """A command's result and the details its CMD_ACK carries."""
 
-    __slots__ = ("result", "signal", "max_leg_speed")
+    __slots__ = ("result", "signal", "run_pending")
 
     def __init__(
-        self, result: ResultCode, signal: str | None = None, max_leg_speed: float | None = None
+        self, result: ResultCode, signal: str | None = None, run_pending: bool = False
     ) -> None:
         self.result = result
         self.signal = signal  # the refused signal (CONFIG_/VALUE_OUT_OF_RANGE)
-        self.max_leg_speed = max_leg_speed  # [rad/s] the limit (LEG_SPEED_TOO_HIGH)
+        self.run_pending = run_pending  # an accepted RUN that waits for the posture
 
 
 class CanStack:
@@ -165,6 +197,7 @@ class CanStack:
         controllers: Sequence[CanController],
         node_ids: Sequence[int],
         segment: BusSegment,
+        nonce_source: NonceSource | None = None,
     ) -> None:
         n = firmware.n_robots
         if len(controllers) != n or len(node_ids) != n:
@@ -179,7 +212,14 @@ class CanStack:
         self.node_ids = list(node_ids)
         self.segment = segment
         self.tx = segment.tx
-        self.robots = [_RobotComm(r, node, segment.queue(r)) for r, node in enumerate(node_ids)]
+        draw = nonce_source if nonce_source is not None else lambda: secrets.randbits(32)
+        self.robots = [
+            _RobotComm(r, node, segment.queue(r), draw) for r, node in enumerate(node_ids)
+        ]
+
+    def session(self, robot: int) -> int:
+        """The session nonce robot ``robot`` holds now (what BOARD_INFO SESSION says)."""
+        return self.robots[robot].session
 
     # -- counters -----------------------------------------------------------------------------
     def counters(self, robot: int) -> dict[str, int]:
@@ -190,6 +230,7 @@ class CanStack:
             "CmdRejected": int(tx.cmd_rejected[robot]),
             "RxOverflows": self.controllers[robot].rx_overflows,
             "TxDropped": int(tx.dropped[robot]),
+            "IdConflicts": int(tx.id_conflicts[robot]),
         }
 
     # -- RX -----------------------------------------------------------------------------------
@@ -267,15 +308,14 @@ class CanStack:
             "AckState": int(self.firmware.state[r]),
             "AckSeqValid": int(last is not None),
             "AckHasGait": int(self.firmware.holds_gait(r)),
+            "AckRunPending": int(out.run_pending),
+            # the command takes effect in the coming tick: the STATUS sent after it shows it
+            "AckTickLo": (int(self.firmware.tick_count[r]) + 1) & 0xFFFF,
         }
         layout = P.BY_TYPE.get(msg_type)
         if out.signal is not None and layout is not None:
             raws["AckSignalStart"] = layout.signal(out.signal).start
             raws["AckSignalValid"] = 1
-        if out.max_leg_speed is not None:
-            speed = _ACK.signal("AckMaxLegSpeed")
-            raw = int(Fraction(out.max_leg_speed) / _ACK_SPEED_LSB)  # floor: the limit holds
-            raws["AckMaxLegSpeed"] = min(raw, speed.raw_max)
         rc.txq.push(Frame(rc.ids["CMD_ACK"], P.pack_named(_ACK, raws)))
 
     def _answer_query(self, r: int, rc: _RobotComm, data: bytes) -> None:
@@ -289,9 +329,10 @@ class CanStack:
             return
         config = self.firmware.config(r)
         has_gait = self.firmware.holds_gait(r)
+        session = INFO.Session(rc.session, int(self.tx.id_conflicts[r]))
         for page in pages:
             state = int(self.firmware.state[r])
-            payload = INFO.page_frame(page, config, rc.last_seq, has_gait, state)
+            payload = INFO.page_frame(page, config, rc.last_seq, has_gait, state, session)
             rc.txq.push(Frame(rc.ids["BOARD_INFO"], payload))
 
     def _handle(self, r: int, rc: _RobotComm, frame: Frame) -> None:
@@ -301,8 +342,12 @@ class CanStack:
         if msg_type == P.ESTOP.msg_type:  # ESTOP and ESTOP_ALL (routed to FIFO 1 normally)
             self._estop(r, rc, frame)
             return
-        if node == P.BROADCAST_NODE or msg_type in P.BOARD_TYPES:
-            return  # only ESTOP_ALL is broadcast; board-to-host frames are not commands
+        if msg_type in P.BOARD_TYPES:  # not a command: another source as this node?
+            if node == rc.node_id:
+                self.tx.id_conflicts[r] += 1
+            return
+        if node == P.BROADCAST_NODE:
+            return  # only ESTOP_ALL is broadcast
         if msg_type == P.HOST_HEARTBEAT.msg_type:
             if len(data) != P.HOST_HEARTBEAT.dlc:
                 self._ack(rc, msg_type, 0, ResultCode.BAD_DLC)
@@ -322,22 +367,26 @@ class CanStack:
             )
             return
         seq = data[P.SEQ_BYTE] if len(data) > P.SEQ_BYTE else 0
-        if rc.last_seq[msg_type] == seq and rc.last_frame.get(msg_type) == data:
+        if rc.last_frame.get(msg_type) == data:  # also across a session's end
             self._ack(rc, msg_type, seq, ResultCode.ACCEPTED)  # a retransmission: applied once
             return
         outcome = self._validate_and_stage(r, rc, layout, data, seq)
         if outcome.result == ResultCode.ACCEPTED:
             rc.last_seq[msg_type] = seq
             rc.last_frame[msg_type] = bytes(data)
+            rc.accepted[msg_type] += 1
         self._ack(rc, msg_type, seq, outcome)
+        if rc.accepted.get(msg_type, 0) >= SESSION_COMMANDS:
+            rc.new_session()  # after the ack: it still names the counter it accepted
 
     def _validate_and_stage(
         self, r: int, rc: _RobotComm, layout: P.MessageLayout, data: bytes, seq: int
     ) -> _Outcome:
         if len(data) != layout.dlc:
             return _Outcome(ResultCode.BAD_DLC)
-        if P.crc8(data[: P.CRC_BYTE]) != data[P.CRC_BYTE]:
-            return _Outcome(ResultCode.BAD_CRC)
+        refused = self._session_check(rc, layout, data)
+        if refused is not None:
+            return _Outcome(refused)
         if not seq_is_fresh(rc.last_seq[layout.msg_type], seq):
             return _Outcome(ResultCode.BAD_SEQUENCE)
         raws = P.unpack(layout, data)
@@ -350,17 +399,34 @@ class CanStack:
         if layout is P.MODE_CMD:
             if bad is not None:
                 return _Outcome(ResultCode.VALUE_OUT_OF_RANGE, bad)
-            return _Outcome(ResultCode(fw.stage_mode(r, ModeRequest(raws[0]))))
+            req = ModeRequest(raws[0])
+            standing = int(fw.state[r]) == State.STAND
+            code = ResultCode(fw.stage_mode(r, req))
+            pending = code == ResultCode.ACCEPTED and req == ModeRequest.RUN and standing
+            return _Outcome(code, run_pending=pending)
         if layout.msg_type in _CONFIG_TYPES:
             if bad is not None:
                 return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE, bad)
             return self._stage_config(r, layout, raws)
         return _Outcome(ResultCode.UNKNOWN_COMMAND)  # pragma: no cover - all types are above
 
-    def _speed_limit(self, code: ResultCode, max_leg_speed: float) -> _Outcome:
-        if code == ResultCode.LEG_SPEED_TOO_HIGH:
-            return _Outcome(code, max_leg_speed=max_leg_speed)
-        return _Outcome(code)
+    @staticmethod
+    def _session_check(rc: _RobotComm, layout: P.MessageLayout, data: bytes) -> ResultCode | None:
+        """None if ``data`` belongs to this session; else BAD_SESSION (a MODE_CMD naming
+        another nonce, or a CRC that holds only for a host that never joined: nonce 0, or
+        no nonce as in sandbot-2) or BAD_CRC."""
+        crc = data[P.CRC_BYTE]
+        if layout is P.MODE_CMD:
+            if data[_SESSION_BYTES] != rc.session_bytes:
+                return ResultCode.BAD_SESSION
+        if P.crc8(rc.session_bytes + data[: P.CRC_BYTE]) == crc:
+            return None
+        if layout is not P.MODE_CMD and crc in (
+            P.crc8(_NO_SESSION + data[: P.CRC_BYTE]),
+            P.crc8(data[: P.CRC_BYTE]),
+        ):
+            return ResultCode.BAD_SESSION
+        return ResultCode.BAD_CRC
 
     def _stage_gait(self, r: int, raws: tuple[int, ...], seq: int) -> _Outcome:
         lay = P.GAIT_CMD
@@ -369,8 +435,7 @@ class CanStack:
             gait = Gait.from_protocol(ts, t0, dc, om)
         except ValueError:
             return _Outcome(ResultCode.VALUE_OUT_OF_RANGE)
-        code = ResultCode(self.firmware.stage_gait(r, gait, seq))
-        return self._speed_limit(code, self.firmware.config(r).max_leg_speed)
+        return _Outcome(ResultCode(self.firmware.stage_gait(r, gait, seq)))
 
     def _stage_config(self, r: int, layout: P.MessageLayout, raws: tuple[int, ...]) -> _Outcome:
         changes: dict[str, Any] = {}
@@ -388,5 +453,4 @@ class CanStack:
             return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE, signal)
         except ValueError:
             return _Outcome(ResultCode.CONFIG_OUT_OF_RANGE)
-        code = ResultCode(self.firmware.stage_config(r, config))
-        return self._speed_limit(code, config.max_leg_speed)
+        return _Outcome(ResultCode(self.firmware.stage_config(r, config)))

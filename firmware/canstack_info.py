@@ -4,13 +4,15 @@ Pages, multiplexed on ``InfoPage`` (the DBC's table): DEVICE_INFO (firmware and 
 version, tick rate), SEQUENCES (the last accepted counter of each sequenced command type,
 whether one was accepted since boot, whether a gait is held), CONFIG_PD, CONFIG_LIMITS and
 CONFIG_COMM (the configuration the board holds, in the CONFIG_* commands' scales; a value
-configured locally beyond a field's span reads as the span's end). They are built in the
+configured locally beyond a field's span reads as the span's end) and SESSION (the session
+nonce of this boot and the frames seen with the board's own identifiers). They are built in the
 RX path, when a query is handled, never in the control tick.
 """
 
 from __future__ import annotations
 
 from fractions import Fraction
+from typing import NamedTuple
 
 from firmware import FIRMWARE_VERSION
 from firmware import protocol as P
@@ -18,6 +20,7 @@ from firmware.config import FirmwareConfig
 from firmware.dbc import dbc_version
 
 PAGE_DEVICE_INFO, PAGE_SEQUENCES, PAGE_CONFIG_PD, PAGE_CONFIG_LIMITS, PAGE_CONFIG_COMM = range(5)
+PAGE_SESSION = 5
 #: BOARD_QUERY flag signal -> the page it asks for
 QUERY_FLAGS: tuple[tuple[str, int], ...] = (
     ("QueryDeviceInfo", PAGE_DEVICE_INFO),
@@ -25,6 +28,7 @@ QUERY_FLAGS: tuple[tuple[str, int], ...] = (
     ("QueryConfigPd", PAGE_CONFIG_PD),
     ("QueryConfigLimits", PAGE_CONFIG_LIMITS),
     ("QueryConfigComm", PAGE_CONFIG_COMM),
+    ("QuerySession", PAGE_SESSION),
 )
 QUERY_MASK = sum(1 << P.BOARD_QUERY.signal(n).start for n, _ in QUERY_FLAGS)
 #: SEQUENCES page signal suffix of each sequenced command
@@ -54,6 +58,13 @@ CONFIG_PAGES: dict[int, tuple[tuple[str, str], ...]] = {
 DBC_VERSION = dbc_version()
 
 
+class Session(NamedTuple):
+    """What page SESSION says: the nonce commands must carry, frames seen as this node."""
+
+    nonce: int
+    id_conflicts: int
+
+
 def query_pages(raw: int) -> list[int] | None:
     """The pages a BOARD_QUERY byte asks for, in page order; None if it asks for none or
     sets a reserved bit."""
@@ -75,6 +86,7 @@ def page_frame(
     last_seq: dict[int, int | None],
     has_gait: bool,
     state: int,
+    session: Session | None = None,
 ) -> bytes:
     """Payload of BOARD_INFO page ``page`` for a board with ``config`` and sequence memory."""
     info = P.BOARD_INFO
@@ -93,6 +105,10 @@ def page_frame(
             last = last_seq.get(msg_type)
             raws[f"Seq{suffix}"] = 0 if last is None else last
             raws[f"SeqValid{suffix}"] = int(last is not None)
+    elif page == PAGE_SESSION:
+        if session is None:
+            raise ValueError("page SESSION needs the board's session")
+        raws = {"SessionNonce": session.nonce, "IdConflicts": session.id_conflicts & 0xFFFF}
     else:
         raws = {
             name: _raw(info.signal(name), getattr(config, field))

@@ -41,6 +41,8 @@ MAX_FRAMES_PER_TICK = 1_000_000 * 4000 // (47 * US_PER_S) + 1
 # message rows of the layout table
 M_STATUS, M_COUNTERS, M_GAIT, M_CLOCK, M_MOTOR = range(5)
 _MESSAGES = (P.STATUS, P.STATUS_COUNTERS, P.GAIT_STATUS, P.CLOCK_TELEM, P.MOTOR_TELEM)
+#: signals of the widest message the kernels pack (STATUS)
+MAX_SIGNALS = max(len(m.variant(0)) for m in _MESSAGES)
 # integer maps (firmware fixed point -> signal raw) in this order
 X_PWM, X_VEL, X_ANGLE, X_ERR, X_PHASE = range(5)
 
@@ -66,8 +68,8 @@ class TxLayout(NamedTuple):
 
 def make_layout(maps: tuple[P.IntMap, ...]) -> TxLayout:
     """The TxLayout of the DBC (firmware.protocol's tables) with ``maps`` in X_* order."""
-    start = np.zeros((len(_MESSAGES), 8), np.int64)
-    length = np.zeros((len(_MESSAGES), 8), np.int64)
+    start = np.zeros((len(_MESSAGES), MAX_SIGNALS), np.int64)
+    length = np.zeros((len(_MESSAGES), MAX_SIGNALS), np.int64)
     for i, m in enumerate(_MESSAGES):
         # a multiplexed message (MOTOR_TELEM on its motor index) has one layout for every
         # value of its multiplexer: the table holds variant 0's, the kernel sets the index
@@ -96,8 +98,11 @@ class TxState(NamedTuple):
     ``mb_dlc``, ``mb_data`` (N, 3, 8), ``tx_sent``. Schedule: ``node_id``, ``clock_acc``,
     ``motor_acc`` (N, 6), ``config_seen`` (the firmware's config_gen last scheduled for).
     GAIT_STATUS: ``gait_key`` (the active sequence its raws belong to), ``gait_raws`` (N, 4).
-    Counters the RX side keeps: ``rx_frames``, ``cmd_rejected``, ``rx_overflows``. The frame
-    being built: ``build_raws`` / ``build_data`` (N, 8) signal raws and payload bytes.
+    Counters the RX side keeps: ``rx_frames``, ``cmd_rejected``, ``rx_overflows``,
+    ``id_conflicts`` (frames received with the robot's own board-to-host ids); STATUS's
+    IdConflict is set when ``id_conflicts`` moved since ``conflict_mark`` (its value at the
+    last STATUS). The frame being built: ``build_raws`` (N, MAX_SIGNALS) signal raws and
+    ``build_data`` (N, 8) payload bytes.
     """
 
     q_id: np.ndarray
@@ -124,6 +129,8 @@ class TxState(NamedTuple):
     rx_frames: np.ndarray
     cmd_rejected: np.ndarray
     rx_overflows: np.ndarray
+    id_conflicts: np.ndarray
+    conflict_mark: np.ndarray
     build_raws: np.ndarray
     build_data: np.ndarray
 
@@ -140,7 +147,7 @@ def new_tx_state(node_ids: list[int], depth: int, reserve: int = 3) -> TxState:
         z(), z(), np.full(n, depth, np.int64), np.full(n, reserve, np.int64),
         np.full((n, N_MAILBOXES), -1, np.int64), z(N_MAILBOXES), z(N_MAILBOXES, 8), z(),
         np.array(node_ids, np.int64), z(), z(N_LEGS), np.full(n, -1, np.int64),
-        np.full(n, -2, np.int64), z(4), z(), z(), z(), z(8), z(8),
+        np.full(n, -2, np.int64), z(4), z(), z(), z(), z(), z(), z(MAX_SIGNALS), z(8),
     )  # fmt: skip
 
 
@@ -364,7 +371,10 @@ def can_after_tick(
         raws[0], raws[1] = f.state[r], US_PER_S // hz
         for j in range(4):  # FaultStall, FaultEncoderJump, FaultEstop, FaultWatchdog
             raws[2 + j] = (f.faults[r] >> j) & 1
-        raws[6], raws[7] = seq, tick & 0xFFFFFFFF
+        raws[6] = 1 if f.run_pending[r] else 0  # RunPending
+        raws[7] = 1 if q.id_conflicts[r] != q.conflict_mark[r] else 0  # IdConflict
+        q.conflict_mark[r] = q.id_conflicts[r]
+        raws[8], raws[9] = seq, tick & 0xFFFFFFFF
         _push_message(q, lay, r, M_STATUS, raws, data, KIND_STATUS)
         raws[0], raws[1] = q.rx_frames[r] & 0xFFFF, q.cmd_rejected[r] & 0xFFFF
         raws[2], raws[3] = q.rx_overflows[r] & 0xFFFF, q.dropped[r] & 0xFFFF

@@ -68,7 +68,8 @@ class FirmwareState(NamedTuple):
         ``tick_count``, ``active_seq`` (-1: no gait), ``has_gait``, ``slot`` (active gait
         slot), ``wd_left`` / ``wd_stop_left`` watchdog ticks left, ``run_pending`` (RUN asked,
         waiting for the posture), ``need_posture`` / ``entered_stand`` (posture work for the
-        clock step), ``config_gen`` (counts configurations swapped in), ``gait_raws`` (N, 4) the
+        clock step), ``config_gen`` (counts configurations swapped in), ``stop_to_idle`` (the
+        stop in progress ends at rest in IDLE, not in STAND), ``gait_raws`` (N, 4) the
     active gait's GAIT_CMD values. Per leg (N, 6): ``counts_in`` the encoder registers as read
     this tick, ``last16`` last encoder register, ``multi`` multi-turn
         counts, ``theta_q24`` / ``theta_ref_q24`` measured / commanded angle, ``omega_ref_q16`` /
@@ -88,6 +89,7 @@ class FirmwareState(NamedTuple):
     need_posture: np.ndarray
     entered_stand: np.ndarray
     config_gen: np.ndarray
+    stop_to_idle: np.ndarray
     gait_raws: np.ndarray
     counts_in: np.ndarray
     last16: np.ndarray
@@ -133,7 +135,7 @@ STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
 
 def new_firmware_state(n: int) -> FirmwareState:
     """BOOT state of ``n`` robots."""
-    one = [np.zeros(n, np.int64) for _ in range(12)]
+    one = [np.zeros(n, np.int64) for _ in range(13)]
     one[3] -= 1  # active_seq: none
     legs = [np.zeros((n, N_LEGS), np.int64) for _ in range(11)]
     return FirmwareState(*one, np.zeros((n, 4), np.int64), *legs)  # type: ignore[call-arg]
@@ -183,10 +185,12 @@ def driven(state: int) -> bool:
 
 @kernel
 def enter_fault(f: FirmwareState, r: int, bits: int) -> None:
-    """FAULT with ``bits`` added; a pending RUN and the stall counts are dropped."""
+    """FAULT with ``bits`` added; a pending RUN, a stop's target and the stall counts are
+    dropped."""
     f.state[r] = FAULT
     f.faults[r] |= bits
     f.run_pending[r] = False
+    f.stop_to_idle[r] = False
     for leg in range(N_LEGS):
         f.stall_count[r, leg] = 0
 
@@ -271,14 +275,19 @@ def apply_staged(
         st = f.state[r]
         if st != s.from_state[r]:  # the state changed since (a fault): drop it
             req = 0
-        if (st == STAND or st == FAULT) and req == REQ_IDLE:
+        if (st == FAULT and req == REQ_IDLE) or (
+            st == STAND and (req == REQ_IDLE or req == REQ_STOP)
+        ):
             f.faults[r] = 0
             f.run_pending[r] = False
             f.state[r] = IDLE
         elif st == STAND and req == REQ_RUN and f.has_gait[r]:
             f.run_pending[r] = True
         elif st == RUN and (req == REQ_STOP or req == REQ_STAND):
-            f.state[r] = STOPPING
+            f.state[r] = STOPPING  # STOP ends at rest (IDLE), STAND standing
+            f.stop_to_idle[r] = req == REQ_STOP
+        elif st == STOPPING and req == REQ_STOP:
+            f.stop_to_idle[r] = True
         elif st == IDLE and req == REQ_STAND:
             f.state[r] = STAND
             f.wd_left[r] = k.wd_ticks[r]
@@ -335,7 +344,8 @@ def step_encoders(f: FirmwareState, k: FirmwareConsts, r: int, counts: np.ndarra
 @inlined
 def step_clock(f: FirmwareState, k: FirmwareConsts, c: ClockState, r: int) -> None:
     """Tick step 3: advance the clock (RUN, STOPPING) and take its targets; the STAND slew
-    toward the posture; RUN once the posture is reached; STAND (or FAULT) after a stop."""
+    toward the posture; RUN once the posture is reached; after a stop IDLE (STOP), STAND
+    (a STAND request) or FAULT (the watchdog's stop)."""
     st = f.state[r]
     running = st == RUN or st == STOPPING
     stand = st == STAND
@@ -377,10 +387,13 @@ def step_clock(f: FirmwareState, k: FirmwareConsts, c: ClockState, r: int) -> No
     if done:
         for leg in range(N_LEGS):
             f.stand_target_q24[r, leg] = c.angle_q24[r, leg]
-        if (f.faults[r] & F_WATCHDOG) == 0:
-            f.state[r] = STAND
-        else:
+        if (f.faults[r] & F_WATCHDOG) != 0:
             enter_fault(f, r, 0)
+        elif f.stop_to_idle[r]:
+            f.state[r] = IDLE
+            f.stop_to_idle[r] = False
+        else:
+            f.state[r] = STAND
 
 
 @inlined

@@ -31,7 +31,9 @@ The tick period is the firmware configuration's at construction.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import operator
+import random
 import threading
 from collections.abc import Callable, Sequence
 from typing import Protocol
@@ -102,6 +104,7 @@ class Emulator:
         channel: str = DEFAULT_CHANNEL,
         rx_fifo_depth: int = 16,
         tx_queue_depth: int = 32,
+        session_seed: int | None = None,
     ) -> None:
         if node_ids is None:
             node_ids = list(range(1, n_robots + 1))
@@ -114,7 +117,13 @@ class Emulator:
         self.board = Board(n_robots, board_config or board_config_for(cfg), self.tick_us)
         self.controllers = [CanController(node, rx_fifo_depth) for node in node_ids]
         self.segment = BusSegment(self.controllers, bitrate, self.tick_us, tx_queue_depth)
-        self.stack = CanStack(self.firmware, self.controllers, node_ids, self.segment)
+        # each boot's session nonces: the MCU's random source, or a seeded one (repeatable)
+        draw = (
+            None
+            if session_seed is None
+            else functools.partial(random.Random(session_seed).getrandbits, 32)
+        )
+        self.stack = CanStack(self.firmware, self.controllers, node_ids, self.segment, draw)
         self._own_bus = bus is None
         self.bus: can.BusABC = (
             bus if bus is not None else can.Bus(interface="virtual", channel=channel)
@@ -134,6 +143,10 @@ class Emulator:
         self.kernel_calls = 0  # kernel calls made by step() (for the event-loop figures)
         self._run_ticks = BoundKernel(T.run_ticks, self._kernel_args)
         self._closed = False
+
+    def session(self, robot: int = 0) -> int:
+        """The session nonce board ``robot`` holds now (BOARD_INFO page SESSION)."""
+        return self.stack.session(robot)
 
     # -- stepping -----------------------------------------------------------------------------
     def _kernel_args(self) -> tuple:

@@ -8,8 +8,9 @@ and masks Python ints: no float, no cantools call in the control path.
 Identifiers: ``firmware.dbc`` (``make_id``, ``split_id``; node 0 is broadcast). All signals are little-endian (Intel): signal bit ``k`` of a frame is bit ``k % 8`` of data
 byte ``k // 8``, so the whole payload is one little-endian integer.
 
-CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, not reflected, xorout 0xFF) over data bytes
-0..6 of the 8-byte commands, stored in byte 7.
+CRC: CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, not reflected, xorout 0xFF) over the board's
+session nonce (4 bytes, not sent) and data bytes 0..6 of the 8-byte commands, stored in
+byte 7.
 """
 
 from __future__ import annotations
@@ -360,10 +361,19 @@ def unpack_named(layout: MessageLayout, data: bytes | bytearray) -> dict[str, in
     return {s.name: values[s.name] for s in layout.variant(mux)}
 
 
-def pack_command(layout: MessageLayout, raws: tuple[int, ...] | list[int]) -> bytes:
-    """Like :func:`pack`, then write the CRC-8 of bytes 0..6 into byte 7 (the CRC raw is ignored)."""
+def command_crc(session: int, data: bytes | bytearray) -> int:
+    """A command's CRC: CRC-8/SAE-J1850 over the session nonce (4 bytes, little-endian, not
+    sent: AUTOSAR E2E's way with a Data ID) followed by data bytes 0..6."""
+    return crc8(session.to_bytes(4, "little") + bytes(data[:CRC_BYTE]))
+
+
+def pack_command(
+    layout: MessageLayout, raws: tuple[int, ...] | list[int], session: int = 0
+) -> bytes:
+    """Like :func:`pack`, then write the command CRC for ``session`` into byte 7 (the CRC raw
+    is ignored)."""
     data = bytearray(pack(layout, raws))
-    data[CRC_BYTE] = crc8(data[:CRC_BYTE])
+    data[CRC_BYTE] = command_crc(session, data)
     return bytes(data)
 
 

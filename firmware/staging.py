@@ -28,10 +28,15 @@ _IDLE, _STAND, _RUN, _STOPPING, _FAULT = (
 #: (state, request) pairs a mode request is accepted in; anything else is WRONG_STATE
 ALLOWED_REQUESTS = {
     (_IDLE, ModeRequest.STAND),
+    # a rest request at rest changes nothing and is never refused (idempotent stop / clear)
+    (_IDLE, ModeRequest.IDLE),
+    (_IDLE, ModeRequest.STOP),
     (_STAND, ModeRequest.RUN),
     (_STAND, ModeRequest.IDLE),
-    (_RUN, ModeRequest.STOP),
-    (_RUN, ModeRequest.STAND),
+    (_STAND, ModeRequest.STOP),  # rest at once
+    (_RUN, ModeRequest.STOP),  # finish the cycle, then rest in IDLE
+    (_RUN, ModeRequest.STAND),  # finish the cycle, then stand
+    (int(State.STOPPING), ModeRequest.STOP),  # the stop in progress ends in IDLE
     (int(State.FAULT), ModeRequest.IDLE),
 }
 SEQ_RANGE = (0, 255)  # a command's sequence counter (one byte on the bus)

@@ -54,3 +54,4 @@ class ResultCode(IntEnum):
     WRONG_STATE = 10  # not allowed in the current state
     UNKNOWN_COMMAND = 11
     VALUE_OUT_OF_RANGE = 12  # any other field outside its table or range
+    BAD_SESSION = 13  # another boot's frame, or a host that never read the session nonce

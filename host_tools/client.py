@@ -15,6 +15,17 @@
   accepted last without applying it twice); a BAD_SEQUENCE (another host got in between)
   is sent once more with the counter the ack names. Nothing else is retried: a WRONG_STATE
   is raised at once.
+- Session (docs/protocol.md, "Session"): the client joins the board's boot by reading its
+  session nonce (BOARD_INFO page SESSION, asked together with SEQUENCES before each
+  command); every command carries it. A BAD_SESSION (the board restarted, or drew a new
+  nonce) is answered by reading the session again and sending once more.
+- One ordered view: every CMD_ACK names the tick from which its command took effect
+  (``Ack.tick_lo``); :meth:`SandbotClient.wait_after` takes only a STATUS sent at or after
+  it, so no outcome is judged from a frame older than the answer. :meth:`run` waits for
+  RUN through the pending posture approach (bounded by pi / stand_speed), :meth:`rest`
+  brings the board to rest in IDLE from any state, heartbeating meanwhile.
+- Two sources for one node (a replayed log, a second board with the same id) are seen in
+  STATUS (the board's IdConflict flag, or two tick streams): :meth:`conflict` names it.
 - ``read_device_info()`` and ``read_config()`` ask the board what it is and what it holds.
 - A background thread sends HOST_HEARTBEAT every ``heartbeat_period_s`` while connected
   (``heartbeat=False`` disables it, e.g. to test the watchdog).
@@ -29,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import threading
 import time
 from collections import deque
@@ -39,7 +51,14 @@ import can
 from firmware.config import FirmwareConfig, Gait
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools import protocol as hp
-from host_tools.errors import ClientClosed, CommandTimeout, NotReady, SandbotError
+from host_tools.errors import (
+    ClientClosed,
+    CommandTimeout,
+    NotReady,
+    SandbotError,
+    SourceConflict,
+    StateError,
+)
 from host_tools.protocol import (
     Ack,
     ClockSample,
@@ -49,9 +68,12 @@ from host_tools.protocol import (
     GaitStatus,
     MotorSample,
     Sequences,
+    SessionInfo,
     Status,
 )
 from host_tools.rejection import CommandRejected
+from host_tools.rejection import cause_text as _why
+from host_tools.rejection import state_text as _state_text
 from host_tools.telemetry_stream import SampleStream, TelemetrySample, TickUnwrapper
 
 __all__ = [
@@ -63,11 +85,17 @@ __all__ = [
     "SampleStream",
     "SandbotClient",
     "SandbotError",
+    "SourceConflict",
+    "StateError",
     "TelemetrySample",
 ]
 
 MT = hp.MSG_TYPE
-_PAGE_OF: dict[type, str] = {DeviceInfo: "DEVICE_INFO", Sequences: "SEQUENCES"}
+_PAGE_OF: dict[type, str] = {
+    DeviceInfo: "DEVICE_INFO",
+    Sequences: "SEQUENCES",
+    SessionInfo: "SESSION",
+}
 #: [s] the client's heartbeat period by default: the DBC's HOST_HEARTBEAT cycle time
 DEFAULT_HEARTBEAT_PERIOD_S = hp.HEARTBEAT_PERIOD_S
 #: the board accepts a counter up to this far ahead of its last accepted one (1..127)
@@ -75,7 +103,16 @@ SEQ_WINDOW = 127
 #: transport losses a command or query survives: it is sent at most 1 + this many times
 DEFAULT_RETRIES = 2
 
-InfoRecord = DeviceInfo | Sequences | ConfigPage
+InfoRecord = DeviceInfo | Sequences | ConfigPage | SessionInfo
+#: results answered by reading the session again and sending once more (the board drew a
+#: new nonce: restarted, or its session ran out of counters)
+_SESSION_RESULTS = (ResultCode.BAD_SESSION, ResultCode.BAD_CRC)
+#: [s] STATUS period (the DBC's cycle time): how often the board says its state
+STATUS_PERIOD_S = (hp.DB.get_message_by_name("STATUS").cycle_time or 100) / 1000
+#: [s] a STATUS stream counts as another source's while it was heard this recently
+CONFLICT_WINDOW_S = 1.0
+#: [ticks] how far a STATUS's tick may be from its stream's prediction (elapsed x rate)
+_STREAM_SLACK_S = 0.5
 #: buses (by class, or a base class) that stamp each frame with this machine's wall clock
 #: when it is put on the bus or received (virtual, socketcan's kernel stamps, the served
 #: bus's server, UDP multicast): their stamps are compared with a query's send time as such.
@@ -137,6 +174,43 @@ class _BusClock:
             return False
         shift, margin = offset
         return msg.timestamp + shift < waiter.asked_at - margin
+
+
+class _Streams:
+    """The STATUS tick streams seen for one node. One board gives one stream whose tick
+    advances with the wall clock; a board that restarts starts a new one and its old one
+    falls silent (no conflict); a second source as the same node gives a second stream that
+    goes on being heard after the other one started: that is a conflict."""
+
+    __slots__ = ("_streams",)
+
+    def __init__(self) -> None:
+        #: per stream: [first heard, last heard (monotonic s), last tick, tick period s]
+        self._streams: list[list[float]] = []
+
+    def heard(self, st: Status, now: float) -> None:
+        period = (st.tick_period_us or 1000) / 1e6
+        slack = _STREAM_SLACK_S / period
+        for x in self._streams:
+            predicted = x[2] + (now - x[1]) / x[3]
+            if abs(((st.tick - predicted + 2**31) % 2**32) - 2**31) <= slack:
+                x[1], x[2], x[3] = now, st.tick, period
+                return
+        self._streams.append([now, now, st.tick, period])
+        self._streams = [x for x in self._streams if now - x[1] <= CONFLICT_WINDOW_S][-4:]
+
+    def conflicting(self, now: float) -> list[int]:
+        """The last ticks of streams heard at once within the window ([] if none)."""
+        live = [x for x in self._streams if now - x[1] <= CONFLICT_WINDOW_S]
+        clash = {
+            id(a): a
+            for a in live
+            for b in live
+            if a is not b and a[0] <= b[0] < a[1]  # a was still heard after b started
+        }
+        if not clash:
+            return []
+        return [int(x[2]) for x in live]
 
 
 class _SendGate:
@@ -219,6 +293,13 @@ class SandbotClient:
         #: per type: (the board's next counter, counters skipped) while commands are rejected
         self._rejected_run: dict[int, tuple[int, int]] = {}
         self._status_cond = threading.Condition()
+        self._streams = _Streams()
+        #: the board's session nonce this client joined (None: not yet)
+        self.session: int | None = None
+        #: the latest BOARD_INFO SESSION read (the board's count of frames as this node)
+        self.session_info: SessionInfo | None = None
+        #: IdConflict was set in a STATUS within the conflict window (monotonic time)
+        self._conflict_flag_at: float | None = None
         self.status: Status | None = None
         self.counters: Counters | None = None
         self.gait_status: GaitStatus | None = None
@@ -271,7 +352,7 @@ class SandbotClient:
             if waiter is not None:
                 waiter.ack = rec
                 waiter.event.set()
-        elif isinstance(rec, DeviceInfo | Sequences | ConfigPage):
+        elif isinstance(rec, DeviceInfo | Sequences | ConfigPage | SessionInfo):
             # a BOARD_INFO answers the queries sent before it was: one already on the bus
             # when a query went out (another host's answer, or this one's to an earlier
             # try, still in this client's receive queue) is older than what was asked and
@@ -293,6 +374,10 @@ class SandbotClient:
                 TelemetrySample(rec.node_id, tick, tick * self._tick_period_us / 1e6, rec)
             )
         elif isinstance(rec, Status):
+            now = time.monotonic()
+            if rec.id_conflict:
+                self._conflict_flag_at = now
+            self._streams.heard(rec, now)
             self._tick_period_us = rec.tick_period_us or 1000
             self._ticks.anchor(rec.tick)
             self.last_tick = rec.tick
@@ -325,6 +410,47 @@ class SandbotClient:
     def wait_state(self, state: State, timeout: float = 2.0) -> Status:
         """Wait until STATUS reports ``state``."""
         return self.wait_status(lambda s: s.state == state, timeout)
+
+    def wait_after(
+        self,
+        ack: Ack,
+        predicate: Callable[[Status], bool] | None = None,
+        timeout: float = 1.0,
+    ) -> Status:
+        """The first STATUS sent at or after ``ack``'s command took effect (by the board's
+        tick, whatever order frames arrived in) that satisfies ``predicate``, the one
+        already received included; CommandTimeout after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        with self._status_cond:
+            while True:
+                st = self.status
+                if st is not None and ack.shown_by(st) and (predicate is None or predicate(st)):
+                    return st
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise CommandTimeout(
+                        f"no STATUS from node {self.node_id} after its {ack.seq} ack within {timeout:g} s"
+                    )
+                self._status_cond.wait(left)
+
+    def conflict(self) -> str | None:
+        """What shows another source on the bus as this node, or None: the board's own
+        IdConflict flag within the last second, or two STATUS tick streams heard at once."""
+        now = time.monotonic()
+        live = self._streams.conflicting(now)
+        if live:
+            ticks = " and ".join(str(t) for t in live)
+            return (
+                f"two sources send as node {self.node_id}: STATUS ticks {ticks} at once "
+                "(a replayed log, or a second board with this node id)"
+            )
+        flag = self._conflict_flag_at
+        if flag is not None and now - flag <= CONFLICT_WINDOW_S:
+            return (
+                f"node {self.node_id} reports frames with its own identifiers that it did not "
+                "send (IdConflict): another source is on the bus as this node"
+            )
+        return None
 
     # -- send ---------------------------------------------------------------------------------
     def send(self, msg: can.Message, urgent: bool = False) -> None:
@@ -389,10 +515,26 @@ class SandbotClient:
         )
 
     def read_sequences(self) -> Sequences:
-        """The board's last accepted sequence counter per command type, and its state."""
-        (rec,) = self._query("SEQUENCES")
-        assert isinstance(rec, Sequences)
-        return rec
+        """The board's last accepted sequence counter per command type, and its state (and
+        its session nonce, read in the same query: this joins the board's boot)."""
+        seqs, info = self._query("SEQUENCES", "SESSION")
+        assert isinstance(seqs, Sequences) and isinstance(info, SessionInfo)
+        self.session, self.session_info = info.nonce, info
+        return seqs
+
+    def read_session(self) -> SessionInfo:
+        """BOARD_INFO page SESSION: the nonce of the board's boot (joined from now on) and
+        the frames it saw with its own identifiers."""
+        (info,) = self._query("SESSION")
+        assert isinstance(info, SessionInfo)
+        self.session, self.session_info = info.nonce, info
+        return info
+
+    def read_limits(self) -> dict[str, float]:
+        """The board's CONFIG_LIMITS page (max_leg_speed, stall limits, stand_speed)."""
+        (rec,) = self._query("CONFIG_LIMITS")
+        assert isinstance(rec, ConfigPage)
+        return dict(rec.values)
 
     def read_device_info(self) -> DeviceInfo:
         """Firmware version, DBC version and tick rate of the board."""
@@ -409,19 +551,22 @@ class SandbotClient:
         return values
 
     # -- commands -------------------------------------------------------------------------
-    def _command(self, name: str, build: Callable[[int], can.Message]) -> Ack:
+    def _command(self, name: str, build: Callable[[int, int], can.Message]) -> Ack:
         if self._closed:
             raise ClientClosed("client is closed")
         msg_type = MT[name]
-        build(0)  # raises ProtocolError before anything is sent
+        build(0, 0)  # raises ProtocolError before anything is sent
         with self._cmd_lock:
             if self.resync:
                 base = self.read_sequences().next_seq(msg_type)
                 seq = self._past_own_rejections(msg_type, base)
             else:
+                if self.session is None:
+                    self.read_session()
                 base = seq = self._next_seq.get(msg_type, 1)
-            msg = build(seq)
-            attempts, resent = 0, False
+            assert self.session is not None
+            msg = build(seq, self.session)
+            attempts, resent, rejoined = 0, False, False
             while True:
                 attempts += 1
                 try:
@@ -434,8 +579,15 @@ class SandbotClient:
                 if answer.result == ResultCode.BAD_SEQUENCE and self.resync and not resent:
                     resent = True  # another host got in between: once, at its counter
                     seq = answer.next_seq
-                    msg = build(seq)
+                    msg = build(seq, self.session)
                     continue
+                if answer.result in _SESSION_RESULTS and not rejoined:
+                    rejoined = True  # the board drew a new nonce: join it, send once more
+                    old = self.session
+                    base = seq = self.read_sequences().next_seq(msg_type)
+                    if self.session != old or answer.result == ResultCode.BAD_SESSION:
+                        msg = build(seq, self.session)
+                        continue
                 break
             self.last_attempts = attempts
             self._next_seq[msg_type] = answer.next_seq
@@ -443,9 +595,21 @@ class SandbotClient:
                 skip = (seq - base) & 0xFF
                 self._rejected_run[msg_type] = (base, (skip + 1) % SEQ_WINDOW)
         ack = dataclasses.replace(answer, values=hp.sent_values(msg))
+        if ack.result == ResultCode.LEG_SPEED_TOO_HIGH:
+            ack = dataclasses.replace(ack, max_leg_speed=self._limit_of(name, ack))
         if not ack.accepted:
             raise CommandRejected(name, ack)
         return ack
+
+    def _limit_of(self, name: str, ack: Ack) -> float | None:
+        """The max leg speed a LEG_SPEED_TOO_HIGH was checked against: the refused
+        CONFIG_LIMITS's own, else the board's (read from it; None if it does not answer)."""
+        if name == "CONFIG_LIMITS" and "max_leg_speed" in ack.values:
+            return ack.values["max_leg_speed"]
+        try:
+            return self.read_limits().get("max_leg_speed")
+        except CommandTimeout:
+            return None
 
     def _past_own_rejections(self, msg_type: int, base: int) -> int:
         """The counter for the next command: the board's next (``base``), stepped past the
@@ -474,25 +638,28 @@ class SandbotClient:
             raise TypeError("set_gait needs a Gait or theta_s, theta_0 and d_c")
         ts, t0, dc, om = float(theta_s), float(theta_0), float(d_c), float(omega)
         return self._command(
-            "GAIT_CMD", lambda seq: hp.build_gait(ts, t0, dc, om, seq, self.node_id)
+            "GAIT_CMD",
+            lambda seq, ses: hp.build_gait(ts, t0, dc, om, seq, self.node_id, session=ses),
         )
 
     def set_mode(self, request: ModeRequest | int) -> Ack:
         """Request a state transition (ModeRequest)."""
         req = int(request)
-        return self._command("MODE_CMD", lambda seq: hp.build_mode(req, seq, self.node_id))
+        return self._command(
+            "MODE_CMD", lambda seq, ses: hp.build_mode(req, seq, self.node_id, session=ses)
+        )
 
     def start(self, timeout: float | None = None) -> Ack:
-        """STAND (unless the board stands already), then RUN; returns RUN's ack.
+        """STAND (unless the board stands already), then RUN; returns RUN's ack, at once.
 
-        ``timeout`` [s] is accepted for older callers and not needed: every exchange is
-        bounded by ``ack_timeout_s`` and ``retries``, and nothing waits on the board's state.
+        RUN is acknowledged as soon as it is accepted and is then pending in STAND until the
+        legs reach the starting posture (``Ack.run_pending``; the board enters RUN by
+        itself): :meth:`run` also waits for that. ``timeout`` is accepted for older callers
+        and not needed: every exchange is bounded by ``ack_timeout_s`` and ``retries``.
 
         Reads the board first: with no gait accepted it raises :class:`NotReady` (run
         ``sandbot gait set``) before sending anything; in FAULT the STAND request is
-        rejected with the next step (``sandbot clear``). Nothing is retried on WRONG_STATE:
-        the board takes RUN as soon as it has entered STAND, which it has when STAND's
-        CMD_ACK arrives.
+        rejected with the next step (``sandbot clear``). Nothing is retried on WRONG_STATE.
         """
         del timeout
         board = self.read_sequences()
@@ -504,13 +671,72 @@ class SandbotClient:
             self.set_mode(ModeRequest.STAND)
         return self.set_mode(ModeRequest.RUN)
 
+    def approach_bound_s(self) -> float:
+        """[s] longest wait for a pending RUN: the STAND approach covers at most half a turn
+        per leg at the board's stand_speed, plus two status periods and an ack's timeout."""
+        stand = self.read_limits().get("stand_speed") or 0.0
+        approach = math.pi / stand if stand > 0 else 60.0
+        return approach + 2 * STATUS_PERIOD_S + self.ack_timeout_s
+
+    def gait_period_s(self) -> float:
+        """[s] one period of the gait the board holds (2 pi / omega, from GAIT_STATUS): the
+        longest a STOPPING lasts. 60 s when the board has said no gait within 3 periods."""
+        deadline = time.monotonic() + 3 * STATUS_PERIOD_S
+        while self.gait_status is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        g = self.gait_status
+        return 2 * math.pi / g.omega if g is not None and g.omega > 0 else 60.0
+
+    def wait_run(self, ack: Ack, timeout: float | None = None) -> Status:
+        """After RUN's ``ack``: the first STATUS after it that is not a pending STAND,
+        within ``timeout`` s (default :meth:`approach_bound_s`). Returns it if it says RUN;
+        raises :class:`StateError` naming what the board did instead (a fault, a stop or
+        e-stop from elsewhere) or :class:`CommandTimeout`."""
+        bound = self.approach_bound_s() if timeout is None else timeout
+        st = self.wait_after(ack, lambda s: not (s.state == State.STAND and s.run_pending), bound)
+        if st.state != State.RUN:
+            raise StateError(
+                f"node {self.node_id}: RUN was accepted, then the board reported "
+                f"{_state_text(st)}{_why(st)}",
+                st,
+            )
+        return st
+
+    def run(self, timeout: float | None = None) -> Status:
+        """:meth:`start`, then :meth:`wait_run`: returns the first STATUS that shows RUN."""
+        return self.wait_run(self.start(), timeout)
+
     def stop(self) -> Ack:
-        """Finish the current cycle, then stand (STOP)."""
+        """STOP: from RUN the legs finish the cycle, then the board rests in IDLE (no fault);
+        from STAND it rests at once; at rest (IDLE) it changes nothing. Returns at the ack:
+        :meth:`rest` also waits for IDLE."""
         return self.set_mode(ModeRequest.STOP)
 
     def clear(self) -> Ack:
-        """Clear latched faults / return to IDLE (MODE_CMD IDLE)."""
+        """Clear latched faults / return to IDLE (MODE_CMD IDLE; a no-op in IDLE)."""
         return self.set_mode(ModeRequest.IDLE)
+
+    def rest(self, timeout: float | None = None) -> Status:
+        """Bring the board to rest and wait for it, heartbeating meanwhile: returns the first
+        STATUS after the command that shows IDLE, or FAULT (latched, PWM 0, left for the
+        operator to read and ``clear``). Nothing is sent in IDLE or FAULT (the board's own
+        answer to a query says which). ``timeout`` [s] defaults to one gait period plus
+        two status periods and an ack's timeout (the longest STOPPING)."""
+        board = self.read_sequences()
+        if board.state in (State.IDLE, State.FAULT):
+            return self.wait_status(timeout=max(3 * STATUS_PERIOD_S, self.ack_timeout_s))
+        bound = (
+            self.gait_period_s() + 2 * STATUS_PERIOD_S + self.ack_timeout_s
+            if timeout is None
+            else timeout
+        )
+        try:
+            ack = self.stop()
+        except CommandRejected as exc:  # the state moved meanwhile (a fault, say)
+            if exc.state not in (State.FAULT, State.BOOT):
+                raise
+            return self.wait_status(timeout=max(3 * STATUS_PERIOD_S, self.ack_timeout_s))
+        return self.wait_after(ack, lambda s: s.state in (State.IDLE, State.FAULT), bound)
 
     def estop(self, broadcast: bool = False) -> Ack:
         """Emergency stop (ESTOP, or ESTOP_ALL with ``broadcast``); returns this node's ack.
@@ -532,7 +758,8 @@ class SandbotClient:
     def configure_pd(self, kp: float, kd: float, max_duty: float) -> Ack:
         """CONFIG_PD (IDLE only): kp [duty/rad], kd [duty/(rad/s)], max_duty [fraction]."""
         return self._command(
-            "CONFIG_PD", lambda seq: hp.build_config_pd(kp, kd, max_duty, seq, self.node_id)
+            "CONFIG_PD",
+            lambda seq, ses: hp.build_config_pd(kp, kd, max_duty, seq, self.node_id, session=ses),
         )
 
     def configure_limits(
@@ -541,8 +768,14 @@ class SandbotClient:
         """CONFIG_LIMITS (IDLE only): [rad/s], [rad], [s], [rad/s]."""
         return self._command(
             "CONFIG_LIMITS",
-            lambda seq: hp.build_config_limits(
-                max_leg_speed, stall_error_rad, stall_time_s, stand_speed, seq, self.node_id
+            lambda seq, ses: hp.build_config_limits(
+                max_leg_speed,
+                stall_error_rad,
+                stall_time_s,
+                stand_speed,
+                seq,
+                self.node_id,
+                session=ses,
             ),
         )
 
@@ -556,12 +789,13 @@ class SandbotClient:
         watchdog_stop_s [s] (longest controlled stop after a watchdog timeout)."""
         return self._command(
             "CONFIG_COMM",
-            lambda seq: hp.build_config_comm(
+            lambda seq, ses: hp.build_config_comm(
                 telemetry_hz,
                 watchdog_timeout_ms,
                 seq,
                 self.node_id,
                 watchdog_stop_s=watchdog_stop_s,
+                session=ses,
             ),
         )
 

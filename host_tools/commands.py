@@ -1,7 +1,9 @@
 """Sans-IO SandBot command frames for the host, built with cantools from the DBC (``firmware.dbc``).
 
 ``build_*`` functions return a ready :class:`can.Message` (sequence counter and CRC filled
-in); nothing here touches a bus (received frames: ``host_tools.records``). Physical values
+in). A command carries the board's session nonce of this boot (``session``, read from
+BOARD_INFO page SESSION): every CRC covers it and MODE_CMD sends it; with the default 0 (a
+host that never joined) the board answers BAD_SESSION. Nothing here touches a bus (received frames: ``host_tools.records``). Physical values
 are SI (rad, rad/s, s) unless the name says otherwise. Use it through ``host_tools.protocol``.
 
 Identifiers: ``firmware.dbc`` (one id arithmetic and one strict loader for firmware and
@@ -64,6 +66,37 @@ def crc8(data: bytes | bytearray) -> int:
     return int(Crc8SaeJ1850.calc(bytes(data)))
 
 
+def _session(session: int) -> int:
+    if isinstance(session, bool) or not isinstance(session, int) or not 0 <= session <= 0xFFFFFFFF:
+        raise ProtocolError(
+            f"session nonce must be an integer in [0, 4294967295] (got {session!r})"
+        )
+    return session
+
+
+def command_crc(session: int, data: bytes | bytearray) -> int:
+    """A command's CRC: CRC-8/SAE-J1850 over the session nonce (4 bytes little-endian, not
+    sent) followed by data bytes 0..6 (the DBC's database comment)."""
+    return crc8(_session(session).to_bytes(4, "little") + bytes(data[:7]))
+
+
+def seal(msg: can.Message, session: int) -> can.Message:
+    """``msg`` (a command built for session 0, or by hand) re-sealed for ``session``: its
+    CRC recomputed over the nonce (MODE_CMD's ModeSession set too). A frame whose CRC was
+    wrong for session 0 stays exactly as wrong: test harnesses seal every frame they send."""
+    data = bytearray(msg.data)
+    name = _BY_TYPE.get(msg_type_of(msg.arbitration_id))
+    if name is None or len(data) != 8 or not any(s.name.endswith("Crc") for s in name.signals):
+        return msg
+    error = data[7] ^ command_crc(0, data)  # 0 for a frame that was right for session 0
+    if name.name == "MODE_CMD" and int.from_bytes(data[1:5], "little") == 0:
+        data[1:5] = _session(session).to_bytes(4, "little")
+    data[7] = command_crc(session, data) ^ error
+    return can.Message(
+        arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=msg.is_extended_id
+    )
+
+
 def signal_range(message: str, signal: str) -> tuple[float, float, str]:
     """``(minimum, maximum, unit)`` of a signal as the DBC gives it."""
     sig = DB.get_message_by_name(message).get_signal_by_name(signal)
@@ -94,7 +127,12 @@ def _check_ranges(
 
 
 def _encode(
-    name: str, node_id: int, values: dict[str, Any], strict: bool, label: dict[str, str]
+    name: str,
+    node_id: int,
+    values: dict[str, Any],
+    strict: bool,
+    label: dict[str, str],
+    session: int = 0,
 ) -> can.Message:
     message = DB.get_message_by_name(name)
     crc_signal = next(
@@ -110,7 +148,7 @@ def _encode(
     except (OverflowError, cantools.database.EncodeError, ValueError) as exc:
         raise ProtocolError(f"{name}: cannot encode {values}: {exc}") from None
     if crc_signal is not None:
-        data[7] = crc8(data[:7])
+        data[7] = command_crc(session, data)
     return can.Message(
         arbitration_id=frame_id(name, node_id), data=bytes(data), is_extended_id=False
     )
@@ -132,17 +170,22 @@ def build_estop(seq: int = 0, node_id: int = DEFAULT_NODE) -> can.Message:
 
 
 def build_mode(
-    request: ModeRequest | int, seq: int, node_id: int = DEFAULT_NODE, strict: bool = True
+    request: ModeRequest | int,
+    seq: int,
+    node_id: int = DEFAULT_NODE,
+    strict: bool = True,
+    session: int = 0,
 ) -> can.Message:
-    """MODE_CMD requesting ``request`` (ModeRequest)."""
+    """MODE_CMD requesting ``request`` (ModeRequest) in ``session`` (the board's nonce)."""
     if strict and (isinstance(request, bool) or not isinstance(request, int)):
         raise ValueError(f"requested state must be a ModeRequest (1..4), got {request!r}")
+    values = {
+        "RequestedState": int(request),
+        "ModeSession": _session(session),
+        "ModeSeq": _seq(seq),
+    }
     return _encode(
-        "MODE_CMD",
-        node_id,
-        {"RequestedState": int(request), "ModeSeq": _seq(seq)},
-        strict,
-        {"RequestedState": "requested state"},
+        "MODE_CMD", node_id, values, strict, {"RequestedState": "requested state"}, session
     )
 
 
@@ -157,6 +200,7 @@ def build_gait(
     seq: int,
     node_id: int = DEFAULT_NODE,
     strict: bool = True,
+    session: int = 0,
 ) -> can.Message:
     """GAIT_CMD for {theta_s [rad], theta_0 [rad], d_c [-]} at omega [rad/s].
 
@@ -171,7 +215,7 @@ def build_gait(
         "Omega": omega,
         "GaitSeq": _seq(seq),
     }
-    return _encode("GAIT_CMD", node_id, values, strict, GAIT_LABELS)
+    return _encode("GAIT_CMD", node_id, values, strict, GAIT_LABELS, session)
 
 
 PD_LABELS = {"Kp": "kp", "Kd": "kd", "MaxDuty": "max_duty"}
@@ -197,10 +241,11 @@ def build_config_pd(
     seq: int,
     node_id: int = DEFAULT_NODE,
     strict: bool = True,
+    session: int = 0,
 ) -> can.Message:
     """CONFIG_PD: kp [duty/rad], kd [duty/(rad/s)], max_duty [fraction]."""
     values = {"Kp": kp, "Kd": kd, "MaxDuty": max_duty, "PdSeq": _seq(seq)}
-    return _encode("CONFIG_PD", node_id, values, strict, PD_LABELS)
+    return _encode("CONFIG_PD", node_id, values, strict, PD_LABELS, session)
 
 
 def build_config_limits(
@@ -211,6 +256,7 @@ def build_config_limits(
     seq: int,
     node_id: int = DEFAULT_NODE,
     strict: bool = True,
+    session: int = 0,
 ) -> can.Message:
     """CONFIG_LIMITS: max_leg_speed [rad/s], stall_error_rad [rad], stall_time_s [s], stand_speed [rad/s]."""
     values = {
@@ -220,7 +266,7 @@ def build_config_limits(
         "StandSpeed": stand_speed,
         "LimitsSeq": _seq(seq),
     }
-    return _encode("CONFIG_LIMITS", node_id, values, strict, LIMITS_LABELS)
+    return _encode("CONFIG_LIMITS", node_id, values, strict, LIMITS_LABELS, session)
 
 
 def build_config_comm(
@@ -230,6 +276,7 @@ def build_config_comm(
     node_id: int = DEFAULT_NODE,
     strict: bool = True,
     watchdog_stop_s: float = DEFAULT_WATCHDOG_STOP_S,
+    session: int = 0,
 ) -> can.Message:
     """CONFIG_COMM: telemetry_hz [Hz] per motor, watchdog_timeout_ms [ms] (0 = off),
     watchdog_stop_s [s] (longest controlled stop after a watchdog timeout)."""
@@ -239,7 +286,7 @@ def build_config_comm(
         "WatchdogStop": watchdog_stop_s,
         "CommSeq": _seq(seq),
     }
-    return _encode("CONFIG_COMM", node_id, values, strict, COMM_LABELS)
+    return _encode("CONFIG_COMM", node_id, values, strict, COMM_LABELS, session)
 
 
 def build_heartbeat(counter: int, node_id: int = DEFAULT_NODE) -> can.Message:
@@ -254,6 +301,7 @@ PAGES: dict[str, int] = {
     "CONFIG_PD": 2,
     "CONFIG_LIMITS": 3,
     "CONFIG_COMM": 4,
+    "SESSION": 5,
 }
 _QUERY_FLAG = {
     "DEVICE_INFO": "QueryDeviceInfo",
@@ -261,6 +309,7 @@ _QUERY_FLAG = {
     "CONFIG_PD": "QueryConfigPd",
     "CONFIG_LIMITS": "QueryConfigLimits",
     "CONFIG_COMM": "QueryConfigComm",
+    "SESSION": "QuerySession",
 }
 
 

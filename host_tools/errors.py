@@ -25,3 +25,18 @@ class ClientClosed(SandbotError, RuntimeError):
 class NotReady(SandbotError, RuntimeError):
     """The board cannot do what was asked in its present state; the message says what to
     do first (e.g. ``start`` without an accepted gait: run ``sandbot gait set``)."""
+
+
+class StateError(SandbotError, RuntimeError):
+    """The board did not reach the state a command asked for; ``status`` is the first
+    STATUS after the command that shows why (None: none came), and the message says what
+    the board did instead (e.g. FAULT ESTOP: an e-stop from this or another host)."""
+
+    def __init__(self, message: str, status: object = None) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+class SourceConflict(SandbotError, RuntimeError):
+    """Another source sends with the board's identifiers (a replayed log, a second board
+    with the same node id): what the bus says of this node cannot be trusted."""

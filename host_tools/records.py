@@ -38,12 +38,23 @@ class Ack:
     seq: int
     result: ResultCode
     last_accepted_seq: int
-    state: State = State.BOOT  # the board's state when it handled the command
-    seq_valid: bool = False  # the board has accepted a command of this type since boot
+    state: State = State.BOOT  # the board's state when it handled the command (before it)
+    seq_valid: bool = False  # the board has accepted a command of this type this session
     has_gait: bool = False  # the board holds an accepted gait
     signal: str | None = None  # the refused signal (CONFIG_/VALUE_OUT_OF_RANGE)
-    max_leg_speed: float | None = None  # [rad/s] the limit (LEG_SPEED_TOO_HIGH)
+    #: [rad/s] the limit (LEG_SPEED_TOO_HIGH): not on the bus; the client reads it
+    max_leg_speed: float | None = None
+    #: the tick (mod 2**16) from which the command took effect: STATUS at or after it shows it
+    tick_lo: int | None = None
+    run_pending: bool = False  # an accepted RUN waiting in STAND for the posture
     values: dict[str, float] = field(default_factory=dict, compare=False)
+
+    def shown_by(self, status: Status) -> bool:
+        """Whether ``status`` was sent after this command took effect (AckTickLo <= Tick,
+        modulo 2**16); True when the ack carries no tick."""
+        if self.tick_lo is None:
+            return True
+        return ((status.tick - self.tick_lo) & 0xFFFF) < 0x8000
 
     @property
     def accepted(self) -> bool:
@@ -63,6 +74,18 @@ class Status:
     active_gait_seq: int
     tick_period_us: int
     tick: int  # firmware tick mod 2^32
+    run_pending: bool = False  # an accepted RUN waits in STAND for the posture
+    id_conflict: bool = False  # the board saw another source send as this node
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """BOARD_INFO page SESSION: the nonce commands must carry in this boot, and the frames
+    the board received with its own identifiers (another source as this node)."""
+
+    node_id: int
+    nonce: int
+    id_conflicts: int
 
 
 @dataclass(frozen=True)
@@ -176,6 +199,7 @@ Record = (
     | DeviceInfo
     | Sequences
     | ConfigPage
+    | SessionInfo
     | Command
 )
 
@@ -316,7 +340,9 @@ def parse(msg: can.Message) -> Record | None:
             bool(v["AckSeqValid"]),
             bool(v["AckHasGait"]),
             _signal_at(acked, int(v["AckSignalStart"])) if v["AckSignalValid"] else None,
-            float(v["AckMaxLegSpeed"]) if result == ResultCode.LEG_SPEED_TOO_HIGH else None,
+            None,
+            int(v["AckTickLo"]),
+            bool(v["AckRunPending"]),
         )
     if name == "BOARD_INFO":
         return _board_info(node, v)
@@ -332,6 +358,8 @@ def parse(msg: can.Message) -> Record | None:
             int(v["ActiveGaitSeq"]),
             int(v["TickPeriodUs"]),
             int(v["Tick"]),
+            bool(v["RunPending"]),
+            bool(v["IdConflict"]),
         )
     if name == "STATUS_COUNTERS":
         return Counters(
@@ -386,6 +414,8 @@ def _board_info(node: int, v: Mapping[str, int | float]) -> Record | None:
         except ValueError:
             return None
         return Sequences(node, last, bool(v["BoardHasGait"]), state)
+    if page == PAGES["SESSION"]:
+        return SessionInfo(node, int(v["SessionNonce"]), int(v["IdConflicts"]))
     names = {n: p for n, p in PAGES.items() if p == page}
     if not names:
         return None

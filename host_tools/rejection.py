@@ -8,7 +8,7 @@ operator needs: the allowed range, or the next step (in FAULT: run ``sandbot cle
 
 from __future__ import annotations
 
-from firmware.states import ModeRequest, ResultCode, State
+from firmware.states import Fault, ModeRequest, ResultCode, State, fault_names
 from host_tools import protocol as hp
 from host_tools.errors import SandbotError
 
@@ -16,10 +16,10 @@ RC = ResultCode
 _LABELS = hp.GAIT_LABELS | hp.PD_LABELS | hp.LIMITS_LABELS | hp.COMM_LABELS
 #: where each mode request is allowed from (firmware.staging.ALLOWED_REQUESTS)
 _ALLOWED_FROM = {
-    ModeRequest.IDLE: "STAND or FAULT",
-    ModeRequest.STAND: "IDLE (or RUN, to stop)",
+    ModeRequest.IDLE: "IDLE, STAND or FAULT",
+    ModeRequest.STAND: "IDLE (or RUN, to stop standing)",
     ModeRequest.RUN: "STAND, with a gait accepted",
-    ModeRequest.STOP: "RUN",
+    ModeRequest.STOP: "IDLE, STAND, RUN or STOPPING",
 }
 _RANGE_SIGNAL = {
     RC.THETA_S_OUT_OF_RANGE: "ThetaS",
@@ -44,7 +44,7 @@ def explain(message_name: str, ack: hp.Ack) -> str:
         if message_name.startswith("CONFIG_"):
             return (
                 f"configuration is accepted only in IDLE (board in {state.name}): "
-                "`sandbot stop`, then `sandbot clear` to return to IDLE"
+                "`sandbot stop` brings the board to rest in IDLE"
             )
         if message_name == "MODE_CMD":
             req = ack.values.get("requested_state")
@@ -76,6 +76,11 @@ def explain(message_name: str, ack: hp.Ack) -> str:
                 text += " and at most max_leg_speed"
             return f"{text} (the board's own limits)"
         return "a value is outside what the board accepts"
+    if r == RC.BAD_SESSION:
+        return (
+            "the frame belongs to another session (another boot, or a host that never read "
+            "BOARD_INFO SESSION): read the session nonce, then send again"
+        )
     if r in (RC.BAD_CRC, RC.BAD_DLC):
         return "the frame arrived damaged (a transport problem): try again"
     if r == RC.BAD_SEQUENCE:
@@ -104,3 +109,37 @@ class CommandRejected(SandbotError, RuntimeError):
             f"{message_name} (seq {ack.seq}) rejected by node {ack.node_id} in "
             f"{ack.state.name}: {ack.result.name}: {self.detail}"
         )
+
+
+def state_text(st: hp.Status | None) -> str:
+    """``FAULT (ESTOP, WATCHDOG)``, ``RUN`` or ``unknown (no STATUS)``."""
+    if st is None:
+        return "unknown (no STATUS)"
+    names = fault_names(st.faults)
+    return f"{st.state.name} ({', '.join(names)})" if names else st.state.name
+
+
+_FAULT_CAUSES = {
+    Fault.ESTOP: "an ESTOP, from this or another host",
+    Fault.WATCHDOG: (
+        "heartbeats too rare for the board's clock: a stalled host, or an emulator "
+        "running faster than real time (emulate --lockstep)"
+    ),
+    Fault.STALL: "a leg could not follow its trajectory",
+    Fault.ENCODER_JUMP: "an encoder reading jumped",
+}
+
+
+def cause_text(st: hp.Status) -> str:
+    """The likely reason for a state a command did not ask for, as `` (...)``; the STATUS
+    is one sent after the command (ordered by the board's tick)."""
+    if st.state == State.STOPPING:
+        return " (a STOP from another host, or the watchdog)"
+    if st.state == State.STAND:
+        return " (the RUN was dropped: a STOP, an IDLE or a fault came first)"
+    if st.state == State.IDLE:
+        return " (stopped from elsewhere: a STOP or IDLE from another host)"
+    if st.state == State.FAULT:
+        causes = [text for bit, text in _FAULT_CAUSES.items() if bit in st.faults]
+        return f" ({'; '.join(causes)})" if causes else ""
+    return ""

@@ -37,10 +37,18 @@ class Rig:
         self.frames += out
         return out
 
+    def seal(self, msg: can.Message) -> can.Message:
+        """``msg`` with the CRC (and MODE_CMD's nonce) of its board's session: the rig is a
+        host that joined; a frame built wrong stays exactly as wrong."""
+        node = msg.arbitration_id & P.NODE_MASK
+        if node not in self.emu.node_ids:
+            return msg
+        return hp.seal(msg, self.emu.session(self.emu.node_ids.index(node)))
+
     def send(self, *msgs: can.Message, ticks: int = 2) -> list[hp.Ack]:
         self.drain()
         for m in msgs:
-            self.host.send(m)
+            self.host.send(self.seal(m))
         self.emu.step(ticks)
         return [r for r in map(hp.parse, self.drain()) if isinstance(r, hp.Ack)]
 
@@ -236,7 +244,7 @@ def test_board_query_answers_device_info_sequences_and_config(rig: Rig) -> None:
 
     dev, seqs = _info(rig, "DEVICE_INFO", "SEQUENCES")
     assert isinstance(dev, hp.DeviceInfo) and dev.firmware_version == firmware.FIRMWARE_VERSION
-    assert (dev.dbc_version, dev.tick_hz) == (2, 1000)
+    assert (dev.dbc_version, dev.tick_hz) == (3, 1000)
     assert isinstance(seqs, hp.Sequences) and not seqs.has_gait
     assert set(seqs.last.values()) == {None}  # nothing accepted since boot
     assert rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=42)).accepted
@@ -272,14 +280,18 @@ def test_a_retransmitted_command_is_acknowledged_again_and_applied_once(rig: Rig
     assert rig.emu.stack.counters(0)["CmdRejected"] == 1
 
 
-def test_acks_carry_state_sequence_memory_and_the_limit(rig: Rig) -> None:
+def test_acks_carry_state_sequence_memory_and_the_tick(rig: Rig) -> None:
     first = rig.one(hp.build_mode(ModeRequest.RUN, seq=9))  # RUN from IDLE, nothing accepted
     assert (first.result, first.state, first.seq_valid, first.has_gait) == (
         RC.WRONG_STATE, State.IDLE, False, False,
     )  # fmt: skip
-    assert first.next_seq == 1
+    assert first.next_seq == 1 and not first.run_pending
+    before = int(rig.emu.firmware.tick_count[0])
     fast = rig.one(hp.build_gait(0.0, 0.0, 0.95, 20.0, seq=1))
-    assert (fast.result, fast.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, 30.0)
+    # the limit is no longer on the bus (AckTickLo took its bits): the client reads it
+    assert (fast.result, fast.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, None)
+    # the ack names the tick from which it took effect: after this rig's step began
+    assert fast.tick_lo is not None and before < fast.tick_lo <= before + 2
     ok = rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
     assert ok.accepted and ok.seq_valid and ok.has_gait and ok.next_seq == 2
     pd = rig.one(hp.build_config_pd(12.0, 0.05, 0.0, seq=1, strict=False))
@@ -287,7 +299,7 @@ def test_acks_carry_state_sequence_memory_and_the_limit(rig: Rig) -> None:
     limits = rig.one(hp.build_config_limits(5.0, 0.5, 0.5, 6.0, seq=1))  # stand > max
     assert (limits.result, limits.signal) == (RC.CONFIG_OUT_OF_RANGE, "StandSpeed")
     slow = rig.one(hp.build_config_limits(5.0, 0.5, 0.5, 2.0, seq=1))  # the gait needs more
-    assert (slow.result, slow.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, 5.0)
+    assert slow.result == RC.LEG_SPEED_TOO_HIGH
 
 
 def test_frames_for_other_nodes_are_ignored(rig: Rig) -> None:
@@ -425,7 +437,7 @@ def test_overloaded_bus_drops_telemetry_but_acks_and_status_arrive() -> None:
         try:
             r = Rig(emu, host)
             emu.step(1)
-            host.send(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
+            host.send(r.seal(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1)))
             emu.step(1000)
             recs = [hp.parse(m) for m in r.drain()]
             assert any(isinstance(x, hp.Ack) and x.accepted for x in recs)

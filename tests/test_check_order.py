@@ -33,7 +33,7 @@ def emu_host() -> Iterator[tuple[Emulator, can.BusABC]]:
 
 
 def _acks(emu: Emulator, host: can.BusABC, msg: can.Message) -> list[hp.Ack]:
-    host.send(msg)
+    host.send(hp.seal(msg, emu.session()))  # a host that joined the board's session
     emu.step(3)
     out = []
     while (m := host.recv(0)) is not None:

@@ -28,17 +28,25 @@ def test_boot_goes_to_idle_on_the_first_tick_with_pwm_zero():
 
 ALLOWED = {
     (State.IDLE, ModeRequest.STAND),
+    (State.IDLE, ModeRequest.IDLE),  # rest requests at rest: accepted, nothing changes
+    (State.IDLE, ModeRequest.STOP),
     (State.STAND, ModeRequest.RUN),
     (State.STAND, ModeRequest.IDLE),
+    (State.STAND, ModeRequest.STOP),
     (State.RUN, ModeRequest.STOP),
     (State.RUN, ModeRequest.STAND),
+    (State.STOPPING, ModeRequest.STOP),
     (State.FAULT, ModeRequest.IDLE),
 }
 RESULT_STATE = {
     (State.IDLE, ModeRequest.STAND): State.STAND,
+    (State.IDLE, ModeRequest.IDLE): State.IDLE,
+    (State.IDLE, ModeRequest.STOP): State.IDLE,
     (State.STAND, ModeRequest.IDLE): State.IDLE,
+    (State.STAND, ModeRequest.STOP): State.IDLE,
     (State.RUN, ModeRequest.STOP): State.STOPPING,
     (State.RUN, ModeRequest.STAND): State.STOPPING,
+    (State.STOPPING, ModeRequest.STOP): State.STOPPING,
     (State.FAULT, ModeRequest.IDLE): State.IDLE,
 }
 
@@ -52,7 +60,7 @@ def test_mode_requests_follow_the_transition_table(state, request_):
     if (state, request_) not in ALLOWED:
         assert code == ResultCode.WRONG_STATE
         rig.tick()
-        assert fw.state[0] in (state, State.STAND)  # STOPPING may finish on its own
+        assert fw.state[0] in (state, State.IDLE)  # STOPPING may finish on its own
         return
     assert code == ResultCode.ACCEPTED
     assert fw.state[0] == state  # nothing changes before the tick boundary
@@ -139,14 +147,19 @@ def test_stand_approaches_the_posture_at_bounded_speed_then_run_starts_without_a
     assert fw.phase_q32[0] > 0
 
 
-def test_stop_finishes_the_cycle_to_the_posture_then_stands():
+@pytest.mark.parametrize(
+    ("request_", "end"), [(ModeRequest.STAND, State.STAND), (ModeRequest.STOP, State.IDLE)]
+)
+def test_a_stop_finishes_the_cycle_to_the_posture_then_stands_or_rests(request_, end):
+    """STAND ends standing (the watchdog still guards it); STOP ends at rest in IDLE, PWM
+    exactly 0 and no fault, so a host may stop heartbeating once it sees IDLE."""
     rig = rig_in(State.RUN)
     fw = rig.fw
     posture = None
-    fw.stage_mode(0, ModeRequest.STOP)
+    fw.stage_mode(0, request_)
     refs = [fw.theta_ref_q24[0].copy()]
     k = 0
-    while fw.state[0] != State.STAND:
+    while fw.state[0] not in (State.STAND, State.IDLE):
         rig.tick()
         refs.append(fw.theta_ref_q24[0].copy())
         k += 1
@@ -157,11 +170,28 @@ def test_stop_finishes_the_cycle_to_the_posture_then_stands():
     assert np.allclose(
         np.remainder(posture - posture_q24(SGK) + math.pi, TAU) - math.pi, 0, atol=1e-6
     )
-    assert fw.phase_q32[0] == 0
-    still = rig.ticks(20)[:, 0]
-    assert np.all(still == refs[-1])
+    assert fw.phase_q32[0] == 0 and fw.state[0] == end and fw.faults[0] == 0
+    if end == State.IDLE:
+        rig.ticks(20)
+        assert np.all(fw.pwm_q15 == 0) and fw.state[0] == State.IDLE
+        assert fw.stage_mode(0, ModeRequest.STAND) == ResultCode.ACCEPTED
+        rig.tick()
+    else:
+        still = rig.ticks(20)[:, 0]
+        assert np.all(still == refs[-1])
     assert fw.stage_mode(0, ModeRequest.RUN) == ResultCode.ACCEPTED
     rig.until(State.RUN)
+
+
+def test_stop_while_stopping_to_stand_ends_at_rest():
+    rig = rig_in(State.RUN)
+    fw = rig.fw
+    assert fw.stage_mode(0, ModeRequest.STAND) == ResultCode.ACCEPTED
+    rig.tick()
+    assert fw.state[0] == State.STOPPING
+    assert fw.stage_mode(0, ModeRequest.STOP) == ResultCode.ACCEPTED
+    rig.until(State.IDLE)
+    assert fw.faults[0] == 0
 
 
 # ----- faults: PWM exactly 0 on the next tick -----------------------------------------------------

@@ -2,7 +2,8 @@
 
 Both codecs read the same DBC, so they agree even when the DBC is wrong; this table does
 not move with it. A changed start bit, length, sign, id or DLC fails here, in the firmware's
-codec (``firmware.protocol``) and in cantools alike. Commands carry their real CRC-8.
+codec (``firmware.protocol``) and in cantools alike. Commands carry their real CRC-8 for the
+session nonce ``SESSION`` (computed apart, with crccheck, over the nonce and bytes 0..6).
 """
 
 from __future__ import annotations
@@ -13,38 +14,55 @@ from firmware import dbc
 from firmware import protocol as P
 
 DB = dbc.database()
+#: the session nonce the commands below were sealed for
+SESSION = 0xA1B2C3D4
 
 # (message, arbitration id for node 1, data bytes, raw values)
 GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
     ("ESTOP_ALL", 0x000, "a5", {"EstopAllSeq": 165}),
     ("ESTOP", 0x001, "07", {"EstopSeq": 7}),
-    ("MODE_CMD", 0x011, "03000000000042c4", {"RequestedState": 3, "ModeSeq": 66, "ModeCrc": 0xC4}),
-    ("GAIT_CMD", 0x021, "4c6470e14006011c",
+    ("MODE_CMD", 0x011, "03d4c3b2a10042da",
+     {"RequestedState": 3, "ModeSession": SESSION, "ModeSeq": 66, "ModeCrc": 0xDA}),
+    ("GAIT_CMD", 0x021, "4c6470e1400601e3",
      {"ThetaS": 1100, "Theta0": -500, "DutyCycle": 450, "Omega": 800, "GaitSeq": 1,
-      "GaitCrc": 0x1C}),
-    ("CONFIG_PD", 0x031, "10275802e8030207",
-     {"Kp": 10000, "Kd": 600, "MaxDuty": 1000, "PdSeq": 2, "PdCrc": 0x07}),
-    ("CONFIG_LIMITS", 0x041, "2c411ff4810c03c5",
+      "GaitCrc": 0xE3}),
+    ("CONFIG_PD", 0x031, "10275802e80302f8",
+     {"Kp": 10000, "Kd": 600, "MaxDuty": 1000, "PdSeq": 2, "PdCrc": 0xF8}),
+    ("CONFIG_LIMITS", 0x041, "2c411ff4810c033a",
      {"MaxLegSpeed": 300, "StallError": 500, "StallTime": 500, "StandSpeed": 200,
-      "LimitsSeq": 3, "LimitsCrc": 0xC5}),
-    ("CONFIG_COMM", 0x051, "6400fa00d00704d7",
+      "LimitsSeq": 3, "LimitsCrc": 0x3A}),
+    ("CONFIG_COMM", 0x051, "6400fa00d0070428",
      {"TelemetryRate": 100, "WatchdogTimeout": 250, "WatchdogStop": 2000, "CommSeq": 4,
-      "CommCrc": 0xD7}),
+      "CommCrc": 0x28}),
     ("HOST_HEARTBEAT", 0x061, "5a", {"HeartbeatCounter": 90}),
-    ("BOARD_QUERY", 0x071, "15",
+    ("BOARD_QUERY", 0x071, "35",
      {"QueryDeviceInfo": 1, "QuerySequences": 0, "QueryConfigPd": 1, "QueryConfigLimits": 0,
-      "QueryConfigComm": 1}),
+      "QueryConfigComm": 1, "QuerySession": 1}),
     ("CMD_ACK", 0x081, "020908083300b80b",
      {"AckedMsgType": 2, "AckedSeq": 9, "Result": 8, "LastAcceptedSeq": 8, "AckState": 3,
-      "AckSeqValid": 1, "AckHasGait": 1, "AckSignalStart": 0, "AckSignalValid": 0,
-      "AckMaxLegSpeed": 3000}),
+      "AckSeqValid": 1, "AckHasGait": 1, "AckRunPending": 0, "AckSignalStart": 0,
+      "AckSignalValid": 0, "AckTickLo": 3000}),
     ("CMD_ACK", 0x081, "030a090121600000",
      {"AckedMsgType": 3, "AckedSeq": 10, "Result": 9, "LastAcceptedSeq": 1, "AckState": 1,
-      "AckSeqValid": 0, "AckHasGait": 1, "AckSignalStart": 32, "AckSignalValid": 1,
-      "AckMaxLegSpeed": 0}),
-    ("STATUS", 0x091, "853e0dc878563412",
+      "AckSeqValid": 0, "AckHasGait": 1, "AckRunPending": 0, "AckSignalStart": 32,
+      "AckSignalValid": 1, "AckTickLo": 0}),
+    # an accepted RUN in STAND: pending (bit 38) until the posture, effective from tick 0xBEEF
+    ("CMD_ACK", 0x081, "010a000a7200efbe",
+     {"AckedMsgType": 1, "AckedSeq": 10, "Result": 0, "LastAcceptedSeq": 10, "AckState": 2,
+      "AckSeqValid": 1, "AckHasGait": 1, "AckRunPending": 1, "AckSignalStart": 0,
+      "AckSignalValid": 0, "AckTickLo": 0xBEEF}),
+    ("CMD_ACK", 0x081, "010b0d0a2200efbe",
+     {"AckedMsgType": 1, "AckedSeq": 11, "Result": 13, "LastAcceptedSeq": 10, "AckState": 2,
+      "AckSeqValid": 0, "AckHasGait": 1, "AckRunPending": 0, "AckSignalStart": 0,
+      "AckSignalValid": 0, "AckTickLo": 0xBEEF}),
+    ("STATUS", 0x091, "853e3dc878563412",
      {"State": 5, "TickPeriodUs": 1000, "FaultStall": 1, "FaultEncoderJump": 0,
-      "FaultEstop": 1, "FaultWatchdog": 1, "StatusGaitSeq": 200, "Tick": 0x12345678}),
+      "FaultEstop": 1, "FaultWatchdog": 1, "RunPending": 1, "IdConflict": 1,
+      "StatusGaitSeq": 200, "Tick": 0x12345678}),
+    ("STATUS", 0x091, "823e10c878563412",
+     {"State": 2, "TickPeriodUs": 1000, "FaultStall": 0, "FaultEncoderJump": 0,
+      "FaultEstop": 0, "FaultWatchdog": 0, "RunPending": 1, "IdConflict": 0,
+      "StatusGaitSeq": 200, "Tick": 0x12345678}),
     ("STATUS_COUNTERS", 0x0A1, "34120300ffff0201",
      {"RxFrames": 0x1234, "CmdRejected": 3, "RxOverflows": 0xFFFF, "TxDropped": 0x0102}),
     ("GAIT_STATUS", 0x0B1, "52130418410611",
@@ -58,9 +76,9 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
     ("MOTOR_TELEM", 0x0D1, "f8f77f0100ff7f80",
      {"MotorIndex": 0, "Pwm0": 255, "LegVelocity0": 2047, "TickLo0": 1, "LegAngle0": 32767,
       "TrackingError0": -128}),
-    ("BOARD_INFO", 0x0E1, "000002000200e803",
-     {"InfoPage": 0, "FirmwareMajor": 0, "FirmwareMinor": 2, "FirmwarePatch": 0,
-      "DbcVersion": 2, "BoardTickRate": 1000}),
+    ("BOARD_INFO", 0x0E1, "000003000300e803",
+     {"InfoPage": 0, "FirmwareMajor": 0, "FirmwareMinor": 3, "FirmwarePatch": 0,
+      "DbcVersion": 3, "BoardTickRate": 1000}),
     ("BOARD_INFO", 0x0E1, "0105fa0001023b02",
      {"InfoPage": 1, "SeqMode": 5, "SeqGait": 250, "SeqPd": 0, "SeqLimits": 1, "SeqComm": 2,
       "SeqValidMode": 1, "SeqValidGait": 1, "SeqValidPd": 0, "SeqValidLimits": 1,
@@ -73,6 +91,8 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
     ("BOARD_INFO", 0x0E1, "046400fa00d00700",
      {"InfoPage": 4, "CfgTelemetryRate": 100, "CfgWatchdogTimeout": 250,
       "CfgWatchdogStop": 2000}),
+    ("BOARD_INFO", 0x0E1, "05d4c3b2a1020100",
+     {"InfoPage": 5, "SessionNonce": SESSION, "IdConflicts": 0x0102}),
     # the test-bench node's message (29-bit id: no board's acceptance filter takes it)
     ("BENCH_BODY", 0x1BE0001, "c01dfeff2003efbe",
      {"BenchPosition": -123456, "BenchSpeed": 800, "BenchTickLo": 0xBEEF}),
@@ -102,7 +122,8 @@ def test_firmware_codec_gives_the_golden_bytes(
     assert P.pack_named(layout, raws) == data
     assert P.unpack_named(layout, data) == raws
     if layout.has_crc:
-        assert P.crc8(data[: P.CRC_BYTE]) == data[P.CRC_BYTE]
+        assert P.command_crc(SESSION, data) == data[P.CRC_BYTE]
+        assert P.command_crc(0, data) != data[P.CRC_BYTE]  # a host that never joined
 
 
 @pytest.mark.parametrize(("name", "can_id", "hex_data", "raws"), GOLDEN, ids=IDS)

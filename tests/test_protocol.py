@@ -90,10 +90,14 @@ def test_pack_refuses_values_outside_the_bit_field() -> None:
         P.pack(P.GAIT_CMD, (0, -2049, 500, 800, 1, 0))
 
 
-def test_pack_command_writes_the_crc_of_bytes_0_to_6() -> None:
-    data = P.pack_command(P.MODE_CMD, (int(ModeRequest.STAND), 9, 0))
-    assert data[7] == Crc8SaeJ1850.calc(data[:7])
-    assert P.unpack(P.MODE_CMD, data)[:2] == (2, 9)
+def test_pack_command_writes_the_crc_of_the_session_and_bytes_0_to_6() -> None:
+    session = 0x1234ABCD
+    data = P.pack_command(P.MODE_CMD, (int(ModeRequest.STAND), session, 9, 0), session)
+    assert data[7] == Crc8SaeJ1850.calc(session.to_bytes(4, "little") + data[:7])
+    assert data[1:5] == session.to_bytes(4, "little")  # MODE_CMD carries it too
+    assert P.unpack(P.MODE_CMD, data)[:3] == (2, session, 9)
+    # any other session gives another CRC for the same bytes (here, the nonce off by one bit)
+    assert P.command_crc(session ^ 1, data) != data[7]
 
 
 @settings(max_examples=300, deadline=None)
@@ -133,7 +137,7 @@ def test_id_helpers() -> None:
 def _expected_gait_bytes(ts: int, t0: int, dc: int, om: int, seq: int) -> bytes:
     word = ts | ((t0 & 0xFFF) << 11) | (dc << 23) | (om << 33) | (seq << 48)
     data = bytearray(word.to_bytes(8, "little"))
-    data[7] = Crc8SaeJ1850.calc(bytes(data[:7]))
+    data[7] = Crc8SaeJ1850.calc(bytes(4) + bytes(data[:7]))  # session 0: never joined
     return bytes(data)
 
 
@@ -149,7 +153,7 @@ def test_build_gait_byte_for_byte() -> None:
 def test_build_mode_estop_heartbeat_and_config_byte_for_byte() -> None:
     m = hp.build_mode(ModeRequest.RUN, seq=17, node_id=2)
     expected = bytearray([3, 0, 0, 0, 0, 0, 17, 0])
-    expected[7] = Crc8SaeJ1850.calc(bytes(expected[:7]))
+    expected[7] = Crc8SaeJ1850.calc(bytes(4) + bytes(expected[:7]))
     assert (m.arbitration_id, bytes(m.data)) == (0x012, bytes(expected))
     e = hp.build_estop(seq=4)
     assert (e.arbitration_id, bytes(e.data)) == (0x001, b"\x04")
@@ -159,7 +163,7 @@ def test_build_mode_estop_heartbeat_and_config_byte_for_byte() -> None:
     c = hp.build_config_comm(100, 250, seq=1)  # watchdog stop: the firmware default, 2 s
     word = 100 | (250 << 16) | (2000 << 32) | (1 << 48)
     cexp = bytearray(word.to_bytes(8, "little"))
-    cexp[7] = Crc8SaeJ1850.calc(bytes(cexp[:7]))
+    cexp[7] = Crc8SaeJ1850.calc(bytes(4) + bytes(cexp[:7]))
     assert (c.arbitration_id, bytes(c.data)) == (0x051, bytes(cexp))
     c2 = hp.build_config_comm(100, 250, seq=1, watchdog_stop_s=0.5)
     assert P.unpack(P.CONFIG_COMM, c2.data)[:3] == (100, 250, 500)

@@ -9,14 +9,9 @@ from __future__ import annotations
 from firmware.states import State, fault_names
 from host_tools.client import CommandRejected
 from host_tools.protocol import Status
+from host_tools.rejection import cause_text, state_text
 
-
-def state_text(st: Status | None) -> str:
-    """``FAULT (ESTOP, WATCHDOG)``, ``RUN`` or ``unknown (no STATUS)``."""
-    if st is None:
-        return "unknown (no STATUS)"
-    names = fault_names(st.faults)
-    return f"{st.state.name} ({', '.join(names)})" if names else st.state.name
+__all__ = ["cause_text", "explain_rejection", "state_text"]
 
 
 def explain_rejection(exc: CommandRejected, st: Status | None, action: str = "") -> str:

@@ -17,17 +17,17 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
 from typing import Any
 
 import click
 
 from firmware.config import D_C_RANGE, OMEGA_MAX, PRESETS, THETA_0_RANGE, THETA_S_RANGE, Gait
-from firmware.states import fault_names
-from host_tools.cli.buslink import bus_options, connect
+from firmware.states import State, fault_names
+from host_tools.cli.buslink import bus_options, connect, latest_status
 from host_tools.cli.params import Real
 from host_tools.client import SandbotClient
-from host_tools.protocol import Ack
+from host_tools.protocol import Ack, Status
+from host_tools.rejection import state_text
 
 
 def ack_dict(ack: Ack, name: str) -> dict[str, Any]:
@@ -36,25 +36,6 @@ def ack_dict(ack: Ack, name: str) -> dict[str, Any]:
 
 def report(as_json: bool, data: dict[str, Any], text: str) -> None:
     click.echo(json.dumps(data) if as_json else text)
-
-
-def _simple(
-    name: str, action: str, send: Callable[[SandbotClient], Ack], done: str
-) -> Callable[..., None]:
-    @bus_options
-    def command(
-        interface: str | None,
-        channel: str | None,
-        bitrate: int | None,
-        node: int,
-        timeout: float,
-        as_json: bool,
-    ) -> None:
-        with connect(interface, channel, bitrate, node, timeout, action) as client:
-            ack = send(client)
-            report(as_json, ack_dict(ack, name), f"node {node}: {done} ({ack.result.name})")
-
-    return command
 
 
 # ---- gait -------------------------------------------------------------------------------------
@@ -212,11 +193,89 @@ def gait_get(
 
 
 # ---- modes ------------------------------------------------------------------------------------
-stop_cli = click.command("stop")(
-    _simple("MODE_CMD", "stop", lambda c: c.stop(), "stopping at the end of the cycle")
-)
-stop_cli.help = "Finish the cycle, then stand."
-clear_cli = click.command("clear")(
-    _simple("MODE_CMD", "clear", lambda c: c.clear(), "faults cleared, IDLE")
-)
-clear_cli.help = "Clear latched faults (to IDLE)."
+def _rest_dict(node: int, st: Status, requested: str, sent: bool) -> dict[str, Any]:
+    return {
+        "command": "MODE_CMD",
+        "node": node,
+        "requested": requested,
+        "sent": sent,
+        "final_state": st.state.name,
+        "faults": fault_names(st.faults),
+    }
+
+
+@click.command("stop")
+@bus_options
+def stop_cli(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    node: int,
+    timeout: float,
+    as_json: bool,
+) -> None:
+    """Bring the robot to rest in IDLE: from RUN the legs finish the cycle to the starting
+    posture, then IDLE (no fault); from STAND at once. This command heartbeats until a STATUS
+    after its STOP says IDLE (at most one gait period). In IDLE, or in FAULT (at rest, PWM 0),
+    nothing is sent.
+
+    Exit codes: 0 at rest (IDLE, or a FAULT that was there before); 1 the board did not come
+    to rest, or faulted while stopping; 2 usage error.
+    """
+    with connect(interface, channel, bitrate, node, timeout, "stop") as client:
+        before = client.read_sequences().state
+        st = client.rest()
+        sent = before not in (State.IDLE, State.FAULT)
+        data = _rest_dict(node, st, "STOP", sent)
+        if st.state == State.IDLE:
+            text = f"node {node}: at rest in IDLE" + ("" if sent else " (it already was)")
+            report(as_json, data, text)
+            return
+        if st.state == State.FAULT and not sent:
+            text = f"node {node}: already at rest in {state_text(st)}: `sandbot clear` returns it to IDLE"
+            report(as_json, data, text)
+            return
+        report(
+            as_json, data, f"node {node}: did not come to rest in IDLE: board is {state_text(st)}"
+        )
+        raise click.exceptions.Exit(1)
+
+
+@click.command("clear")
+@bus_options
+def clear_cli(
+    interface: str | None,
+    channel: str | None,
+    bitrate: int | None,
+    node: int,
+    timeout: float,
+    as_json: bool,
+) -> None:
+    """Clear latched faults and return to IDLE (from FAULT or STAND). In IDLE there is
+    nothing to clear: nothing is sent and the command exits 0. A running robot is not
+    cleared: `sandbot stop` brings it to rest.
+
+    Exit codes: 0 IDLE; 1 the board is running (nothing sent) or did not reach IDLE; 2 usage
+    error.
+    """
+    with connect(interface, channel, bitrate, node, timeout, "clear") as client:
+        board = client.read_sequences()
+        if board.state == State.IDLE:
+            st = latest_status(client) or client.wait_status(timeout=timeout)
+            report(
+                as_json, _rest_dict(node, st, "IDLE", False), f"node {node}: IDLE, nothing to clear"
+            )
+            return
+        if board.state in (State.RUN, State.STOPPING):
+            raise click.ClickException(
+                f"node {node}: the robot is {board.state.name}: `sandbot stop` brings it to rest "
+                "in IDLE (nothing sent)"
+            )
+        ack = client.clear()
+        st = client.wait_after(ack, lambda s: s.state != State.FAULT or not s.faults, timeout)
+        data = _rest_dict(node, st, "IDLE", True)
+        if st.state == State.IDLE:
+            report(as_json, data, f"node {node}: faults cleared, IDLE")
+            return
+        report(as_json, data, f"node {node}: not IDLE after clear: board is {state_text(st)}")
+        raise click.exceptions.Exit(1)
