@@ -25,6 +25,8 @@ from firmware.dbc import msg_type_of, node_of
 from firmware.states import ResultCode, fault_names
 from host_tools import protocol as hp
 from host_tools.bench_frame import BENCH, BENCH_TYPE, decode_bench_body, is_bench_frame
+from host_tools.client import CONFLICT_WINDOW_S, StatusStreams
+from host_tools.records import PWM_SENSE
 from host_tools.rejection import CommandRejected
 
 #: [s] window over which frame rates and the bus load are measured
@@ -42,7 +44,8 @@ def wrap_angle(x: float) -> float:
 
 def leg_json(m: hp.MotorSample) -> dict[str, Any]:
     """One leg's telemetry as ``monitor`` and ``status`` print it; the target is the angle
-    plus the tracking error, wrapped."""
+    plus the tracking error, wrapped. ``pwm`` is in motor coordinates: ``pwm_sense`` says
+    what a positive duty does to this leg's angle (``up``/``down``, the mounting sign)."""
     return {
         "leg": m.motor,
         "angle_rad": m.angle_rad,
@@ -50,6 +53,7 @@ def leg_json(m: hp.MotorSample) -> dict[str, Any]:
         "tracking_error_rad": m.tracking_error_rad,
         "velocity_rad_s": m.velocity_rad_s,
         "pwm": m.pwm,
+        "pwm_sense": PWM_SENSE[m.motor] if 0 <= m.motor < len(PWM_SENSE) else None,
     }
 
 
@@ -78,6 +82,23 @@ class NodeView:
     device: hp.DeviceInfo | None = None
     config: dict[str, float] = field(default_factory=dict)
     body: dict[str, float] | None = None  # BENCH_BODY: position_m, speed_m_s
+    #: the STATUS tick streams heard (two at once: two sources as this node)
+    streams: StatusStreams = field(default_factory=StatusStreams)
+    id_conflict_t: float | None = None  # the last STATUS whose IdConflict was set [s]
+    last_t: float = 0.0
+
+    def conflict(self) -> str | None:
+        """What shows another source as this node (frame time), or None."""
+        two = self.streams.describe(self.node, self.last_t)
+        if two is not None:
+            return two
+        t = self.id_conflict_t
+        if t is not None and self.last_t - t <= CONFLICT_WINDOW_S:
+            return (
+                f"node {self.node} reports frames with its own identifiers that it did not "
+                "send (IdConflict): another source is on the bus as this node"
+            )
+        return None
 
     def to_dict(self) -> dict[str, Any]:
         st, g = self.status, self.gait
@@ -88,7 +109,9 @@ class NodeView:
             legs.append(None if m is None else leg_json(m))
         return {
             "node": self.node,
+            "conflict": self.conflict(),
             "state": None if st is None else st.state.name,
+            "run_pending": None if st is None else st.run_pending,
             "faults": [] if st is None else fault_names(st.faults),
             "tick": None if st is None else st.tick,
             "time_s": None if st is None else st.tick * st.tick_period_us / 1e6,
@@ -167,8 +190,12 @@ class BusView:
         if rec is None or not 1 <= rec.node_id <= 15:
             return
         nv = self.node(rec.node_id)
+        nv.last_t = max(nv.last_t, t)
         if isinstance(rec, hp.Status):
             nv.status = rec
+            nv.streams.heard(rec, t)
+            if rec.id_conflict:
+                nv.id_conflict_t = t
         elif isinstance(rec, hp.Counters):
             nv.counters = rec
         elif isinstance(rec, hp.GaitStatus):

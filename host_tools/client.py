@@ -87,6 +87,7 @@ __all__ = [
     "SandbotError",
     "SourceConflict",
     "StateError",
+    "StatusStreams",
     "TelemetrySample",
 ]
 
@@ -176,7 +177,7 @@ class _BusClock:
         return msg.timestamp + shift < waiter.asked_at - margin
 
 
-class _Streams:
+class StatusStreams:
     """The STATUS tick streams seen for one node. One board gives one stream whose tick
     advances with the wall clock; a board that restarts starts a new one and its old one
     falls silent (no conflict); a second source as the same node gives a second stream that
@@ -198,6 +199,16 @@ class _Streams:
                 return
         self._streams.append([now, now, st.tick, period])
         self._streams = [x for x in self._streams if now - x[1] <= CONFLICT_WINDOW_S][-4:]
+
+    def describe(self, node: int, now: float) -> str | None:
+        """One line naming two sources heard at once as ``node``, or None."""
+        ticks = self.conflicting(now)
+        if not ticks:
+            return None
+        return (
+            f"two sources send as node {node}: STATUS ticks {' and '.join(map(str, ticks))} "
+            "at once (a replayed log, or a second board with this node id)"
+        )
 
     def conflicting(self, now: float) -> list[int]:
         """The last ticks of streams heard at once within the window ([] if none)."""
@@ -293,7 +304,7 @@ class SandbotClient:
         #: per type: (the board's next counter, counters skipped) while commands are rejected
         self._rejected_run: dict[int, tuple[int, int]] = {}
         self._status_cond = threading.Condition()
-        self._streams = _Streams()
+        self._streams = StatusStreams()
         #: the board's session nonce this client joined (None: not yet)
         self.session: int | None = None
         #: the latest BOARD_INFO SESSION read (the board's count of frames as this node)
@@ -437,13 +448,9 @@ class SandbotClient:
         """What shows another source on the bus as this node, or None: the board's own
         IdConflict flag within the last second, or two STATUS tick streams heard at once."""
         now = time.monotonic()
-        live = self._streams.conflicting(now)
-        if live:
-            ticks = " and ".join(str(t) for t in live)
-            return (
-                f"two sources send as node {self.node_id}: STATUS ticks {ticks} at once "
-                "(a replayed log, or a second board with this node id)"
-            )
+        two = self._streams.describe(self.node_id, now)
+        if two is not None:
+            return two
         flag = self._conflict_flag_at
         if flag is not None and now - flag <= CONFLICT_WINDOW_S:
             return (

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from firmware.states import State
 from host_tools.plant.forces import ANISOTROPIC, ForceLaw
+from host_tools.records import PWM_NOTE
 from host_tools.speed import segments_from_log
 from host_tools.telemetry import TelemetryError, read_log
 
@@ -67,7 +68,8 @@ def plot_log(
     ax_a.set_ylabel("leg angle,\nunwrapped [rad]")
     ax_a.legend(fontsize=7, ncol=4, loc="upper left")
     ax_e.set_ylabel("tracking error\n[mrad]")
-    ax_p.set_ylabel("PWM [duty]")
+    ax_p.set_ylabel("PWM [duty, motor]")
+    ax_p.set_title(PWM_NOTE, fontsize=7, loc="left")
     ax_p.set_ylim(-1.05, 1.05)
     st = log.states
     if st.size:

@@ -13,6 +13,7 @@ from rich.table import Table
 from rich.text import Text
 
 from host_tools.busview import BusView
+from host_tools.records import PWM_NOTE
 
 TRIPOD = {0: "A", 3: "A", 4: "A", 1: "B", 2: "B", 5: "B"}
 BAR_CELLS = 10
@@ -45,6 +46,10 @@ def _node(n: dict[str, Any]) -> RenderableType:
         f"  t {n['time_s']:.2f} s" if n["time_s"] is not None else "",
     )
     lines: list[RenderableType] = [head, Text(f"  gait: {gait}{clock}")]
+    if n.get("conflict"):
+        lines.insert(
+            0, Text(f"CONFLICT: {n['conflict']}; what follows mixes them", style="bold red")
+        )
     if n["body"] is not None:
         b = n["body"]
         lines.append(
@@ -71,6 +76,7 @@ def _node(n: dict[str, Any]) -> RenderableType:
             bar(leg["pwm"]),
         )
     lines.append(table)
+    lines.append(Text(f"  {PWM_NOTE}", style="dim"))
     for r in n["rejections"][-5:]:
         lines.append(Text(f"  rejected at {r['t_s']:.2f}: {r['reason']}", style="yellow"))
     return Group(*lines)

@@ -14,6 +14,7 @@ import cantools
 import numpy as np
 from numpy.typing import NDArray
 
+from firmware.config import FirmwareConfig
 from firmware.dbc import msg_type_of, node_of
 from firmware.states import Fault, ResultCode, State
 from host_tools.commands import (
@@ -25,6 +26,14 @@ from host_tools.commands import (
     MSG_TYPE,
     PAGES,
     PD_LABELS,
+)
+
+#: the sense of each leg's PWM (motor coordinates; the left legs 0, 2, 4 are mounted
+#: mirrored, FirmwareConfig.direction_sign): what a positive duty does to the leg angle
+PWM_SENSE = tuple("down" if s < 0 else "up" for s in FirmwareConfig().direction_sign)
+PWM_NOTE = "PWM in motor coordinates: + drives the leg angle " + ", ".join(
+    f"{sense} on legs {', '.join(str(i) for i, x in enumerate(PWM_SENSE) if x == sense)}"
+    for sense in ("up", "down")
 )
 
 

@@ -142,6 +142,8 @@ def full_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
         "tick": st.tick,
         "tick_period_us": st.tick_period_us,
         "time_s": st.tick * st.tick_period_us / 1e6,
+        "run_pending": st.run_pending,
+        "id_conflict": st.id_conflict,
     }
     if client.counters is not None:
         c = client.counters

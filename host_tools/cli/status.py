@@ -25,6 +25,7 @@ from host_tools.cli.buslink import CLI_RETRIES, bus_options, connect, open_check
 from host_tools.cli.ops import full_status
 from host_tools.cli.scan import device_dict, scan_nodes
 from host_tools.client import CommandTimeout, SandbotClient
+from host_tools.records import PWM_NOTE
 
 #: [s] longest wait for one MOTOR_TELEM of each motor
 LEG_WAIT_S = 0.3
@@ -75,7 +76,10 @@ def latest_legs(client: SandbotClient, wait_s: float = LEG_WAIT_S) -> dict[str, 
 
 
 def node_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
-    """Everything ``status`` shows of the client's node, as one JSON-ready dict."""
+    """Everything ``status`` shows of the client's node, as one JSON-ready dict. With
+    another source on the bus as this node (``conflict``), only the board's own answers are
+    given (its state from SEQUENCES, its conflict count from SESSION): the STATUS and
+    telemetry frames of two sources are not merged into one board."""
     st = full_status(client, timeout)
     board = client.read_sequences()
     st["has_gait"] = board.has_gait
@@ -83,12 +87,25 @@ def node_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
         st["gait"] = None
     st["config"] = client.read_config()
     st |= latest_legs(client)
+    info = client.session_info
+    st["id_conflicts"] = None if info is None else info.id_conflicts
+    conflict = client.conflict()
+    st["conflict"] = conflict
+    if conflict is not None:
+        keep = ("node", "conflict", "id_conflicts", "has_gait", "config")
+        st = {k: st[k] for k in keep} | {"state": board.state.name, "legs": None}
     return st
 
 
 def format_status(st: dict[str, Any]) -> str:
     """``status``'s text: one labelled line per topic, then a table of the legs."""
     node = st["node"]
+    if st.get("conflict"):
+        return (
+            f"node {node}: CONFLICT: {st['conflict']}. The board itself answers state "
+            f"{st['state']} ({st['id_conflicts']} frames seen with its own identifiers "
+            "this boot); STATUS and telemetry on the bus mix two sources and are not shown."
+        )
     lines = [
         f"node {node}: state {st['state']}, faults {', '.join(st['faults']) or 'none'}, "
         f"time {st['time_s']:.3f} s (tick {st['tick']}, period {st['tick_period_us']} us)"
@@ -128,8 +145,9 @@ def format_status(st: dict[str, Any]) -> str:
             lines.append(
                 f"  {leg['leg']:>3} {leg['angle_rad']:>11.3f} {leg['target_rad']:>12.3f} "
                 f"{1000 * leg['tracking_error_rad']:>12.0f} {leg['velocity_rad_s']:>16.2f} "
-                f"{leg['pwm']:>+6.2f}"
+                f"{leg['pwm']:>+6.2f} ({leg['pwm_sense']})"
             )
+        lines.append(f"  {PWM_NOTE}")
     else:
         lines.append("  legs:     no MOTOR_TELEM (telemetry off?)")
     return "\n".join(lines)
@@ -187,3 +205,5 @@ def cli(
     with connect(interface, channel, bitrate, node, timeout, "status") as client:
         st = node_status(client, timeout)
         click.echo(json.dumps(st) if as_json else format_status(st))
+        if st.get("conflict"):
+            raise click.exceptions.Exit(1)
