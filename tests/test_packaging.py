@@ -5,16 +5,21 @@ against an emulator: the DBC ships as package data.
 The board runs in this process (the plugin's, served on 127.0.0.1), the installed `sandbot`
 in a child.
 
-The venv sees the system site-packages (the dependencies are there: no download); the
-wheel is built without isolation and installed without an index, so no network is used.
+The venv sees the site-packages of the environment running the tests, a venv's or the
+machine's own interpreter's (the dependencies are there: no download), through a ``.pth``
+file: ``--system-site-packages`` would give the *base* interpreter's, which in a venv is not
+where the user installed. The wheel is built without isolation and installed without an
+index, so no network is used.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -45,6 +50,29 @@ def _copy_sources(dest: Path) -> None:
             shutil.copy2(src, dest / name)
 
 
+def _running_site_packages() -> list[str]:
+    """Where this interpreter (sys.executable, a venv's or the machine's own) finds its
+    installed packages: its site-packages, and the user's when that is on."""
+    paths = [*site.getsitepackages(), sysconfig.get_paths()["purelib"]]
+    paths.append(sysconfig.get_paths()["platlib"])
+    if site.ENABLE_USER_SITE:
+        paths.append(site.getusersitepackages())
+    return [p for p in dict.fromkeys(paths) if Path(p).is_dir()]
+
+
+def _see_running_packages(py: Path) -> None:
+    """Make the packages of the running environment importable from the venv of ``py``,
+    after its own: a path in a ``.pth`` file is appended to sys.path, and the ``.pth``
+    files in it are not run (so the running environment's editable install of sandbot is
+    not seen: the venv's firmware and host_tools are the wheel's)."""
+    purelib = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True, capture_output=True, text=True,
+    ).stdout.strip()  # fmt: skip
+    lines = "".join(f"{p}\n" for p in _running_site_packages())
+    (Path(purelib) / "_sandbot_test_running_env.pth").write_text(lines)
+
+
 @pytest.mark.sandbot(serve="ws://127.0.0.1:0/")  # the board in this process, served
 def test_wheel_installs_and_runs_status_from_anywhere(
     tmp_path: Path, sandbot_emulator: SandbotBench
@@ -58,11 +86,9 @@ def test_wheel_installs_and_runs_status_from_anywhere(
     build = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation"]
     subprocess.run([*build, "-q", "-w", str(dist), str(src)], check=True, env=env, cwd=tmp_path)
     (wheel,) = dist.glob("sandbot-*.whl")
-    subprocess.run(
-        [sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
-        check=True,
-    )
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
     py = venv / "bin" / "python"
+    _see_running_packages(py)  # pip and the dependencies, from where pytest found them
     install = [str(py), "-m", "pip", "install", "--no-deps", "-q", str(wheel)]
     subprocess.run(install, check=True, env=env, cwd=elsewhere)
     where = subprocess.run(
