@@ -6,6 +6,14 @@ of that frame as the board holds them. ``save FILE`` writes the readback as a TO
 ``load FILE`` sends a profile's fields the same way as ``set``. The board takes configuration
 only in IDLE: in any other state the command says so and sends nothing.
 
+Field names follow one rule (``host_tools.config_profile.NAMING_RULE``): a field with a
+physical unit ends in it (``stand_speed_rad_s``, ``stall_time_s``, ``telemetry_hz``); the
+gains ``kp``, ``kd`` and ``max_duty`` are in duty units. ``set`` and ``load`` also take the
+former names ``max_leg_speed`` and ``stand_speed`` for one release. Checks between fields
+(``stand_speed_rad_s`` at most ``max_leg_speed_rad_s``; with the board's tick rate,
+``stall_time_s`` at least one tick, ``telemetry_hz`` at most the tick rate) are made before
+anything is sent, naming the field given and its range given the other field's value.
+
 Exit codes: 0 ok; 1 not in IDLE, rejected, no answer within ``--timeout`` or no bus; 2 a value
 out of range (the message names it), an unknown field or an unreadable profile.
 """
@@ -13,6 +21,7 @@ out of range (the message names it), an unknown field or an unreadable profile.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -21,9 +30,18 @@ import click
 from firmware.states import State
 from host_tools import config_profile as P
 from host_tools.cli.buslink import bus_options, connect
-from host_tools.client import SandbotClient
+from host_tools.client import CommandRejected, SandbotClient
 
-FIELD_HELP = "; ".join(f"{s.name} {s.describe()}" for s in P.FIELDS.values())
+FIELD_HELP = "; ".join(
+    f"{s.name} {s.describe()}{f' [{s.unit}]' if s.unit == 'fraction' else ''}"
+    + (f", at most {P.VMAX}" if s.name == P.STAND else "")
+    for s in P.FIELDS.values()
+)
+ALIAS_HELP = ", ".join(f"{old} (now {new})" for old, new in P.ALIASES.items())
+SET_HELP = (
+    f"Set FIELD=VALUE ... (IDLE only). Fields: {FIELD_HELP}. Names: {P.NAMING_RULE}; "
+    f"former names accepted for one release: {ALIAS_HELP}."
+)
 
 
 def _print_config(values: dict[str, float], node: int, as_json: bool) -> None:
@@ -38,7 +56,11 @@ def _print_config(values: dict[str, float], node: int, as_json: bool) -> None:
             click.echo(f"  {name:<20} {text:>10} {spec.unit}")
 
 
-def _apply(client: SandbotClient, node: int, changes: dict[str, float]) -> dict[str, Any]:
+def _apply(
+    client: SandbotClient, node: int, changes: dict[str, float], given: dict[str, str]
+) -> dict[str, Any]:
+    """Send the frames ``changes`` (host names; ``given``: as typed) touch, whole, after the
+    checks between fields; the board's answer and its configuration afterwards."""
     board = client.read_sequences()
     if board.state != State.IDLE:
         hint = {
@@ -51,19 +73,41 @@ def _apply(client: SandbotClient, node: int, changes: dict[str, float]) -> dict[
             f"node {node}: configuration is accepted only in IDLE, and the board is in "
             f"{board.state.name}: {hint} first; nothing was sent"
         )
-    values = P.merged(client.read_config(), changes)
-    acks = client.configure(None, **values)
+    values = P.merged(P.from_board(client.read_config()), changes)
+    needs_tick = {"stall_time_s", "telemetry_hz"} & changes.keys()
+    tick_hz = client.read_device_info().tick_hz if needs_tick else None
+    try:
+        P.check_together(values, given, tick_hz)
+    except P.ProfileError as exc:
+        raise click.UsageError(f"node {node}: {exc}; nothing was sent") from None
+    try:
+        acks = client.configure(None, **P.to_board(values))
+    except CommandRejected as exc:  # what the host cannot know (e.g. the encoder's limit)
+        raise click.ClickException(_host_names(str(exc))) from None
     return {
         "node": node,
-        "sent": [a.values | {"seq": a.seq, "result": a.result.name} for a in acks],
+        "sent": [P.from_board(a.values) | {"seq": a.seq, "result": a.result.name} for a in acks],
         "frames": P.frames_touched(changes),
-        "config": client.read_config(),
+        "config": P.from_board(client.read_config()),
     }
+
+
+def _host_names(text: str) -> str:
+    """A board's refusal with FirmwareConfig names as ``config`` names them."""
+    for field, name in P.HOST_NAMES.items():
+        if field != name:
+            text = re.sub(rf"\b{field}\b", name, text)
+    return text
 
 
 @click.group("config")
 def cli() -> None:
-    """Read, change, save and load the board's configuration (IDLE only for changes)."""
+    """Read, change, save and load the board's configuration (IDLE only for changes).
+
+    Field names: every field with a physical unit ends in it (_rad, _rad_s, _s, _ms, _hz);
+    kp [duty/rad], kd [duty/(rad/s)] and max_duty [fraction of full PWM] carry none. See
+    `config set --help` for each field's range.
+    """
 
 
 @cli.command("get")
@@ -72,20 +116,21 @@ def get(interface: str | None, channel: str | None, bitrate: int | None, node: i
         timeout: float, as_json: bool) -> None:  # fmt: skip
     """Print the configuration the board holds."""
     with connect(interface, channel, bitrate, node, timeout, "config get") as client:
-        _print_config(client.read_config(), node, as_json)
+        _print_config(P.from_board(client.read_config()), node, as_json)
 
 
-@cli.command("set", help=f"Set FIELD=VALUE ... (IDLE only). Fields: {FIELD_HELP}.")
+@cli.command("set", help=SET_HELP)
 @click.argument("assignments", nargs=-1, required=True, metavar="FIELD=VALUE...")
 @bus_options
 def set_(assignments: tuple[str, ...], interface: str | None, channel: str | None,
          bitrate: int | None, node: int, timeout: float, as_json: bool) -> None:  # fmt: skip
+    given: dict[str, str] = {}
     try:
-        changes = P.parse_assignments(assignments)
+        changes = P.parse_assignments(assignments, given)
     except P.ProfileError as exc:
         raise click.UsageError(str(exc)) from None
     with connect(interface, channel, bitrate, node, timeout, "config set") as client:
-        out = _apply(client, node, changes)
+        out = _apply(client, node, changes, given)
     if as_json:
         click.echo(json.dumps(out))
     else:
@@ -100,7 +145,7 @@ def save(path: Path, interface: str | None, channel: str | None, bitrate: int | 
          node: int, timeout: float, as_json: bool) -> None:  # fmt: skip
     """Write the board's configuration to a TOML profile."""
     with connect(interface, channel, bitrate, node, timeout, "config save") as client:
-        values = client.read_config()
+        values = P.from_board(client.read_config())
         info = client.read_device_info()
     version = ".".join(str(v) for v in info.firmware_version)
     header = f"sandbot configuration of node {node} (firmware {version}); `sandbot config load`"
@@ -119,13 +164,14 @@ def save(path: Path, interface: str | None, channel: str | None, bitrate: int | 
 @bus_options
 def load(path: Path, interface: str | None, channel: str | None, bitrate: int | None,
          node: int, timeout: float, as_json: bool) -> None:  # fmt: skip
-    """Send a TOML profile's fields to the board (IDLE only)."""
+    """Send a TOML profile's fields to the board (IDLE only; former field names accepted)."""
+    given: dict[str, str] = {}
     try:
-        changes = P.load(path)
+        changes = P.load(path, given)
     except P.ProfileError as exc:
         raise click.UsageError(str(exc)) from None
     with connect(interface, channel, bitrate, node, timeout, "config load") as client:
-        out = _apply(client, node, changes)
+        out = _apply(client, node, changes, given)
     if as_json:
         click.echo(json.dumps(out | {"path": str(path)}))
     else:
