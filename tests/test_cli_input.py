@@ -39,7 +39,7 @@ BUS = ["--interface", "virtual", "--channel", "t-input-none"]
         (["gait", "set", "--preset", "sgk", "--omega", "inf", *BUS], "finite"),
         (["gait", "set", "--theta-s", "1", "--theta-0", "0", "--dc", "-inf", *BUS], "finite"),
         (["model", "--theta-s", "nan", "--theta-0", "0", "--dc", "0.5"], "finite"),
-        (["model", "--gait", "sgk", "--omega", "nan"], "finite"),
+        (["model", "--preset", "sgk", "--omega", "nan"], "finite"),
     ],
 )
 def test_non_finite_numbers_are_usage_errors_naming_the_range(

@@ -27,35 +27,37 @@ def as_json(*args: str) -> dict:
 
 @pytest.mark.parametrize("name", ["hgk", "sgk", "opt"])
 def test_named_gait_json_equals_the_model(name: str) -> None:
-    data = as_json("--gait", name)
+    data = as_json("--preset", name)
     ts, t0, dc = model.GAITS[name]
     p = model.predict(ts, t0, dc)
     assert data["speed_cm_s"] == pytest.approx(float(p.speed_m_s) * 100)
     assert data["step_cm"] == pytest.approx(float(p.step_m) * 100)
     assert data["rotary_range_rad"] == pytest.approx([float(p.beta_i_rad), float(p.beta_f_rad)])
     assert data["slow_phase_overlap_rad"] == pytest.approx([float(p.psi_i_rad), float(p.psi_f_rad)])
-    assert data["gait"] == {"name": name, "theta_s": ts, "theta_0": t0, "duty": dc, "omega": 8.0}
+    # d_c as every other command names it; duty kept beside it for scripts that read it
+    gait = {"name": name, "theta_s": ts, "theta_0": t0, "d_c": dc, "duty": dc, "omega": 8.0}
+    assert data["gait"] == gait and data["terrain"] == "aniso"
     assert data["swimming"] is False
 
 
 def test_explicit_triplet_equals_named_gait_and_options_apply() -> None:
-    named = as_json("--gait", "hgk")
+    named = as_json("--preset", "hgk")
     explicit = as_json("--theta-s", "0.85", "--theta-0", "0.13", "--dc", "0.56")
     assert explicit["speed_cm_s"] == named["speed_cm_s"]
-    no_ov = as_json("--gait", "hgk", "--no-overlap")
+    no_ov = as_json("--preset", "hgk", "--no-overlap")
     assert no_ov["speed_cm_s"] == pytest.approx(named["speed_cm_s"] / (1 - 0.06))
-    iso = as_json("--gait", "hgk", "--law", "iso")
+    iso = as_json("--preset", "hgk", "--terrain", "iso")
     assert iso["speed_cm_s"] == pytest.approx(
         float(model.speed(0.85, 0.13, 0.56, law=ISOTROPIC)) * 100
     )
-    stiff = as_json("--gait", "opt", "--set", "k_n_m=80", "--omega", "10")
+    stiff = as_json("--preset", "opt", "--set", "k_n_m=80", "--omega", "10")
     expect = model.speed(1.5, -0.5, 0.55, 10.0, make_law("aniso", k_n_m=80.0))
     assert stiff["speed_cm_s"] == pytest.approx(float(expect) * 100)
     assert stiff["law"]["k_n_m"] == 80.0
 
 
 def test_text_output_names_every_figure() -> None:
-    res = run("--gait", "sgk")
+    res = run("--preset", "sgk")
     assert res.exit_code == 0
     for word in ("speed", "8.29 cm/s", "step size", "rotary walking", "overlap", "slow phase"):
         assert word in res.output
@@ -74,18 +76,18 @@ def test_swimming_is_reported() -> None:
         (["--theta-s", "2.5", "--theta-0", "0", "--dc", "0.5"], "[0, 2] rad"),
         (["--theta-s", "1", "--theta-0", "-2.01", "--dc", "0.5"], "[-2, 2] rad"),
         (["--theta-s", "1", "--theta-0", "0", "--dc", "1.2"], "(0, 1]"),
-        (["--gait", "sgk", "--omega", "0"], "(0, 20] rad/s"),
+        (["--preset", "sgk", "--omega", "0"], "(0, 20] rad/s"),
         (["--theta-s", "nan", "--theta-0", "0", "--dc", "0.5"], "[0, 2] rad"),
-        (["--gait", "sgk", "--set", "k_n_m=-3"], "k_n_m must be"),
-        (["--gait", "sgk", "--set", "depth=3"], "unknown force-law parameter"),
+        (["--preset", "sgk", "--set", "k_n_m=-3"], "k_n_m must be"),
+        (["--preset", "sgk", "--set", "depth=3"], "unknown force-law parameter"),
         (["--theta-s", "1"], "missing --theta-0, --dc"),
-        (["--gait", "fast"], "'hgk'"),
-        (["--gait", "sgk", "--out", "x.png"], "only used with --landscape"),
+        (["--preset", "fast"], "'hgk'"),
+        (["--preset", "sgk", "--out", "x.png"], "only used with --landscape"),
         (["--landscape"], "needs --out"),
-        (["--landscape", "--gait", "sgk", "--out", "x.png"], "--landscape takes only"),
+        (["--landscape", "--preset", "sgk", "--out", "x.png"], "--landscape takes only"),
         (["--landscape", "--out", "x.txt"], "allowed: .png"),
         (["--landscape", "--out", "x"], "allowed: .png"),
-        (["--gait", "sgk", "--set", "omega_fluid_rad_s=0"], "omega_fluid_rad_s must be"),
+        (["--preset", "sgk", "--set", "omega_fluid_rad_s=0"], "omega_fluid_rad_s must be"),
     ],
 )
 def test_bad_values_exit_2_naming_the_range(args: list[str], allowed: str) -> None:
@@ -103,7 +105,7 @@ def test_landscape_writes_png_and_reports_peak(
     peak = json.loads(res.output)["peak"]
     assert abs(peak["theta_s"] - 1.5) < 0.1 and abs(peak["theta_0"] + 0.5) < 0.1
     assert out.read_bytes()[:8] == PNG_MAGIC
-    iso = run("--landscape", "--law", "iso", "--out", str(tmp_path / "iso.png"))
+    iso = run("--landscape", "--terrain", "iso", "--out", str(tmp_path / "iso.png"))
     assert iso.exit_code == 0 and "theta_0 0.000" in iso.output
     from host_tools import figures
 
@@ -147,16 +149,16 @@ def test_landscape_suffix_is_checked_before_drawing(tmp_path: Path) -> None:
 
 
 def test_preset_with_overrides_is_labelled_custom() -> None:
-    plain = as_json("--gait", "sgk")
+    plain = as_json("--preset", "sgk")
     assert plain["gait"]["name"] == "sgk" and plain["custom"] is False
-    same = as_json("--gait", "sgk", "--dc", "0.45")  # an override equal to the preset
+    same = as_json("--preset", "sgk", "--dc", "0.45")  # an override equal to the preset
     assert same["gait"]["name"] == "sgk" and same["custom"] is False
-    custom = as_json("--gait", "sgk", "--dc", "0.3")
+    custom = as_json("--preset", "sgk", "--dc", "0.3")
     assert custom["custom"] is True and custom["gait"]["name"] == "sgk (custom)"
     assert custom["gait"]["duty"] == 0.3
-    text = run("--gait", "sgk", "--theta-s", "1.3").output
+    text = run("--preset", "sgk", "--theta-s", "1.3").output
     assert "custom (from SGK)" in text and "SGK {" not in text
-    assert "SGK {" in run("--gait", "sgk").output
+    assert "SGK {" in run("--preset", "sgk").output
 
 
 def test_fluidised_slow_phase_is_reported() -> None:

@@ -2,10 +2,13 @@
 
 Examples::
 
-    sandbot model --gait sgk
-    sandbot model --theta-s 1.5 --theta-0 -0.5 --dc 0.55 --law iso --json
-    sandbot model --gait opt --set k_n_m=70 --no-overlap
-    sandbot model --landscape --dc 0.5 --law aniso --out landscape.png
+    sandbot model --preset sgk
+    sandbot model --theta-s 1.5 --theta-0 -0.5 --dc 0.55 --terrain iso --json
+    sandbot model --preset opt --set k_n_m=70 --no-overlap
+    sandbot model --landscape --dc 0.5 --terrain aniso --out landscape.png
+
+``--gait`` (now ``--preset``, as in ``gait set``) and ``--law`` (now ``--terrain``) are
+accepted for one release, hidden from ``--help``.
 
 Exit codes: 0 ok, 1 failure (e.g. the figure cannot be written), 2 usage error or a value
 out of range (the message names the allowed range).
@@ -19,9 +22,15 @@ from pathlib import Path
 import click
 
 from host_tools.cli.law_options import law_from_options, law_options
-from host_tools.cli.params import Real
+from host_tools.cli.params import Real, hidden_alias
 from host_tools.plant import model
 from host_tools.plant.forces import ForceLaw
+
+PRESET = click.Choice(sorted(model.GAITS))
+THETA_S = Real(*model.THETA_S_RANGE, "rad")
+THETA_0 = Real(*model.THETA_0_RANGE, "rad")
+DUTY = Real(*model.DUTY_RANGE, lo_open=True)
+OMEGA = Real(*model.OMEGA_RANGE, "rad/s", lo_open=True)
 
 
 def _gait(
@@ -35,7 +44,7 @@ def _gait(
     ]
     if missing:
         raise click.UsageError(
-            f"give --gait hgk|sgk|opt or all of --theta-s, --theta-0, --dc "
+            f"give --preset {'|'.join(PRESET.choices)} or all of --theta-s, --theta-0, --dc "
             f"(missing {', '.join(missing)})"
         )
     ts, t0, duty = (float(v) for v in values if v is not None)
@@ -47,20 +56,19 @@ def _range_text(lo: float, hi: float) -> str:
 
 
 @click.command(name="model")
-@click.option("--gait", type=click.Choice(sorted(model.GAITS)), help="A named gait of the paper.")
-@click.option("--theta-s", type=Real(0, 2, "rad"), help="Slow-phase extent [rad], allowed [0, 2].")
+@click.option("--preset", "gait", type=PRESET, help="A named gait of the paper (as in `gait set`).")
+@hidden_alias("--gait", "--preset", "gait", type=PRESET)
+@click.option("--theta-s", type=THETA_S, help=f"Slow-phase extent, allowed {THETA_S.describe()}.")
+@click.option("--theta-0", type=THETA_0, help=f"Slow-phase centre, allowed {THETA_0.describe()}.")
 @click.option(
-    "--theta-0", type=Real(-2, 2, "rad"), help="Slow-phase centre [rad], allowed [-2, 2]."
-)
-@click.option(
-    "--dc", type=Real(0, 1, lo_open=True), help="Duty cycle, allowed (0, 1]; landscape default 0.5."
+    "--dc", type=DUTY, help=f"Duty cycle, allowed {DUTY.describe()}; landscape default 0.5."
 )
 @click.option(
     "--omega",
-    type=Real(0, 20, "rad/s", lo_open=True),
+    type=OMEGA,
     default=model.OMEGA_RAD_S,
     show_default=True,
-    help="Cycle-averaged limb frequency [rad/s], allowed (0, 20].",
+    help=f"Cycle-averaged leg frequency, allowed {OMEGA.describe()}.",
 )
 @law_options
 @click.option("--no-overlap", is_flag=True, help="No tripod-overlap correction for d_c > 0.5.")
@@ -92,7 +100,9 @@ def cli(
     """Predict SandBot's speed from the paper's closed-form kinematic model."""
     law = law_from_options(law_name, settings)  # --omega is range-checked by its Real type
     if landscape:
-        _landscape(gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json, paper)
+        _landscape(
+            gait, theta_s, theta_0, dc, omega, law, not no_overlap, out, as_json, paper, law_name
+        )
         return
     if out is not None:
         raise click.UsageError("--out is only used with --landscape")
@@ -117,9 +127,11 @@ def cli(
     fluid_bound = float(model.theta_s_fluid_bound(duty, omega, law))
     omega_f = float(p.omega_f_rad_s)
     if as_json:
+        gait_json = {"name": label, "theta_s": ts, "theta_0": t0, "d_c": duty, "duty": duty}
         figures = {
-            "gait": {"name": label, "theta_s": ts, "theta_0": t0, "duty": duty, "omega": omega},
+            "gait": gait_json | {"omega": omega},
             "custom": custom,
+            "terrain": law_name,
             "law": law.to_dict(),
             "overlap_correction": not no_overlap,
             "model": "paper" if paper else "project",
@@ -216,10 +228,11 @@ def _landscape(
     out: Path | None,
     as_json: bool,
     paper: bool = False,
+    terrain: str = "aniso",
 ) -> None:
     if gait or theta_s is not None or theta_0 is not None:
         raise click.UsageError(
-            "--landscape takes only --dc, --omega, --law, --set, --no-overlap, --out"
+            "--landscape takes only --dc, --omega, --terrain, --set, --no-overlap, --out"
         )
     if out is None:
         raise click.UsageError("--landscape needs --out FILE.png")
@@ -245,8 +258,10 @@ def _landscape(
             json.dumps(
                 {
                     "out": str(out),
+                    "d_c": duty,
                     "duty": duty,
                     "omega": omega,
+                    "terrain": terrain,
                     "law": law.to_dict(),
                     "model": "paper" if paper else "project",
                     "peak": {"theta_s": ts_pk, "theta_0": t0_pk, "speed_cm_s": v_pk * 100},

@@ -3,14 +3,18 @@
 ``click.FloatRange`` lets NaN through (every comparison with NaN is false) and, without an
 upper bound, infinity too; :class:`Real` rejects both, with a message that names the allowed
 range, so a bad number is a usage error (exit 2) and never reaches a timeout or a frame.
+:func:`hidden_alias` keeps an option's former name working for one release, out of ``--help``.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import click
+from click.core import ParameterSource
 
 
 class Real(click.ParamType):
@@ -73,3 +77,36 @@ class Real(click.ParamType):
 
     def __repr__(self) -> str:
         return f"Real({self.describe()})"
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def hidden_alias(old: str, new: str, target: str, **attrs: Any) -> Callable[[F], F]:
+    """Accept ``old``, an option's former name, for one release as ``new`` (parameter
+    ``target``): the same value and checks, absent from ``--help`` and shell completion.
+
+    ``attrs`` are the alias's click attributes (its ``type``, the same as ``new``'s, so a bad
+    value is refused the same way, naming the flag the user typed). Given both with
+    different values is a usage error naming both.
+    """
+    dest = f"alias_{old.lstrip('-').replace('-', '_')}"
+
+    def decorate(func: F) -> F:
+        @functools.wraps(func)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            value = kwargs.pop(dest)
+            if value is not None:
+                ctx = click.get_current_context()
+                given = ctx.get_parameter_source(target) == ParameterSource.COMMANDLINE
+                if given and kwargs[target] != value:
+                    raise click.UsageError(
+                        f"{old} is the former name of {new}: give one of them, not both"
+                    )
+                kwargs[target] = value
+            return func(*args, **kwargs)
+
+        option = click.option(old, dest, hidden=True, default=None, **attrs)
+        return cast(F, option(wrapper))
+
+    return decorate
