@@ -44,12 +44,12 @@ def test_model_peak_is_the_model_maximum_near_the_paper() -> None:
 
 def test_cli_json_and_bad_range() -> None:
     r = CliRunner().invoke(main, ["optimize", "--popsize", "4", "--maxiter", "1",
-                                  "--settle-cycles", "1", "--cycles", "2", "--json"])  # fmt: skip
+                                  "--skip-cycles", "1", "--cycles", "2", "--json"])  # fmt: skip
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert {"best", "paper_opt", "model_peak", "evaluations", "seed"} <= set(out)
     assert out["paper_opt"]["theta_s"] == 1.5 and out["seed"] == 0
     bad = CliRunner().invoke(main, ["optimize", "--omega-range", "12:4"])
-    assert bad.exit_code == 2 and "0 < LO < HI <= 20" in bad.output
+    assert bad.exit_code == 2 and "LO < HI, both in [0.01, 20] rad/s" in bad.output
     nan = CliRunner().invoke(main, ["optimize", "--omega", "nan"])
     assert nan.exit_code == 2

@@ -175,7 +175,7 @@ def test_engines_and_chunking_give_the_same_bits(tmp_path: Path) -> None:
     # the 2-worker LocalCluster in its own process (Dask keeps process-wide threads)
     pytest.importorskip("distributed", reason="the cluster extra is part of the test extra")
     cmd = [sys.executable, "-m", "host_tools.cli.main", "sweep", "--out", str(tmp_path / "c"),
-           "--workers", "2", "--chunk", "3", "--no-progress", "--no-plots", "--json",
+           "--workers", "2", "--chunk", "3", "--no-progress", "--no-plot", "--json",
            *_grid_args(spec)]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -187,7 +187,7 @@ def test_engines_and_chunking_give_the_same_bits(tmp_path: Path) -> None:
 def _grid_args(spec: S.SweepSpec) -> list[str]:
     flags = {"theta_s": "--theta-s", "theta_0": "--theta-0", "d_c": "--dc", "omega": "--omega"}
     args = [x for a in S.AXES for x in (flags[a], ",".join(repr(v) for v in getattr(spec, a)))]
-    return [*args, "--settle-cycles", str(spec.settle_cycles), "--cycles", str(spec.measure_cycles)]
+    return [*args, "--skip-cycles", str(spec.settle_cycles), "--cycles", str(spec.measure_cycles)]
 
 
 class _StopAfter:
@@ -230,7 +230,7 @@ def test_resume_runs_only_the_missing_chunks(tmp_path: Path) -> None:
 def test_cli_writes_csv_json_and_pictures(tmp_path: Path) -> None:
     out = tmp_path / "s"
     args = ["sweep", "--theta-s", "1.0,2.5", "--theta-0", "-0.5,0.1", "--dc", "0.5",
-            "--settle-cycles", "1", "--cycles", "2", "--out", str(out), "--no-progress", "--json"]  # fmt: skip
+            "--skip-cycles", "1", "--cycles", "2", "--out", str(out), "--no-progress", "--json"]  # fmt: skip
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
     summary = json.loads(r.stdout)
@@ -271,8 +271,8 @@ def test_paper_switch_gives_the_published_model_column() -> None:
 def test_force_law_parameters_are_outer_axes(tmp_path: Path) -> None:
     out = tmp_path / "s"
     args = ["sweep", "--theta-s", "1.1", "--theta-0", "-0.5", "--dc", "0.45,0.5",
-            "--set", "k_n_m=50,80", "--set", "dt_s=0.4", "--settle-cycles", "1", "--cycles", "2",
-            "--chunk", "1", "--out", str(out), "--no-progress", "--no-plots"]  # fmt: skip
+            "--set", "k_n_m=50,80", "--set", "dt_s=0.4", "--skip-cycles", "1", "--cycles", "2",
+            "--chunk", "1", "--out", str(out), "--no-progress", "--no-plot"]  # fmt: skip
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
     rows = _rows(out)

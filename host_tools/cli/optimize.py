@@ -4,11 +4,14 @@ Examples::
 
     sandbot optimize                              # theta_s, theta_0, d_c at omega 8 rad/s
     sandbot optimize --omega-range 4:12 --seed 3  # omega searched too
-    sandbot optimize --law iso --set k_n_m=200 --json
+    sandbot optimize --terrain iso --set k_n_m=200 --json
 
 Differential evolution (scipy, a whole population per batch) within the firmware's gait
 limits; every candidate is measured as ``sandbot sweep`` measures a gait. Prints the optimum
 beside the paper's OPT run the same way and the closed-form model's peak.
+
+``--law`` (now ``--terrain``) and ``--settle-cycles`` (now ``--skip-cycles``) are accepted for
+one release, hidden from ``--help``.
 
 Exit codes: 0 ok, 2 usage error or a value out of range (the message names the range).
 """
@@ -20,7 +23,13 @@ import json
 import click
 
 from host_tools.cli.law_options import law_from_options, law_options, law_overrides
-from host_tools.cli.params import Real
+from host_tools.cli.params import Real, hidden_alias
+from host_tools.optimize import OMEGA_LIMITS
+
+#: omega held fixed, and the bounds of a searched omega: the search's own checks
+OMEGA = Real(0.0, OMEGA_LIMITS[1], "rad/s", lo_open=True)
+OMEGA_RANGE = Real(*OMEGA_LIMITS, "rad/s")
+SKIP_CYCLES = click.IntRange(0, 1000)
 
 
 def _omega_range(
@@ -32,18 +41,22 @@ def _omega_range(
         lo, hi = (float(v) for v in value.split(":"))
     except ValueError:
         raise click.BadParameter(f"expected LO:HI in rad/s, e.g. 4:12 (got {value!r})") from None
-    if not 0 < lo < hi <= 20:
-        raise click.BadParameter(f"LO:HI must satisfy 0 < LO < HI <= 20 rad/s (got {value!r})")
+    if not (OMEGA_RANGE.contains(lo) and OMEGA_RANGE.contains(hi) and lo < hi):
+        raise click.BadParameter(
+            f"LO:HI must be LO < HI, both in {OMEGA_RANGE.describe()} (got {value!r})"
+        )
     return lo, hi
 
 
 @click.command(name="optimize")
-@click.option("--omega", type=Real(0, 20, "rad/s", lo_open=True), default=8.0,
-              show_default=True, help="Leg frequency held fixed [rad/s], allowed (0, 20].")  # fmt: skip
+@click.option("--omega", type=OMEGA, default=8.0, show_default=True,
+              help=f"Leg frequency held fixed, allowed {OMEGA.describe()}.")  # fmt: skip
 @click.option("--omega-range", callback=_omega_range, metavar="LO:HI",
-              help="Search omega too, within LO:HI rad/s.")  # fmt: skip
+              help=f"Search omega too, within LO:HI, LO < HI in {OMEGA_RANGE.describe()}.")  # fmt: skip
 @law_options
-@click.option("--settle-cycles", type=click.IntRange(0, 1000), default=2, show_default=True)
+@click.option("--skip-cycles", "settle_cycles", type=SKIP_CYCLES, default=2, show_default=True,
+              help="Whole clock cycles after RUN that are not measured (settling).")  # fmt: skip
+@hidden_alias("--settle-cycles", "--skip-cycles", "settle_cycles", type=SKIP_CYCLES)
 @click.option("--cycles", "measure_cycles", type=click.IntRange(1, 1000), default=10,
               show_default=True, help="Whole cycles measured per candidate.")  # fmt: skip
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=0, show_default=True)
@@ -81,7 +94,7 @@ def cli(
 
     report = optimize(spec, omega_range or omega, seed, popsize, maxiter, threads, progress)
     if as_json:
-        click.echo(json.dumps(report.to_dict()))
+        click.echo(json.dumps(report.to_dict() | {"terrain": law_name}))
         return
     rows = [
         ("closed-loop optimum", report.best),

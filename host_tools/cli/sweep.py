@@ -3,20 +3,26 @@
 Examples::
 
     sandbot sweep --theta-s 0:2:41 --theta-0 -2:2:81 --dc 0.5 --out sweep/
-    sandbot sweep --theta-s 1.1 --theta-0 -0.5 --dc 0.3:0.7:9 --law iso --set k_n_m=200
+    sandbot sweep --theta-s 1.1 --theta-0 -0.5 --dc 0.3:0.7:9 --terrain iso --set k_n_m=200
     sandbot sweep --theta-s 0.5:2:7 --set k_n_m=40:90:6 --set dt_s=0.3,0.4   # law axes too
     sandbot sweep ... --workers 2                      # a Dask LocalCluster on 127.0.0.1
     sandbot sweep ... --scheduler tcp://10.0.0.5:8786  # an existing Dask cluster
     sandbot sweep ... --resume                         # continue an interrupted sweep
+    sandbot sweep ... --terrain none                   # legs in the air (no-load bench)
 
 Each axis is ``START:STOP:COUNT`` (inclusive), one value, or a comma list; so is each
 ``--set NAME=...`` force-law parameter (more than one value makes it an outer axis). Every gait runs on
 its own robot lane: staged through the firmware's validation (rejected gaits are rows with
-the reason), STAND, RUN, ``--settle-cycles`` discarded, ``--cycles`` measured. Output in
+the reason), STAND, RUN, ``--skip-cycles`` discarded, ``--cycles`` measured. Output in
 ``--out``: sweep.csv (columns in docs/sweep.md), sweep.json (settings, engine, wall time),
 landscape_closed_loop.png, landscape_model.png, landscape_difference.png.
 
 Ctrl-C keeps every finished chunk; run the same command with ``--resume`` to continue.
+
+Former names, accepted for one release and hidden from ``--help``: ``--law`` (``--terrain``),
+``--no-terrain`` (``--terrain none``; with it ``--terrain`` names the model column's law),
+``--settle-cycles`` (``--skip-cycles``, as in ``demo`` and ``speed``), ``--no-plots``
+(``--no-plot``, as in ``demo``).
 
 Exit codes: 0 ok, 1 failure (e.g. a Dask scheduler that cannot be reached), 2 usage error or
 a bad grid (the message names the accepted form or range), 130 interrupted.
@@ -30,9 +36,19 @@ from pathlib import Path
 
 import click
 
-from host_tools.cli.law_options import law_options
+from firmware.config import D_C_RANGE, OMEGA_MAX, THETA_0_RANGE, THETA_S_RANGE
+from host_tools.cli.law_options import DEFAULT_TERRAIN, NO_TERRAIN, law_options
+from host_tools.cli.params import Real, hidden_alias
 
 AXIS_HELP = "START:STOP:COUNT, a value, or V1,V2,..."
+#: the firmware's gait validation (firmware.config), which refuses a gait as a row
+FIRMWARE_ALLOWS = {
+    "theta_s": Real(*THETA_S_RANGE, "rad").describe(),
+    "theta_0": Real(*THETA_0_RANGE, "rad").describe(),
+    "d_c": Real(*D_C_RANGE).describe(),
+    "omega": Real(0.0, OMEGA_MAX, "rad/s", lo_open=True).describe(),
+}
+SKIP_CYCLES = click.IntRange(0, 1000)
 
 
 def _axis(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, ...]:
@@ -52,19 +68,22 @@ def _positive(lo: int, hi: int) -> click.IntRange:
 
 @click.command(name="sweep")
 @click.option("--theta-s", "theta_s", default="1.1", show_default=True, callback=_axis,
-              help=f"Slow-phase extent [rad] ({AXIS_HELP}); the firmware allows [0, 2].")  # fmt: skip
+              help=f"Slow-phase extent [rad] ({AXIS_HELP}); the firmware allows "
+                   f"{FIRMWARE_ALLOWS['theta_s']}.")  # fmt: skip
 @click.option("--theta-0", "theta_0", default="-0.5", show_default=True, callback=_axis,
-              help=f"Slow-phase centre [rad] ({AXIS_HELP}); allowed [-2, 2].")  # fmt: skip
+              help=f"Slow-phase centre [rad] ({AXIS_HELP}); allowed {FIRMWARE_ALLOWS['theta_0']}.")  # fmt: skip
 @click.option("--dc", "d_c", default="0.5", show_default=True, callback=_axis,
-              help=f"Duty cycle [-] ({AXIS_HELP}); allowed [0.05, 0.95].")  # fmt: skip
+              help=f"Duty cycle [-] ({AXIS_HELP}); allowed {FIRMWARE_ALLOWS['d_c']}.")  # fmt: skip
 @click.option("--omega", default="8.0", show_default=True, callback=_axis,
-              help=f"Cycle-averaged leg frequency [rad/s] ({AXIS_HELP}); allowed (0, 20].")  # fmt: skip
-@law_options
-@click.option("--settle-cycles", type=_positive(0, 1000), default=2, show_default=True,
-              help="Whole clock cycles after RUN that are not measured.")  # fmt: skip
+              help=f"Cycle-averaged leg frequency [rad/s] ({AXIS_HELP}); allowed "
+                   f"{FIRMWARE_ALLOWS['omega']}.")  # fmt: skip
+@law_options(allow_none=True)
+@click.option("--skip-cycles", "settle_cycles", type=SKIP_CYCLES, default=2, show_default=True,
+              help="Whole clock cycles after RUN that are not measured (settling).")  # fmt: skip
+@hidden_alias("--settle-cycles", "--skip-cycles", "settle_cycles", type=SKIP_CYCLES)
 @click.option("--cycles", "measure_cycles", type=_positive(1, 1000), default=10, show_default=True,
               help="Whole clock cycles measured per gait.")  # fmt: skip
-@click.option("--no-terrain", is_flag=True, help="Legs in the air (the no-load bench).")
+@click.option("--no-terrain", is_flag=True, hidden=True, help="Former --terrain none.")
 @click.option("--paper", "paper_model", is_flag=True,
               help="Model column as published (no critical limb speed) [default: project's].")  # fmt: skip
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("sweep"),
@@ -79,7 +98,8 @@ def _positive(lo: int, hi: int) -> click.IntRange:
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
               help="Run on an existing Dask distributed cluster.")  # fmt: skip
 @click.option("--dashboard", is_flag=True, help="With --workers: serve Dask's dashboard.")
-@click.option("--no-plots", is_flag=True, help="Write no PNGs.")
+@click.option("--no-plot", "no_plots", is_flag=True, help="Write no PNGs.")
+@click.option("--no-plots", "no_plots_alias", is_flag=True, hidden=True, help="Former --no-plot.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
 def cli(
@@ -101,12 +121,17 @@ def cli(
     scheduler: str | None,
     dashboard: bool,
     no_plots: bool,
+    no_plots_alias: bool,
     no_progress: bool,
     as_json: bool,
 ) -> None:
     from host_tools import sweep_run as R
     from host_tools.sweep import SweepSpec, parse_axis
 
+    terrain = NO_TERRAIN if no_terrain else law_name  # the former --no-terrain
+    if law_name == NO_TERRAIN:  # legs in the air: the model column still needs a law
+        law_name = DEFAULT_TERRAIN
+    no_plots = no_plots or no_plots_alias
     params: dict[str, float] = {}
     law_grid: list[tuple[str, tuple[float, ...]]] = []
     for item in settings:  # NAME=VALUE or NAME=START:STOP:COUNT / V1,V2: a law axis
@@ -129,7 +154,7 @@ def cli(
         )
     try:
         spec = SweepSpec(theta_s, theta_0, d_c, omega, law_name, params, settle_cycles,
-                         measure_cycles, tuple(law_grid), terrain=not no_terrain,
+                         measure_cycles, tuple(law_grid), terrain=terrain != NO_TERRAIN,
                          paper_model=paper_model)  # fmt: skip
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
@@ -160,6 +185,7 @@ def cli(
         "chunks_run": outcome.chunks_run,
         "wall_s": round(outcome.wall_s, 3),
         "engine": engine.name,
+        "terrain": terrain,
         "csv": str(out / "sweep.csv"),
     }
     if as_json:
