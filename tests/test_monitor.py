@@ -81,5 +81,5 @@ def test_bad_options_exit_2(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "no such log file" in r.output
     r = CliRunner().invoke(main, ["monitor", "--json"])
     assert r.exit_code == 2 and "--once" in r.output
-    r = CliRunner().invoke(main, ["monitor", "--replay", "x.log", "--speed", "nan"])
+    r = CliRunner().invoke(main, ["monitor", "--replay", "x.log", "--pace", "nan"])
     assert r.exit_code == 2 and "(0, 1000] x" in r.output

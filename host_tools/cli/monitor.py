@@ -5,10 +5,12 @@ angle, target, tracking error, velocity and PWM with a bar, the bench rig's body
 and speed when a rig publishes BENCH_BODY, and rejected commands with their reason as they
 happen; for the bus, each message's frame rate and the measured load. q or Ctrl-C leaves.
 ``--once`` collects for ``--timeout`` seconds (a replayed log: all of it) and prints one
-snapshot (``--json`` for scripts). ``--replay LOG [--speed X]`` plays a log (any format
-``sandbot speed`` reads) at X times its own pace instead of a bus.
+snapshot (``--json`` for scripts). ``--replay LOG [--pace X]`` plays a log (any format
+``sandbot speed`` reads) at X times its own pace instead of a bus (``--speed X``, the former
+name of ``--pace``, is accepted for one release, hidden from ``--help``).
 
-Exit codes: 0 ok, 1 no bus or an unreadable log, 2 usage error.
+Exit codes: 0 ok, 1 no bus, an unreadable log, or no board seen (with --once: within
+``--timeout``; a replay: in the whole log; live: before leaving), 2 usage error.
 """
 
 from __future__ import annotations
@@ -25,16 +27,52 @@ from pathlib import Path
 import can
 import click
 
-from host_tools.busview import BusView
+from host_tools.busview import BusView, NodeView
 from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
-from host_tools.cli.params import Real
+from host_tools.cli.params import Real, hidden_alias
 from host_tools.cli.signals import interruptible
 
 REFRESH_HZ = 4
+#: the replay pace, times the log's own
+PACE = Real(0, 1000, "x", lo_open=True)
 
 
-def _replay(path: Path, speed: float | None, stop: threading.Event) -> Iterator[can.Message]:
-    """The log's frames; paced at ``speed`` x its own timestamps (None: at once)."""
+def is_board(node: NodeView) -> bool:
+    """Whether ``node`` sent anything a board sends (a bench's BENCH_BODY, or commands other
+    hosts sent to that id, are not a board)."""
+    return any(
+        (node.status, node.counters, node.gait, node.clock, node.device, node.motors,
+         node.config, node.rejections)
+    )  # fmt: skip
+
+
+def bus_name(bus: can.BusABC) -> str:
+    """The bus as the user named it: its channel (a URL, vcan0), else python-can's
+    description (a virtual bus's ``channel`` is its queues)."""
+    channel = getattr(bus, "channel", None)
+    return channel if isinstance(channel, str) and channel else str(bus.channel_info)
+
+
+def _require_board(view: BusView, source: str, once: bool, timeout: float, replay: bool) -> None:
+    """Exit 1 naming where the monitor looked if no node of ``view`` is a board."""
+    if not any(is_board(n) for n in view.nodes.values()):
+        click.echo(f"sandbot monitor: {no_board_message(source, once, timeout, replay)}", err=True)
+        raise click.exceptions.Exit(1)
+
+
+def no_board_message(source: str, once: bool, timeout: float, replay: bool) -> str:
+    """The line of a monitor that saw no board: where it looked, and for how long."""
+    if replay:
+        return f"no board in {source}: the log holds no frame a board sends"
+    within = f"within --timeout {timeout:g} s" if once else "before the monitor was left"
+    return (
+        f"no board seen on bus {source} {within} (no STATUS, telemetry or answer from any node "
+        "1..15): is `sandbot emulate` running, or the board on this bus and powered?"
+    )
+
+
+def _replay(path: Path, pace: float | None, stop: threading.Event) -> Iterator[can.Message]:
+    """The log's frames; paced at ``pace`` x its own timestamps (None: at once)."""
     from host_tools.logread import LogReadError, read_frames
 
     try:
@@ -44,10 +82,10 @@ def _replay(path: Path, speed: float | None, stop: threading.Event) -> Iterator[
         for msg in frames:
             if stop.is_set():
                 return
-            if speed is not None:
+            if pace is not None:
                 if t_log0 is None:
                     t_log0 = msg.timestamp
-                wait = t_wall0 + (msg.timestamp - t_log0) / speed - time.monotonic()
+                wait = t_wall0 + (msg.timestamp - t_log0) / pace - time.monotonic()
                 if wait > 0 and stop.wait(wait):
                     return
             yield msg
@@ -102,15 +140,16 @@ def quit_key(stop: threading.Event, fd: int) -> Iterator[None]:
 @click.command("monitor")
 @link_options("Bit rate [bit/s] (also the base of the bus load; default 1000000).")
 @click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
-              help="Bound on connecting; with --once, how long to collect [s], 0.01..60.")  # fmt: skip
+              help=f"Bound on connecting; with --once, how long to collect, {TIMEOUT.describe()}.")  # fmt: skip
 @click.option("--once", is_flag=True, help="Print one snapshot and leave.")
 @click.option("--json", "as_json", is_flag=True, help="With --once: the snapshot as JSON.")
 @click.option("--replay", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Play this log instead of a bus.")  # fmt: skip
-@click.option("--speed", type=Real(0, 1000, "x", lo_open=True), default=1.0, show_default=True,
-              help="Replay pace, times the log's own (0 < X <= 1000).")  # fmt: skip
+@click.option("--pace", type=PACE, default=1.0, show_default=True,
+              help=f"Replay pace, times the log's own, allowed {PACE.describe()}.")  # fmt: skip
+@hidden_alias("--speed", "--pace", "pace", type=PACE)
 def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout: float,
-        once: bool, as_json: bool, replay: Path | None, speed: float) -> None:  # fmt: skip
+        once: bool, as_json: bool, replay: Path | None, pace: float) -> None:  # fmt: skip
     """Live view of every node on the bus (or of a replayed log)."""
     from rich.console import Console
     from rich.live import Live
@@ -124,14 +163,14 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
     view = BusView(bitrate or 1_000_000)
     stop = threading.Event()
     bus: can.BusABC | None = None
-    source = f"replay {replay} at {speed:g}x" if replay is not None else ""
+    source = f"replay {replay} at {pace:g}x" if replay is not None else ""
     if replay is None:
         bus = open_checked(interface, channel, bitrate, None, timeout)
-        source = str(getattr(bus, "channel", None) or bus.channel_info)
+        source = bus_name(bus)
 
     def frames() -> Iterator[can.Message]:
         if replay is not None:
-            yield from _replay(replay, None if once else speed, stop)
+            yield from _replay(replay, None if once else pace, stop)
             return
         assert bus is not None
         t_end = time.monotonic() + timeout
@@ -148,6 +187,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
                 click.echo(json.dumps(view.snapshot()))
             else:
                 Console(width=120).print(render(view, source))
+            _require_board(view, source, once, timeout, replay is not None)
             return
         console = Console()
         keys = (
@@ -171,6 +211,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
                 live.update(render(view, source))
         except KeyboardInterrupt:
             pass
+        _require_board(view, source, once, timeout, replay is not None)
     except can.CanError as exc:
         raise click.ClickException(str(exc)) from None
     finally:
