@@ -9,6 +9,8 @@ import click
 from host_tools.busload import DEFAULT_LIMIT, DEFAULT_TELEMETRY_HZ, compute_busload, format_table
 from host_tools.cli.params import Real
 
+EVENTS_PER_S = Real(0, 1000, "1/s")
+
 
 @click.command("busload")
 @click.option(
@@ -30,10 +32,10 @@ from host_tools.cli.params import Real
 )
 @click.option(
     "--events-per-s",
-    type=Real(0, 1000, "1/s"),
+    type=EVENTS_PER_S,
     default=10.0,
     show_default=True,
-    help="Command (and ack) allowance per node [1/s].",
+    help=f"Command (and ack) allowance per node, {EVENTS_PER_S.describe()}.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def cli(bitrate: int, telemetry_hz: int, nodes: int, events_per_s: float, as_json: bool) -> None:

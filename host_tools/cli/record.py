@@ -21,14 +21,16 @@ from host_tools.cli.buslink import TIMEOUT, link_options, open_checked
 from host_tools.cli.params import Real
 from host_tools.recorder import check_suffix, record
 
+DURATION = Real(0, 1e6, "s", lo_open=True)
+
 
 @click.command("record")
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--duration", type=Real(0, 1e6, "s", lo_open=True), default=None,
-              help="Stop after this many seconds [s] (default: until Ctrl-C).")  # fmt: skip
+@click.option("--duration", type=DURATION, default=None,
+              help=f"Stop after this long, {DURATION.describe()} (default: until Ctrl-C).")  # fmt: skip
 @link_options()
 @click.option("--timeout", type=TIMEOUT, default=1.0, show_default=True,
-              help="Bound on connecting [s], 0.01..60.")  # fmt: skip
+              help=f"Bound on connecting, {TIMEOUT.describe()}.")  # fmt: skip
 @click.option("--quiet", is_flag=True, help="No live count.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def cli(out: Path, duration: float | None, interface: str | None, channel: str | None,

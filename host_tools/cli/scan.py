@@ -58,7 +58,7 @@ def device_dict(info: hp.DeviceInfo) -> dict[str, Any]:
 @click.command("scan")
 @link_options()
 @click.option("--timeout", type=TIMEOUT, default=0.5, show_default=True,
-              help="How long to wait for answers [s], 0.01..60.")  # fmt: skip
+              help=f"How long to wait for answers, {TIMEOUT.describe()}.")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def cli(
     interface: str | None, channel: str | None, bitrate: int | None, timeout: float, as_json: bool
