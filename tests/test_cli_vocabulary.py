@@ -220,4 +220,6 @@ def test_monitor_replay_without_a_board_exits_1(tmp_path: Path) -> None:
     with can.Logger(str(log)) as out:  # another host's traffic only: not a board
         out(can.Message(arbitration_id=0x7FF, data=b"\x00", is_extended_id=False, timestamp=1.0))
     r = invoke("monitor", "--replay", str(log), "--once")
-    assert r.exit_code == 1 and f"no board in replay {log}" in r.output, r.output
+    assert (
+        r.exit_code == 1 and f"no board in {log}: the log holds no frame a board sends" in r.output
+    ), r.output

@@ -53,20 +53,20 @@ def bus_name(bus: can.BusABC) -> str:
     return channel if isinstance(channel, str) and channel else str(bus.channel_info)
 
 
-def _require_board(view: BusView, source: str, once: bool, timeout: float, replay: bool) -> None:
-    """Exit 1 naming where the monitor looked if no node of ``view`` is a board."""
+def _require_board(view: BusView, why_none: str) -> None:
+    """Exit 1 with ``why_none`` if no node of ``view`` is a board."""
     if not any(is_board(n) for n in view.nodes.values()):
-        click.echo(f"sandbot monitor: {no_board_message(source, once, timeout, replay)}", err=True)
+        click.echo(f"sandbot monitor: {why_none}", err=True)
         raise click.exceptions.Exit(1)
 
 
-def no_board_message(source: str, once: bool, timeout: float, replay: bool) -> str:
+def no_board_message(bus: str | None, replay: Path | None, once: bool, timeout: float) -> str:
     """The line of a monitor that saw no board: where it looked, and for how long."""
-    if replay:
-        return f"no board in {source}: the log holds no frame a board sends"
+    if replay is not None:
+        return f"no board in {replay}: the log holds no frame a board sends"
     within = f"within --timeout {timeout:g} s" if once else "before the monitor was left"
     return (
-        f"no board seen on bus {source} {within} (no STATUS, telemetry or answer from any node "
+        f"no board seen on bus {bus} {within} (no STATUS, telemetry or answer from any node "
         "1..15): is `sandbot emulate` running, or the board on this bus and powered?"
     )
 
@@ -167,6 +167,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
     if replay is None:
         bus = open_checked(interface, channel, bitrate, None, timeout)
         source = bus_name(bus)
+    why_none = no_board_message(source, replay, once, timeout)
 
     def frames() -> Iterator[can.Message]:
         if replay is not None:
@@ -187,7 +188,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
                 click.echo(json.dumps(view.snapshot()))
             else:
                 Console(width=120).print(render(view, source))
-            _require_board(view, source, once, timeout, replay is not None)
+            _require_board(view, why_none)
             return
         console = Console()
         keys = (
@@ -211,7 +212,7 @@ def cli(interface: str | None, channel: str | None, bitrate: int | None, timeout
                 live.update(render(view, source))
         except KeyboardInterrupt:
             pass
-        _require_board(view, source, once, timeout, replay is not None)
+        _require_board(view, why_none)
     except can.CanError as exc:
         raise click.ClickException(str(exc)) from None
     finally:
