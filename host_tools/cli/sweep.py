@@ -83,7 +83,7 @@ def _positive(lo: int, hi: int) -> click.IntRange:
 @hidden_alias("--settle-cycles", "--skip-cycles", "settle_cycles", type=SKIP_CYCLES)
 @click.option("--cycles", "measure_cycles", type=_positive(1, 1000), default=10, show_default=True,
               help="Whole clock cycles measured per gait.")  # fmt: skip
-@click.option("--no-terrain", is_flag=True, hidden=True, help="Former --terrain none.")
+@click.option("--no-terrain", is_flag=True, hidden=True, help="Former name of --terrain none.")
 @click.option("--paper", "paper_model", is_flag=True,
               help="Model column as published (no critical limb speed) [default: project's].")  # fmt: skip
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("sweep"),
@@ -99,7 +99,9 @@ def _positive(lo: int, hi: int) -> click.IntRange:
               help="Run on an existing Dask distributed cluster.")  # fmt: skip
 @click.option("--dashboard", is_flag=True, help="With --workers: serve Dask's dashboard.")
 @click.option("--no-plot", "no_plots", is_flag=True, help="Write no PNGs.")
-@click.option("--no-plots", "no_plots_alias", is_flag=True, hidden=True, help="Former --no-plot.")
+@click.option(
+    "--no-plots", "no_plots_alias", is_flag=True, hidden=True, help="Former name of --no-plot."
+)
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
 def cli(
