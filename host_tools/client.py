@@ -312,6 +312,8 @@ class SandbotClient:
         #: IdConflict was set in a STATUS within the conflict window (monotonic time)
         self._conflict_flag_at: float | None = None
         self.status: Status | None = None
+        #: called with every STATUS of this node, in the receive thread (e.g. a log of states)
+        self.on_status: Callable[[Status], None] | None = None
         self.counters: Counters | None = None
         self.gait_status: GaitStatus | None = None
         self.telemetry = SampleStream(telemetry_buffer)
@@ -395,6 +397,8 @@ class SandbotClient:
             with self._status_cond:
                 self.status = rec
                 self._status_cond.notify_all()
+            if self.on_status is not None:
+                self.on_status(rec)
         elif isinstance(rec, Counters):
             self.counters = rec
         elif isinstance(rec, GaitStatus):

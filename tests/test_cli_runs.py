@@ -7,6 +7,8 @@ is a SandbotClient on the same channel.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -86,22 +88,50 @@ def test_hold_ends_with_a_normal_stop(bench: Bench) -> None:
     assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
     code, out = bench.run("start", "--hold", "0.5")
     assert code == 0, out
-    assert "holding 0.5 s" in out and "stopped normally (STAND)" in out
-    assert "then IDLE" in out
+    assert "holding 0.5 s" in out and "then at rest in IDLE" in out
     assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
     time.sleep(0.5)  # longer than the watchdog timeout: at rest, nothing to fault
     assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
     code, out = bench.run("start", "--hold", "0.3", "--json")  # again
     d = json.loads(out)
     assert code == 0 and d["ok"] and d["final_state"] == "IDLE" and d["requested"] == "RUN"
-    assert [e["state"] for e in d["events"]][-3:] == ["STOPPING", "STAND", "IDLE"]
+    assert [e["state"] for e in d["events"]][-3:] == ["RUN", "STOPPING", "IDLE"]
 
 
-def test_plain_start_says_the_watchdog_will_stop_it(bench: Bench) -> None:
+def test_a_second_start_after_a_hold_does_not_give_up_during_the_approach(bench: Bench) -> None:
+    """Issue 20, finding 1: the second gait's posture is ~1.2 s away at the stand speed,
+    longer than --timeout; start waits for the pending RUN (bounded by pi / stand_speed),
+    not for --timeout, and the board never runs after start said it failed."""
+    assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
+    assert bench.run("start", "--hold", "0.5")[0] == 0
+    code, out = bench.run("gait", "set", "--theta-s", "1.1", "--theta-0", "1.5", "--dc", "0.45")
+    assert code == 0, out
+    code, out = bench.run("start", "--hold", "0.5", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["ok"] and d["run_pending"], out
+    assert [e["state"] for e in d["events"]][-4:] == ["STAND", "RUN", "STOPPING", "IDLE"]
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
+
+
+def test_plain_start_runs_until_interrupted_then_rests(bench: Bench) -> None:
+    """No command exits leaving a robot in motion without a heartbeat: plain start holds
+    until Ctrl-C (here a SIGINT once the robot runs), then brings the board to rest."""
     assert bench.run("gait", "set", "--preset", "hgk")[0] == 0
+
+    def interrupt() -> None:
+        deadline = time.monotonic() + 20
+        while bench.state() != State.RUN and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    t = threading.Thread(target=interrupt)
+    t.start()
     code, out = bench.run("start")
-    assert code == 0 and "running" in out
-    assert "watchdog" in out and "--hold" in out
+    t.join(5)
+    assert code == 0 and "until Ctrl-C" in out and "interrupted after" in out, out
+    assert "at rest in IDLE" in out.splitlines()[-1]
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
 
 
 def test_a_stop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
@@ -110,8 +140,11 @@ def test_a_stop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None
     code, out = bench.run("start", "--hold", "20")
     other.join(5)
     assert code == 1, out
-    assert "STOPPING" in out and "STAND" in out and "did not run the whole hold" in out
-    assert "stopped normally" not in out
+    assert "STOPPING" in out and "did not run the whole hold" in out
+    # issue 20, finding 3: the stop ends at rest, no WATCHDOG fault behind it
+    assert "at rest in IDLE" in out.splitlines()[-1]
+    time.sleep(0.5)  # longer than the watchdog timeout
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
 
 
 def test_an_estop_from_elsewhere_during_the_hold_is_reported(bench: Bench) -> None:
@@ -131,13 +164,18 @@ def test_rejections_give_the_state_and_the_next_step(bench: Bench) -> None:
     assert "sandbot clear" in out
     code, out = bench.run("start")
     assert code == 1 and "sandbot clear" in out or "sandbot gait set" in out
-    code, out = bench.run("stop")
-    assert code == 1 and "WRONG_STATE" in out and "sandbot clear" in out
+    code, out = bench.run("stop")  # at rest already: nothing sent, the next step named
+    assert code == 0 and "already at rest in FAULT (ESTOP)" in out and "sandbot clear" in out
     assert bench.run("clear")[0] == 0
+    rejected = json.loads(bench.run("status", "--json")[1])["counters"]["cmd_rejected"]
+    # issue 20, finding 8: stop and clear in IDLE are no-ops: exit 0, no board rejection
     code, out = bench.run("stop")
-    # the next step: this client's hint, or the one the board's CMD_ACK gives
-    assert code == 1 and "IDLE" in out
-    assert "nothing to stop" in out or "allowed from RUN only" in out
+    assert code == 0 and "at rest in IDLE (it already was)" in out
+    code, out = bench.run("clear")
+    assert code == 0 and "nothing to clear" in out
+    time.sleep(0.25)  # the next STATUS_COUNTERS
+    after = json.loads(bench.run("status", "--json")[1])["counters"]["cmd_rejected"]
+    assert after == rejected
 
 
 def test_leg_speed_rejection_gives_the_speeds_and_the_limit(bench: Bench) -> None:
@@ -214,6 +252,6 @@ def test_start_on_a_running_robot_joins_the_run_without_restanding(bench: Bench)
             code, out = bench.run("start", "--hold", "0.3")
             assert code == 0, out
             assert "STAND" not in out.split("holding")[0]  # not sent back to STAND first
-            assert "running (it already was)" in out and "stopped normally" in out
+            assert "running (it already was)" in out and "then at rest in IDLE" in out
     finally:
         bus.shutdown()

@@ -26,6 +26,7 @@ the bus was lost; 2 usage error.
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -56,6 +57,7 @@ class _Run:
         self.hold_t0 = self.t0  # set when RUN is confirmed
         self.events: list[dict[str, Any]] = []
         self.last: tuple[State, int] | None = None
+        self._lock = threading.Lock()  # seen() runs in the client's receive thread too
 
     def elapsed(self) -> float:
         return time.monotonic() - self.t0
@@ -66,16 +68,18 @@ class _Run:
 
     def seen(self, st: Status, why: str = "") -> bool:
         """Record ``st``; True (and printed) if the state or the faults changed."""
-        key = (st.state, int(st.faults))
-        if key == self.last:
-            return False
-        first = self.last is None
-        self.last = key
-        t = self.elapsed()
-        self.events.append({"t_s": round(t, 3), "state": st.state.name, "text": state_text(st)})
-        if not first:
-            self.say(f"at {t:.2f} s: {state_text(st)}{why}")
-        return True
+        with self._lock:
+            key = (st.state, int(st.faults))
+            if key == self.last:
+                return False
+            first = self.last is None
+            self.last = key
+            t = self.elapsed()
+            text = state_text(st)
+            self.events.append({"t_s": round(t, 3), "state": st.state.name, "text": text})
+            if not first:
+                self.say(f"at {t:.2f} s: {text}{why}")
+            return True
 
 
 def _watch(
@@ -177,6 +181,9 @@ def cli(
     with connect(interface, channel, bitrate, node, timeout, "start") as client:
         run = _Run(node, as_json)
         state = _refuse_before(client, node)
+        if client.status is not None:
+            run.seen(client.status)
+        client.on_status = run.seen  # every state the board reports, as it comes
         data: dict[str, Any] = {"command": "MODE_CMD", "node": node, "requested": "RUN"}
         data["hold_s"] = hold
         with interruptible():
@@ -244,7 +251,7 @@ def _hold(
     length = FOREVER_S if hold is None else hold
     interrupted = False
     run.hold_t0 = time.monotonic()
-    label = f"seq {seq}" if seq else "joined a run already going"
+    label = f"seq {seq}" if seq else "it already was"
     run.say(
         f"running ({label}); "
         + (f"holding {hold:g} s" if hold is not None else "until Ctrl-C")
