@@ -7,11 +7,17 @@ the samples where STATUS says the clock is not running are left out; a log with 
 uniform time grid (linear interpolation of the multi-turn angles and of the measured
 velocities) and fed to the body integrator (:func:`host_tools.plant.body.integrate_body`),
 which judges the grains from the legs' motion alone: the gait the board reported is only a
-label. Per segment: distance, duration and the average speed over whole cycles of leg 0
-(after ``skip_cycles`` settling cycles); in total: the sum of distances over the sum of
-durations. A test bench's own figure (BENCH_BODY) is taken over the same whole cycles, so the
-two compare like with like (a start-up transient or a partial last cycle in one and not in
-the other would not).
+label. Per segment, every figure is over one window, the whole cycles of leg 0 after
+``skip_cycles`` settling cycles (the whole segment if it has none left): its duration, the
+body's travel over it and their quotient, the average speed, so speed = distance / time as
+reported. In total: the sum of the windows' distances over the sum of their durations. A test
+bench's own figure (BENCH_BODY) is taken over the same window, so the two compare like with
+like (a start-up transient or a partial last cycle in one and not in the other would not).
+The segment's own span stays in ``t_start_s``/``t_end_s`` and its travel in
+``segment_distance_m``.
+
+JSON: the gait's duty cycle is ``d_c`` (as in ``sandbot status --json``); ``duty``, the same
+value, is kept as a deprecated alias for one release.
 """
 
 from __future__ import annotations
@@ -34,33 +40,45 @@ class Segment:
     """One stretch of the log with one active gait (or gait unknown) and the clock running."""
 
     gait: GaitValues | None  # the gait GAIT_STATUS reported for ``seq`` (None: not in the log)
-    t_start_s: float
-    t_end_s: float
-    distance_m: float  # body travel over the segment [m]
-    average_speed_m_s: float  # over whole cycles of leg 0 [m/s]
-    cycles: int  # whole cycles averaged over (0: too short, whole segment used)
+    t_start_s: float  # the segment's first grid instant [s]
+    t_end_s: float  # the segment's last grid instant [s]
+    distance_m: float  # body travel over ``window_s`` [m]
+    average_speed_m_s: float  # distance_m / duration_s: over ``window_s`` [m/s]
+    cycles: int  # whole cycles in ``window_s`` (0: too short, whole segment used)
     t_s: NDArray  # (T,) grid [s]
     position_m: NDArray  # (T,) body position, 0 at the segment start [m]
     seq: int = -1  # ActiveGaitSeq of the segment (-1: unknown)
     whole_cycles: int = 0  # whole cycles of leg 0 in the segment, before any skipped
     #: the test bench's own body speed (BENCH_BODY) over ``window_s`` [m/s]; None: no bench
     bench_speed_m_s: float | None = None
-    #: [s] the span both speeds are averaged over: the whole cycles (the segment if none)
+    #: [s] the window every figure is over: the whole cycles after the skipped ones (the
+    #: segment if none are left)
     window_s: tuple[float, float] = (0.0, 0.0)
+    segment_distance_m: float = 0.0  # body travel over the whole segment [m]
+
+    @property
+    def duration_s(self) -> float:
+        """Length of ``window_s`` [s]: the time ``distance_m`` and the speeds are over."""
+        return self.window_s[1] - self.window_s[0]
 
     def to_dict(self) -> dict:
+        gait = None
+        if self.gait is not None:
+            gait = self.gait.to_dict()
+            gait["d_c"] = self.gait.duty  # "duty": deprecated alias, for one release
         return {
-            "gait": None if self.gait is None else self.gait.to_dict(),
+            "gait": gait,
             "seq": self.seq,
             "t_start_s": self.t_start_s,
             "t_end_s": self.t_end_s,
-            "duration_s": self.t_end_s - self.t_start_s,
+            "duration_s": self.duration_s,
             "distance_m": self.distance_m,
             "average_speed_m_s": self.average_speed_m_s,
             "cycles": self.cycles,
             "whole_cycles": self.whole_cycles,
             "bench_speed_m_s": self.bench_speed_m_s,
             "window_s": list(self.window_s),
+            "segment_distance_m": self.segment_distance_m,
         }
 
 
@@ -71,9 +89,9 @@ class SpeedReport:
     path: str
     node: int
     segments: list[Segment]
-    distance_m: float
-    duration_s: float
-    average_speed_m_s: float
+    distance_m: float  # the segments' distance_m summed: over their windows [m]
+    duration_s: float  # the segments' duration_s summed [s]
+    average_speed_m_s: float  # distance_m / duration_s [m/s]
     warnings: list[str] = field(default_factory=list)  # what had to be assumed about the log
     tick_period_us: int = 1000  # tick period used for the time base [us]
 
@@ -152,20 +170,27 @@ def segments_from_log(
         env = np.maximum.accumulate(traj.leg_angle_rad[:, 0])
         turns = int(np.floor((env[-1] - env[0]) / (2 * np.pi) + 1e-9))
         fig = whole_cycle_speed(traj.t_s, traj.position_m, traj.leg_angle_rad[:, 0], skip_cycles)
+        # distance, time and speed all over the one window (whole_cycle_speed's own distance
+        # and duration are the segment's, its speed the window's)
+        w0, w1 = fig.window_s
+        x0, x1 = np.interp([w0, w1], traj.t_s, traj.position_m)
+        distance = float(x1 - x0)
+        duration = w1 - w0
         segments.append(
             Segment(
-                gait,
-                float(grid[0]),
-                float(grid[-1]),
-                fig.distance_m,
-                fig.average_speed_m_s,
-                fig.cycles,
-                traj.t_s,
-                traj.position_m,
-                seq,
-                turns,
-                bench_speed(log.bench, *fig.window_s),
-                fig.window_s,
+                gait=gait,
+                t_start_s=float(grid[0]),
+                t_end_s=float(grid[-1]),
+                distance_m=distance,
+                average_speed_m_s=distance / duration if duration > 0 else 0.0,
+                cycles=fig.cycles,
+                t_s=traj.t_s,
+                position_m=traj.position_m,
+                seq=seq,
+                whole_cycles=turns,
+                bench_speed_m_s=bench_speed(log.bench, w0, w1),
+                window_s=(w0, w1),
+                segment_distance_m=fig.distance_m,
             )
         )
     return segments
@@ -216,10 +241,10 @@ def speed_from_log(
         for s in short:
             warnings.append(
                 f"segment seq {s.seq} has {s.whole_cycles} whole cycle(s), not more than "
-                f"--skip-cycles {skip_cycles}: its speed is over the whole segment"
+                f"--skip-cycles {skip_cycles}: its figures are over the whole segment"
             )
     distance = float(sum(s.distance_m for s in segments))
-    duration = float(sum(s.t_end_s - s.t_start_s for s in segments))
+    duration = float(sum(s.duration_s for s in segments))
     return SpeedReport(
         str(path),
         node,

@@ -334,3 +334,65 @@ def test_speed_from_a_200_hz_log_is_within_3_percent(tmp_path: Path) -> None:
     for seg, (_, ts, t0, dc, om) in zip(report.segments, PAPER, strict=True):
         v_cf = float(model.speed(ts, t0, dc, om))
         assert seg.average_speed_m_s == pytest.approx(v_cf, rel=0.03)
+
+
+def _rows(text: str) -> list[tuple[float, float, float]]:
+    """(time [s], distance [cm], speed [cm/s]) of each segment row and the total row."""
+    out = []
+    for line in text.splitlines():
+        cols = line.split()
+        if cols and cols[0].isdigit():  # seq theta_s theta_0 d_c omega time cycles dist speed
+            out.append((float(cols[5]), float(cols[7]), float(cols[8])))
+        elif cols and cols[0] == "total":  # total time dist speed
+            out.append((float(cols[1]), float(cols[2]), float(cols[3])))
+    return out
+
+
+@pytest.mark.parametrize("skip", [0, 1])
+def test_speed_is_distance_over_time_as_reported(tmp_path: Path, paper_frames, skip: int) -> None:
+    # every figure of a segment is over one window (its whole cycles after the skipped ones):
+    # before, time and distance were over the segment and only the speed over whole cycles
+    path = write_log(tmp_path / "run.log", paper_frames)
+    runner = CliRunner()
+    res = runner.invoke(main, ["speed", str(path), "--json", "--skip-cycles", str(skip)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    for seg in data["segments"]:
+        assert seg["average_speed_m_s"] == pytest.approx(
+            seg["distance_m"] / seg["duration_s"], rel=1e-12
+        )
+        lo, hi = seg["window_s"]
+        assert seg["duration_s"] == pytest.approx(hi - lo, rel=1e-12)
+        assert seg["t_start_s"] <= lo < hi <= seg["t_end_s"]
+        # the window leaves out the partial last cycle (and the skipped ones): shorter
+        assert seg["duration_s"] < seg["t_end_s"] - seg["t_start_s"]
+        assert seg["segment_distance_m"] > seg["distance_m"] > 0
+        assert seg["gait"]["d_c"] == seg["gait"]["duty"]  # duty: deprecated alias
+    total = data["total"]
+    assert total["duration_s"] == pytest.approx(sum(s["duration_s"] for s in data["segments"]))
+    assert total["distance_m"] == pytest.approx(sum(s["distance_m"] for s in data["segments"]))
+    assert total["average_speed_m_s"] == pytest.approx(
+        total["distance_m"] / total["duration_s"], rel=1e-12
+    )
+    # the text prints the same figures: speed = distance / time up to the 0.005 rounding
+    text = runner.invoke(main, ["speed", str(path), "--skip-cycles", str(skip)])
+    assert text.exit_code == 0, text.output
+    rows = _rows(text.stdout)
+    assert len(rows) == len(data["segments"]) + 1
+    for (t, d, v), seg in zip(rows, [*data["segments"], total], strict=True):
+        assert t == pytest.approx(seg["duration_s"], abs=0.005 + 1e-9)
+        assert d == pytest.approx(100 * seg["distance_m"], abs=0.005 + 1e-9)
+        assert v == pytest.approx(100 * seg["average_speed_m_s"], abs=0.005 + 1e-9)
+        rounding = 0.005 + 1.01 * (d / t) * (0.005 / d + 0.005 / t)
+        assert abs(d / t - v) <= rounding
+
+
+def test_skip_cycles_moves_every_figure(tmp_path: Path, paper_frames) -> None:
+    path = write_log(tmp_path / "run.log", paper_frames)
+    full, skipped = (speed_from_log(path, skip_cycles=k) for k in (0, 1))
+    for a, b in zip(full.segments, skipped.segments, strict=True):
+        assert b.cycles == a.cycles - 1
+        assert b.window_s[1] == pytest.approx(a.window_s[1])
+        assert b.window_s[0] > a.window_s[0]
+        assert b.duration_s < a.duration_s and b.distance_m < a.distance_m
+        assert b.segment_distance_m == a.segment_distance_m  # the segment itself is the same

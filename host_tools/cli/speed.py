@@ -3,7 +3,9 @@
 The log (.log, .asc or .blf, optionally gzipped) is decoded with the DBC; each segment of one
 active gait with the clock running (the whole log if it carries neither) is run through the
 time-domain plant, which needs only the leg trajectories. What had to be assumed about the
-log (tick period, clock state) is printed as ``warning:`` lines on stderr.
+log (tick period, clock state) is printed as ``warning:`` lines on stderr. Each segment's
+time, distance, speed (and the bench's speed) are over one window, its whole cycles of leg 0
+after ``--skip-cycles`` (``window_s`` in ``--json``), so speed = distance / time.
 
 Damaged logs: a log cut short (a ``.log`` whose last line is cut, a ``.blf`` shorter than its
 header records, an ``.asc`` without its ``End TriggerBlock``, a ``.gz`` that ends early) is
@@ -101,7 +103,7 @@ def cli(
         )
         click.echo(
             f"{seq:>4} {gait} "
-            f"{s.t_end_s - s.t_start_s:>9.2f} {s.cycles:>6} {s.distance_m * 100:>10.2f} "
+            f"{s.duration_s:>9.2f} {s.cycles:>6} {s.distance_m * 100:>10.2f} "
             f"{s.average_speed_m_s * 100:>12.2f}"
             + (
                 ""
@@ -114,6 +116,11 @@ def cli(
     click.echo(
         f"{'total':<36} {report.duration_s:>9.2f} {'':>6} {report.distance_m * 100:>10.2f} "
         f"{report.average_speed_m_s * 100:>12.2f}"
+    )
+    skipped = f" less the first {skip_cycles} (--skip-cycles)" if skip_cycles else ""
+    click.echo(
+        f"time, distance and speed: over each segment's whole cycles of leg 0{skipped} (the "
+        "whole segment where none are left); speed = distance / time"
     )
     if bench:
         click.echo(
