@@ -31,6 +31,7 @@ import string
 import sys
 import threading
 import time
+from typing import Any
 
 import can
 import click
@@ -69,8 +70,11 @@ class FiniteFloatRange(click.FloatRange):
 
     name = "finite float range"
 
+    # ``value`` is Any, as in click 8.4's ParamType: what the command line (a str) or a
+    # default gives. click 8.5 types FloatRange.convert's value as float, which an ``object``
+    # here could not be passed on as; Any passes both.
     def convert(
-        self, value: object, param: click.Parameter | None, ctx: click.Context | None
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float:
         rv = float(super().convert(value, param, ctx))
         if math.isnan(rv):
