@@ -1,7 +1,10 @@
 """How every control-path kernel is compiled: ``@kernel`` is numba's ``njit`` with our options.
 
-* ``cache=True``: machine code is written to ``__pycache__`` beside the source and reused by
-  later processes, so only the first run after an install (or a change) compiles.
+* ``cache=True``: machine code is written to ``__pycache__`` beside the source (or under
+  ``NUMBA_CACHE_DIR`` when that is set: numba's cache locator decides, and each kernel's
+  cache object knows the path) and reused by later processes, so only the first run after
+  an install (or a change) compiles. :func:`compile_progress` says so when, and only when,
+  numba compiles (its "numba:compile" events: a kernel loaded from the cache fires none).
 * ``nogil=True``: a kernel releases the GIL while it runs, so the remote-bus server threads
   and a host client in the same process keep running during a long batch of ticks.
 * ``error_model="numpy"``: integer division by zero does not raise inside a kernel (every
@@ -33,11 +36,14 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numba
+import numba.core.event
 import numpy as np
 from numba.core import sigutils, types
 from numba.core.compiler_lock import global_compiler_lock
@@ -281,19 +287,201 @@ def _kinds(head: tuple) -> tuple:
 
 
 def is_cached(dispatcher: Any) -> bool:
-    """True if ``dispatcher`` (a kernel) has machine code in its on-disk cache already."""
+    """True if ``dispatcher`` (a kernel) has machine code in its on-disk cache for its current
+    source: an index numba would read (this numba's, the source file's stamp) with an entry.
+
+    The cache is where numba's locator puts it (``NUMBA_CACHE_DIR`` if set, else
+    ``__pycache__`` beside the source, else a user cache folder): the dispatcher's own cache
+    object knows the path. Which signature the entry is for is not checked: for that, and
+    for "is anything being compiled right now", see :func:`watching_compiles`.
+    """
     try:
-        index = dispatcher._cache._cache_file._index_path
+        cache_file = dispatcher._cache._cache_file
+        index_path = cache_file._index_path
     except AttributeError:  # not compiled by numba (NUMBA_DISABLE_JIT) or a new numba
         return True
-    return bool(os.path.exists(index))
+    if not os.path.exists(index_path):
+        return False
+    try:
+        return bool(cache_file._load_index())
+    except Exception:  # an index numba cannot read either
+        return False
+
+
+@dataclass
+class Compiles:
+    """What this process compiled while watched (:func:`watching_compiles`): machine code
+    numba built because it found none in the on-disk cache (a kernel loaded from the cache
+    is not a compile)."""
+
+    #: the kernels compiled ("module.name"), in the order their compiles started; nested
+    #: ones (compiled for a kernel being compiled) included, numba's own helpers left out
+    kernels: list[str] = field(default_factory=list)
+    #: [s] wall time inside the outermost compiles (a nested compile is inside its caller's)
+    seconds: float = 0.0
+    #: the compiles under way now, outermost first ("" for numba's own helpers)
+    compiling: list[str] = field(default_factory=list)
+    #: [s] the clock's reading when the first compile started (None: none yet)
+    first_at: float | None = None
+
+    @property
+    def any(self) -> bool:
+        return bool(self.kernels)
+
+
+#: called as a kernel's compile starts: (its "module.name", nesting depth (0: called from
+#: Python), [s] since the first compile of the watch)
+OnCompile = Callable[[str, int, float], object]
+
+
+class _CompileListener(numba.core.event.Listener):
+    """numba's "numba:compile" events (fired only when numba compiles, after a cache miss)
+    into a :class:`Compiles`. Compiles run under numba's global compiler lock, so one
+    thread at a time: the compiles under way are one stack."""
+
+    def __init__(self, on_compile: OnCompile | None, clock: Callable[[], float]) -> None:
+        self.compiles = Compiles()
+        self._on_compile = on_compile
+        self._clock = clock
+        self._outer_t0 = 0.0
+
+    def on_start(self, event: Any) -> None:
+        now = self._clock()
+        c = self.compiles
+        depth = len(c.compiling)
+        if depth == 0:
+            self._outer_t0 = now
+        if c.first_at is None:
+            c.first_at = now
+        fn = getattr(event.data.get("dispatcher"), "py_func", None) if event.data else None
+        module = getattr(fn, "__module__", "") or ""
+        if fn is None or module.split(".")[0] == "numba":
+            c.compiling.append("")  # numba's own overloads (min, max, ...): not our kernels
+            return
+        name = f"{module}.{fn.__name__}"
+        c.compiling.append(name)
+        c.kernels.append(name)
+        if self._on_compile is not None:
+            self._on_compile(name, depth, now - c.first_at)
+
+    def on_end(self, event: Any) -> None:
+        c = self.compiles
+        if c.compiling:
+            c.compiling.pop()
+        if not c.compiling:
+            c.seconds += self._clock() - self._outer_t0
+
+
+@contextlib.contextmanager
+def watching_compiles(
+    on_compile: OnCompile | None = None, clock: Callable[[], float] = time.perf_counter
+) -> Iterator[Compiles]:
+    """Within the block, count what this process compiles (every thread's compiles): the
+    :class:`Compiles` yielded fills in as they happen. ``on_compile`` hears each kernel as
+    its compile starts (see :data:`OnCompile`); ``clock`` [s] times them. Nothing is
+    reported for kernels loaded from the on-disk cache, nor under NUMBA_DISABLE_JIT."""
+    listener = _CompileListener(on_compile, clock)
+    with numba.core.event.install_listener("numba:compile", listener):
+        yield listener.compiles
+
+
+#: the line said once, as the first compile starts
+COMPILING = "compiling the firmware kernels (first run only, ~20 s)..."
+#: [s] with progress lines, a compile that goes on this long without a line gets one
+QUIET_S = 5.0
+
+
+class CompileProgress:
+    """What :func:`compile_progress` says, and when (``clock`` [s])."""
+
+    def __init__(
+        self,
+        echo: Callable[[str], object],
+        lines: bool,
+        clock: Callable[[], float],
+        quiet_s: float = QUIET_S,
+    ) -> None:
+        self.echo = echo
+        self.lines = lines
+        self.clock = clock
+        self.quiet_s = quiet_s
+        self.compiles = Compiles()  # replaced by the watch's
+        self.said = False
+        self._last_line_at = 0.0
+
+    def on_compile(self, name: str, depth: int, since_s: float) -> None:
+        if not self.said:
+            self.said = True
+            from firmware import precompile
+
+            precompile.start()  # the CAN side on the other core meanwhile
+            self.echo(COMPILING)
+        if self.lines and depth <= 1:
+            self.echo(f"{since_s:6.1f} s {'  ' * depth}{name}")
+            self._last_line_at = self.clock()
+
+    def still_line(self) -> str | None:
+        """The line due now if a kernel group has compiled ``quiet_s`` without one (LLVM's
+        passes over a big kernel take most of its compile, with no nested compile to name);
+        None if none is due."""
+        c = self.compiles
+        groups = [name for name in c.compiling[:2] if name]
+        if not self.lines or not groups or c.first_at is None:
+            return None
+        now = self.clock()
+        if now - self._last_line_at < self.quiet_s:
+            return None
+        self._last_line_at = now
+        return f"{now - c.first_at:6.1f} s {'  ' * (len(groups) - 1)}... {groups[-1]}"
+
+
+@contextlib.contextmanager
+def compile_progress(
+    echo: Callable[[str], object],
+    lines: bool = False,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Iterator[Compiles]:
+    """Say that the firmware kernels are being compiled when, and only when, numba compiles
+    one in the block: once, as the first compile starts (which also starts the CAN side's
+    compile in a child process on the other core, :mod:`firmware.precompile`). With
+    ``lines``, also a line for each kernel group as it starts (a kernel called from Python
+    and the kernels compiled for it: nesting depth up to 1) with the seconds since the
+    first, and a ``...`` line for the group still compiling after each ``QUIET_S`` without
+    one (from a thread started at the first compile). The caller says when the compiles are over, with
+    ``Compiles.seconds``."""
+    progress = CompileProgress(echo, lines, clock)
+    stop = threading.Event()
+
+    def still() -> None:
+        while not stop.wait(1.0):
+            line = progress.still_line()
+            if line is not None:
+                echo(line)
+
+    ticker = threading.Thread(target=still, name="sandbot-compile-progress", daemon=True)
+
+    def on_compile(name: str, depth: int, since_s: float) -> None:
+        progress.on_compile(name, depth, since_s)
+        if lines and ticker.ident is None:  # the first compile: from now on
+            ticker.start()
+
+    with watching_compiles(on_compile, clock) as compiles:
+        progress.compiles = compiles
+        try:
+            yield compiles
+        finally:
+            stop.set()
+            if ticker.ident is not None:
+                ticker.join()
 
 
 def announce_first_compile(dispatcher: Any, echo: Callable[[str], object]) -> None:
     """Say once, before the first call of ``dispatcher`` on a fresh install, that the
-    firmware is being compiled (it takes tens of seconds, once: the code is then cached)."""
+    firmware is being compiled (it takes tens of seconds, once: the code is then cached).
+    A guess from the cache's index (:func:`is_cached`); :func:`compile_progress` says it
+    when numba does compile."""
     if not JIT_DISABLED and not is_cached(dispatcher):
         from firmware import precompile
 
         precompile.start()  # the CAN side on the other core meanwhile
-        echo("compiling the firmware kernels (first run only, ~20 s)...")
+        echo(COMPILING)

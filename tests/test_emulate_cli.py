@@ -358,3 +358,42 @@ def test_a_server_child_that_never_answers_does_not_hang_the_end_report(capsys) 
         assert "did not give its counts" in capsys.readouterr().err
     finally:
         srv.close()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0"), reason="nothing is compiled"
+)
+def test_compiling_is_said_once_on_a_cold_cache_and_not_at_all_on_a_warm_one(tmp_path) -> None:
+    """With NUMBA_CACHE_DIR set (numba's cache locator then puts every kernel's machine code
+    there), a cold cache says "compiling" once and how long it took; the same run again
+    loads every kernel it calls from there and says neither. (It was said on every warm
+    start, for a kernel the run does not call, and twice on a cold one.)"""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from firmware.jit import COMPILING
+
+    repo = Path(__file__).resolve().parents[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env.update(
+        NUMBA_CACHE_DIR=str(tmp_path / "numba-cache"), HOME=str(tmp_path), PYTHONPATH=str(repo)
+    )
+    cmd = [sys.executable, "-m", "host_tools.cli.main", "emulate", "--no-serve", "--json",
+           "--terrain", "none", "--duration", "0.05"]  # fmt: skip
+
+    def run() -> str:
+        proc = subprocess.run(
+            cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+        )
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout.splitlines()[-1])["event"] == "stopped"
+        return proc.stderr
+
+    cold = run()
+    assert cold.count(COMPILING) == 1, cold
+    assert cold.count("sandbot emulate: compiled ") == 1, cold
+    assert any((tmp_path / "numba-cache").rglob("*.nbi"))  # the cache is where it was told
+    warm = run()
+    assert COMPILING not in warm and "compiled" not in warm, warm

@@ -228,3 +228,107 @@ def test_stepping_a_fractional_number_of_ticks_is_refused() -> None:
         with pytest.raises(TypeError):
             emu.step(2.5)  # type: ignore[arg-type]
         assert emu.board.timer.ticks == 2
+
+
+def _fresh_pair() -> tuple:
+    """Two kernels never compiled before (no cache): ``outer`` calls ``inner``."""
+
+    @numba.njit
+    def inner(x: int) -> int:
+        return x + 1
+
+    @numba.njit
+    def outer(x: int) -> int:
+        return inner(x) * 2
+
+    return outer, inner
+
+
+def _name(dispatcher) -> str:
+    return f"{dispatcher.py_func.__module__}.{dispatcher.py_func.__name__}"
+
+
+def test_watching_compiles_times_the_outermost_compile_with_the_given_clock() -> None:
+    """Each compile numba runs is heard as it starts, with its depth; the seconds are the
+    outermost compile's on the clock given (a fake one: 10 s a reading), nested ones inside."""
+    from firmware.jit import watching_compiles
+
+    outer, inner = _fresh_pair()
+    readings = iter(range(0, 1000, 10))
+    heard: list[tuple[str, int, float]] = []
+    with watching_compiles(lambda *a: heard.append(a), clock=lambda: next(readings)) as c:
+        assert outer(3) == 8
+        assert outer(4) == 10  # compiled already: nothing more
+    assert heard == [(_name(outer), 0, 0.0), (_name(inner), 1, 10.0)]
+    assert c.kernels == [_name(outer), _name(inner)]
+    assert c.seconds == 20.0  # outer's start (0) to its end (20); inner's start read 10
+    assert c.compiling == [] and c.any
+    with watching_compiles() as none:
+        assert outer(5) == 12
+    assert not none.any and none.seconds == 0.0
+
+
+def test_a_kernel_loaded_from_the_disk_cache_is_not_a_compile(tmp_path: Path) -> None:
+    from firmware.jit import is_cached, watching_compiles
+
+    (tmp_path / "cachedmod.py").write_text(textwrap.dedent(KERNEL_MODULE))
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import cachedmod
+
+        assert not is_cached(cachedmod.triple)
+        with watching_compiles() as first:
+            assert cachedmod.triple(2) == 6  # compiled, written to the cache
+        assert first.kernels == ["cachedmod.triple"] and is_cached(cachedmod.triple)
+        sys.modules.pop("cachedmod")
+        import cachedmod  # a new dispatcher for the same source, as a new process has
+
+        with watching_compiles() as again:
+            assert cachedmod.triple(2) == 6
+        assert not again.any and cachedmod.triple.stats.cache_hits
+    finally:
+        sys.path.remove(str(tmp_path))
+        sys.modules.pop("cachedmod", None)
+
+
+def test_compile_progress_says_compiling_once_and_only_when_compiling(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from firmware import jit, precompile
+
+    children: list[None] = []
+    monkeypatch.setattr(precompile, "start", lambda: children.append(None))
+    said: list[str] = []
+    outer, _ = _fresh_pair()
+    with jit.compile_progress(said.append) as c:
+        outer(1)  # already compiled? no: fresh; compiled here
+        other, _ = _fresh_pair()
+        other(1)  # a second compile: not said again
+    assert said == [jit.COMPILING] and len(children) == 1 and len(c.kernels) == 4
+    said.clear()
+    with jit.compile_progress(said.append, lines=True) as warm:
+        outer(2)
+    assert said == [] and not warm.any and len(children) == 1  # nothing compiled: silent
+    with jit.compile_progress(said.append, lines=True):
+        _fresh_pair()[0](1)
+    assert said[0] == jit.COMPILING
+    assert [line.split()[-1].rsplit(".", 1)[-1] for line in said[1:]] == ["outer", "inner"]
+
+
+def test_a_long_compile_gets_a_line_after_each_quiet_spell() -> None:
+    from firmware.jit import CompileProgress, Compiles
+
+    now = [0.0]
+    said: list[str] = []
+    progress = CompileProgress(said.append, lines=True, clock=lambda: now[0], quiet_s=5.0)
+    progress.said = True  # past the first line (which starts the CAN side's child)
+    progress.compiles = Compiles(compiling=["m.tick", "m.step", "m.deep"], first_at=0.0)
+    progress.on_compile("m.step", 1, 0.0)
+    lines = []
+    for t in (4.0, 6.0, 7.0, 11.5):
+        now[0] = t
+        lines.append(progress.still_line())
+    assert lines == [None, "   6.0 s   ... m.step", None, "  11.5 s   ... m.step"]
+    progress.compiles.compiling.clear()  # done: nothing more to say
+    now[0] = 30.0
+    assert progress.still_line() is None

@@ -37,8 +37,7 @@ import can
 import click
 
 from firmware.board.scheduler import LatenessHistogram, SecondLateness, thread_switches
-from firmware.jit import announce_first_compile
-from firmware.ticks import run_ticks
+from firmware.jit import compile_progress
 from host_tools import bus_wire
 from host_tools.board_link import LinkBus
 from host_tools.cli.emulate_realtime import (
@@ -235,6 +234,12 @@ def cli(
         )
     bus_bitrate = int(cfg.get("bitrate") or DEFAULT_BITRATE)
     with contextlib.ExitStack() as cleanup:  # undone in reverse: emulator, bus, server
+        # "compiling" is said when numba compiles (no machine code in the cache for a kernel
+        # the emulator calls), once, wherever that happens: building the emulator and its
+        # rig, warming the kernels up or (--lockstep) the first ticks
+        compiles = cleanup.enter_context(
+            compile_progress(lambda m: click.echo(f"sandbot emulate: {m}", err=True))
+        )
         server: ServerProcess | None = None
         if not no_serve:
             try:
@@ -271,16 +276,18 @@ def cli(
         from host_tools.bench import start_bench
 
         bench = start_bench(
-            emu,
-            terrain,
-            link.sender if link is not None else lambda: can.Bus(**cfg),
-            lambda m: click.echo(f"sandbot emulate: {m}", err=True),
+            emu, terrain, link.sender if link is not None else lambda: can.Bus(**cfg)
         )
         cleanup.callback(bench.close)
         stop = threading.Event()
-        announce_first_compile(run_ticks, lambda m: click.echo(f"sandbot emulate: {m}", err=True))
         if realtime:
             warm_up_kernels(terrain)  # before the clock starts, not as a stall of the first ticks
+            if compiles.any:
+                click.echo(
+                    f"sandbot emulate: compiled {len(compiles.kernels)} kernels in "
+                    f"{compiles.seconds:.1f} s (cached for later runs)",
+                    err=True,
+                )
         elif not no_serve or cfg["interface"] != "virtual":  # other processes can join the bus
             watchdog_ms = emu.firmware.config(0).watchdog_timeout_ms
             if watchdog_ms > 0:
