@@ -16,6 +16,11 @@ What runs, and where each figure comes from:
    a gait whose speed is more than ``OVER_PREDICTION_PCT`` above the paper's measurement (HGK:
    the closed-form model over-predicts it too; docs/physics-choices.md says why).
 
+On a fresh install the kernels compile first (tens of seconds, once; cached on disk
+afterwards), each group named on stderr as it starts, on a throwaway emulator and rig before
+the demo's own starts. The report gives that compile time apart from the emulation's speed,
+which is measured over the board's run alone (less any compile inside it).
+
 The emulator runs unpaced, as fast as the machine allows (faster or slower than real time:
 the report gives the measured ratio of emulated to wall seconds), so
 the host's wall-clock heartbeat (every 50 ms) cannot be relied on to arrive within the
@@ -31,6 +36,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -39,16 +45,16 @@ import numpy as np
 
 from firmware.config import PRESETS, FirmwareConfig, Gait
 from firmware.emulator import Emulator
-from firmware.jit import announce_first_compile
-from firmware.states import State
+from firmware.jit import Compiles, compile_progress
+from firmware.states import ModeRequest, State
+from host_tools import protocol as hp
 from host_tools.client import SandbotClient
 from host_tools.demo_plot import PlotError, PlotWorker, demo_series
 from host_tools.errors import SandbotError
-from host_tools.plant.body import whole_cycle_speed
 from host_tools.plant.forces import ANISOTROPIC
 from host_tools.plant.model import MEASURED_SPEED_M_S, predict
 from host_tools.protocol import ClockSample
-from host_tools.rig import TerrainRig, run_ticks_with_rig
+from host_tools.rig import TerrainRig
 from host_tools.speed import Segment, speed_from_log
 
 GAIT_ORDER = ("hgk", "sgk", "opt")
@@ -71,7 +77,7 @@ class GaitResult:
     omega: float  # [rad/s]
     cycles: int  # whole cycles measured (after the skipped transient)
     hil_speed_cm_s: float  # from CAN telemetry through the plant (as `sandbot speed`)
-    rig_speed_cm_s: float  # the rig's body position over the same span
+    rig_speed_cm_s: float  # the rig's body position over the same window (whole cycles)
     model_speed_cm_s: float  # the paper's closed-form model (anisotropic law)
     paper_measured_cm_s: float  # the paper's measurement on poppy seeds
     hil_vs_model_pct: float  # (hil - model) / model * 100
@@ -103,17 +109,24 @@ class DemoReport:
     gaits: list[GaitResult]
     sgk_over_hgk: float
     emulated_s: float  # firmware time covered
-    wall_s: float  # wall time of the whole demo
+    wall_s: float  # wall time of the whole demo (compiling, running, decoding the log, plot)
     ticks: int
     log_path: str
     plot_path: str | None
     watchdog_timeout_ms: int = WATCHDOG_MS  # the demo's CONFIG_COMM watchdog timeout [ms]
     paper_sgk_over_hgk: float = dataclasses.field(default_factory=paper_ratio)
+    #: [s] wall time the board ran (its thread's start to its stop), less any compile in
+    #: it: what the emulation speed is over (NaN: not measured)
+    run_wall_s: float = float("nan")
+    #: [s] wall time compiling kernels (numba, machine code not in the cache): first run only
+    compile_s: float = 0.0
+    kernels_compiled: int = 0  # kernels compiled (0: all loaded from the cache)
 
     @property
     def realtime_ratio(self) -> float:
-        """Emulated seconds per wall second (above 1: faster than real time)."""
-        return self.emulated_s / self.wall_s if self.wall_s > 0 else float("nan")
+        """Emulated seconds per wall second of the board's run (compiling not counted;
+        above 1: faster than real time)."""
+        return self.emulated_s / self.run_wall_s if self.run_wall_s > 0 else float("nan")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -149,16 +162,18 @@ def _wait_cycles(client: SandbotClient, n_cycles: int, timeout_s: float) -> int:
     raise DemoError(f"the clock did not complete {n_cycles} cycles within {timeout_s:.0f} s")
 
 
-def _rig_speed(rig: TerrainRig, t_start_s: float, t_end_s: float, skip_cycles: int) -> float:
-    """Rig body speed [m/s] over the same whole cycles of leg 0 as the telemetry figure."""
+def _rig_speed(rig: TerrainRig, window_s: tuple[float, float]) -> float:
+    """The rig's body speed [m/s] over ``window_s`` [s], the window the telemetry figure is
+    over (its whole cycles of leg 0 after the skipped ones); NaN if the rig's record does not
+    cover it."""
     hist = rig.history or []
+    lo, hi = window_s
     t = np.array([h[0] for h in hist], dtype=np.float64) * 1e-6
-    sel = (t >= t_start_s) & (t <= t_end_s)
-    if sel.sum() < 2:
+    if t.size < 2 or hi <= lo or t[0] > lo or t[-1] < hi:
         return float("nan")
-    x = np.array([h[2][0] for h in hist], dtype=np.float64)[sel]
-    leg0 = np.array([h[1][0, 0] for h in hist], dtype=np.float64)[sel]
-    return whole_cycle_speed(t[sel], x, leg0, skip_cycles).average_speed_m_s
+    x = np.array([h[2][0] for h in hist], dtype=np.float64)
+    x0, x1 = np.interp([lo, hi], t, x)
+    return float((x1 - x0) / (hi - lo))
 
 
 def _segment_for(segments: list, gait: Gait, log_path: Path) -> Segment:
@@ -185,21 +200,56 @@ def run_demo(
     plot: bool = True,
     progress: bool = True,
     timeout_s: float = 120.0,
+    say: Callable[[str], object] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> DemoReport:
-    """Run HGK, SGK and OPT closed loop over CAN and measure their speeds (see module doc)."""
+    """Run HGK, SGK and OPT closed loop over CAN and measure their speeds (see module doc).
+
+    ``say`` hears the compile progress (default: ``sandbot demo: ...`` lines on stderr);
+    ``clock`` [s] times the report's wall figures (the run's pacing keeps the real clock).
+    """
     if not 1 <= cycles <= 1000:
         raise ValueError(f"cycles must be in [1, 1000] (got {cycles})")
     if not 0 <= skip_cycles < 100:
         raise ValueError(f"skip_cycles must be in [0, 99] (got {skip_cycles})")
-    wall0 = time.perf_counter()
+    if say is None:
+        say = _say_on_stderr
+    wall0 = clock()
     # matplotlib's import in a child process, on the other core, while the emulator runs
     plotter = PlotWorker() if plot else None
     try:
-        return _run_demo(cycles, skip_cycles, telemetry_hz, Path(out_dir), plotter, progress,
-                         timeout_s, wall0)  # fmt: skip
+        with compile_progress(say, lines=True, clock=clock) as compiles:
+            return _run_demo(cycles, skip_cycles, telemetry_hz, Path(out_dir), plotter,
+                             progress, timeout_s, wall0, compiles, say, clock)  # fmt: skip
     finally:
         if plotter is not None:
             plotter.close()
+
+
+def _say_on_stderr(message: str) -> None:
+    print(f"sandbot demo: {message}", file=sys.stderr, flush=True)
+
+
+def warm_up_kernels(telemetry_hz: int = 200) -> None:
+    """Call the kernels the demo's run calls, on a throwaway emulator and rig: on a fresh
+    install they compile here (tens of seconds) instead of in the first gait cycle; on a
+    warm one numba loads them from the cache."""
+    channel = f"sandbot-demo-warm-up-{uuid.uuid4().hex[:8]}"
+    host = can.Bus(interface="virtual", channel=channel)
+    try:
+        with Emulator(firmware_config=FirmwareConfig(), channel=channel) as emu:
+            rig = TerrainRig(emu, law=ANISOTROPIC)
+            rig.record()  # the demo's own rig records: the traced kernel call
+            g = PRESETS["sgk"]
+            host.send(hp.build_heartbeat(1))
+            host.send(hp.build_config_comm(telemetry_hz, WATCHDOG_MS, 1))
+            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=2))
+            host.send(hp.build_mode(ModeRequest.RUN, seq=3))  # refused (IDLE): a rejection
+            host.send(hp.build_mode(ModeRequest.STAND, seq=4))
+            emu.step(20)
+            rig.close()
+    finally:
+        host.shutdown()
 
 
 def _run_demo(
@@ -211,9 +261,19 @@ def _run_demo(
     progress: bool,
     timeout_s: float,
     wall0: float,
+    compiles: Compiles,
+    say: Callable[[str], object],
+    clock: Callable[[], float],
 ) -> DemoReport:
-    """:func:`run_demo`'s run, the figure drawn by ``plotter`` (None: no figure)."""
+    """:func:`run_demo`'s run, the figure drawn by ``plotter`` (None: no figure); what is
+    compiled meanwhile counted in ``compiles``."""
     out.mkdir(parents=True, exist_ok=True)
+    warm_up_kernels(telemetry_hz)
+    if compiles.any:
+        say(
+            f"compiled {len(compiles.kernels)} kernels in {compiles.seconds:.1f} s (cached "
+            "for later runs); the emulation speed is measured from here on"
+        )
     log_path = out / "demo.log"
     channel = f"sandbot-demo-{uuid.uuid4().hex[:8]}"
 
@@ -222,9 +282,6 @@ def _run_demo(
     host_bus = can.Bus(interface="virtual", channel=channel)
     writer = can.Logger(str(log_path))
     recorder = can.Notifier(rec_bus, [writer], timeout=0.05)
-    announce_first_compile(
-        run_ticks_with_rig, lambda m: print(f"sandbot demo: {m}", file=sys.stderr)
-    )
     emulator = Emulator(firmware_config=FirmwareConfig(), bus=emu_bus)
     rig = TerrainRig(emulator, law=ANISOTROPIC)
     rig.record()
@@ -264,6 +321,9 @@ def _run_demo(
     # kept out of those passes (gc.freeze) until then.
     gc.freeze()
     bar = None
+    # the board's run, timed apart from the compiles before it (and less any inside it)
+    run_start = clock()
+    compile_at_start = compiles.seconds
     try:
         board_thread.start()
         if progress:
@@ -293,6 +353,8 @@ def _run_demo(
         stop.set()
         if board_thread.ident is not None:  # started
             board_thread.join(10.0)
+        run_stop = clock()
+        compiled_in_run = compiles.seconds - compile_at_start
         client.close()
         _let_recorder_catch_up(rec_bus)
         recorder.stop(timeout=2.0)
@@ -318,10 +380,13 @@ def _run_demo(
         gaits=results,
         sgk_over_hgk=by["SGK"].hil_speed_cm_s / by["HGK"].hil_speed_cm_s,
         emulated_s=emulated_s,
-        wall_s=time.perf_counter() - wall0,
+        wall_s=clock() - wall0,
         ticks=ticks,
         log_path=str(log_path),
         plot_path=plot_path,
+        run_wall_s=run_stop - run_start - compiled_in_run,
+        compile_s=compiles.seconds,
+        kernels_compiled=len(compiles.kernels),
     )
 
 
@@ -361,8 +426,7 @@ def _results(
                 omega=gait.omega,
                 cycles=segment.cycles,
                 hil_speed_cm_s=100 * hil,
-                rig_speed_cm_s=100
-                * _rig_speed(rig, segment.t_start_s, segment.t_end_s, skip_cycles),
+                rig_speed_cm_s=100 * _rig_speed(rig, segment.window_s),
                 model_speed_cm_s=100 * model,
                 paper_measured_cm_s=100 * paper,
                 hil_vs_model_pct=100 * (hil - model) / model if model else float("nan"),
@@ -402,9 +466,14 @@ def format_table(report: DemoReport) -> str:
             f"Fig. 5c); why we differ: {DISAGREEMENT_DOC}"
         )
     ratio = report.realtime_ratio
+    if report.kernels_compiled:
+        lines.append(
+            f"compiled the firmware kernels in {report.compile_s:.1f} s ({report.kernels_compiled} "
+            "kernels, first run only: cached for later runs); not in the speed below"
+        )
     lines.append(
-        f"emulated {report.emulated_s:.1f} s ({report.ticks} ticks) in {report.wall_s:.1f} s "
-        f"wall: {ratio:.2f}x, {pace_word(ratio)}"
+        f"emulated {report.emulated_s:.1f} s ({report.ticks} ticks) in {report.run_wall_s:.1f} s "
+        f"wall: {ratio:.2f}x, {pace_word(ratio)} (the whole demo took {report.wall_s:.1f} s)"
     )
     lines.append(
         f"watchdog timeout {report.watchdog_timeout_ms} ms (set over CAN: the emulator runs "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 from click.testing import CliRunner
@@ -32,6 +33,11 @@ def test_demo_reports_three_gaits_with_files(demo_json: dict) -> None:
     assert "HGK" in demo_json["over_predicted"]  # 5 cm/s against the paper's 2
     assert demo_json["faster_than_real_time"] == (demo_json["realtime_ratio"] > 1)
     assert isinstance(demo_json["watchdog_timeout_ms"], int)
+    # the speed is over the board's run; compiling (a first run) is reported apart
+    run, compiled, whole = demo_json["run_wall_s"], demo_json["compile_s"], demo_json["wall_s"]
+    assert demo_json["realtime_ratio"] == pytest.approx(demo_json["emulated_s"] / run)
+    assert 0 < run and 0 <= compiled and run + compiled <= whole
+    assert (compiled > 0) == (demo_json["kernels_compiled"] > 0)
 
 
 @pytest.mark.slow
@@ -106,3 +112,29 @@ def test_a_slow_host_still_measures_the_cycles_asked_for(tmp_path, monkeypatch) 
     report = run_demo(cycles=2, out_dir=tmp_path, plot=False, progress=False)
     assert [g.cycles for g in report.gaits] == [2, 2, 2]
     assert report.emulated_s < 20.0  # ~11.5 s on a quiet machine
+
+
+@pytest.mark.slow
+def test_the_time_before_the_board_runs_is_not_in_the_emulation_speed(
+    tmp_path, monkeypatch
+) -> None:
+    """The report's clock is injected: it jumps 1000 s while the kernels warm up (as a first
+    run's compile would take long). The whole demo's wall time has the jump, the board's run
+    and its speed do not."""
+    from host_tools import demo
+
+    offset = [0.0]
+    warm_up = demo.warm_up_kernels
+
+    def slow_warm_up(telemetry_hz: int) -> None:
+        warm_up(telemetry_hz)
+        offset[0] += 1000.0
+
+    monkeypatch.setattr(demo, "warm_up_kernels", slow_warm_up)
+    report = demo.run_demo(
+        cycles=1, skip_cycles=0, out_dir=tmp_path, plot=False, progress=False,
+        clock=lambda: time.perf_counter() + offset[0], say=lambda m: None,
+    )  # fmt: skip
+    assert offset[0] == 1000.0 and report.wall_s > 1000.0
+    assert 0 < report.run_wall_s < 1000.0
+    assert report.realtime_ratio == report.emulated_s / report.run_wall_s

@@ -16,9 +16,13 @@ def _gait(name: str, hil: float, paper: float) -> GaitResult:
     return GaitResult(name, 1.0, -0.5, 0.5, 8.0, 3, hil, hil, hil, paper, 0.0, pct, pct > 25)
 
 
-def _report(emulated_s: float, wall_s: float) -> DemoReport:
+def _report(emulated_s: float, run_wall_s: float, **kw: float) -> DemoReport:
     gaits = [_gait("HGK", 5.1, 2.0), _gait("SGK", 8.1, 8.0), _gait("OPT", 10.0, 9.6)]
-    return DemoReport(gaits, 8.1 / 5.1, emulated_s, wall_s, 20_000, "demo.log", None)
+    wall_s = kw.pop("wall_s", run_wall_s + 3.0)
+    return DemoReport(
+        gaits, 8.1 / 5.1, emulated_s, wall_s, 20_000, "demo.log", None, run_wall_s=run_wall_s,
+        **kw,
+    )  # fmt: skip
 
 
 def test_table_puts_the_paper_ratio_beside_ours_and_flags_over_prediction() -> None:
@@ -34,6 +38,24 @@ def test_table_puts_the_paper_ratio_beside_ours_and_flags_over_prediction() -> N
 def test_pace_comes_from_the_measured_ratio() -> None:
     assert "2.04x, faster than real time" in format_table(_report(20.4, 10.0))
     assert "0.56x, slower than real time" in format_table(_report(20.4, 36.7))
+
+
+def test_compile_time_is_reported_apart_and_not_in_the_emulation_speed() -> None:
+    """A first run: 18.9 s compiling, then 21.4 s emulated in 2.25 s of the board's run; the
+    whole demo 22.1 s. The speed is over the run (9.51x), not the whole (0.97x)."""
+    cold = _report(21.4, 2.25, wall_s=22.1, compile_s=18.9, kernels_compiled=51)
+    assert cold.realtime_ratio == 21.4 / 2.25
+    text = format_table(cold)
+    assert "compiled the firmware kernels in 18.9 s (51 kernels" in text
+    assert "in 2.2 s wall: 9.51x, faster than real time (the whole demo took 22.1 s)" in text
+    assert "0.97x" not in text
+    d = json.loads(json.dumps(cold.to_dict()))
+    assert (d["compile_s"], d["kernels_compiled"], d["run_wall_s"]) == (18.9, 51, 2.25)
+    assert math.isclose(d["realtime_ratio"], 21.4 / 2.25) and d["faster_than_real_time"]
+    warm = format_table(_report(21.4, 2.25, wall_s=3.4))
+    assert "compiled" not in warm and "9.51x" in warm  # nothing compiled: nothing said
+    unknown = _report(21.4, float("nan"))
+    assert math.isnan(unknown.realtime_ratio) and "at an unknown pace" in format_table(unknown)
 
 
 def test_json_holds_numbers_not_prose() -> None:
