@@ -44,7 +44,10 @@ def cli(
     cycles: int, skip_cycles: int, telemetry_hz: int, out_dir: str, no_plot: bool, as_json: bool
 ) -> None:
     """Boot the emulator and the rig, upload HGK, SGK and OPT over CAN, run each closed loop
-    and print the measured speed beside the model's prediction and the paper's measurement."""
+    and print the measured speed beside the model's prediction and the paper's measurement.
+
+    A first run compiles the kernels first (progress on stderr, also with --json); the
+    compile time is reported apart from the emulation's speed."""
     from host_tools.demo import DemoError, format_table, run_demo
 
     try:
