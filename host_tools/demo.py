@@ -344,9 +344,11 @@ def _run_demo(
                     bar.update(1)
                 if failure:
                     raise DemoError(f"the board stopped: {failure[0]!r}")
-            client.stop()
+            # finish the cycle and stand (MODE_CMD STAND from RUN): the next gait starts
+            # from the standing posture, as it always has; heartbeats go on meanwhile
+            client.set_mode(ModeRequest.STAND)
             client.wait_state(State.STAND, timeout=timeout_s)
-        client.set_mode(1)  # IDLE
+        client.set_mode(ModeRequest.IDLE)  # at rest before the heartbeats end
     finally:
         if bar is not None:
             bar.close()

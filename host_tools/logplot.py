@@ -84,7 +84,7 @@ def plot_log(
     offset = 0.0
     for seg in segments:
         ax_d.plot(seg.t_s, 100 * (offset + seg.position_m), color="k", lw=1)
-        offset += seg.distance_m
+        offset += seg.segment_distance_m  # the whole segment's travel, not its window's
         n_dist += int(seg.t_s.size)
     ax_d.set_ylabel(f"body distance\n[cm] ({law.kind})")
     ax_d.set_xlabel("firmware time [s]")

@@ -248,6 +248,9 @@ def specific_names(message: str, values: Mapping[str, Any]) -> dict[str, Any]:
         "ESTOP_ALL": {"EstopSeq": "EstopAllSeq"},
     }.get(message, {})
     out = {rename.get(k, k): v for k, v in out.items()}
+    if message == "STATUS":  # flags added in sandbot-3: absent means clear
+        out.setdefault("RunPending", 0)
+        out.setdefault("IdConflict", 0)
     if message == "STATUS" and "Faults" in out:
         bits = int(out.pop("Faults"))
         for j, name in enumerate(("FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog")):

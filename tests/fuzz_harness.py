@@ -184,9 +184,30 @@ class FuzzRig:
 
     def batch(self, sent: list[Sent], ticks: int = 5) -> list[hp.Ack]:
         """Send ``sent`` (a few frames), run ``ticks`` ticks, check the invariants."""
-        for s in sent:
-            self.host.send(s.msg)
-            self.acks_owed += expected_acks(s.msg)
+        session = self.emu.session()
+        for i, s in enumerate(sent):  # a host that joined the session (errors kept as built)
+            msg = hp.seal(s.msg, session)
+            if s.expect == ResultCode.BAD_CRC and msg.data[7] in (
+                hp.command_crc(0, msg.data),
+                hp.crc8(msg.data[:7]),
+            ):  # a damaged CRC that happens to be a never-joined host's: damage it more
+                data = bytearray(msg.data)
+                data[7] = next(
+                    c
+                    for c in range(256)
+                    if c
+                    not in (
+                        hp.command_crc(session, data),
+                        hp.command_crc(0, data),
+                        hp.crc8(data[:7]),
+                    )
+                )
+                msg = can.Message(
+                    arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=False
+                )
+            sent[i] = Sent(msg, s.expect)
+            self.host.send(msg)
+            self.acks_owed += expected_acks(msg)
         self.frames += len(sent)
         self.emu.step(ticks)
         acks = self._drain()

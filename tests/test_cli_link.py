@@ -132,7 +132,7 @@ def test_ctrl_c_during_the_hold_stops_normally(emulator_process: Any, sig: int) 
     out, err = p.communicate(timeout=BOUND_S)
     clean(out + err)
     assert p.returncode == 1 and "interrupted after" in err, (out, err)
-    assert "STOPPING" in out and "stopped normally (STAND)" in err and "then IDLE" in err
+    assert "STOPPING" in out and "at rest in IDLE (PWM 0, no fault)" in err
     with board(emu.url) as c:
         st = c.wait_status(timeout=2)
     assert st.state.name == "IDLE" and not st.faults

@@ -40,7 +40,7 @@ def test_gait_set_get_start_status_stop_estop_clear(channel: tuple[str, Emulator
     assert code == 0 and json.loads(out)["requested"] == "RUN"
     code, out = run(ch, "status", "--json")
     st = json.loads(out)
-    # a hold ends at rest: STOPPING -> STAND -> IDLE, no fault (the watchdog guards STAND)
+    # a hold ends at rest: STOPPING -> IDLE, no fault
     assert code == 0 and st["state"] == "IDLE" and st["faults"] == []
     assert st["gait"]["omega"] == 6.0
     code, out = run(ch, "status")
@@ -48,8 +48,8 @@ def test_gait_set_get_start_status_stop_estop_clear(channel: tuple[str, Emulator
     code, out = run(ch, "estop", "--json")
     assert code == 0 and json.loads(out)["result"] == "ACCEPTED"
     assert int(emu.firmware.state[0]) == State.FAULT
-    code, out = run(ch, "stop")
-    assert code == 1 and "WRONG_STATE" in out
+    code, out = run(ch, "stop")  # already at rest (FAULT): nothing sent, the next step named
+    assert code == 0 and "sandbot clear" in out
     code, out = run(ch, "clear")
     assert code == 0 and "IDLE" in out
 

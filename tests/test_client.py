@@ -108,7 +108,7 @@ def test_start_stop_estop_clear_and_heartbeat(running: Running) -> None:
         # 600 firmware ticks (well past the 250 ms watchdog): the heartbeat keeps it fed
         st = c.wait_status(lambda s: s.tick >= t_run + 600, timeout=5.0)
         assert st.state == State.RUN and st.faults == Fault.NONE
-        c.stop()
+        c.set_mode(ModeRequest.STAND)  # stop, then stand
         c.wait_state(State.STAND, timeout=3.0)
         a = c.estop()
         assert a.msg_type == 0 and a.accepted
@@ -188,7 +188,8 @@ def test_rejections_carry_the_state_the_limit_and_the_next_step(running: Running
             c.set_mode(ModeRequest.RUN)
         with pytest.raises(CommandRejected, match=r"max_duty must be in \[0.001, 1\]"):
             c._command(  # a value the builder would refuse, sent anyway
-                "CONFIG_PD", lambda seq: hp.build_config_pd(1.0, 0.0, 0.0, seq, strict=False)
+                "CONFIG_PD",
+                lambda seq, ses: hp.build_config_pd(1.0, 0.0, 0.0, seq, strict=False, session=ses),
             )
 
 
@@ -205,7 +206,7 @@ def test_device_info_and_configuration_readback(running: Running) -> None:
     with SandbotClient(running.bus()) as c:
         info = c.read_device_info()
         assert (info.firmware_version, info.dbc_version, info.tick_hz) == (
-            firmware.FIRMWARE_VERSION, 2, 1000,
+            firmware.FIRMWARE_VERSION, 3, 1000,
         )  # fmt: skip
         c.configure_limits(25.0, 0.4, 0.3, 1.5)
         c.wait_status()
@@ -348,6 +349,14 @@ def _sequences_frame(last_mode_seq: int) -> can.Message:
     return can.Message(arbitration_id=hp.frame_id("BOARD_INFO", 1), data=data, is_extended_id=False)
 
 
+def _session_frame(nonce: int = 0x5EED) -> can.Message:
+    from firmware.canstack_info import PAGE_SESSION, Session, page_frame
+    from firmware.config import FirmwareConfig
+
+    data = page_frame(PAGE_SESSION, FirmwareConfig(), {}, False, 2, Session(nonce, 0))
+    return can.Message(arbitration_id=hp.frame_id("BOARD_INFO", 1), data=data, is_extended_id=False)
+
+
 def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None:
     """Another host's answer (or one to this client's earlier try) still in this client's
     receive queue when it asks again is older than the question: the counters come from
@@ -377,6 +386,7 @@ def test_a_board_info_already_on_the_bus_does_not_answer_a_later_query() -> None
         query = board.recv(timeout=5)
         assert query is not None and hp.msg_type_of(query.arbitration_id) == MT["BOARD_QUERY"]
         board.send(_sequences_frame(3))  # the answer to this query: MODE 3 accepted since
+        board.send(_session_frame())  # (read_sequences also asks for the session)
         held.release.set()  # the receive thread catches up: the stale frame first
         asker.join(10)
         assert got == [4]

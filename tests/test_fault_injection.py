@@ -155,7 +155,7 @@ def test_host_that_sends_only_heartbeats_keeps_the_board_as_it_is(bench: Bench) 
 
 def _acks(b: Bench, *msgs: can.Message) -> list[hp.Ack]:
     for m in msgs:
-        b.host.send(m)
+        b.host.send(hp.seal(m, b.emu.session()))  # a host that joined the session
     b.emu.step(3)
     out = []
     while (m := b.host.recv(0)) is not None:

@@ -40,7 +40,15 @@ def test_manual_pace_is_lockstep_with_sans_io_frames() -> None:
     with sandbot_bench(pace="manual") as bench, bench.bus() as bus:
         bench.advance(0.01)  # BOOT -> IDLE
         assert bench.state() == State.IDLE and bench.time_s == pytest.approx(0.01)
-        bus.send(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
+        # a sans-IO host joins the boot's session first (BOARD_INFO page SESSION)
+        bus.send(hp.build_query("SESSION"))
+        bench.advance(0.005)
+        (info,) = [
+            r
+            for r in map(hp.parse, iter(lambda: bus.recv(0), None))
+            if isinstance(r, hp.SessionInfo)
+        ]
+        bus.send(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1, session=info.nonce))
         bench.advance(0.005)
         acks = [hp.parse(m) for m in iter(lambda: bus.recv(0), None)]
         ack = next(a for a in acks if isinstance(a, hp.Ack))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from fractions import Fraction
 
@@ -208,15 +209,24 @@ def test_parse_board_frames_into_records() -> None:
             is_extended_id=False,
         )
 
-    raws = (2, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), 8, int(State.RUN), 1, 1, 0, 0, 3000)
+    # AckedMsgType, AckedSeq, Result, LastAcceptedSeq, AckState, AckSeqValid, AckHasGait,
+    # AckRunPending, AckSignalStart, AckSignalValid, AckTickLo
+    raws = (2, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), 8, int(State.RUN), 1, 1, 0, 0, 0, 3000)
     ack = hp.parse(frame(P.CMD_ACK, raws, node=3))
     assert ack == hp.Ack(
-        3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8, State.RUN, True, True, None, 30.0
+        3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8, State.RUN, True, True, None, None, 3000
     )
-    assert not ack.accepted and ack.next_seq == 9
-    status = hp.parse(frame(P.STATUS, (int(State.RUN), 1000, 1, 0, 0, 1, 5, 123456)))
+    assert not ack.accepted and ack.next_seq == 9 and not ack.run_pending
+    status = hp.parse(frame(P.STATUS, (int(State.RUN), 1000, 1, 0, 0, 1, 0, 1, 5, 123456)))
     assert isinstance(status, hp.Status) and status.state == State.RUN and status.tick == 123456
     assert status.faults == hp.Fault.STALL | hp.Fault.WATCHDOG
+    assert status.id_conflict and not status.run_pending
+    # the ack's tick orders STATUS frames: at or after it (mod 2**16), or before it
+    later = dataclasses.replace(status, tick=(1 << 20) + 3000)
+    earlier = dataclasses.replace(status, tick=(1 << 20) + 2999)
+    assert ack.shown_by(later) and not ack.shown_by(earlier)
+    assert ack.shown_by(dataclasses.replace(status, tick=3000 + 32767))
+    assert not ack.shown_by(dataclasses.replace(status, tick=3000 + 32768))
     motor_raws = {"MotorIndex": 4, "Pwm4": -255, "LegVelocity4": 600, "TickLo4": 65535}
     motor_raws |= {"LegAngle4": -32768, "TrackingError4": 127}
     motor_frame = can.Message(

@@ -44,8 +44,7 @@ def test_scenario_across_two_processes(emulator_process) -> None:
                 c.set_gait(PRESETS["sgk"])
                 rtts.append(time.perf_counter() - t0)
             print(f"ack round trip through remote: median {1e3 * statistics.median(rtts):.2f} ms")
-            c.set_mode(ModeRequest.STOP)
-            c.wait_state(State.STAND, timeout=3.0)
+            assert c.rest().state == State.IDLE  # STOP: the cycle finishes, then IDLE
             assert c.counters is not None and c.counters.cmd_rejected == 1
             assert c.wait_status().faults == Fault.NONE
     finally:

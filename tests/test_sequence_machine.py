@@ -181,7 +181,9 @@ class SequenceMachine(RuleBasedStateMachine):
     @rule(i=st.integers(0, 1), request=st.sampled_from([ModeRequest.STAND, ModeRequest.IDLE]))
     def mode(self, i: int, request: ModeRequest) -> None:
         target = State.STAND if request == ModeRequest.STAND else State.IDLE
-        ok = self.state != target  # IDLE -> STAND and STAND -> IDLE only
+        # IDLE -> STAND and STAND -> IDLE; IDLE in IDLE is a rest request at rest: accepted,
+        # nothing changes (STAND in STAND is refused)
+        ok = self.state != target or request == ModeRequest.IDLE
         self._run(
             i,
             lambda c: c.set_mode(request),

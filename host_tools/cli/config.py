@@ -65,9 +65,9 @@ def _apply(
     if board.state != State.IDLE:
         hint = {
             State.FAULT: "run `sandbot clear`",
-            State.RUN: "`sandbot stop`, then `sandbot clear`",
-            State.STOPPING: "wait for STAND, then `sandbot clear`",
-            State.STAND: "run `sandbot clear`",
+            State.RUN: "`sandbot stop` (it rests the board in IDLE)",
+            State.STOPPING: "`sandbot stop` (it rests the board in IDLE)",
+            State.STAND: "`sandbot stop` (it rests the board in IDLE)",
         }.get(board.state, "wait for IDLE")
         raise click.ClickException(
             f"node {node}: configuration is accepted only in IDLE, and the board is in "

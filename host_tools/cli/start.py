@@ -58,6 +58,7 @@ class _Run:
         self.events: list[dict[str, Any]] = []
         self.last: tuple[State, int] | None = None
         self._lock = threading.Lock()  # seen() runs in the client's receive thread too
+        self.resting = False  # this command is bringing the board to rest
 
     def elapsed(self) -> float:
         return time.monotonic() - self.t0
@@ -65,6 +66,11 @@ class _Run:
     def say(self, text: str) -> None:
         if not self.as_json:
             click.echo(f"node {self.node}: {text}")
+
+    def log(self, st: Status) -> None:
+        """Every STATUS of the node, from the client's receive thread; a cause is guessed
+        only for changes this command did not ask for."""
+        self.seen(st, "" if self.resting else cause_text(st))
 
     def seen(self, st: Status, why: str = "") -> bool:
         """Record ``st``; True (and printed) if the state or the faults changed."""
@@ -119,6 +125,7 @@ def _to_rest(client: SandbotClient, run: _Run) -> tuple[bool, Status | None, str
     """Bring the board to rest before this command's heartbeats end: STOP (from RUN the
     cycle finishes, then IDLE; from STAND at once), heartbeating until a STATUS after it says
     IDLE or FAULT. (at rest without a fault, the last STATUS, one line saying which)."""
+    run.resting = True
     try:
         st = client.rest()
     except CommandRejected as exc:
@@ -126,7 +133,7 @@ def _to_rest(client: SandbotClient, run: _Run) -> tuple[bool, Status | None, str
     except (CommandTimeout, can.CanError) as exc:
         lost = lost_message(client.bus, run.node)
         return False, client.status, lost or f"the board did not come to rest: {exc}"
-    run.seen(st, cause_text(st))
+    run.seen(st)
     if st.state == State.IDLE:
         return True, st, "at rest in IDLE (PWM 0, no fault)"
     return False, st, f"at rest in {state_text(st)}: run `sandbot clear`"
@@ -183,7 +190,7 @@ def cli(
         state = _refuse_before(client, node)
         if client.status is not None:
             run.seen(client.status)
-        client.on_status = run.seen  # every state the board reports, as it comes
+        client.on_status = run.log  # every state the board reports, as it comes
         data: dict[str, Any] = {"command": "MODE_CMD", "node": node, "requested": "RUN"}
         data["hold_s"] = hold
         with interruptible():
