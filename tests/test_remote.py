@@ -10,7 +10,7 @@ import time
 import pytest
 
 from firmware.config import PRESETS
-from firmware.states import Fault, ModeRequest, ResultCode, State
+from firmware.states import Fault, ResultCode, State
 from host_tools import protocol as hp
 from host_tools.client import CommandRejected, SandbotClient
 from host_tools.transports import TransportError, open_bus, parse_serve_url
