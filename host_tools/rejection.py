@@ -65,7 +65,7 @@ def explain(message_name: str, ack: hp.Ack) -> str:
             need = f" (slow phase {g.omega_s:.3g}, fast phase {g.omega_f:.3g} rad/s)"
         return (
             f"the gait's leg speed{need} exceeds the board's max_leg_speed {limit}: lower "
-            "omega, or raise max_leg_speed (CONFIG_LIMITS, in IDLE)"
+            "omega, or raise it (`sandbot config set max_leg_speed_rad_s=...`, in IDLE)"
         )
     if r in _RANGE_SIGNAL:
         return _range_text(message_name, _RANGE_SIGNAL[r])

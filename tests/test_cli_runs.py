@@ -255,3 +255,22 @@ def test_start_on_a_running_robot_joins_the_run_without_restanding(bench: Bench)
             assert "running (it already was)" in out and "then at rest in IDLE" in out
     finally:
         bus.shutdown()
+
+
+def test_a_plain_stop_ends_at_rest_and_leaves_no_fault(bench: Bench) -> None:
+    """Issue 20, finding 3: `sandbot stop` while another host runs the robot. It used to end
+    in STAND, which the watchdog faulted once nobody heartbeated; now the stop ends at rest
+    in IDLE, and the command heartbeats until a STATUS after its STOP says so."""
+    bus = can.Bus(interface="virtual", channel=bench.ch)
+    try:
+        with SandbotClient(bus) as other:  # another host, heartbeating
+            other.set_gait(1.1, -0.5, 0.45, 8.0)
+            assert other.run().state == State.RUN
+            code, out = bench.run("stop", "--json")
+            d = json.loads(out)
+            assert code == 0 and d["final_state"] == "IDLE" and d["sent"], out
+            assert bench.state() == State.IDLE
+    finally:
+        bus.shutdown()
+    time.sleep(0.5)  # nobody heartbeats now, for twice the watchdog timeout
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE

@@ -30,7 +30,7 @@ def test_status_before_any_gait_says_so_and_shows_config_and_legs(two_nodes: str
     assert out.startswith("node 2: state IDLE, faults none, time ")
     assert "gait:     no gait yet (run `sandbot gait set`)" in out
     assert "{0.0, 0.0, 0.0}" not in out
-    assert "telemetry 100 Hz" in out and "watchdog 250 ms" in out and "kp " in out
+    assert "telemetry_hz 100" in out and "watchdog_timeout_ms 250" in out and "kp " in out
     rows = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
     assert [r[0] for r in rows] == ["0", "1", "2", "3", "4", "5"]
     code, out = run(two_nodes, "status", "--node", "2", "--json")

@@ -73,7 +73,7 @@ def bus_options(f: Callable[..., Any]) -> Callable[..., Any]:
             type=TIMEOUT,
             default=1.0,
             show_default=True,
-            help="Bound on each bus operation, connecting included [s], 0.01..60.",
+            help=f"Bound on each bus operation, connecting included, allowed {TIMEOUT.describe()}.",
         ),
         click.option("--json", "as_json", is_flag=True, help="Print JSON."),
     ]

@@ -23,6 +23,7 @@ import click
 
 from firmware.config import D_C_RANGE, OMEGA_MAX, PRESETS, THETA_0_RANGE, THETA_S_RANGE, Gait
 from firmware.states import State, fault_names
+from host_tools import protocol as hp
 from host_tools.cli.buslink import bus_options, connect, latest_status
 from host_tools.cli.params import Real
 from host_tools.client import SandbotClient
@@ -36,6 +37,14 @@ def ack_dict(ack: Ack, name: str) -> dict[str, Any]:
 
 def report(as_json: bool, data: dict[str, Any], text: str) -> None:
     click.echo(json.dumps(data) if as_json else text)
+
+
+# the ranges the options check and their help shows: the firmware's, which the DBC's
+# GAIT_CMD ranges equal (tests/test_dbc.py); omega's lower end is the frame's 0.01 rad/s step
+THETA_S = Real(*THETA_S_RANGE, "rad")
+THETA_0 = Real(*THETA_0_RANGE, "rad")
+D_C = Real(*D_C_RANGE)
+OMEGA = Real(hp.signal_range("GAIT_CMD", "Omega")[0], OMEGA_MAX, "rad/s")
 
 
 # ---- gait -------------------------------------------------------------------------------------
@@ -63,22 +72,22 @@ def _fmt_gait(g: Gait) -> str:
 )
 @click.option(
     "--theta-s",
-    type=Real(*THETA_S_RANGE, "rad"),
+    type=THETA_S,
     default=None,
-    help="Slow-phase extent [rad], [0, 2].",
+    help=f"Slow-phase extent, allowed {THETA_S.describe()}.",
 )
 @click.option(
     "--theta-0",
-    type=Real(*THETA_0_RANGE, "rad"),
+    type=THETA_0,
     default=None,
-    help="Slow-phase centre [rad], [-2, 2].",
+    help=f"Slow-phase centre, allowed {THETA_0.describe()}.",
 )
-@click.option("--dc", type=Real(*D_C_RANGE), default=None, help="Duty cycle, [0.05, 0.95].")
+@click.option("--dc", type=D_C, default=None, help=f"Duty cycle, allowed {D_C.describe()}.")
 @click.option(
     "--omega",
-    type=Real(0, OMEGA_MAX, "rad/s", lo_open=True),
+    type=OMEGA,
     default=None,
-    help="Limb frequency [rad/s], (0, 20] (default 8).",
+    help=f"Leg frequency (cycle-averaged), allowed {OMEGA.describe()} (default 8).",
 )
 @bus_options
 def gait_set(

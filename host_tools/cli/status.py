@@ -19,6 +19,7 @@ from typing import Any
 import can
 import click
 
+from host_tools import config_profile
 from host_tools import protocol as hp
 from host_tools.busview import leg_json
 from host_tools.cli.buslink import CLI_RETRIES, bus_options, connect, open_checked
@@ -30,17 +31,18 @@ from host_tools.records import PWM_NOTE
 #: [s] longest wait for one MOTOR_TELEM of each motor
 LEG_WAIT_S = 0.3
 #: (field, label, unit, format) of the configuration summary, in the order shown
+#: (host names, as ``config get`` gives them: the unit is in the name)
 CONFIG_FIELDS = (
     ("kp", "kp", "duty/rad", ".3f"),
     ("kd", "kd", "duty/(rad/s)", ".4f"),
     ("max_duty", "max_duty", "", ".3f"),
-    ("max_leg_speed", "max_leg_speed", "rad/s", ".1f"),
-    ("stall_error_rad", "stall_error", "rad", ".3f"),
-    ("stall_time_s", "stall_time", "s", ".3f"),
-    ("stand_speed", "stand_speed", "rad/s", ".2f"),
-    ("telemetry_hz", "telemetry", "Hz", "d"),
-    ("watchdog_timeout_ms", "watchdog", "ms", "d"),
-    ("watchdog_stop_s", "watchdog_stop", "s", ".3f"),
+    ("max_leg_speed_rad_s", "max_leg_speed_rad_s", "", ".1f"),
+    ("stall_error_rad", "stall_error_rad", "", ".3f"),
+    ("stall_time_s", "stall_time_s", "", ".3f"),
+    ("stand_speed_rad_s", "stand_speed_rad_s", "", ".2f"),
+    ("telemetry_hz", "telemetry_hz", "", "d"),
+    ("watchdog_timeout_ms", "watchdog_timeout_ms", "", "d"),
+    ("watchdog_stop_s", "watchdog_stop_s", "", ".3f"),
 )
 
 
@@ -85,7 +87,7 @@ def node_status(client: SandbotClient, timeout: float) -> dict[str, Any]:
     st["has_gait"] = board.has_gait
     if not board.has_gait:
         st["gait"] = None
-    st["config"] = client.read_config()
+    st["config"] = config_profile.from_board(client.read_config())
     st |= latest_legs(client)
     info = client.session_info
     st["id_conflicts"] = None if info is None else info.id_conflicts
