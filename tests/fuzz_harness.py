@@ -284,6 +284,7 @@ class FuzzRig:
             auto = (
                 (old, new) == (State.BOOT, State.IDLE)
                 or (old, new) == (State.STOPPING, State.STAND)
+                or (old, new) == (State.STOPPING, State.IDLE)  # the end of a STOP
                 or (new == State.FAULT and faults)
                 or ((old, new) == (State.RUN, State.STOPPING) and faults)
             )

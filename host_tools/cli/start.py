@@ -229,7 +229,11 @@ def _start_and_hold(
     else:
         if state == State.STOPPING:  # another host's stop: let it finish first
             client.wait_status(lambda s: s.state != State.STOPPING, client.gait_period_s() + 1)
-        ack = client.start()
+        try:
+            ack = client.start()
+        except (CommandRejected, CommandTimeout) as exc:  # STAND may have gone through
+            _, _, rest_line = _to_rest(client, run)
+            return False, f"node {run.node}: {exc}; {rest_line}", 0.0, False
         data |= {"seq": ack.seq, "result": ack.result.name, "run_pending": ack.run_pending}
         try:
             st = client.wait_run(ack)
