@@ -8,7 +8,7 @@ on the first one, the benchmark counts them):
 
 - the state changes only on an accepted command (MODE_CMD / ESTOP acknowledged ACCEPTED
   since the last change), a fault (a fault bit is set) or the end of a stop (STOPPING ->
-  STAND; STAND -> RUN once RUN was accepted); BOOT -> IDLE at boot; the active gait only on
+  STAND, or IDLE after a STOP; STAND -> RUN once RUN was accepted); BOOT -> IDLE at boot; the active gait only on
   an accepted GAIT_CMD;
 - PWM is exactly 0 in BOOT, IDLE and FAULT, and on the tick after an accepted e-stop;
 - every frame that is a command for this board is acknowledged exactly once, crafted frames
