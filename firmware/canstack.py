@@ -294,20 +294,29 @@ class CanStack:
         q = rc.txq  # non-telemetry frames queued + answers must leave the status reserve
         return int(q.tx.non_tel[q.robot]) + answers <= q.depth - q.status_reserve
 
-    def _ack(self, rc: _RobotComm, msg_type: int, seq: int, outcome: _Outcome | ResultCode) -> None:
+    def _ack(
+        self,
+        rc: _RobotComm,
+        msg_type: int,
+        seq: int,
+        outcome: _Outcome | ResultCode,
+        crc: int = 0,
+    ) -> None:
+        """Queue the CMD_ACK of the frame (``msg_type``, ``seq``, CRC byte ``crc``: 0 for a
+        frame shorter than 8 bytes), which names it for the host that sent it."""
         out = outcome if isinstance(outcome, _Outcome) else _Outcome(outcome)
         if out.result != ResultCode.ACCEPTED:
             self.tx.cmd_rejected[rc.robot] += 1
         last = rc.last_seq.get(msg_type)
         r = rc.robot
         raws = {
-            "AckedMsgType": msg_type & 0xFF,
+            "AckedMsgType": msg_type & 0x7F,
             "AckedSeq": seq,
+            "AckedCrc": crc,
             "Result": int(out.result),
             "LastAcceptedSeq": 0 if last is None else last,
             "AckState": int(self.firmware.state[r]),
             "AckSeqValid": int(last is not None),
-            "AckHasGait": int(self.firmware.holds_gait(r)),
             "AckRunPending": int(out.run_pending),
             # the command takes effect in the coming tick: the STATUS sent after it shows it
             "AckTickLo": (int(self.firmware.tick_count[r]) + 1) & 0xFFFF,
@@ -358,24 +367,20 @@ class CanStack:
             self._answer_query(r, rc, data)
             return
         layout = P.BY_TYPE.get(msg_type)
-        if layout is None or msg_type not in P.SEQUENCED_TYPES:
-            self._ack(
-                rc,
-                msg_type,
-                data[P.SEQ_BYTE] if len(data) > P.SEQ_BYTE else 0,
-                ResultCode.UNKNOWN_COMMAND,
-            )
-            return
         seq = data[P.SEQ_BYTE] if len(data) > P.SEQ_BYTE else 0
+        crc = data[P.CRC_BYTE] if len(data) > P.CRC_BYTE else 0
+        if layout is None or msg_type not in P.SEQUENCED_TYPES:
+            self._ack(rc, msg_type, seq, ResultCode.UNKNOWN_COMMAND, crc)
+            return
         if rc.last_frame.get(msg_type) == data:  # also across a session's end
-            self._ack(rc, msg_type, seq, ResultCode.ACCEPTED)  # a retransmission: applied once
+            self._ack(rc, msg_type, seq, ResultCode.ACCEPTED, crc)  # a retransmission: once
             return
         outcome = self._validate_and_stage(r, rc, layout, data, seq)
         if outcome.result == ResultCode.ACCEPTED:
             rc.last_seq[msg_type] = seq
             rc.last_frame[msg_type] = bytes(data)
             rc.accepted[msg_type] += 1
-        self._ack(rc, msg_type, seq, outcome)
+        self._ack(rc, msg_type, seq, outcome, crc)
         if rc.accepted.get(msg_type, 0) >= SESSION_COMMANDS:
             rc.new_session()  # after the ack: it still names the counter it accepted
 

@@ -38,6 +38,9 @@ ALLOWED_REQUESTS = {
     (_RUN, ModeRequest.STAND),  # finish the cycle, then stand
     (int(State.STOPPING), ModeRequest.STOP),  # the stop in progress ends in IDLE
     (int(State.FAULT), ModeRequest.IDLE),
+    # requests that change nothing are accepted (a host need not know the state first)
+    (_RUN, ModeRequest.RUN),
+    (int(State.FAULT), ModeRequest.STOP),  # at rest already: the fault stays latched
 }
 SEQ_RANGE = (0, 255)  # a command's sequence counter (one byte on the bus)
 

@@ -12,9 +12,11 @@
   rejected command consumes no counter on the board (the client steps past its own rejected
   counters within the board's window, so a late CMD_ACK is never taken for a newer one). A command whose CMD_ACK does not come is sent again,
   the same frame, up to ``retries`` times (the board acknowledges a repeat of the frame it
-  accepted last without applying it twice); a BAD_SEQUENCE (another host got in between)
-  is sent once more with the counter the ack names. Nothing else is retried: a WRONG_STATE
-  is raised at once.
+  accepted last without applying it twice); a BAD_SEQUENCE (another host got in between,
+  nothing was applied) is sent again with the counter the ack names, up to ``retries``
+  times. A CMD_ACK is this client's when its type, counter and CRC byte (AckedCrc) are the
+  frame's and it was not on the bus before the frame went out. Nothing else is retried: a
+  WRONG_STATE is raised at once.
 - Session (docs/protocol.md, "Session"): the client joins the board's boot by reading its
   session nonce (BOARD_INFO page SESSION, asked together with SEQUENCES before each
   command); every command carries it. A BAD_SESSION (the board restarted, or drew a new
@@ -41,6 +43,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import random
 import threading
 import time
 from collections import deque
@@ -296,9 +299,11 @@ class SandbotClient:
         self._own_bus = own_bus
         self._send_gate = _SendGate()
         self._cmd_lock = threading.Lock()
-        self._pending: dict[tuple[int, int], _Waiter] = {}
+        self._pending: dict[tuple[int, int, int], _Waiter] = {}
         self._pending_lock = threading.Lock()
-        self._next_seq: dict[int, int] = {}
+        # e-stops carry a counter of the sender's choosing: start anywhere, so two hosts'
+        # e-stops rarely share one (their acks are told apart by it)
+        self._next_seq: dict[int, int] = {MT["ESTOP"]: random.randrange(256)}
         self._info_waiters: dict[str, list[_Waiter]] = {}
         self._bus_clock = _BusClock(bus)  # which BOARD_INFO came after a query
         #: per type: (the board's next counter, counters skipped) while commands are rejected
@@ -361,7 +366,12 @@ class SandbotClient:
         if isinstance(rec, Ack):
             self.acks_received += 1
             with self._pending_lock:
-                waiter = self._pending.get((rec.msg_type, rec.seq))
+                waiter = self._pending.get((rec.msg_type, rec.seq, rec.crc or 0))
+                if waiter is not None and (
+                    waiter.ack is not None  # the first answer is the one
+                    or _BusClock.sent_before(msg, self._bus_clock.offset(), waiter)
+                ):  # on the bus before the command went out: another frame's answer
+                    waiter = None
             if waiter is not None:
                 waiter.ack = rec
                 waiter.event.set()
@@ -479,8 +489,11 @@ class SandbotClient:
                 continue  # a failed heartbeat is what the watchdog is for
 
     def _transact(self, msg_type: int, seq: int, msg: can.Message, name: str) -> Ack:
-        waiter = _Waiter()
-        key = (msg_type, seq)
+        # the frame's answer names its type, counter and CRC byte (AckedCrc): another host's
+        # command with the same counter has another CRC (or, the same bytes, the same answer)
+        crc = msg.data[7] if len(msg.data) > 7 else 0
+        waiter = _Waiter(time.time(), time.monotonic())  # an answer comes after the send
+        key = (msg_type, seq, crc)
         with self._pending_lock:
             self._pending[key] = waiter
         try:
@@ -567,9 +580,12 @@ class SandbotClient:
             raise ClientClosed("client is closed")
         msg_type = MT[name]
         build(0, 0)  # raises ProtocolError before anything is sent
+        has_gait = False
         with self._cmd_lock:
             if self.resync:
-                base = self.read_sequences().next_seq(msg_type)
+                board = self.read_sequences()
+                has_gait = board.has_gait
+                base = board.next_seq(msg_type)
                 seq = self._past_own_rejections(msg_type, base)
             else:
                 if self.session is None:
@@ -577,7 +593,7 @@ class SandbotClient:
                 base = seq = self._next_seq.get(msg_type, 1)
             assert self.session is not None
             msg = build(seq, self.session)
-            attempts, resent, rejoined = 0, False, False
+            attempts, resent, rejoined = 0, 0, False
             while True:
                 attempts += 1
                 try:
@@ -587,8 +603,14 @@ class SandbotClient:
                         self.last_attempts = attempts
                         raise
                     continue  # transport loss: the same frame again (applied once)
-                if answer.result == ResultCode.BAD_SEQUENCE and self.resync and not resent:
-                    resent = True  # another host got in between: once, at its counter
+                if (
+                    answer.result == ResultCode.BAD_SEQUENCE
+                    and self.resync
+                    and resent < self.retries
+                ):
+                    # another host took the counter (its command of this type came first):
+                    # nothing was applied; again at the counter the ack names, boundedly
+                    resent += 1
                     seq = answer.next_seq
                     msg = build(seq, self.session)
                     continue
@@ -605,7 +627,8 @@ class SandbotClient:
             if answer.result not in (ResultCode.ACCEPTED, ResultCode.BAD_SEQUENCE):
                 skip = (seq - base) & 0xFF
                 self._rejected_run[msg_type] = (base, (skip + 1) % SEQ_WINDOW)
-        ack = dataclasses.replace(answer, values=hp.sent_values(msg))
+        has_gait |= name == "GAIT_CMD" and answer.accepted
+        ack = dataclasses.replace(answer, values=hp.sent_values(msg), has_gait=has_gait)
         if ack.result == ResultCode.LEG_SPEED_TOO_HIGH:
             ack = dataclasses.replace(ack, max_leg_speed=self._limit_of(name, ack))
         if not ack.accepted:
@@ -678,7 +701,7 @@ class SandbotClient:
             raise NotReady(
                 f"node {self.node_id} holds no accepted gait: run `sandbot gait set` first"
             )
-        if board.state != State.STAND:
+        if board.state not in (State.STAND, State.RUN):  # RUN in RUN: accepted, no change
             self.set_mode(ModeRequest.STAND)
         return self.set_mode(ModeRequest.RUN)
 
@@ -730,23 +753,21 @@ class SandbotClient:
     def rest(self, timeout: float | None = None) -> Status:
         """Bring the board to rest and wait for it, heartbeating meanwhile: returns the first
         STATUS after the command that shows IDLE, or FAULT (latched, PWM 0, left for the
-        operator to read and ``clear``). Nothing is sent in IDLE or FAULT (the board's own
-        answer to a query says which). ``timeout`` [s] defaults to one gait period plus
-        two status periods and an ack's timeout (the longest STOPPING)."""
-        board = self.read_sequences()
-        if board.state in (State.IDLE, State.FAULT):
-            return self.wait_status(timeout=max(3 * STATUS_PERIOD_S, self.ack_timeout_s))
+        operator to read and ``clear``). STOP is sent in every state (at rest it changes
+        nothing), so the answer is always ordered after this call. ``timeout`` [s] defaults
+        to one gait period plus two status periods and an ack's timeout (the longest
+        STOPPING)."""
         bound = (
             self.gait_period_s() + 2 * STATUS_PERIOD_S + self.ack_timeout_s
             if timeout is None
             else timeout
         )
-        try:
+        try:  # STOP is accepted in every state but BOOT, a no-op at rest (IDLE, FAULT)
             ack = self.stop()
-        except CommandRejected as exc:  # the state moved meanwhile (a fault, say)
-            if exc.state not in (State.FAULT, State.BOOT):
+        except CommandRejected as exc:
+            if exc.state != State.BOOT:
                 raise
-            return self.wait_status(timeout=max(3 * STATUS_PERIOD_S, self.ack_timeout_s))
+            ack = exc.ack  # booting: the STATUS after it says where the board is
         return self.wait_after(ack, lambda s: s.state in (State.IDLE, State.FAULT), bound)
 
     def estop(self, broadcast: bool = False) -> Ack:

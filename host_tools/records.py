@@ -49,13 +49,18 @@ class Ack:
     last_accepted_seq: int
     state: State = State.BOOT  # the board's state when it handled the command (before it)
     seq_valid: bool = False  # the board has accepted a command of this type this session
-    has_gait: bool = False  # the board holds an accepted gait
+    #: the board holds an accepted gait: not on the bus (BOARD_INFO SEQUENCES says it); the
+    #: client fills it from the SEQUENCES it read before the command
+    has_gait: bool = False
     signal: str | None = None  # the refused signal (CONFIG_/VALUE_OUT_OF_RANGE)
     #: [rad/s] the limit (LEG_SPEED_TOO_HIGH): not on the bus; the client reads it
     max_leg_speed: float | None = None
     #: the tick (mod 2**16) from which the command took effect: STATUS at or after it shows it
     tick_lo: int | None = None
     run_pending: bool = False  # an accepted RUN waiting in STAND for the posture
+    #: byte 7 (the CRC) of the frame answered (0: a frame without one): names it, with the
+    #: type and counter, apart from another host's command with the same counter
+    crc: int | None = None
     values: dict[str, float] = field(default_factory=dict, compare=False)
 
     def shown_by(self, status: Status) -> bool:
@@ -350,11 +355,12 @@ def parse(msg: can.Message) -> Record | None:
             int(v["LastAcceptedSeq"]),
             state,
             bool(v["AckSeqValid"]),
-            bool(v["AckHasGait"]),
+            False,
             _signal_at(acked, int(v["AckSignalStart"])) if v["AckSignalValid"] else None,
             None,
             int(v["AckTickLo"]),
             bool(v["AckRunPending"]),
+            int(v["AckedCrc"]),
         )
     if name == "BOARD_INFO":
         return _board_info(node, v)

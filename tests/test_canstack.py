@@ -282,9 +282,7 @@ def test_a_retransmitted_command_is_acknowledged_again_and_applied_once(rig: Rig
 
 def test_acks_carry_state_sequence_memory_and_the_tick(rig: Rig) -> None:
     first = rig.one(hp.build_mode(ModeRequest.RUN, seq=9))  # RUN from IDLE, nothing accepted
-    assert (first.result, first.state, first.seq_valid, first.has_gait) == (
-        RC.WRONG_STATE, State.IDLE, False, False,
-    )  # fmt: skip
+    assert (first.result, first.state, first.seq_valid) == (RC.WRONG_STATE, State.IDLE, False)
     assert first.next_seq == 1 and not first.run_pending
     before = int(rig.emu.firmware.tick_count[0])
     fast = rig.one(hp.build_gait(0.0, 0.0, 0.95, 20.0, seq=1))
@@ -292,8 +290,10 @@ def test_acks_carry_state_sequence_memory_and_the_tick(rig: Rig) -> None:
     assert (fast.result, fast.max_leg_speed) == (RC.LEG_SPEED_TOO_HIGH, None)
     # the ack names the tick from which it took effect: after this rig's step began
     assert fast.tick_lo is not None and before < fast.tick_lo <= before + 2
-    ok = rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
-    assert ok.accepted and ok.seq_valid and ok.has_gait and ok.next_seq == 2
+    gait = rig.seal(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=1))
+    ok = rig.one(gait)
+    assert ok.accepted and ok.seq_valid and ok.next_seq == 2
+    assert ok.crc == gait.data[7]  # the ack names the frame it answers (AckedCrc)
     pd = rig.one(hp.build_config_pd(12.0, 0.05, 0.0, seq=1, strict=False))
     assert (pd.result, pd.signal) == (RC.CONFIG_OUT_OF_RANGE, "MaxDuty")
     limits = rig.one(hp.build_config_limits(5.0, 0.5, 0.5, 6.0, seq=1))  # stand > max

@@ -37,6 +37,8 @@ ALLOWED = {
     (State.RUN, ModeRequest.STAND),
     (State.STOPPING, ModeRequest.STOP),
     (State.FAULT, ModeRequest.IDLE),
+    (State.RUN, ModeRequest.RUN),  # changes nothing
+    (State.FAULT, ModeRequest.STOP),  # at rest already: the fault stays latched
 }
 RESULT_STATE = {
     (State.IDLE, ModeRequest.STAND): State.STAND,
@@ -48,6 +50,8 @@ RESULT_STATE = {
     (State.RUN, ModeRequest.STAND): State.STOPPING,
     (State.STOPPING, ModeRequest.STOP): State.STOPPING,
     (State.FAULT, ModeRequest.IDLE): State.IDLE,
+    (State.RUN, ModeRequest.RUN): State.RUN,
+    (State.FAULT, ModeRequest.STOP): State.FAULT,
 }
 
 

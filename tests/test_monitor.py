@@ -53,8 +53,8 @@ def test_live_once_json_on_a_virtual_bus(sandbot_emulator: SandbotBench) -> None
 
 def _ack_rejected(stamp: float) -> can.Message:
     values = dict(AckedMsgType=1, AckedSeq=4, Result=int(ResultCode.WRONG_STATE), LastAcceptedSeq=3, AckState=1,
-                  AckSeqValid=1, AckHasGait=0, AckRunPending=0, AckSignalStart=0,
-                  AckSignalValid=0, AckTickLo=0)  # fmt: skip  # MODE_CMD refused in IDLE: WRONG_STATE
+                  AckSeqValid=1, AckRunPending=0, AckSignalStart=0,
+                  AckSignalValid=0, AckTickLo=0, AckedCrc=0)  # fmt: skip  # MODE_CMD refused in IDLE: WRONG_STATE
     return frame("CMD_ACK", 1, values, stamp)
 
 

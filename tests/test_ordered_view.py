@@ -29,11 +29,12 @@ clients' set_gait, run, stop, rest, clear and estop with random delays. Determin
 tests pin the old flake (a STATUS from before RUN's ack, delivered after it), the pending
 RUN waited through, and rest() from RUN ending in IDLE with no watchdog fault.
 
-Bugs this found are ``test_known_*`` (strict xfail): a client takes another host's
-CMD_ACK of the same (type, counter) for its own, and rest() at rest (or after a STOP
-refused in FAULT) returns whichever STATUS comes next; start() on a running board stops
-it. Until they are fixed the machine goes around them (:class:`_Gate`, rest()'s
-unordered branch in :func:`check_outcome`), so that it tests the rest.
+Bugs this found are pinned by ``test_known_*`` (each failed before its fix): a client took
+another host's CMD_ACK of the same (type, counter) for its own (CMD_ACK now names the
+frame's CRC byte too, AckedCrc, and an ack stamped before the command was sent is not its
+answer; e-stop counters start anywhere), rest() at rest returned whichever STATUS came next
+(it now always sends STOP, a no-op at rest, and waits for the STATUS after it), and start()
+on a running board stopped it (RUN in RUN is now an accepted no-op).
 """
 
 from __future__ import annotations
@@ -50,7 +51,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
-import pytest
 from hypothesis import HealthCheck, event, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, rule
@@ -265,48 +265,10 @@ class Op:
         self.thread.start()
 
 
-class _Gate:
-    """The machine's way around the ack collision (``test_known_*``): one command exchange
-    (BOARD_QUERY, command, CMD_ACK) at a time across the clients, and the next only once
-    every host has the last one's acks (no ack of a counter is still on its way to one
-    host when another host sends that counter). A client waiting here waits on a
-    condition, so :meth:`Rig.settle` sees it blocked."""
-
-    def __init__(self, relay: Relay) -> None:
-        self._relay = relay
-        self._busy = False
-
-    def _acks_in_flight(self) -> bool:
-        return any(_kind(h.msg) == "CMD_ACK" for link in self._relay.links for h in link.held)
-
-    def wrap(self, fn: Callable[..., Ack]) -> Callable[..., Ack]:
-        cond = self._relay.cond  # notified whenever the relay releases frames
-
-        def gated(*args: Any, **kwargs: Any) -> Ack:
-            with cond:
-                while self._busy:
-                    cond.wait()
-                self._busy = True
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                with cond:
-                    while self._acks_in_flight():
-                        cond.wait()
-                    self._busy = False
-                    cond.notify_all()
-
-        return gated
-
-
 class Rig:
-    """The board, the relay, ``n`` clients and the board's history, in lockstep.
+    """The board, the relay, ``n`` clients and the board's history, in lockstep."""
 
-    ``gate``: the clients' command exchanges one at a time and each client's ESTOP counters
-    its own (``test_known_*``: two hosts' commands with one counter take each other's acks).
-    """
-
-    def __init__(self, n: int = 2, watchdog_ms: int = 0, gate: bool = False) -> None:
+    def __init__(self, n: int = 2, watchdog_ms: int = 0) -> None:
         self.relay = Relay(lambda: int(self.fw.tick_count[0]))
         cfg = FirmwareConfig(watchdog_timeout_ms=watchdog_ms, telemetry_hz=1)
         self.emu = Emulator(firmware_config=cfg, bus=self.relay.board, session_seed=20)
@@ -319,12 +281,8 @@ class Rig:
         self.clients = [
             SandbotClient(link, heartbeat=False, ack_timeout_s=ACK_TIMEOUT_S) for link in self.links
         ]
-        if gate:
-            shared = _Gate(self.relay)
-            for i, c in enumerate(self.clients):
-                c._command = shared.wrap(c._command)  # type: ignore[method-assign]
-                c._next_seq[MT["ESTOP"]] = 1 + 100 * i
         self.ops: list[Op | None] = [None] * n
+        self.ref_tick: int | None = None  # the start of the call being checked
         self.heartbeat_every = 0  # [ticks] the test's own HOST_HEARTBEAT period (0: none)
         self.advance(210)  # BOOT -> IDLE; every client has heard GAIT_STATUS
 
@@ -345,8 +303,8 @@ class Rig:
             finally:
                 current[0] = None
 
-        def spy_ack(rc: Any, msg_type: int, seq: int, outcome: Any) -> None:
-            ack(rc, msg_type, seq, outcome)
+        def spy_ack(rc: Any, msg_type: int, seq: int, outcome: Any, crc: int = 0) -> None:
+            ack(rc, msg_type, seq, outcome, crc)
             if current[0] is not None:
                 result = ResultCode(getattr(outcome, "result", outcome))
                 self.board_log.append((self.now, current[0], msg_type, result))
@@ -360,8 +318,10 @@ class Rig:
         return int(self.fw.tick_count[0])
 
     def full_tick(self, tick_lo: int | None) -> int:
+        """The full tick of ``tick_lo``, nearest to the call being checked (its start: a
+        call checked long after it ended is still within half a wrap of it)."""
         assert tick_lo is not None
-        return unwrap_tick(tick_lo, self.now)
+        return unwrap_tick(tick_lo, self.now if self.ref_tick is None else self.ref_tick)
 
     def at(self, tick: int) -> Tick:
         return self.history[tick]
@@ -519,10 +479,31 @@ def _mode_of(ack: Ack) -> ModeRequest | None:
 
 def check_outcome(rig: Rig, op: Op) -> None:
     """Invariants 1-4 on one finished call."""
+    rig.ref_tick = op.start_tick
+    try:
+        _check_outcome(rig, op)
+    finally:
+        rig.ref_tick = None
+
+
+def _check_outcome(rig: Rig, op: Op) -> None:
     i, err = op.client, op.error
     for name, ack in op.acks:
         rig.check_ack(i, name, ack)
-    if isinstance(err, CommandRejected):  # refused for the state it was handled in
+    if isinstance(err, CommandRejected) and err.reason == ResultCode.BAD_SEQUENCE:
+        # contention, not the state: the other client's commands of that type took the
+        # counters this one was sent with, each time it tried (a bounded number of times)
+        mine = set(rig.links[i].sent.values())
+        others = [
+            t
+            for t, d, mt, r in rig.board_log
+            if mt == err.ack.msg_type
+            and r == ResultCode.ACCEPTED
+            and d not in mine
+            and t >= op.start_tick
+        ]
+        assert len(others) > rig.clients[i].retries, (op.name, err, others)
+    elif isinstance(err, CommandRejected):  # refused for the state it was handled in
         req = _mode_of(err.ack)
         if req is not None:
             assert (int(err.state), req) not in ALLOWED_REQUESTS, (op.name, err)
@@ -553,9 +534,8 @@ def check_outcome(rig: Rig, op: Op) -> None:
         if modes and modes[-1].accepted:  # it stopped the board: the first STATUS after
             rig.check_status(st, rig.full_tick(modes[-1].tick_lo), "rest()")
             assert st.state in (State.IDLE, State.FAULT), st
-        else:  # at rest when asked, or its STOP refused in FAULT: the next STATUS, whatever
-            # it is (test_known_rest_unordered_*): it is only checked to be true
-            rig.check_status(st, 0, "rest()")
+        else:  # rest() always sends STOP (a no-op at rest): it must have been accepted
+            raise AssertionError(f"rest() returned without an accepted STOP: {modes}")
         if not rig.moved_by_others(op):
             assert rig.at(op.end_tick or rig.now).state in (State.IDLE, State.FAULT)
     elif op.name == "estop":
@@ -592,7 +572,7 @@ class OrderedView(RuleBasedStateMachine):
 
     def __init__(self) -> None:
         super().__init__()
-        self.rig = Rig(gate=True)
+        self.rig = Rig()
         self.rig.call(0, "gait", OPS["gait"])  # a gait from the start: run() is never NotReady
 
     def _ended(self, i: int) -> None:
@@ -774,14 +754,7 @@ def test_rest_from_run_ends_in_idle_with_no_watchdog_fault() -> None:
         rig.close()
 
 
-# -- known bugs (issue 20) ----------------------------------------------------------------------
-# Each fails while its bug is there (strict xfail: fixed, it XPASSes, which fails the run, so
-# the marker goes, and with it the machine's way around: _Gate, rest()'s unordered branch).
-# ``--runxfail`` shows them failing.
-@pytest.mark.xfail(
-    strict=True,
-    reason="the client matches a CMD_ACK by (type, counter) only: another host's ack of the same counter is taken",
-)
+# -- known bugs (issue 20), fixed: each failed before its fix ---------------------------------
 def test_known_ack_collision_another_hosts_accepted_ack_is_taken() -> None:
     """Two hosts send MODE_CMD with the same counter (each read the board's last + 1): the
     board accepts B's STAND and refuses A's IDLE (BAD_SEQUENCE); A's client takes B's
@@ -795,21 +768,17 @@ def test_known_ack_collision_another_hosts_accepted_ack_is_taken() -> None:
         rig.finish(0), rig.finish(1)
         rig.advance(5)  # A's late frame handled too
         assert b.error is None and rig.accepted_from(1, MT["MODE_CMD"], b.result.seq)
-        assert rig.at(rig.now).state == State.STAND
-        mine = rig.links[0].sent[(MT["MODE_CMD"], b.result.seq)]
-        assert [r for _, d, _, r in rig.board_log if d == mine] == [ResultCode.BAD_SEQUENCE]
-        assert a.error is not None, (
-            f"A's clear() returned {a.result.result.name} (seq {a.result.seq}): the ack of "
-            "B's STAND; the board refused A's frame (BAD_SEQUENCE) and stands"
-        )
+        first = rig.links[0].sent[(MT["MODE_CMD"], b.result.seq)]
+        # the board refused A's first frame (the counter was B's by then): A's answer is that
+        # refusal, not B's ACCEPTED; A then sends once more at the counter the ack names
+        assert [r for _, d, _, r in rig.board_log if d == first] == [ResultCode.BAD_SEQUENCE]
+        assert a.error is None and a.result.seq != b.result.seq, a.result
+        assert rig.accepted_from(0, MT["MODE_CMD"], a.result.seq)
+        assert rig.at(rig.now).state == State.IDLE  # A's IDLE came after B's STAND
     finally:
         rig.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the client matches a CMD_ACK by (type, counter) only: another host's late refusal of the counter is taken",
-)
 def test_known_ack_collision_another_hosts_late_refusal_is_taken() -> None:
     """B's clear() is refused in RUN (the counter is not consumed); A's stop() right after
     uses that counter and is accepted, but B's refusal reaches A late, first: A reports its
@@ -829,10 +798,6 @@ def test_known_ack_collision_another_hosts_late_refusal_is_taken() -> None:
         rig.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="e-stop counters start at 1 in every client and an ack older than the frame is taken",
-)
 def test_known_estop_returns_on_another_hosts_earlier_estop_ack() -> None:
     """Every client counts its e-stops from 1: A's estop() takes B's ack of an earlier
     e-stop (cleared since), arriving late, and returns while A's own ESTOP is still on its
@@ -855,10 +820,6 @@ def test_known_estop_returns_on_another_hosts_earlier_estop_ack() -> None:
         rig.close()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rest() at rest (and after a STOP refused in FAULT) returns wait_status(): unordered",
-)
 def test_known_rest_unordered_at_rest_reports_a_status_from_before() -> None:
     """rest() at rest sends nothing and returns the next STATUS to arrive, whatever its
     tick: after a clear, a STATUS from before it (FAULT) held back is reported."""
@@ -871,7 +832,7 @@ def test_known_rest_unordered_at_rest_reports_a_status_from_before() -> None:
         clear = rig.call(0, "clear", OPS["clear"])
         assert clear.error is None and rig.at(rig.now).state == State.IDLE
         op = rig.call(0, "rest", OPS["rest"])
-        assert not op.acks  # at rest when asked: nothing sent
+        assert [a.accepted for _, a in op.acks] == [True]  # STOP at rest: a no-op, accepted
         assert op.error is None, op.error
         rig.check_status(op.result, op.start_tick, "rest() at rest")
         assert op.result.state == State.IDLE
@@ -879,7 +840,6 @@ def test_known_rest_unordered_at_rest_reports_a_status_from_before() -> None:
         rig.close()
 
 
-@pytest.mark.xfail(strict=True, reason="rest() at rest returns the next STATUS whatever its state")
 def test_known_rest_unordered_at_rest_reports_a_state_not_at_rest() -> None:
     """rest() at rest returns the next STATUS whatever it says: another host's STAND
     meanwhile makes rest() report STAND."""
@@ -897,7 +857,6 @@ def test_known_rest_unordered_at_rest_reports_a_state_not_at_rest() -> None:
         rig.close()
 
 
-@pytest.mark.xfail(strict=True, reason="start() sends STAND to a board in RUN")
 def test_known_run_on_a_running_board_stops_it() -> None:
     """start() sends STAND unless the board stands already: on a board in RUN that STAND
     stops the gait (STOPPING, then STAND) and the RUN after it is refused in STOPPING."""

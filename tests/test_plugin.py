@@ -52,7 +52,7 @@ def test_manual_pace_is_lockstep_with_sans_io_frames() -> None:
         bench.advance(0.005)
         acks = [hp.parse(m) for m in iter(lambda: bus.recv(0), None)]
         ack = next(a for a in acks if isinstance(a, hp.Ack))
-        assert ack.result.name == "ACCEPTED" and ack.has_gait
+        assert ack.result.name == "ACCEPTED" and bench.emulator.firmware.holds_gait(0)
         with pytest.raises(RuntimeError, match="pace='manual'"):
             SandbotBench.advance(_realtime_stub(), 1.0)
 

@@ -209,13 +209,14 @@ def test_parse_board_frames_into_records() -> None:
             is_extended_id=False,
         )
 
-    # AckedMsgType, AckedSeq, Result, LastAcceptedSeq, AckState, AckSeqValid, AckHasGait,
-    # AckRunPending, AckSignalStart, AckSignalValid, AckTickLo
-    raws = (2, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), 8, int(State.RUN), 1, 1, 0, 0, 0, 3000)
+    # AckedMsgType, AckRunPending, AckedSeq, Result, AckState, LastAcceptedSeq, AckedCrc,
+    # AckSignalStart, AckSignalValid, AckSeqValid, AckTickLo
+    raws = (2, 0, 9, int(ResultCode.LEG_SPEED_TOO_HIGH), int(State.RUN), 8, 0x5A, 0, 0, 1, 3000)
     ack = hp.parse(frame(P.CMD_ACK, raws, node=3))
     assert ack == hp.Ack(
-        3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8, State.RUN, True, True, None, None, 3000
-    )
+        3, 2, 9, ResultCode.LEG_SPEED_TOO_HIGH, 8, State.RUN, True, False, None, None, 3000,
+        False, 0x5A,
+    )  # fmt: skip
     assert not ack.accepted and ack.next_seq == 9 and not ack.run_pending
     status = hp.parse(frame(P.STATUS, (int(State.RUN), 1000, 1, 0, 0, 1, 0, 1, 5, 123456)))
     assert isinstance(status, hp.Status) and status.state == State.RUN and status.tick == 123456

@@ -228,21 +228,21 @@ def stop_cli(
     """Bring the robot to rest in IDLE: from RUN the legs finish the cycle to the starting
     posture, then IDLE (no fault); from STAND at once. This command heartbeats until a STATUS
     after its STOP says IDLE (at most one gait period). In IDLE, or in FAULT (at rest, PWM 0),
-    nothing is sent.
+    the STOP changes nothing and is accepted (no rejection is counted).
 
     Exit codes: 0 at rest (IDLE, or a FAULT that was there before); 1 the board did not come
     to rest, or faulted while stopping; 2 usage error.
     """
     with connect(interface, channel, bitrate, node, timeout, "stop") as client:
         before = client.read_sequences().state
-        st = client.rest()
-        sent = before not in (State.IDLE, State.FAULT)
-        data = _rest_dict(node, st, "STOP", sent)
+        st = client.rest()  # STOP, a no-op at rest: the answer is ordered after it
+        was_at_rest = before in (State.IDLE, State.FAULT)
+        data = _rest_dict(node, st, "STOP", True) | {"was_at_rest": was_at_rest}
         if st.state == State.IDLE:
-            text = f"node {node}: at rest in IDLE" + ("" if sent else " (it already was)")
+            text = f"node {node}: at rest in IDLE" + (" (it already was)" if was_at_rest else "")
             report(as_json, data, text)
             return
-        if st.state == State.FAULT and not sent:
+        if st.state == State.FAULT and was_at_rest:
             text = f"node {node}: already at rest in {state_text(st)}: `sandbot clear` returns it to IDLE"
             report(as_json, data, text)
             return
