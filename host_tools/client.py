@@ -418,18 +418,26 @@ class SandbotClient:
         self, predicate: Callable[[Status], bool] | None = None, timeout: float = 1.0
     ) -> Status:
         """The next STATUS (satisfying ``predicate``) within ``timeout`` s, else CommandTimeout."""
-        deadline = time.monotonic() + timeout
         with self._status_cond:
             first = self.status
+        return self._wait(
+            lambda st: st is not first and (predicate is None or predicate(st)),
+            timeout,
+            f"no matching STATUS from node {self.node_id} within {timeout} s",
+        )
+
+    def _wait(self, accept: Callable[[Status], bool], timeout: float, why: str) -> Status:
+        """The latest STATUS once ``accept`` takes it, within ``timeout`` s (else
+        CommandTimeout saying ``why``); woken by every STATUS received."""
+        deadline = time.monotonic() + timeout
+        with self._status_cond:
             while True:
                 st = self.status
-                if st is not None and st is not first and (predicate is None or predicate(st)):
+                if st is not None and accept(st):
                     return st
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise CommandTimeout(
-                        f"no matching STATUS from node {self.node_id} within {timeout} s"
-                    )
+                    raise CommandTimeout(why)
                 self._status_cond.wait(left)
 
     def wait_state(self, state: State, timeout: float = 2.0) -> Status:
@@ -445,18 +453,11 @@ class SandbotClient:
         """The first STATUS sent at or after ``ack``'s command took effect (by the board's
         tick, whatever order frames arrived in) that satisfies ``predicate``, the one
         already received included; CommandTimeout after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
-        with self._status_cond:
-            while True:
-                st = self.status
-                if st is not None and ack.shown_by(st) and (predicate is None or predicate(st)):
-                    return st
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise CommandTimeout(
-                        f"no STATUS from node {self.node_id} after its {ack.seq} ack within {timeout:g} s"
-                    )
-                self._status_cond.wait(left)
+        return self._wait(
+            lambda st: ack.shown_by(st) and (predicate is None or predicate(st)),
+            timeout,
+            f"no STATUS from node {self.node_id} after its seq {ack.seq} ack within {timeout:g} s",
+        )
 
     def conflict(self) -> str | None:
         """What shows another source on the bus as this node, or None: the board's own
