@@ -1,8 +1,13 @@
 """Workflow stress run: the operator commands as separate processes, judged by the board.
 
     python benchmarks/bench_workflow.py [--rounds 200 | --quick] [--load 1] [--seed 1] [--json]
+        [--cli-timeout S] [--max-minutes 60] [--stop-on-wrong] [--record FILE]
 
-Run on demand; it prints figures and asserts nothing (least of all on wall time). It starts
+Run on demand; it prints figures and asserts nothing (least of all on wall time). A round
+takes about 9 s on a loaded 2-core machine (each command is a new Python process), so the
+default 200 rounds take about half an hour and ``--quick`` (20 rounds) about 3.5 minutes.
+``--cli-timeout 0.03`` gives every command that ``--timeout`` (a quarter of it per exchange):
+the exchanges then time out now and then, which exercises the commands' error paths. It starts
 ONE ``sandbot emulate`` (real time, served on a free loopback port) in a child process and
 beside it ``--load`` CPU-bound processes (default 1) to load the machine, then runs rounds of
 ``sandbot`` commands, each a separate process (``--channel URL --interface remote --json``),
@@ -36,23 +41,29 @@ Wrong outcomes (target 0): a command whose exit code or final line disagrees wit
 - X  any command: exit code other than 0 or 1, or still running at its bound (killed).
 - J  any command exiting 0 without its ``--json`` line.
 - S0 ``start`` exit 0: its JSON must say ``ok``, ``final_state`` IDLE and ``ran_s`` >=
-  ``hold_s`` - 0.05; and an unowned read after it must say IDLE.
+  ``hold_s`` - 0.05; an unowned read after it must say IDLE; and the board's STATUS
+  (followed by this process) must have shown RUN unbroken for at least ``hold_s`` - 0.25 s
+  (two STATUS periods and a half) within the command's life.
 - S1 ``start`` exit 1: an unowned read after it must not say STAND, RUN or STOPPING; a solo
   start's JSON ``final_state`` (when it printed one) must be the state read after it.
   ``start`` with exit code and JSON ``ok`` disagreeing is wrong too.
 - P  ``stop`` exit 0: JSON ``final_state`` IDLE, or FAULT with ``sent`` false (already at
   rest); an unowned read after it must be that same state (and faults). ``stop`` exit 1
-  (solo) while the board then reads IDLE is wrong (it did what it says it did not).
+  (solo) while the board then reads IDLE is wrong (it did what it says it did not), unless
+  its last line names a failed BOARD_INFO query (every query comes before its STOP: it sent
+  nothing, and says it got no answer; counted as an unexpected failure).
 - C  ``clear`` exit 0: JSON ``final_state`` IDLE and an unowned read after it IDLE. ``clear``
-  exit 1 (solo) from FAULT while the board then reads IDLE is wrong.
+  exit 1 (solo) from FAULT while the board then reads IDLE is wrong (same exception).
 - E  ``estop`` exit 0: the read after it (owned or not: nothing in a round clears while an
   e-stop runs) must be FAULT with ESTOP. ``estop`` exit 1 while the board then reads
   FAULT with ESTOP and was not e-stopped before is wrong.
 - G  ``gait set`` exit 0: JSON ``result`` ACCEPTED.
 
 State violations (target 0): an unowned read after a command exited that says STAND, RUN,
-STOPPING or BOOT, FAULT without a named fault bit, FAULT with WATCHDOG (some process let
-its heartbeats end with the board not at rest), or no answer at all. Owned reads are
+STOPPING or BOOT, FAULT without a named fault bit, FAULT with WATCHDOG where the board was
+not in FAULT just before the command was launched (a process let its heartbeats end with
+the board not at rest; one inherited from an earlier command is that command's), or no
+answer at all. Owned reads are
 counted apart (the other process owns the board meanwhile; its own exit is checked).
 
 Also counted, not wrong: *unexpected failures*, solo commands that exited 1 where the
@@ -114,6 +125,10 @@ GAITS: tuple[tuple[str, ...], ...] = (
 CUSTOM = GAITS[1]
 MOVING = ("STAND", "RUN", "STOPPING", "BOOT")
 TRACEBACK = "Traceback (most recent call last)"
+#: a stop or clear failing with this failed a query before it sent anything
+NOTHING_SENT = "no BOARD_INFO"
+#: [s] a STATUS every 100 ms: a RUN seen by the observer may look this much shorter
+RUN_SLACK_S = 0.25
 #: [s] how often the running processes are polled
 POLL_S = 0.01
 #: [s] a command's bound beyond its hold (start-up under load, the approach, the stop)
@@ -270,6 +285,22 @@ class Observer:
             except CommandTimeout:
                 faults = ["?"]
         return Reading(state, faults, owned, at)
+
+    def longest_run(self, t0: float, t1: float) -> float:
+        """[s] the longest unbroken RUN in the STATUS heard between t0 and t1 (monotonic)."""
+        with self.lock:
+            rows = list(self.changes)
+        longest, began = 0.0, None
+        for t, state, *_ in rows:
+            if state == "RUN" and began is None:
+                began = max(t, t0)
+            elif state != "RUN" and began is not None:
+                if t >= t0:
+                    longest = max(longest, min(t, t1) - began)
+                began = None
+        if began is not None:
+            longest = max(longest, t1 - began)
+        return longest
 
     def timeline(self, since: float, ref: float) -> list[dict[str, Any]]:
         """The STATUS changes since ``since``, timed from ``ref`` (both monotonic)."""
@@ -548,7 +579,9 @@ class Workflow:
         if c.rc == 0 and c.data is None:
             wrong.append(("J", "exit 0 without its --json line"))
         if c.name == "start":
-            wrong += self._start_rules(c, b, d, solo)
+            assert self.obs is not None and c.t1 is not None
+            run_s = self.obs.longest_run(c.t0, c.t1) if c.rc == 0 else None
+            wrong += self._start_rules(c, b, d, solo, run_s)
         elif c.name == "stop":
             if c.rc == 0:
                 claim = d.get("final_state")
@@ -558,7 +591,7 @@ class Workflow:
                     said = "IDLE" if claim == "IDLE" else f"FAULT({','.join(d.get('faults', []))})"
                     if b.label != said:
                         wrong.append(("P", f"exit 0 saying {said}, the board then {b.label}"))
-            elif c.rc == 1 and solo and b.state == "IDLE":
+            elif c.rc == 1 and solo and b.state == "IDLE" and NOTHING_SENT not in c.final_line:
                 wrong.append(("P", "exit 1 (did not come to rest) but the board then reads IDLE"))
         elif c.name == "clear":
             if c.rc == 0:
@@ -566,7 +599,13 @@ class Workflow:
                     wrong.append(("C", f"exit 0 with final_state {d.get('final_state')}"))
                 elif not b.owned and b.state != "IDLE":
                     wrong.append(("C", f"exit 0 (IDLE) but the board then {b.label}"))
-            elif c.rc == 1 and solo and c.before == "FAULT" and b.state == "IDLE":
+            elif (
+                c.rc == 1
+                and solo
+                and c.before == "FAULT"
+                and b.state == "IDLE"
+                and NOTHING_SENT not in c.final_line
+            ):
                 wrong.append(("C", "exit 1 from FAULT but the board then reads IDLE (it cleared)"))
         elif c.name == "estop":
             estopped = b.state == "FAULT" and "ESTOP" in b.faults
@@ -582,7 +621,8 @@ class Workflow:
             bad = (
                 b.state in MOVING
                 or b.state == "UNREAD"
-                or (b.state == "FAULT" and (not b.faults or "WATCHDOG" in b.faults))
+                or (b.state == "FAULT" and not b.faults)
+                or (b.state == "FAULT" and "WATCHDOG" in b.faults and c.before != "FAULT")
             )
             if bad:
                 self._note(self.violations, c, "V", f"board {b.label} after it exited, unowned")
@@ -593,7 +633,9 @@ class Workflow:
             self._note(self.unexpected, c, "U", "exit 1 where the workflow expected 0")
 
     @staticmethod
-    def _start_rules(c: Cmd, b: Reading, d: dict[str, Any], solo: bool) -> list[tuple[str, str]]:
+    def _start_rules(
+        c: Cmd, b: Reading, d: dict[str, Any], solo: bool, run_s: float | None
+    ) -> list[tuple[str, str]]:
         out: list[tuple[str, str]] = []
         if c.data is not None and bool(d.get("ok")) != (c.rc == 0):
             out.append(("S1", f"exit {c.rc} but its JSON says ok {d.get('ok')}"))
@@ -605,6 +647,11 @@ class Workflow:
                 out.append(("S0", f"exit 0 but ran {d.get('ran_s')} of {hold:g} s"))
             if not b.owned and b.state != "IDLE":
                 out.append(("S0", f"exit 0 (ran the hold, at rest) but the board then {b.label}"))
+            longest = run_s
+            if longest is not None and longest < hold - RUN_SLACK_S:
+                out.append(
+                    ("S0", f"exit 0 but the board's STATUS showed RUN {longest:.2f} s at most")
+                )
         elif c.rc == 1:
             if not b.owned and b.state in MOVING:
                 out.append(("S1", f"exit 1 (did not run) but the board then {b.label}"))
