@@ -902,6 +902,9 @@ def main() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    # Ctrl-C even when started as a background job by a shell without job control, which
+    # starts it ignoring SIGINT (then `kill -INT` ends it as Ctrl-C would)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     w = Workflow(args)
     load0 = os.getloadavg()
     busy0, total0 = cpu_times()
