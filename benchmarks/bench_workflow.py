@@ -47,11 +47,12 @@ Wrong outcomes (target 0): a command whose exit code or final line disagrees wit
 - S1 ``start`` exit 1: an unowned read after it must not say STAND, RUN or STOPPING; a solo
   start's JSON ``final_state`` (when it printed one) must be the state read after it.
   ``start`` with exit code and JSON ``ok`` disagreeing is wrong too.
-- P  ``stop`` exit 0: JSON ``final_state`` IDLE, or FAULT with ``sent`` false (already at
-  rest); an unowned read after it must be that same state (and faults). ``stop`` exit 1
-  (solo) while the board then reads IDLE is wrong (it did what it says it did not), unless
-  its last line names a failed BOARD_INFO query (every query comes before its STOP: it sent
-  nothing, and says it got no answer; counted as an unexpected failure).
+- P  ``stop`` exit 0: JSON ``final_state`` IDLE, or FAULT with ``was_at_rest`` true (or,
+  from a stop that sends nothing at rest, ``sent`` false); an unowned read after it must be
+  that same state (and faults). ``stop`` exit 1 (solo) while the board then reads IDLE is
+  wrong (it did what it says it did not), unless its last line names a failed BOARD_INFO
+  query (every query comes before its STOP: it sent nothing, and says it got no answer;
+  counted as an unexpected failure).
 - C  ``clear`` exit 0: JSON ``final_state`` IDLE and an unowned read after it IDLE. ``clear``
   exit 1 (solo) from FAULT while the board then reads IDLE is wrong (same exception).
 - E  ``estop`` exit 0: the read after it (owned or not: nothing in a round clears while an
@@ -192,7 +193,7 @@ class Cmd:
         if d is not None:
             if "end" in d:
                 return str(d["end"])
-            keep = ("result", "final_state", "faults", "sent")
+            keep = ("result", "final_state", "faults", "sent", "was_at_rest")
             return json.dumps({k: d[k] for k in keep if k in d})
         return self.final_line[:300]
 
@@ -585,7 +586,10 @@ class Workflow:
         elif c.name == "stop":
             if c.rc == 0:
                 claim = d.get("final_state")
-                if not (claim == "IDLE" or (claim == "FAULT" and d.get("sent") is False)):
+                # already at rest in FAULT: `was_at_rest` (a STOP sent as a no-op), or, before
+                # the board accepted STOP in FAULT, `sent` false (nothing sent)
+                at_rest = d.get("was_at_rest", d.get("sent") is False)
+                if not (claim == "IDLE" or (claim == "FAULT" and at_rest)):
                     wrong.append(("P", f"exit 0 with final_state {claim}"))
                 elif not b.owned:
                     said = "IDLE" if claim == "IDLE" else f"FAULT({','.join(d.get('faults', []))})"
