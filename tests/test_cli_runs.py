@@ -274,3 +274,29 @@ def test_a_plain_stop_ends_at_rest_and_leaves_no_fault(bench: Bench) -> None:
         bus.shutdown()
     time.sleep(0.5)  # nobody heartbeats now, for twice the watchdog timeout
     assert bench.state() == State.IDLE and bench.faults() == Fault.NONE
+
+
+def test_one_lost_exchange_on_the_way_to_rest_does_not_end_the_heartbeats(
+    bench: Bench, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found by benchmarks/bench_workflow.py with short timeouts: start's first rest() lost
+    an exchange, start exited and its heartbeats ended with the board still running (FAULT
+    WATCHDOG). It keeps trying, heartbeating, for as long as a stop can take."""
+    from host_tools.client import CommandTimeout
+
+    real_rest = SandbotClient.rest
+    calls: list[int] = []
+
+    def lossy_rest(self: SandbotClient, timeout: float | None = None) -> object:
+        calls.append(1)
+        if len(calls) == 1:
+            raise CommandTimeout("no BOARD_INFO SEQUENCES, SESSION (a lost frame)")
+        return real_rest(self, timeout)
+
+    monkeypatch.setattr(SandbotClient, "rest", lossy_rest)
+    assert bench.run("gait", "set", "--preset", "sgk")[0] == 0
+    code, out = bench.run("start", "--hold", "0.3")
+    assert code == 0 and "then at rest in IDLE" in out, out
+    assert len(calls) == 2
+    time.sleep(0.5)  # longer than the watchdog timeout
+    assert bench.state() == State.IDLE and bench.faults() == Fault.NONE

@@ -26,7 +26,7 @@ from firmware.states import State, fault_names
 from host_tools import protocol as hp
 from host_tools.cli.buslink import bus_options, connect, latest_status
 from host_tools.cli.params import Real
-from host_tools.client import SandbotClient
+from host_tools.client import STATUS_PERIOD_S, SandbotClient
 from host_tools.protocol import Ack, Status
 from host_tools.rejection import state_text
 
@@ -283,7 +283,9 @@ def clear_cli(
                 "in IDLE (nothing sent)"
             )
         ack = client.clear()
-        st = client.wait_after(ack, lambda s: s.state != State.FAULT or not s.faults, timeout)
+        # the STATUS after it comes within a status period, whatever --timeout is
+        bound = max(timeout, 2 * STATUS_PERIOD_S + client.ack_timeout_s)
+        st = client.wait_after(ack, lambda s: s.state != State.FAULT or not s.faults, bound)
         data = _rest_dict(node, st, "IDLE", True)
         if st.state == State.IDLE:
             report(as_json, data, f"node {node}: faults cleared, IDLE")

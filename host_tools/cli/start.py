@@ -126,13 +126,25 @@ def _to_rest(client: SandbotClient, run: _Run) -> tuple[bool, Status | None, str
     cycle finishes, then IDLE; from STAND at once), heartbeating until a STATUS after it says
     IDLE or FAULT. (at rest without a fault, the last STATUS, one line saying which)."""
     run.resting = True
-    try:
-        st = client.rest()
-    except CommandRejected as exc:
-        return False, client.status, f"STOP refused ({exc.reason.name}): {exc.detail}"
-    except (CommandTimeout, can.CanError) as exc:
-        lost = lost_message(client.bus, run.node)
-        return False, client.status, lost or f"the board did not come to rest: {exc}"
+    # keep trying (heartbeating) for as long as a stop can take: one lost exchange must not
+    # end the heartbeats while the board still runs
+    deadline = time.monotonic() + client.gait_period_s() + 4 * client.ack_timeout_s + 1.0
+    while True:
+        try:
+            st = client.rest()
+            break
+        except CommandRejected as exc:
+            return False, client.status, f"STOP refused ({exc.reason.name}): {exc.detail}"
+        except (CommandTimeout, can.CanError) as exc:
+            lost = lost_message(client.bus, run.node)
+            if lost is None and time.monotonic() < deadline:
+                continue
+            return (
+                False,
+                client.status,
+                (lost or f"the board did not come to rest: {exc}")
+                + "; the board's watchdog stops the robot (FAULT WATCHDOG)",
+            )
     run.seen(st)
     if st.state == State.IDLE:
         return True, st, "at rest in IDLE (PWM 0, no fault)"
