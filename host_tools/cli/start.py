@@ -148,7 +148,7 @@ def _to_rest(client: SandbotClient, run: _Run) -> tuple[bool, Status | None, str
     run.seen(st)
     if st.state == State.IDLE:
         return True, st, "at rest in IDLE (PWM 0, no fault)"
-    return False, st, f"at rest in {state_text(st)}: run `sandbot clear`"
+    return False, st, f"at rest in {state_text(st)}{cause_text(st)}: run `sandbot clear`"
 
 
 def _refuse_before(client: SandbotClient, node: int) -> State:
