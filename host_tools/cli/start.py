@@ -208,10 +208,10 @@ def cli(
         with interruptible():
             try:
                 ok, end, ran, interrupted = _start_and_hold(client, run, state, hold, stale_s, data)
-            except KeyboardInterrupt:  # during the approach: rest, then say so
-                rested, _, rest_line = _to_rest(client, run)
-                ok, end, ran, interrupted = False, f"interrupted; {rest_line}", 0.0, True
-                del rested
+            except KeyboardInterrupt:  # before the hold's own loop: rest, then say so
+                ran = time.monotonic() - run.hold_t0 if run.hold_t0 > run.t0 else 0.0
+                _, _, rest_line = _to_rest(client, run)
+                ok, end, interrupted = False, f"interrupted after {ran:.2f} s; {rest_line}", True
         data |= {"ran_s": round(ran, 3), "interrupted": interrupted, "ok": ok, "end": end}
         data |= {
             "events": run.events,
