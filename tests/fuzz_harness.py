@@ -188,9 +188,10 @@ class FuzzRig:
         for i, s in enumerate(sent):  # a host that joined the session (errors kept as built)
             msg = hp.seal(s.msg, session)
             if s.expect == ResultCode.BAD_CRC and msg.data[7] in (
+                hp.command_crc(session, msg.data),
                 hp.command_crc(0, msg.data),
                 hp.crc8(msg.data[:7]),
-            ):  # a damaged CRC that happens to be a never-joined host's: damage it more
+            ):  # a damaged CRC that happens to be right, or a never-joined host's: damage it more
                 data = bytearray(msg.data)
                 data[7] = next(
                     c
