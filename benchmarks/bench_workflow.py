@@ -105,6 +105,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's host_tools, as the child processes use
 
+from bench_can import cpu_times  # noqa: E402  (this folder: the one /proc/stat reader)
+
 from firmware.states import State, fault_names  # noqa: E402
 from host_tools.client import CommandTimeout, SandbotClient  # noqa: E402
 from host_tools.transports import open_bus  # noqa: E402
@@ -319,17 +321,6 @@ class Observer:
 
 
 # ---- machine ------------------------------------------------------------------------------
-def cpu_times() -> tuple[float, float]:
-    """(busy, total) jiffies of all cores since boot, from /proc/stat (zeros elsewhere)."""
-    try:
-        with open("/proc/stat") as f:
-            fields = [float(v) for v in f.readline().split()[1:]]
-    except OSError:
-        return 0.0, 0.0
-    idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
-    return sum(fields) - idle, sum(fields)
-
-
 def cpu_model() -> str:
     model = platform.processor() or platform.machine()
     try:
