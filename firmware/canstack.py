@@ -128,7 +128,6 @@ _STATUS_TYPE_SET = frozenset(int(t) for t in STATUS_TYPES)
 SESSION_COMMANDS = 128
 #: where a board draws its session nonces (the MCU's random number generator)
 NonceSource = Callable[[], int]
-_NO_SESSION = bytes(4)
 _MODE_SESSION = P.MODE_CMD.signal("ModeSession")
 assert _MODE_SESSION.start % 8 == 0 and _MODE_SESSION.length == 32
 #: the bytes of MODE_CMD that carry the nonce (little-endian, as the CRC takes it)
@@ -155,7 +154,6 @@ class _RobotComm:
         ids = {m.name: m.frame_id_for(node_id) for m in P.LAYOUTS.values()}
         self.ids = ids
         self.last_frame: dict[int, bytes] = {}
-        self.sessions = 0
         self.new_session()
 
     def new_session(self) -> None:
@@ -166,7 +164,6 @@ class _RobotComm:
             nonce = int(self._draw()) & 0xFFFFFFFF
         self.session = nonce
         self.session_bytes = nonce.to_bytes(4, "little")
-        self.sessions += 1
         self.last_seq: dict[int, int | None] = dict.fromkeys(P.COMMAND_TYPES)
         self.accepted = dict.fromkeys(P.SEQUENCED_TYPES, 0)
 
@@ -424,12 +421,9 @@ class CanStack:
         if layout is P.MODE_CMD:
             if data[_SESSION_BYTES] != rc.session_bytes:
                 return ResultCode.BAD_SESSION
-        if P.crc8(rc.session_bytes + data[: P.CRC_BYTE]) == crc:
+        if P.command_crc(rc.session, data) == crc:
             return None
-        if layout is not P.MODE_CMD and crc in (
-            P.crc8(_NO_SESSION + data[: P.CRC_BYTE]),
-            P.crc8(data[: P.CRC_BYTE]),
-        ):
+        if layout is not P.MODE_CMD and crc in (P.command_crc(0, data), P.crc8(data[: P.CRC_BYTE])):
             return ResultCode.BAD_SESSION
         return ResultCode.BAD_CRC
 

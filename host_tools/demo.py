@@ -242,10 +242,11 @@ def warm_up_kernels(telemetry_hz: int = 200) -> None:
             rig.record()  # the demo's own rig records: the traced kernel call
             g = PRESETS["sgk"]
             host.send(hp.build_heartbeat(1))
-            host.send(hp.build_config_comm(telemetry_hz, WATCHDOG_MS, 1))
-            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=2))
-            host.send(hp.build_mode(ModeRequest.RUN, seq=3))  # refused (IDLE): a rejection
-            host.send(hp.build_mode(ModeRequest.STAND, seq=4))
+            ses = emu.session()  # a host that joined: the commands take their real paths
+            host.send(hp.build_config_comm(telemetry_hz, WATCHDOG_MS, 1, session=ses))
+            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=2, session=ses))
+            host.send(hp.build_mode(ModeRequest.RUN, seq=3, session=ses))  # refused in IDLE
+            host.send(hp.build_mode(ModeRequest.STAND, seq=4, session=ses))
             emu.step(20)
             rig.close()
     finally:

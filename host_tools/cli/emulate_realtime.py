@@ -208,9 +208,10 @@ def warm_up_kernels(terrain: str = "none") -> None:
             bench.messages()  # the publisher's first encoding, before the clock starts
             host.send(hp.build_heartbeat(1))
             g = PRESETS["sgk"]
-            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1))
-            host.send(hp.build_mode(ModeRequest.RUN, seq=1))  # refused (IDLE): a rejection
-            host.send(hp.build_mode(ModeRequest.STAND, seq=2))
+            ses = emu.session()  # a host that joined: the commands take their real paths
+            host.send(hp.build_gait(g.theta_s, g.theta_0, g.d_c, g.omega, seq=1, session=ses))
+            host.send(hp.build_mode(ModeRequest.RUN, seq=1, session=ses))  # refused in IDLE
+            host.send(hp.build_mode(ModeRequest.STAND, seq=2, session=ses))
             emu.step(20)
             bench.close()
     finally:
