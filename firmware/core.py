@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from firmware import codec as P
+from firmware.adapt import ADAPT_INITIAL, ADAPT_STATE_FIELDS
 from firmware.clock import (
     GAITQ_FIELDS,
     N_LEGS,
@@ -39,6 +40,7 @@ from firmware.clock import (
 )
 from firmware.config import FirmwareConfig, Gait
 from firmware.fixedpoint import ANGLE_TO_SPEED_SHIFT, saturate, shift_round, wrap_i16, wrap_u16
+from firmware.ground import GROUND_STATE_FIELDS
 from firmware.jit import compile_lock, inlined, kernel
 from firmware.load_estimator import LOAD_CONSTS_FIELDS, LOAD_STATE_FIELDS, step_load
 from firmware.memory import Field, Records, allocate, copy_fields, copy_record, kernel_view
@@ -94,6 +96,8 @@ FIRMWARE_STATE_FIELDS: tuple[Field, ...] = (
     ("stand_target_q24", np.int64, (N_LEGS,)),  # [ANGLE Q24] the STAND posture's angles
     ("stall_count", np.int64, (N_LEGS,)),  # [ticks] consecutive ticks over the stall error
     *LOAD_STATE_FIELDS,  # the load estimator's (firmware.load_estimator): load_q24 etc.
+    *GROUND_STATE_FIELDS,  # the stroke classifier's (firmware.ground): stroke_class etc.
+    *ADAPT_STATE_FIELDS,  # the adaptive mode's (firmware.adapt): adapt_on, gait_gen etc.
 )
 FirmwareState = Records  # FIRMWARE_STATE_FIELDS records
 
@@ -130,7 +134,7 @@ STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
 
 def new_firmware_state(n: int) -> np.recarray:
     """BOOT state of ``n`` robots."""
-    return allocate(FIRMWARE_STATE_FIELDS, n, active_seq=-1)
+    return allocate(FIRMWARE_STATE_FIELDS, n, active_seq=-1, stroke_class=3, **ADAPT_INITIAL)
 
 
 def new_consts(n: int) -> np.recarray:
@@ -496,6 +500,8 @@ class Firmware(StagingMixin):
         # the staging mixin reads these
         self._state, self._has_gait, self._slot = self.fw.state, self.fw.has_gait, self.fw.slot
         self._max_step = self.consts.max_step
+        self._adapt_on, self._adapt_box = self.fw.adapt_on, self.fw.adapt_box_raws
+        self._adapt_steps, self._gait_raws = self.fw.adapt_step_raws, self.fw.gait_raws
         self._read_only = {name: _ro(getattr(self.fw, name)) for name in _READ_ONLY}
         self._run_pending = self.fw.run_pending
         self._pwm_view = self._read_only["pwm_q15"]
@@ -544,6 +550,15 @@ class Firmware(StagingMixin):
     omega_ref_q16 = property(lambda self: self._read_only["omega_ref_q16"])
     omega_est_q16 = property(lambda self: self._read_only["omega_est_q16"])
     load_q24 = property(lambda self: self._read_only["load_q24"])
+    load_phase = property(lambda self: self._read_only["load_phase"])
+    stroke_class = property(lambda self: self._read_only["stroke_class"])
+    stroke_k_q16 = property(lambda self: self._read_only["stroke_k_q16"])
+    stroke_score_q24 = property(lambda self: self._read_only["stroke_score_q24"])
+    stroke_count = property(lambda self: self._read_only["stroke_count"])
+    adapt_on = property(lambda self: self._read_only["adapt_on"])
+    adapt_bin = property(lambda self: self._read_only["adapt_bin"])
+    gait_gen = property(lambda self: self._read_only["gait_gen"])
+    gait_raws = property(lambda self: self._read_only["gait_raws"])
     error_q24 = property(lambda self: self._read_only["error_q24"])
     pwm_q15 = property(lambda self: self._pwm_view)
     phase_q32 = property(lambda self: self._phase_ro)
@@ -578,7 +593,9 @@ class Firmware(StagingMixin):
 #: the firmware state fields Firmware shows read-only (its properties)
 _READ_ONLY = (
     "state", "faults", "tick_count", "active_seq", "theta_q24", "theta_ref_q24",
-    "omega_ref_q16", "omega_est_q16", "error_q24", "pwm_q15", "load_q24",
+    "omega_ref_q16", "omega_est_q16", "error_q24", "pwm_q15", "load_q24", "load_phase",
+    "stroke_class", "stroke_k_q16", "stroke_score_q24", "stroke_count", "adapt_on",
+    "adapt_bin", "gait_gen", "gait_raws",
 )  # fmt: skip
 
 

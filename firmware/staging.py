@@ -16,8 +16,17 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from firmware.adapt import ADAPT_DISABLE, ADAPT_ENABLE, ADAPT_STAGED_FIELDS
 from firmware.clock import GAIT_FIELDS, GAITQ_FIELDS
-from firmware.config import FirmwareConfig, Gait, check_gait_arrays, gaits_to_protocol
+from firmware.config import (
+    D_C_MILLI_RANGE,
+    THETA_0_MRAD_RANGE,
+    THETA_S_MRAD_RANGE,
+    FirmwareConfig,
+    Gait,
+    check_gait_arrays,
+    gaits_to_protocol,
+)
 from firmware.memory import Field, Records, allocate
 from firmware.states import ModeRequest, ResultCode, State
 
@@ -42,6 +51,15 @@ ALLOWED_REQUESTS = {
     (int(State.FAULT), ModeRequest.STOP),  # at rest already: the fault stays latched
 }
 SEQ_RANGE = (0, 255)  # a command's sequence counter (one byte on the bus)
+#: (SI -> protocol scale, raw range, the code a value outside it gets) of the box's variables
+_BOX_VARS = (
+    (1000, THETA_S_MRAD_RANGE, ResultCode.THETA_S_OUT_OF_RANGE),
+    (1000, THETA_0_MRAD_RANGE, ResultCode.THETA_0_OUT_OF_RANGE),
+    (1000, D_C_MILLI_RANGE, ResultCode.DUTY_OUT_OF_RANGE),
+)
+#: largest change per cycle the mode accepts (theta_s, theta_0 [mrad], d_c [1/1000]): a raw
+#: in 1..span of the variable's range
+STEP_RAW_MAX = tuple(hi - lo for _, (lo, hi), _ in _BOX_VARS)
 
 
 #: Commands validated and parked for the next tick, one record per robot (``Staged``).
@@ -55,6 +73,7 @@ STAGED_FIELDS: tuple[Field, ...] = (
     ("estop", np.bool_, ()),  # an emergency stop is parked
     ("feed", np.bool_, ()),  # a watchdog feed is parked
     ("config", np.bool_, ()),  # a configuration is parked in the staged constants
+    *ADAPT_STAGED_FIELDS,  # the adaptive mode's box and enable/disable (firmware.adapt)
 )
 Staged = Records  # STAGED_FIELDS records
 
@@ -74,6 +93,9 @@ class StagingMixin:
     _slot: np.ndarray
     _gait_slots: np.ndarray
     _max_step: np.ndarray
+    _adapt_on: np.ndarray
+    _adapt_box: np.ndarray  # (N, 6) the box in force (GAIT_CMD units)
+    _gait_raws: np.ndarray  # (N, 4) the active gait's GAIT_CMD raws
 
     def _init_staging(self, n: int) -> None:
         self.staged = allocate(STAGED_FIELDS, n)
@@ -213,6 +235,93 @@ class StagingMixin:
         """True if lane ``robot`` has a gait accepted (active, or staged for the next tick)."""
         r = self._robot(robot)
         return bool(self._has_gait[r] or self._st_gait[r])
+
+    def stage_adapt_box(
+        self,
+        robot: int,
+        theta_s: tuple[float, float],
+        theta_0: tuple[float, float],
+        d_c: tuple[float, float],
+    ) -> ResultCode:
+        """Set the box of gaits the adaptive mode may use (SI, (lo, hi) each, rounded to
+        GAIT_CMD units half up), from the next tick.
+
+        The variable's ResultCode (THETA_S_ / THETA_0_ / DUTY_OUT_OF_RANGE) if a bound lies
+        outside the gait's range or lo > hi; WRONG_STATE in FAULT or while the mode runs (the
+        box is fixed while it steers)."""
+        r = self._robot(robot)
+        raws = np.zeros(6, np.int64)
+        for i, ((scale, (lo, hi), code), pair) in enumerate(
+            zip(_BOX_VARS, (theta_s, theta_0, d_c), strict=True)
+        ):
+            try:
+                a, b = (float(v) for v in pair)
+            except (TypeError, ValueError):
+                return code
+            if not (np.isfinite(a) and np.isfinite(b)):
+                return code
+            ra, rb = (int(np.floor(v * scale + 0.5)) for v in (a, b))
+            if not (lo <= ra <= rb <= hi):
+                return code
+            raws[2 * i], raws[2 * i + 1] = ra, rb
+        if (
+            self._state[r] == _FAULT
+            or self._adapt_on[r]
+            or self.staged.adapt_req[r] == ADAPT_ENABLE
+        ):
+            return ResultCode.WRONG_STATE
+        self.staged.adapt_box_raws[r] = raws
+        self.staged.adapt_box[r] = True
+        return ResultCode.ACCEPTED
+
+    def adapt_box(self, robot: int) -> np.ndarray:
+        """The box lane ``robot``'s mode uses, or will use once a parked box is applied
+        (GAIT_CMD units, ``firmware.adapt.FULL_BOX_RAWS``'s layout)."""
+        r = self._robot(robot)
+        src = self.staged.adapt_box_raws if self.staged.adapt_box[r] else self._adapt_box
+        return src[r].copy()
+
+    def stage_adapt(
+        self, robot: int, enable: bool, max_step: tuple[float, float, float] | None = None
+    ) -> ResultCode:
+        """Enter (``enable``) or leave the adaptive gait mode at the next tick.
+
+        Entering: only in RUN (else WRONG_STATE) with the host's gait inside the box (else
+        VALUE_OUT_OF_RANGE); ``max_step`` (theta_s [rad], theta_0 [rad], d_c) is the largest
+        change per cycle, each in (0, the variable's span] after rounding to GAIT_CMD units
+        (else the variable's code); None keeps the last. Leaving is accepted in every state.
+        """
+        r = self._robot(robot)
+        if not enable:
+            self.staged.adapt_req[r] = ADAPT_DISABLE
+            return ResultCode.ACCEPTED
+        steps = self.staged.adapt_step_raws[r].copy()
+        if max_step is not None:
+            try:
+                vals = [float(v) for v in max_step]
+            except (TypeError, ValueError):
+                return ResultCode.VALUE_OUT_OF_RANGE
+            if len(vals) != 3:
+                return ResultCode.VALUE_OUT_OF_RANGE
+            for i, ((scale, _, code), v, top) in enumerate(
+                zip(_BOX_VARS, vals, STEP_RAW_MAX, strict=True)
+            ):
+                raw = int(np.floor(v * scale + 0.5)) if np.isfinite(v) else 0
+                if not 1 <= raw <= top:
+                    return code
+                steps[i] = raw
+        elif not steps.any():
+            steps[:] = self._adapt_steps[r]
+        if self._state[r] != _RUN or self._st_gait[r]:
+            return ResultCode.WRONG_STATE
+        box = self.adapt_box(r)
+        g = self._gait_raws[r]
+        for i in range(3):
+            if not box[2 * i] <= g[i] <= box[2 * i + 1]:
+                return ResultCode.VALUE_OUT_OF_RANGE
+        self.staged.adapt_step_raws[r] = steps
+        self.staged.adapt_req[r] = ADAPT_ENABLE
+        return ResultCode.ACCEPTED
 
     def stage_estop(self, robot: int | None = None) -> None:
         """Emergency stop of one lane (or all with None): FAULT and PWM 0 on the next tick."""
