@@ -95,6 +95,7 @@ class StagingMixin:
     _max_step: np.ndarray
     _adapt_on: np.ndarray
     _adapt_box: np.ndarray  # (N, 6) the box in force (GAIT_CMD units)
+    _adapt_steps: np.ndarray  # (N, 3) the largest change per cycle in force
     _gait_raws: np.ndarray  # (N, 4) the active gait's GAIT_CMD raws
 
     def _init_staging(self, n: int) -> None:
