@@ -129,9 +129,7 @@ def quantize_gait(
 
 
 @inlined
-def leg_speed_ok(
-    s_q24: np.int64, pd_q32: np.int64, inc_q32: np.int64, inc_ext: np.int64, max_step_q24: np.int64
-) -> bool:
+def leg_speed_ok(s_q24: int, pd_q32: int, inc_q32: int, inc_ext: int, max_step_q24: int) -> bool:
     """True if neither segment of a quantised gait moves a leg more than ``max_step_q24``
     ANGLE LSB per tick.
 

@@ -70,6 +70,20 @@ WATCHDOG_STOP_S_MAX = 60.0  # [s]
 LOAD_FILTER_SHIFT_RANGE = (0, 6)  # load estimate's low-pass: 2**shift ticks
 #: fraction bits of the Coulomb ramp's count-sum factor (FirmwareConstants.load_kw_q16)
 LOAD_KW_BITS = 16
+#: entries of the resistance shape table (FirmwareConstants.ground_g_q24) over the ground arc
+GROUND_TABLE_SIZE = 256
+#: most entries of the adaptive mode's table (FirmwareConfig.adapt_table)
+ADAPT_TABLE_MAX = 8
+#: The adaptive mode's table: (k_lo [N/m], theta_s [rad], theta_0 [rad], d_c), ascending in
+#: k_lo, the first at 0. Each row is the best fixed gait at omega 8 rad/s for ground whose
+#: measured resistance is at least k_lo, learnt offline from the closed-loop sweep
+#: (docs/adaptation.md, "The table").
+DEFAULT_ADAPT_TABLE: tuple[tuple[float, float, float, float], ...] = (
+    (0.0, 0.90, -0.80, 0.625),
+    (56.0, 1.30, -0.55, 0.65),
+    (58.0, 1.80, -0.40, 0.65),
+    (64.0, 1.95, -0.25, 0.50),
+)
 
 
 def default_gains(tick_hz: int) -> tuple[float, float]:
@@ -124,6 +138,16 @@ class FirmwareConstants:
     load_fc_q24: int  # TORQUE: Coulomb friction
     load_kw_q16: int  # Coulomb ramp per count of (Dc_n + Dc_n-1), Q16: q / (2 dt w_eps)
     load_shift: int  # low-pass shift of the estimate
+    # the stroke classifier's (firmware.ground) and the adaptive mode's (firmware.adapt)
+    ground_g_q24: tuple[int, ...]  # [m^2 Q24] fluid load per N/m of resistance, by angle
+    ground_contact_q24: int  # ANGLE: largest |theta| of a leg in the ground
+    contact_threshold_q24: int  # TORQUE: mean |load| under which a stroke had no contact
+    solid_threshold_q24: int  # TORQUE: slow-phase mean load above which the leg walked
+    fluid_speed_q16: int  # SPEED: commanded leg speed from which the grains are fluid
+    adapt_n: int  # table rows in use
+    adapt_k_lo_q16: tuple[int, ...]  # [N/m Q16] each row's lower resistance edge (8 slots)
+    adapt_gait_raws: tuple[int, ...]  # each row's theta_s, theta_0, d_c in GAIT_CMD units (24)
+    adapt_hyst_q16: int  # [Q16] hysteresis: fraction past an edge before the bin changes
 
 
 @dataclass(frozen=True)
@@ -158,6 +182,17 @@ class FirmwareConfig:
     coulomb_smoothing_rad_s: float = 0.1  # [rad/s] (0, 100]: Coulomb ramp width
     supply_v: float = 24.0  # [V] (0, 1000]: H-bridge supply (duty 32768 = supply_v)
     load_filter_shift: int = 3  # [-] 0..6: load estimate low-pass over 2**shift ticks
+    # the ground model the stroke classifier assumes (firmware.ground): the leg's geometry and
+    # the shape of the fluidised ground's penetration force F = 2 R k (cos(b (theta - beta_0)) + 1)
+    leg_radius_m: float = 0.0355  # [m] (0, 1]: c-leg radius R
+    ground_contact_rad: float = 1.211  # [rad] (0, pi): largest |theta| of a leg in the ground
+    resistance_shape: tuple[float, float] = (0.8, -0.75)  # (b [-] (0, 4], beta_0 [rad] [-pi, pi])
+    contact_threshold_nm: float = 0.03  # [N m] [0, 10]: mean |load| below it: no contact
+    solid_threshold_nm: float = -0.06  # [N m] [-10, 10]: slow-phase mean load above it: solid
+    fluid_speed_rad_s: float = 14.0  # [rad/s] (0, 200]: from this leg speed the grains are fluid
+    # the adaptive gait mode (firmware.adapt): rows (k_lo [N/m], theta_s, theta_0, d_c)
+    adapt_table: tuple[tuple[float, float, float, float], ...] = DEFAULT_ADAPT_TABLE
+    adapt_hysteresis: float = 0.02  # [-] [0, 0.5]: fraction past an edge to change rows
     consts: FirmwareConstants = field(init=False, repr=False, compare=False)
     #: (kp, kd) were left at None and taken from DEFAULT_GAINS
     gains_from_table: tuple[bool, bool] = field(init=False, repr=False, compare=False)
@@ -273,7 +308,7 @@ def _derive(cfg: FirmwareConfig) -> FirmwareConstants:
     wd_ms = _int_in(cfg, "watchdog_timeout_ms", 0, 60_000, " ms")
     wd_stop = _real_in(cfg, "watchdog_stop_s", 0.0, WATCHDOG_STOP_S_MAX, "s")
     vshift = _int_in(cfg, "velocity_filter_shift", 0, 8)
-    load = _load_constants(cfg, hz, cpl, ratio)
+    load: dict[str, Any] = {**_load_constants(cfg, hz, cpl, ratio), **_ground_constants(cfg)}
 
     step_per_rad = ANGLE_ONE / TURN_RAD / hz  # ANGLE LSB per tick per rad/s
     counts_per_tick = vmax / TURN_RAD * cpl / hz  # at max_leg_speed
@@ -344,6 +379,74 @@ def _load_constants(cfg: FirmwareConfig, hz: int, cpl: int, ratio: float) -> dic
     out["load_kw_q16"] = kw
     out["load_shift"] = shift
     return out
+
+
+def _ground_constants(cfg: FirmwareConfig) -> dict[str, Any]:
+    """The classifier's and the adaptive mode's integer constants, validating their fields."""
+    radius = _real_in(cfg, "leg_radius_m", 0.0, 1.0, "m", lo_open=True)
+    contact = _real_in(cfg, "ground_contact_rad", 0.0, math.pi, "rad", lo_open=True)
+    shape = cfg.resistance_shape
+    if (
+        not isinstance(shape, tuple)
+        or len(shape) != 2
+        or not all(_is_real(v) and math.isfinite(v) for v in shape)
+        or not 0.0 < shape[0] <= 4.0
+        or abs(shape[1]) > math.pi
+    ):
+        raise _bad("resistance_shape", shape, "(b in (0, 4], beta_0 in [-pi, pi] rad)")
+    b, beta_0 = (float(v) for v in shape)
+    thr_c = _real_in(cfg, "contact_threshold_nm", 0.0, 10.0, "N m")
+    thr_s = _real_in(cfg, "solid_threshold_nm", -10.0, 10.0, "N m")
+    v_fluid = _real_in(cfg, "fluid_speed_rad_s", 0.0, MAX_LEG_SPEED_MAX, "rad/s", lo_open=True)
+    hyst = _real_in(cfg, "adapt_hysteresis", 0.0, 0.5, "")
+    # the fluid load per N/m at the centre of each of the table's angle bins: torque
+    # -F R = -k 2 R^2 (cos(b (theta - beta_0)) + 1)
+    g = []
+    for i in range(GROUND_TABLE_SIZE):
+        th = -contact + (i + 0.5) * 2.0 * contact / GROUND_TABLE_SIZE
+        g.append(TORQUE.from_real(2.0 * radius * radius * (math.cos(b * (th - beta_0)) + 1.0)))
+    table = cfg.adapt_table
+    allowed = (
+        f"1..{ADAPT_TABLE_MAX} rows (k_lo [N/m] in [0, 1000], ascending, the first 0; "
+        "theta_s [0, 2] rad, theta_0 [-2, 2] rad, d_c [0.05, 0.95])"
+    )
+    if not isinstance(table, tuple) or not 1 <= len(table) <= ADAPT_TABLE_MAX:
+        raise _bad("adapt_table", table, allowed)
+    k_lo: list[int] = []
+    raws: list[int] = []
+    for row in table:
+        if (
+            not isinstance(row, tuple)
+            or len(row) != 4
+            or not all(_is_real(v) and math.isfinite(v) for v in row)
+        ):
+            raise _bad("adapt_table", table, allowed)
+        kq = math.floor(float(row[0]) * 65536 + 0.5)
+        gait = gaits_to_protocol([row[1], row[2], row[3], 1.0])[:3]
+        ok_k = 0 <= row[0] <= 1000 and (kq > k_lo[-1] if k_lo else kq == 0)
+        ok_g = (
+            THETA_S_MRAD_RANGE[0] <= gait[0] <= THETA_S_MRAD_RANGE[1]
+            and THETA_0_MRAD_RANGE[0] <= gait[1] <= THETA_0_MRAD_RANGE[1]
+            and D_C_MILLI_RANGE[0] <= gait[2] <= D_C_MILLI_RANGE[1]
+        )
+        if not (ok_k and ok_g):
+            raise _bad("adapt_table", table, allowed)
+        k_lo.append(kq)
+        raws.extend(int(v) for v in gait)
+    n = len(k_lo)
+    k_lo += [k_lo[-1]] * (ADAPT_TABLE_MAX - n)
+    raws += raws[-3:] * (ADAPT_TABLE_MAX - n)
+    return {
+        "ground_g_q24": tuple(g),
+        "ground_contact_q24": math.floor(contact / TURN_RAD * ANGLE_ONE + 0.5),
+        "contact_threshold_q24": TORQUE.from_real(thr_c),
+        "solid_threshold_q24": TORQUE.from_real(thr_s),
+        "fluid_speed_q16": math.floor(v_fluid / TURN_RAD * SPEED.scale + 0.5),
+        "adapt_n": n,
+        "adapt_k_lo_q16": tuple(k_lo),
+        "adapt_gait_raws": tuple(raws),
+        "adapt_hyst_q16": math.floor(hyst * 65536 + 0.5),
+    }
 
 
 def try_config(base: FirmwareConfig, **changes: object) -> tuple[FirmwareConfig | None, str]:

@@ -27,7 +27,16 @@ from __future__ import annotations
 import numpy as np
 
 from firmware import codec as P
-from firmware.adapt import ADAPT_INITIAL, ADAPT_STATE_FIELDS
+from firmware.adapt import (
+    ADAPT_CONSTS_FIELDS,
+    ADAPT_DISABLE,
+    ADAPT_ENABLE,
+    ADAPT_INITIAL,
+    ADAPT_STATE_FIELDS,
+    adapt_enter,
+    adapt_leave,
+    step_adapt,
+)
 from firmware.clock import (
     GAITQ_FIELDS,
     N_LEGS,
@@ -40,7 +49,7 @@ from firmware.clock import (
 )
 from firmware.config import FirmwareConfig, Gait
 from firmware.fixedpoint import ANGLE_TO_SPEED_SHIFT, saturate, shift_round, wrap_i16, wrap_u16
-from firmware.ground import GROUND_STATE_FIELDS
+from firmware.ground import GROUND_CONSTS_FIELDS, GROUND_STATE_FIELDS, UNKNOWN, step_ground
 from firmware.jit import compile_lock, inlined, kernel
 from firmware.load_estimator import LOAD_CONSTS_FIELDS, LOAD_STATE_FIELDS, step_load
 from firmware.memory import Field, Records, allocate, copy_fields, copy_record, kernel_view
@@ -124,6 +133,8 @@ FIRMWARE_CONSTS_FIELDS: tuple[Field, ...] = (
     ("sign", np.int64, (N_LEGS,)),  # [-] leg direction sign, +1 or -1
     ("offset_q24", np.int64, (N_LEGS,)),  # [ANGLE Q24] leg angle at encoder count 0
     *LOAD_CONSTS_FIELDS,  # the load estimator's (firmware.load_estimator)
+    *GROUND_CONSTS_FIELDS,  # the stroke classifier's (firmware.ground)
+    *ADAPT_CONSTS_FIELDS,  # the adaptive mode's (firmware.adapt)
 )
 FirmwareConsts = Records  # FIRMWARE_CONSTS_FIELDS records
 
@@ -134,7 +145,7 @@ STATUS_PERIOD_MS = P.STATUS.cycle_time_ms or 100
 
 def new_firmware_state(n: int) -> np.recarray:
     """BOOT state of ``n`` robots."""
-    return allocate(FIRMWARE_STATE_FIELDS, n, active_seq=-1, stroke_class=3, **ADAPT_INITIAL)
+    return allocate(FIRMWARE_STATE_FIELDS, n, active_seq=-1, stroke_class=UNKNOWN, **ADAPT_INITIAL)
 
 
 def new_consts(n: int) -> np.recarray:
@@ -172,6 +183,15 @@ def constants_of(cfg: FirmwareConfig) -> np.recarray:
         load_fc=c.load_fc_q24,
         load_kw=c.load_kw_q16,
         load_shift=c.load_shift,
+        ground_g=np.array(c.ground_g_q24),
+        ground_contact=c.ground_contact_q24,
+        contact_thr=c.contact_threshold_q24,
+        solid_thr=c.solid_threshold_q24,
+        fluid_speed=c.fluid_speed_q16,
+        adapt_n=c.adapt_n,
+        adapt_k_lo=np.array(c.adapt_k_lo_q16),
+        adapt_gaits=np.array(c.adapt_gait_raws).reshape(-1, 3),
+        adapt_hyst=c.adapt_hyst_q16,
     )
 
 
@@ -231,12 +251,26 @@ def step_watchdog(f: FirmwareState, k: FirmwareConsts, s: Staged, r: int) -> Non
 def apply_staged(
     f: FirmwareState, k: FirmwareConsts, s: Staged, sk: FirmwareConsts, c: ClockState, r: int
 ) -> None:
-    """Swap in what the staging API parked: config, gait, mode request, e-stop (in order)."""
+    """Swap in what the staging API parked: config, the adaptive mode's box and request,
+    gait, mode request, e-stop (in order)."""
     if s.config[r]:
         copy_record(k, sk, r)  # every constant of the lane, the whole record
         f.config_gen[r] += 1
         s.config[r] = False
+    if s.adapt_box[r]:
+        if not f.adapt_on[r]:
+            for j in range(6):
+                f.adapt_box_raws[r, j] = s.adapt_box_raws[r, j]
+        s.adapt_box[r] = False
+    areq = s.adapt_req[r]
+    if areq == ADAPT_ENABLE and f.state[r] == RUN and not f.adapt_on[r]:
+        adapt_enter(f, s, c, r)
+    elif areq == ADAPT_DISABLE and f.adapt_on[r]:
+        adapt_leave(f, c, r)
+    s.adapt_req[r] = 0
     if s.gait[r]:
+        f.adapt_on[r] = 0  # a host gait ends the adaptive mode: the host's gait wins
+        f.gait_gen[r] += 1
         st = f.state[r]
         if st == RUN or st == STOPPING:  # running lanes switch with continuity
             clock_switch(c, r, s, r)
@@ -422,7 +456,9 @@ def firmware_tick(
        a watchdog stop); staged config, gait, mode and e-stop; encoder-jump check
     2. encoders: 16-bit -> multi-turn (wrap-safe), leg angle, velocity estimate; then
        the load estimate from the count change and the last tick's duty
-       (firmware.load_estimator)
+       (firmware.load_estimator), each leg's stroke sums and, at a stroke's end, its ground
+       class and resistance (firmware.ground); at a cycle wrap in RUN the adaptive mode's
+       gait decision, or its end outside RUN (firmware.adapt)
     3. clock: advance the phase (RUN, STOPPING), targets; STAND approach
     4. PD: u = Kp e + Kd (omega_ref - omega_est), saturated; stall check
     5. outputs: PWM = sign * u on driven lanes (STAND, RUN, STOPPING), else exactly 0
@@ -432,6 +468,9 @@ def firmware_tick(
     step_inputs(f, k, s, sk, c, r, counts)
     step_encoders(f, k, r, counts)
     step_load(f, k, r)
+    st = f.state[r]
+    step_ground(f, k, c, r, st == RUN or st == STOPPING)
+    step_adapt(f, k, c, r, st == RUN)
     step_clock(f, k, c, r)
     step_pd(f, k, r)
     step_outputs(f, k, r)
@@ -534,11 +573,16 @@ class Firmware(StagingMixin):
         return self._configs[self._robot(robot)]
 
     def active_gait(self, robot: int) -> Gait | None:
-        """The gait lane ``robot`` runs (or would run), None before one is accepted."""
+        """The gait lane ``robot`` runs (or would run), None before one is accepted; in the
+        adaptive mode the mode's gait (the host's omega)."""
         r = self._robot(robot)
         if not self._has_gait[r]:
             return None
-        return Gait(*(float(v) for v in self._gait_slots[r, self._slot[r]]))
+        host = Gait(*(float(v) for v in self._gait_slots[r, self._slot[r]]))
+        if not self.fw.adapt_on[r]:
+            return host
+        ts, t0, dc = (int(v) for v in self.fw.gait_raws[r, :3])
+        return Gait(ts / 1000.0, t0 / 1000.0, dc / 1000.0, host.omega)
 
     # ----- read-only state -----------------------------------------------------------------
     state = property(lambda self: self._read_only["state"])
