@@ -129,7 +129,13 @@ def quantize_gait(
 
 
 @inlined
-def leg_speed_ok(s_q24: int, pd_q32: int, inc_q32: int, inc_ext: int, max_step_q24: int) -> bool:
+def leg_speed_ok(
+    s_q24: int | np.int64,
+    pd_q32: int | np.int64,
+    inc_q32: int | np.int64,
+    inc_ext: int | np.int64,
+    max_step_q24: int | np.int64,
+) -> bool:
     """True if neither segment of a quantised gait moves a leg more than ``max_step_q24``
     ANGLE LSB per tick.
 
