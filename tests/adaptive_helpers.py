@@ -9,13 +9,14 @@ classifier's output the mode reads (``leg_k_q16``) is written by the test
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from core_rig import Rig
 
 from firmware.clock import GAITQ_FIELDS
 from firmware.config import FirmwareConfig, Gait, check_gait_arrays, gaits_to_protocol
+from firmware.fixedpoint import ANGLE_ONE
 from firmware.states import ModeRequest, ResultCode, State
 from host_tools.hil.rig import BatchRig
 
@@ -72,6 +73,20 @@ def start_ideal(rig: Rig, gaits: Sequence[Gait], feed: bool = False, limit: int 
                 fw.feed_watchdog(r)
         rig.tick()
     raise AssertionError("a lane never reached RUN")
+
+
+def ideal_counts_of(cfg: FirmwareConfig) -> Callable[[np.ndarray], np.ndarray]:
+    """``core_rig.ideal_counts`` for lanes that share ``cfg``, vectorised: the encoder
+    registers of perfect motors at the commanded angles ``theta_ref_q24`` (N, 6)."""
+    c = cfg.consts
+    sign, offset = np.array(c.direction_sign), np.array(c.zero_offset_q24)
+    cpl = c.counts_per_leg_turn
+
+    def counts(theta_ref_q24: np.ndarray) -> np.ndarray:
+        motor = sign * (theta_ref_q24 - offset)
+        return np.floor_divide(motor * cpl + ANGLE_ONE // 2, ANGLE_ONE) % 65536
+
+    return counts
 
 
 def set_resistance(rig: Rig, robot: int, k_n_m: Sequence[float] | float) -> None:
