@@ -184,7 +184,8 @@ def test_a_stall_in_the_mode_faults_by_the_same_rule():
         over = (np.abs(tr.error[1:t_fault, r]) > lim).any(axis=1)
         assert over.sum() == cfg.consts.stall_ticks - 1
         assert tr.faults[t_fault, r] == Fault.STALL
-        assert (tr.adapt_on[t_fault:, r] == 0).all()
+        # the stall is found after the mode's step (the PD step): it ends on the next tick
+        assert (tr.adapt_on[t_fault + 1 :, r] == 0).all()
         assert tr.pwm_zero[t_fault:, r].all() and not tr.pwm_zero[:t_fault, r].any()
     assert_mode_ended_on_the_host_gait(tr)
 
