@@ -62,7 +62,7 @@ class Scenario:
 
 @dataclasses.dataclass
 class Record:
-    """Every tick from the enable on (row 0: the tick RUN began, before it), per lane."""
+    """Per lane, every tick from the enable's on (row 0: the state before it)."""
 
     raws: np.ndarray  # (T, N, 4) gait_raws
     on: np.ndarray  # (T, N) adapt_on
@@ -73,7 +73,7 @@ class Record:
     theta_ref: np.ndarray  # (T, N, 6)
     omega_ref: np.ndarray  # (T, N, 6)
     inc: np.ndarray  # (T, N) the clock's per-tick advance
-    median: np.ndarray  # (T, N) [N m Q16] median of the positive resistances written
+    median: np.ndarray  # (T, N) [N/m Q16] median of the positive resistances written
     left: np.ndarray  # (N, 7) the clock's gait after the mode was left
     leave_codes: list[ResultCode]
 
@@ -83,22 +83,21 @@ def _gait_raw(draw, i: int, lo: int, hi: int) -> int:
 
 
 @st.composite
-def table_rows(draw, omega: float) -> tuple[float, float, float, float]:
-    """A gait row: anywhere in the ranges, or one too fast for 30 rad/s at ``omega``."""
+def table_gaits(draw, omega: float) -> tuple[float, float, float]:
+    """A row's gait: anywhere in the ranges, or one too fast for 30 rad/s at ``omega``."""
     if draw(st.booleans()):
         ts, t0, dc = (_gait_raw(draw, i, *RANGES[i]) for i in range(3))
     else:  # a short fast phase: (2 pi - theta_s) omega / (2 pi (1 - d_c)) well over 30 rad/s
         ts, t0, dc = _gait_raw(draw, 0, 0, 600), _gait_raw(draw, 1, -2000, 2000), 950
         assert validate_gait(Gait(ts / 1000, t0 / 1000, dc / 1000, omega), IDEAL_CFG) != 0
-    return (0.0, ts / 1000, t0 / 1000, dc / 1000)
+    return (ts / 1000, t0 / 1000, dc / 1000)
 
 
 @st.composite
 def configs(draw, omega: float) -> FirmwareConfig:
     n = draw(st.integers(1, ADAPT_TABLE_MAX))
     edges = sorted(draw(st.lists(st.integers(1, 300), min_size=n - 1, max_size=n - 1, unique=True)))
-    rows = [draw(table_rows(omega)) for _ in range(n)]
-    table = tuple((float(k), *row[1:]) for k, row in zip([0, *edges], rows, strict=True))
+    table = tuple((float(k), *draw(table_gaits(omega))) for k in [0, *edges])
     return IDEAL_CFG.replace(
         tick_hz=draw(st.sampled_from([250, 500])),
         adapt_table=table,
@@ -136,7 +135,7 @@ def lanes(draw, cfg: FirmwareConfig, omega: float) -> Lane:
         box += [draw(st.just(v) | st.integers(lo, v)), draw(st.just(v) | st.integers(v, hi))]
     step = tuple(draw(st.integers(1, 100) | st.integers(1, hi - lo)) for lo, hi in RANGES)
     edges = [row[0] for row in cfg.adapt_table[1:]] or [50.0]
-    return Lane(host, tuple(box), step, draw(k_cycles(edges)))  # type: ignore[arg-type]
+    return Lane(host, tuple(box), step, draw(k_cycles(edges)))
 
 
 @st.composite
