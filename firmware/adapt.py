@@ -5,11 +5,14 @@ Policy (a table learnt offline, ``FirmwareConfig.adapt_table``): each row is a g
 lowest ground resistance k [N/m] it is for. Once per clock cycle (at the master phase's wrap)
 in RUN, the mode
 
-1. takes the median of the six legs' last measured resistances (``firmware.ground``:
-   ``leg_k_q16``; legs without one are left out, and with none the mode waits);
-2. picks the row whose edge the median has passed; it changes rows only when the median is
-   past the edge by ``adapt_hysteresis`` (a fraction), so a stroke at the edge does not toggle
-   it;
+1. sorts the six legs' last measured resistances (``firmware.ground``: ``leg_k_q16``; legs
+   without one are left out, and with none the mode waits) and takes two quantiles of them,
+   ``adapt_quantiles`` (up, down): the legs cross a boundary one after another, front first,
+   and the quantiles say how many must have crossed before the mode moves to firmer (up) or
+   looser (down) ground's row;
+2. moves up to the last row whose edge the up-quantile has passed by ``adapt_hysteresis`` (a
+   fraction), or else down to the row of the down-quantile once it is below the current row's
+   edge by that fraction, so a stroke at an edge does not toggle it;
 3. clips the row's gait to the host's box and moves the running gait toward it by at most the
    host's step per cycle in each of theta_s, theta_0 and d_c (GAIT_CMD units);
 4. quantises the result with integer arithmetic only and applies it through the clock's
@@ -17,9 +20,10 @@ in RUN, the mode
    the leg-speed limit; otherwise it halves the step (at most four times) and else stays.
 
 omega is always the host's. The mode only chooses gaits: the watchdog, e-stop, stall, encoder
-jump and every state transition run as without it. It lives in RUN: leaving RUN (a stop, a
-fault), an ADAPT disable or a new host gait ends it; all but the last switch back to the
-host's gait through the same continuity switch.
+jump and every state transition run as without it. It lives in RUN: an enable in STAND arms
+it, and it starts on the tick RUN begins; leaving RUN (a stop, a fault), an ADAPT disable or a
+new host gait ends it (and disarms it); all but the last switch back to the host's gait
+through the same continuity switch.
 """
 
 from __future__ import annotations
@@ -46,12 +50,15 @@ DEFAULT_STEP_RAWS = (200, 200, 50)
 N_GAIT_FIELDS = 7
 #: halvings of a step that fails the leg-speed limit before the mode stays where it is
 MAX_HALVINGS = 4
+#: the quantiles' unit (FirmwareConfig.adapt_quantiles)
+QUANTILE_ONE = 1000
 #: [ANGLE Q24 per mrad, Q32] theta in mrad -> ANGLE: 2**24 / (2000 pi), in Q32
 MRAD_TO_ANGLE_Q32 = round(ANGLE_ONE / (1000.0 * TURN_RAD) * 2**32)
 
 #: The mode's part of the firmware state record (``firmware.core.FIRMWARE_STATE_FIELDS``).
 ADAPT_STATE_FIELDS: tuple[Field, ...] = (
     ("adapt_on", np.int64, ()),  # 1 while the adaptive mode runs
+    ("adapt_armed", np.int64, ()),  # 1: enabled in STAND, the mode starts with RUN
     ("adapt_bin", np.int64, ()),  # the table row the mode steers to (-1 before its first)
     ("adapt_cycle", np.int64, ()),  # the clock's cycle count at the mode's last decision
     ("adapt_changes", np.int64, ()),  # gait changes the mode made since boot
@@ -74,6 +81,8 @@ ADAPT_CONSTS_FIELDS: tuple[Field, ...] = (
     ("adapt_k_lo", np.int64, (ADAPT_TABLE_MAX,)),  # [N/m Q16] each row's lower edge
     ("adapt_gaits", np.int64, (ADAPT_TABLE_MAX, 3)),  # each row's gait, GAIT_CMD units
     ("adapt_hyst", np.int64, ()),  # [Q16] hysteresis fraction
+    ("adapt_q_up", np.int64, ()),  # [1/QUANTILE_ONE] quantile of the legs' k to move up by
+    ("adapt_q_down", np.int64, ()),  # [1/QUANTILE_ONE] quantile to move down by
 )
 
 #: The mode's commands parked for the next tick (``firmware.staging.STAGED_FIELDS``).
@@ -120,14 +129,21 @@ def _save_gait(f: Records, c: Records, r: int) -> None:
 
 
 @inlined
-def adapt_enter(f: Records, s: Records, c: Records, r: int) -> None:
+def adapt_arm(f: Records, s: Records, r: int) -> None:
+    """An accepted enable: take its steps; the mode starts now (RUN) or with RUN (STAND)."""
+    for j in range(3):
+        f.adapt_step_raws[r, j] = s.adapt_step_raws[r, j]
+    f.adapt_armed[r] = 1
+
+
+@inlined
+def adapt_enter(f: Records, c: Records, r: int) -> None:
     """Start the mode (the host's gait is the clock's now): keep the host's gait to return
     to; the first decision comes at the next cycle wrap."""
     _save_gait(f, c, r)
     for j in range(4):
         f.host_raws[r, j] = f.gait_raws[r, j]
-    for j in range(3):
-        f.adapt_step_raws[r, j] = s.adapt_step_raws[r, j]
+    f.adapt_armed[r] = 0
     f.adapt_on[r] = 1
     f.adapt_bin[r] = -1
     f.adapt_cycle[r] = c.cycle_count[r]
@@ -156,8 +172,9 @@ def adapt_leave(f: Records, c: Records, r: int) -> None:
 
 
 @inlined
-def _median_k(f: Records, r: int) -> int:
-    """Median of the legs' last measured resistances (0 if none), integers only."""
+def _sorted_k(f: Records, r: int) -> int:
+    """Sort the legs' last measured resistances into ``adapt_work`` (ascending, integers
+    only; legs without one are left out); return how many there are."""
     vals = f.adapt_work[r]
     n = 0
     for leg in range(N_LEGS):
@@ -169,35 +186,59 @@ def _median_k(f: Records, r: int) -> int:
                 j -= 1
             vals[j] = v
             n += 1
-    if n == 0:
-        return 0
-    return (vals[(n - 1) // 2] + vals[n // 2]) // 2
+    return n
 
 
 @inlined
-def _row_for(k: Records, r: int, kq: int, current: int) -> int:
-    """The table row for resistance ``kq`` [N/m Q16], with hysteresis around ``current``."""
+def _quantile_k(f: Records, r: int, n: int, q: int) -> int:
+    """The ``q`` / QUANTILE_ONE quantile of the ``n`` sorted resistances (linear between the
+    two nearest, rounded down)."""
+    vals = f.adapt_work[r]
+    pos = q * (n - 1)  # in 1/QUANTILE_ONE of a rank
+    lo = pos // QUANTILE_ONE
+    frac = pos - lo * QUANTILE_ONE
+    if frac == 0:
+        return vals[lo]
+    return vals[lo] + ((vals[lo + 1] - vals[lo]) * frac) // QUANTILE_ONE
+
+
+@inlined
+def _row_of(k: Records, r: int, kq: int) -> int:
+    """The last table row whose edge ``kq`` [N/m Q16] has reached."""
     row = 0
     for i in range(1, k.adapt_n[r]):
         if kq >= k.adapt_k_lo[r, i]:
             row = i
-    if current < 0 or row == current:
-        return row
+    return row
+
+
+@inlined
+def _next_row(k: Records, r: int, k_up: int, k_down: int, current: int) -> int:
+    """The row to steer to from ``current``: up when the ``k_up`` statistic is past the new
+    row's edge by the hysteresis, down when ``k_down`` is below the current row's edge by
+    it (the first decision takes the row of ``k_up`` as it is)."""
+    up = _row_of(k, r, k_up)
+    if current < 0:
+        return up
     h = k.adapt_hyst[r]
-    if row > current:  # up: past the new row's edge by the hysteresis
-        if kq * 65536 >= k.adapt_k_lo[r, row] * (65536 + h):
-            return row
-        return current
-    # down: below the current row's edge by the hysteresis
-    if kq * 65536 < k.adapt_k_lo[r, current] * (65536 - h):
-        return row
+    if up > current and k_up * 65536 >= k.adapt_k_lo[r, up] * (65536 + h):
+        return up
+    down = _row_of(k, r, k_down)
+    if down < current and k_down * 65536 < k.adapt_k_lo[r, current] * (65536 - h):
+        return down
     return current
 
 
 @inlined
-def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool) -> None:
-    """Tick step 2d (after the stroke classifier, before the clock): the mode's decision at
-    each cycle wrap in RUN; outside RUN the mode ends (see the module doc)."""
+def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool, stand: bool) -> None:
+    """Tick step 2d (after the stroke classifier, before the clock): an armed mode starts
+    in RUN (and is dropped outside STAND and RUN); the mode's decision at each cycle wrap in
+    RUN; outside RUN the mode ends (see the module doc)."""
+    if f.adapt_armed[r]:
+        if run:
+            adapt_enter(f, c, r)
+        elif not stand:
+            f.adapt_armed[r] = 0
     if not f.adapt_on[r]:
         return
     if not run:
@@ -206,10 +247,12 @@ def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool) -> None:
     if c.cycle_count[r] == f.adapt_cycle[r]:
         return
     f.adapt_cycle[r] = c.cycle_count[r]
-    kq = _median_k(f, r)
-    if kq == 0:
+    n = _sorted_k(f, r)
+    if n == 0:
         return
-    row = _row_for(k, r, kq, f.adapt_bin[r])
+    k_up = _quantile_k(f, r, n, k.adapt_q_up[r])
+    k_down = _quantile_k(f, r, n, k.adapt_q_down[r])
+    row = _next_row(k, r, k_up, k_down, f.adapt_bin[r])
     f.adapt_bin[r] = row
     box = f.adapt_box_raws[r]
     t_s = max(box[0], min(box[1], k.adapt_gaits[r, row, 0]))

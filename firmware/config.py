@@ -73,16 +73,16 @@ LOAD_KW_BITS = 16
 #: entries of the resistance shape table (FirmwareConstants.ground_g_q24) over the ground arc
 GROUND_TABLE_SIZE = 256
 #: most entries of the adaptive mode's table (FirmwareConfig.adapt_table)
-ADAPT_TABLE_MAX = 8
+ADAPT_TABLE_MAX = 16
 #: The adaptive mode's table: (k_lo [N/m], theta_s [rad], theta_0 [rad], d_c), ascending in
-#: k_lo, the first at 0. Each row is the best fixed gait at omega 8 rad/s for ground whose
-#: measured resistance is at least k_lo, learnt offline from the closed-loop sweep
-#: (docs/adaptation.md, "The table").
+#: k_lo, the first at 0. Learnt offline from the closed-loop sweep at omega 8 rad/s
+#: (host_tools.studies.adapt_table.table_at): each row is the fastest gait on uniform ground
+#: of phi 0.58, 0.605 and 0.63 (k 55.0, 65.0 and 76.9 N/m), each edge halfway (geometrically)
+#: between two rows' grounds; docs/adaptation.md, "The table".
 DEFAULT_ADAPT_TABLE: tuple[tuple[float, float, float, float], ...] = (
-    (0.0, 0.90, -0.80, 0.625),
-    (56.0, 1.30, -0.55, 0.65),
-    (58.0, 1.80, -0.40, 0.65),
-    (64.0, 1.95, -0.25, 0.50),
+    (0.0, 1.05, -0.70, 0.725),
+    (59.78, 1.80, -0.45, 0.60),
+    (70.68, 1.90, -0.25, 0.50),
 )
 
 
@@ -142,12 +142,15 @@ class FirmwareConstants:
     ground_g_q24: tuple[int, ...]  # [m^2 Q24] fluid load per N/m of resistance, by angle
     ground_contact_q24: int  # ANGLE: largest |theta| of a leg in the ground
     contact_threshold_q24: int  # TORQUE: mean |load| under which a stroke had no contact
-    solid_threshold_q24: int  # TORQUE: slow-phase mean load above which the leg walked
+    solid_share_q16: int  # [Q16] share of a stroke's settled samples held: solid
+    resistance_default_q16: int  # [N/m Q16] resistance assumed before a leg measured one
     fluid_speed_q16: int  # SPEED: commanded leg speed from which the grains are fluid
     adapt_n: int  # table rows in use
     adapt_k_lo_q16: tuple[int, ...]  # [N/m Q16] each row's lower resistance edge (8 slots)
     adapt_gait_raws: tuple[int, ...]  # each row's theta_s, theta_0, d_c in GAIT_CMD units (24)
     adapt_hyst_q16: int  # [Q16] hysteresis: fraction past an edge before the bin changes
+    adapt_q_up: int  # [1/1000] quantile of the legs' resistances that moves the mode up
+    adapt_q_down: int  # [1/1000] quantile that moves it down
 
 
 @dataclass(frozen=True)
@@ -188,11 +191,13 @@ class FirmwareConfig:
     ground_contact_rad: float = 1.211  # [rad] (0, pi): largest |theta| of a leg in the ground
     resistance_shape: tuple[float, float] = (0.8, -0.75)  # (b [-] (0, 4], beta_0 [rad] [-pi, pi])
     contact_threshold_nm: float = 0.03  # [N m] [0, 10]: mean |load| below it: no contact
-    solid_threshold_nm: float = -0.06  # [N m] [-10, 10]: slow-phase mean load above it: solid
+    solid_share: float = 0.2  # [-] [0, 1]: share of a stroke's samples held that makes it solid
+    resistance_default_n_m: float = 65.0  # [N/m] (0, 1000]: assumed before a leg measured one
     fluid_speed_rad_s: float = 14.0  # [rad/s] (0, 200]: from this leg speed the grains are fluid
     # the adaptive gait mode (firmware.adapt): rows (k_lo [N/m], theta_s, theta_0, d_c)
     adapt_table: tuple[tuple[float, float, float, float], ...] = DEFAULT_ADAPT_TABLE
     adapt_hysteresis: float = 0.02  # [-] [0, 0.5]: fraction past an edge to change rows
+    adapt_quantiles: tuple[float, float] = (0.8, 0.6)  # [-] (up, down) in [0, 1]: of the legs' k
     consts: FirmwareConstants = field(init=False, repr=False, compare=False)
     #: (kp, kd) were left at None and taken from DEFAULT_GAINS
     gains_from_table: tuple[bool, bool] = field(init=False, repr=False, compare=False)
@@ -396,9 +401,17 @@ def _ground_constants(cfg: FirmwareConfig) -> dict[str, Any]:
         raise _bad("resistance_shape", shape, "(b in (0, 4], beta_0 in [-pi, pi] rad)")
     b, beta_0 = (float(v) for v in shape)
     thr_c = _real_in(cfg, "contact_threshold_nm", 0.0, 10.0, "N m")
-    thr_s = _real_in(cfg, "solid_threshold_nm", -10.0, 10.0, "N m")
+    share = _real_in(cfg, "solid_share", 0.0, 1.0, "")
+    k_default = _real_in(cfg, "resistance_default_n_m", 0.0, 1000.0, "N/m", lo_open=True)
     v_fluid = _real_in(cfg, "fluid_speed_rad_s", 0.0, MAX_LEG_SPEED_MAX, "rad/s", lo_open=True)
     hyst = _real_in(cfg, "adapt_hysteresis", 0.0, 0.5, "")
+    qs = cfg.adapt_quantiles
+    if (
+        not isinstance(qs, tuple)
+        or len(qs) != 2
+        or not all(_is_real(v) and 0.0 <= v <= 1.0 for v in qs)
+    ):
+        raise _bad("adapt_quantiles", qs, "(up, down), each in [0, 1]")
     # the fluid load per N/m at the centre of each of the table's angle bins: torque
     # -F R = -k 2 R^2 (cos(b (theta - beta_0)) + 1)
     g = []
@@ -440,12 +453,15 @@ def _ground_constants(cfg: FirmwareConfig) -> dict[str, Any]:
         "ground_g_q24": tuple(g),
         "ground_contact_q24": math.floor(contact / TURN_RAD * ANGLE_ONE + 0.5),
         "contact_threshold_q24": TORQUE.from_real(thr_c),
-        "solid_threshold_q24": TORQUE.from_real(thr_s),
+        "solid_share_q16": math.floor(share * 65536 + 0.5),
+        "resistance_default_q16": math.floor(k_default * 65536 + 0.5),
         "fluid_speed_q16": math.floor(v_fluid / TURN_RAD * SPEED.scale + 0.5),
         "adapt_n": n,
         "adapt_k_lo_q16": tuple(k_lo),
         "adapt_gait_raws": tuple(raws),
         "adapt_hyst_q16": math.floor(hyst * 65536 + 0.5),
+        "adapt_q_up": math.floor(float(qs[0]) * 1000 + 0.5),
+        "adapt_q_down": math.floor(float(qs[1]) * 1000 + 0.5),
     }
 
 

@@ -33,7 +33,7 @@ from firmware.adapt import (
     ADAPT_ENABLE,
     ADAPT_INITIAL,
     ADAPT_STATE_FIELDS,
-    adapt_enter,
+    adapt_arm,
     adapt_leave,
     step_adapt,
 )
@@ -186,12 +186,15 @@ def constants_of(cfg: FirmwareConfig) -> np.recarray:
         ground_g=np.array(c.ground_g_q24),
         ground_contact=c.ground_contact_q24,
         contact_thr=c.contact_threshold_q24,
-        solid_thr=c.solid_threshold_q24,
+        solid_thr=c.solid_share_q16,
+        k_default=c.resistance_default_q16,
         fluid_speed=c.fluid_speed_q16,
         adapt_n=c.adapt_n,
         adapt_k_lo=np.array(c.adapt_k_lo_q16),
         adapt_gaits=np.array(c.adapt_gait_raws).reshape(-1, 3),
         adapt_hyst=c.adapt_hyst_q16,
+        adapt_q_up=c.adapt_q_up,
+        adapt_q_down=c.adapt_q_down,
     )
 
 
@@ -263,13 +266,17 @@ def apply_staged(
                 f.adapt_box_raws[r, j] = s.adapt_box_raws[r, j]
         s.adapt_box[r] = False
     areq = s.adapt_req[r]
-    if areq == ADAPT_ENABLE and f.state[r] == RUN and not f.adapt_on[r]:
-        adapt_enter(f, s, c, r)
-    elif areq == ADAPT_DISABLE and f.adapt_on[r]:
-        adapt_leave(f, c, r)
+    if areq == ADAPT_ENABLE and (f.state[r] == RUN or f.state[r] == STAND):
+        if not f.adapt_on[r]:
+            adapt_arm(f, s, r)
+    elif areq == ADAPT_DISABLE:
+        f.adapt_armed[r] = 0
+        if f.adapt_on[r]:
+            adapt_leave(f, c, r)
     s.adapt_req[r] = 0
     if s.gait[r]:
         f.adapt_on[r] = 0  # a host gait ends the adaptive mode: the host's gait wins
+        f.adapt_armed[r] = 0
         f.gait_gen[r] += 1
         st = f.state[r]
         if st == RUN or st == STOPPING:  # running lanes switch with continuity
@@ -470,7 +477,7 @@ def firmware_tick(
     step_load(f, k, r)
     st = f.state[r]
     step_ground(f, k, c, r, st == RUN or st == STOPPING)
-    step_adapt(f, k, c, r, st == RUN)
+    step_adapt(f, k, c, r, st == RUN, st == STAND)
     step_clock(f, k, c, r)
     step_pd(f, k, r)
     step_outputs(f, k, r)
@@ -540,6 +547,7 @@ class Firmware(StagingMixin):
         self._state, self._has_gait, self._slot = self.fw.state, self.fw.has_gait, self.fw.slot
         self._max_step = self.consts.max_step
         self._adapt_on, self._adapt_box = self.fw.adapt_on, self.fw.adapt_box_raws
+        self._adapt_armed = self.fw.adapt_armed
         self._adapt_steps, self._gait_raws = self.fw.adapt_step_raws, self.fw.gait_raws
         self._read_only = {name: _ro(getattr(self.fw, name)) for name in _READ_ONLY}
         self._run_pending = self.fw.run_pending

@@ -94,6 +94,7 @@ class StagingMixin:
     _gait_slots: np.ndarray
     _max_step: np.ndarray
     _adapt_on: np.ndarray
+    _adapt_armed: np.ndarray
     _adapt_box: np.ndarray  # (N, 6) the box in force (GAIT_CMD units)
     _adapt_steps: np.ndarray  # (N, 3) the largest change per cycle in force
     _gait_raws: np.ndarray  # (N, 4) the active gait's GAIT_CMD raws
@@ -248,8 +249,8 @@ class StagingMixin:
         GAIT_CMD units half up), from the next tick.
 
         The variable's ResultCode (THETA_S_ / THETA_0_ / DUTY_OUT_OF_RANGE) if a bound lies
-        outside the gait's range or lo > hi; WRONG_STATE in FAULT or while the mode runs (the
-        box is fixed while it steers)."""
+        outside the gait's range or lo > hi; WRONG_STATE in FAULT or while the mode runs or is
+        armed (the box is fixed while it steers)."""
         r = self._robot(robot)
         raws = np.zeros(6, np.int64)
         for i, ((scale, (lo, hi), code), pair) in enumerate(
@@ -287,7 +288,8 @@ class StagingMixin:
     ) -> ResultCode:
         """Enter (``enable``) or leave the adaptive gait mode at the next tick.
 
-        Entering: only in RUN (else WRONG_STATE) with the host's gait inside the box (else
+        Entering: in RUN, or in STAND (the mode then starts on the tick RUN begins; a stand
+        or a rest drops it), else WRONG_STATE; with the host's gait inside the box (else
         VALUE_OUT_OF_RANGE); ``max_step`` (theta_s [rad], theta_0 [rad], d_c) is the largest
         change per cycle, each in (0, the variable's span] after rounding to GAIT_CMD units
         (else the variable's code); None keeps the last. Leaving is accepted in every state.
@@ -313,7 +315,7 @@ class StagingMixin:
                 steps[i] = raw
         elif not steps.any():
             steps[:] = self._adapt_steps[r]
-        if self._state[r] != _RUN or self._st_gait[r]:
+        if self._state[r] not in (_RUN, _STAND) or self._st_gait[r] or not self._has_gait[r]:
             return ResultCode.WRONG_STATE
         box = self.adapt_box(r)
         g = self._gait_raws[r]

@@ -148,6 +148,9 @@ def _engine(
 @click.option("--seconds", type=click.FloatRange(0.0, 600.0, min_open=True), default=None,
               help="Measure each gait as `sandbot track` does: from the tick RUN begins, for "
               "this many emulated seconds (--skip-cycles and --cycles then unused).")  # fmt: skip
+@click.option("--adaptive", is_flag=True,
+              help="Each gait starts the firmware's adaptive gait mode (armed with RUN, the "
+                   "largest steps ADAPT_CMD carries): the speed is the mode's from that gait.")  # fmt: skip
 @click.option("--no-terrain", is_flag=True, hidden=True, help="Former name of --terrain none.")
 @click.option("--paper", "paper_model", is_flag=True,
               help="Model column as published (every slow phase steps whole) [default: "
@@ -182,6 +185,7 @@ def cli(
     settle_cycles: int,
     measure_cycles: int,
     seconds: float | None,
+    adaptive: bool,
     no_terrain: bool,
     paper_model: bool,
     out: Path,
@@ -196,6 +200,7 @@ def cli(
     no_progress: bool,
     as_json: bool,
 ) -> None:
+    """(Over ~80 lines: one parameter per option, then their checks in order.)"""
     from host_tools.studies import sweep_run as R
     from host_tools.studies.sweep import SweepSpec
 
@@ -217,7 +222,8 @@ def cli(
     try:
         spec = SweepSpec(theta_s, theta_0, d_c, omega, law_name, params, settle_cycles,
                          measure_cycles, law_grid, terrain=terrain != NO_TERRAIN,
-                         paper_model=paper_model, track=track, seconds=seconds)  # fmt: skip
+                         paper_model=paper_model, track=track, seconds=seconds,
+                         adaptive=adaptive)  # fmt: skip
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     engine = _engine(threads, workers, scheduler, dashboard)

@@ -97,6 +97,10 @@ def parse_axis(name: str, spec: str) -> tuple[float, ...]:
     return values
 
 
+#: the adaptive mode's largest change per cycle in sweeps and ``sandbot track --adaptive``
+#: (theta_s [rad], theta_0 [rad], d_c): the largest ADAPT_CMD carries, so that the mode can
+#: reach any row of its table within a cycle (the clock's switch is continuous for any jump)
+ADAPT_STEP = (1.275, 1.275, 0.315)
 #: [s] longest window ``seconds`` may ask for (as ``sandbot track``)
 MAX_SECONDS = 600.0
 
@@ -123,6 +127,11 @@ class SweepSpec:
     #: [s] if set, each gait is measured as ``sandbot track`` measures: from the tick RUN
     #: began, for this long (settle_cycles and measure_cycles are then not used)
     seconds: float | None = None
+    #: each lane runs the firmware's adaptive gait mode from its gait (``firmware.adapt``),
+    #: armed with RUN, with the largest change per cycle ``adapt_step`` (theta_s [rad],
+    #: theta_0 [rad], d_c) and the box of every gait
+    adaptive: bool = False
+    adapt_step: tuple[float, float, float] = ADAPT_STEP
 
     def __post_init__(self) -> None:
         if self.track is not None and "phi" in {*self.law_params, *(n for n, _ in self.law_grid)}:
@@ -206,6 +215,8 @@ class SweepSpec:
             settle_cycles=self.settle_cycles,
             measure_cycles=self.measure_cycles,
             seconds=self.seconds,
+            adaptive=self.adaptive,
+            adapt_step=list(self.adapt_step) if self.adaptive else None,
             terrain=self.terrain,
             model="paper" if self.paper_model else "project",
             firmware=asdict(self.firmware),
@@ -290,6 +301,8 @@ def run_gaits(
     for request in (ModeRequest.STAND, ModeRequest.RUN):
         for r in np.flatnonzero(m.phase == WAITING):
             fw.stage_mode(int(r), request)
+            if spec.adaptive and request == ModeRequest.RUN:  # armed: it starts with RUN
+                fw.stage_adapt(int(r), True, spec.adapt_step)
         run(1)
     total = int(m.budget[m.phase < DONE].max(initial=0))
     done = 3
