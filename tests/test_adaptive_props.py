@@ -4,7 +4,7 @@ Board-less firmware on ideal motors (the encoders follow the commanded angle: no
 load), lanes of one ``Firmware``; the classifier's output the mode reads, each leg's last
 measured resistance (``leg_k_q16``), is written by the test before every tick from a drawn
 sequence, one set of six per clock cycle (adaptive_helpers.IDEAL_CFG keeps the classifier
-from writing it). Drawn: the table (1..8 rows, some outside the box, some too fast for the
+from writing it). Drawn: the table (1 to ADAPT_TABLE_MAX rows, some outside the box, some too fast for the
 leg-speed limit at the host's omega), the hysteresis, the tick rate, and per lane the host's
 gait, the box around it and the largest change per cycle.
 """
@@ -12,6 +12,7 @@ gait, the box around it and the largest change per cycle.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from adaptive_helpers import (
@@ -27,7 +28,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from test_clock import check_motion
 
-from firmware.adapt import FULL_BOX_RAWS
+from firmware.adapt import FULL_BOX_RAWS, QUANTILE_ONE
 from firmware.config import (
     ADAPT_TABLE_MAX,
     D_C_MILLI_RANGE,
@@ -73,7 +74,7 @@ class Record:
     theta_ref: np.ndarray  # (T, N, 6)
     omega_ref: np.ndarray  # (T, N, 6)
     inc: np.ndarray  # (T, N) the clock's per-tick advance
-    median: np.ndarray  # (T, N) [N/m Q16] median of the positive resistances written
+    k_in: np.ndarray  # (T, N, 6) [N/m Q16] the legs' resistances the tick read
     left: np.ndarray  # (N, 7) the clock's gait after the mode was left
     leave_codes: list[ResultCode]
 
@@ -93,6 +94,9 @@ def table_gaits(draw, omega: float) -> tuple[float, float, float]:
     return (ts / 1000, t0 / 1000, dc / 1000)
 
 
+quantile = st.sampled_from([0.0, 0.5, 0.6, 0.8, 1.0]) | st.floats(0.0, 1.0)
+
+
 @st.composite
 def configs(draw, omega: float) -> FirmwareConfig:
     n = draw(st.integers(1, ADAPT_TABLE_MAX))
@@ -102,6 +106,7 @@ def configs(draw, omega: float) -> FirmwareConfig:
         tick_hz=draw(st.sampled_from([250, 500])),
         adapt_table=table,
         adapt_hysteresis=draw(st.sampled_from([0.0, 0.02, 0.1]) | st.floats(0.0, 0.5)),
+        adapt_quantiles=(draw(quantile), draw(quantile)),
     )
 
 
@@ -157,10 +162,8 @@ def run(sc: Scenario, order: list[int] | None = None) -> Record:
         assert fw.stage_adapt_box(r, tuple(b[0:2]), tuple(b[2:4]), tuple(b[4:6])) == 0
         assert fw.stage_adapt(r, True, tuple(np.array(ln.step) / 1000)) == ResultCode.ACCEPTED
     c0 = fw.cycle_count.copy()
-    # the drawn resistances in Q16 and the median the mode should see, per lane and cycle
+    # the drawn resistances in Q16, per lane and cycle
     k_q16 = [np.floor(np.array(ln.k_cycles) * 65536 + 0.5).astype(np.int64) for ln in lanes_]
-    medians = [np.array([np.median(q[q > 0]) if (q > 0).any() else 0 for q in k]) for k in k_q16]
-    median = np.zeros(n, np.int64)
     leg_k = fw.fw.leg_k_q16
     cycle, theta_ref, state = fw.cycle_count, fw.theta_ref_q24, fw.state
     counts = ideal_counts_of(sc.cfg)
@@ -171,7 +174,7 @@ def run(sc: Scenario, order: list[int] | None = None) -> Record:
         rows.append((fw.gait_raws.copy(), fw.adapt_on.copy(), fw.adapt_bin.copy(),
                      fw.gait_gen.copy(), cycle.copy(), fw.fw.adapt_cycle.copy(),
                      theta_ref.copy(), fw.omega_ref_q16.copy(),
-                     fw.clock.state.inc_q32.copy(), median.copy()))  # fmt: skip
+                     fw.clock.state.inc_q32.copy(), leg_k.copy()))  # fmt: skip
 
     grab()
     while (cycle - c0).min() < CYCLES:
@@ -179,7 +182,6 @@ def run(sc: Scenario, order: list[int] | None = None) -> Record:
             if cycle[r] != written[r]:  # the classifier never writes it: once per cycle
                 i = (cycle[r] - c0[r]) % len(k_q16[r])
                 leg_k[r] = k_q16[r][i]
-                median[r] = medians[r][i]
                 written[r] = cycle[r]
         fw.tick(counts(theta_ref))
         grab()
@@ -250,34 +252,61 @@ def test_identical_inputs_give_identical_gaits_whatever_the_lane(sc):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
-def _table_edges(cfg: FirmwareConfig) -> np.ndarray:
-    return np.array([np.floor(row[0] * 65536 + 0.5) for row in cfg.adapt_table])
+def quantile_q16(k_q16: np.ndarray, q: float) -> int:
+    """The ``q`` quantile of the positive resistances, as the mode takes it: linear between
+    the two nearest, rounded down, ``q`` in 1/QUANTILE_ONE (firmware.adapt, rule 1)."""
+    v = np.sort(k_q16[k_q16 > 0])
+    lo, frac = divmod(round(q * QUANTILE_ONE) * (len(v) - 1), QUANTILE_ONE)
+    return int(v[lo] if frac == 0 else v[lo] + (v[lo + 1] - v[lo]) * frac // QUANTILE_ONE)
+
+
+def documented_row(cfg: FirmwareConfig, k_in: np.ndarray, current: int) -> int:
+    """The row the module doc's rule 2 steers to from ``current`` (-1: the first decision,
+    which takes the up-quantile's row as it is)."""
+    edges = [math.floor(row[0] * 65536 + 0.5) for row in cfg.adapt_table]
+    h = math.floor(cfg.adapt_hysteresis * 65536 + 0.5)
+    k_up, k_down = (quantile_q16(k_in, q) for q in cfg.adapt_quantiles)
+
+    def row_of(k: int) -> int:
+        return max(i for i, e in enumerate(edges) if k >= e)
+
+    if current < 0:
+        return row_of(k_up)
+    # up: to the last row whose edge the up-quantile has passed by the hysteresis
+    passed = [i for i, e in enumerate(edges) if i > 0 and k_up * 65536 >= e * (65536 + h)]
+    if passed and passed[-1] > current:
+        return passed[-1]
+    # else down: to the down-quantile's row once it is below the current row's edge by it
+    down = row_of(k_down)
+    if down < current and k_down * 65536 < edges[current] * (65536 - h):
+        return down
+    return current
 
 
 @settings(max_examples=25, deadline=None)
-@example(  # the default table, from row 0 a median past row 1's edge by 4 %, just past row 2's
+@example(  # the default table, from row 0 to legs past row 1's edge by 19 %, row 2's by 0.5 %
     sc=Scenario(
         IDEAL_CFG.replace(tick_hz=250),
-        (Lane(HGK, FULL_BOX_RAWS, (200, 200, 50), ((40.0,) * 6, (58.5,) * 6)),),
+        (Lane(HGK, FULL_BOX_RAWS, (200, 200, 50), ((40.0,) * 6, (71.0,) * 6)),),
     )
 )
 @given(sc=scenarios())
-def test_the_row_is_the_medians_within_the_hysteresis(sc):
-    """At each decision the mode steers to a row whose edge the median has passed, less the
-    hysteresis, and whose next row's edge it has not passed by more than the hysteresis."""
+def test_the_row_follows_the_documented_rule(sc):
+    """At each decision the mode steers to the row of firmware.adapt's rule 2, from the
+    quantiles of the resistances it read."""
     rec = run(sc)
-    edges = _table_edges(sc.cfg)
-    h = sc.cfg.adapt_hysteresis
     for r in range(len(sc.lanes)):
+        current = -1
         for t in np.flatnonzero(np.diff(rec.decided[:-1, r]) != 0) + 1:
-            k = rec.median[t, r]
-            if k == 0:
+            k_in = rec.k_in[t, r]
+            if not (k_in > 0).any():  # no reading: the mode waits
+                assert rec.bin[t, r] == current
                 continue
-            row = rec.bin[t, r]
-            assert 0 <= row < len(edges)
-            assert k >= edges[row] * (1 - h) - 1, (k / 65536, row, edges / 65536, h)
-            if row + 1 < len(edges):
-                assert k < edges[row + 1] * (1 + h) + 1, (k / 65536, row, edges / 65536, h)
+            want = documented_row(sc.cfg, k_in, current)
+            ks = np.round(k_in / 65536, 2)
+            assert rec.bin[t, r] == want, (f"tick {t}: row {current} -> {rec.bin[t, r]}, the rule "
+                                           f"gives {want} (legs' k {ks})")  # fmt: skip
+            current = want
 
 
 def test_the_default_table_is_in_the_ranges():

@@ -6,7 +6,8 @@ the host's gait and read the same resistances, lane 0 in the mode; once the mode
 lane 0's gait, both get the same event. Where a rule acts at once (e-stop, encoder jump, a
 watchdog timeout with no stop time) the two lanes' states and their PWM-0 ticks are the same
 tick for tick; where its timing follows the reference (a stall, a controlled stop) the states
-come in the same order and each lane meets the rule's own bound.
+come in the same order and each lane meets the rule's own bound. Then leaving the mode, a
+host gait in it, and the commands' checks (an enable in STAND arms the mode for RUN).
 """
 
 from __future__ import annotations
@@ -245,14 +246,76 @@ def test_a_host_gait_in_the_mode_ends_it_with_the_new_gait():
 
 
 # ----- the commands' checks ----------------------------------------------------------------------
-@pytest.mark.parametrize("state", [State.IDLE, State.STAND, State.STOPPING, State.FAULT])
-def test_enable_is_refused_outside_run(state):
+@pytest.mark.parametrize("state", [State.IDLE, State.STOPPING, State.FAULT])
+def test_enable_is_refused_outside_run_and_stand(state):
     rig = rig_in(state, IDEAL_CFG)
     fw = rig.fw
     assert fw.stage_adapt(0, True) == ResultCode.WRONG_STATE
     assert fw.stage_adapt(0, False) == ACCEPTED  # leaving is accepted in every state
     rig.tick()
     assert fw.adapt_on[0] == 0
+
+
+def to_run(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    """RUN from STAND; the state and adapt_on after every tick until RUN ran a cycle."""
+    fw = rig.fw
+    assert fw.stage_mode(0, ModeRequest.RUN) == ACCEPTED
+    rows = []
+    for _ in range(5000):
+        rig.tick()
+        rows.append((int(fw.state[0]), int(fw.adapt_on[0])))
+        if fw.state[0] == State.RUN and fw.cycle_count[0] > 1:
+            states, on = np.array(rows).T
+            return states, on
+    raise AssertionError("never ran a cycle")
+
+
+def test_an_enable_in_stand_starts_the_mode_with_run():
+    """Armed in STAND, the mode starts with RUN: RUN begins at the end of a tick (the clock
+    step), the mode on the next tick, before the clock first advances."""
+    rig = rig_in(State.STAND, IDEAL_CFG)
+    set_resistance(rig, 0, PACKED_K)
+    assert rig.fw.stage_adapt(0, True) == ACCEPTED
+    rig.tick()
+    assert rig.fw.adapt_on[0] == 0  # armed, not running
+    cycles = int(rig.fw.cycle_count[0])
+    states, on = to_run(rig)
+    first = int(np.flatnonzero(states == State.RUN)[0])
+    assert not on[:first].any() and on[first + 1 :].all()
+    assert rig.fw.cycle_count[0] > cycles and rig.fw.gait_gen[0] > 1  # it changed the gait
+
+
+def test_a_rest_drops_an_armed_mode():
+    rig = rig_in(State.STAND, IDEAL_CFG)
+    fw = rig.fw
+    assert fw.stage_adapt(0, True) == ACCEPTED
+    rig.tick()
+    assert fw.stage_mode(0, ModeRequest.IDLE) == ACCEPTED
+    rig.tick()
+    assert fw.stage_mode(0, ModeRequest.STAND) == ACCEPTED
+    rig.tick()
+    states, on = to_run(rig)
+    assert (states[-1] == State.RUN) and not on.any()
+
+
+def test_a_box_staged_while_the_mode_is_armed_never_lets_the_gait_leave_it():
+    """Armed in STAND the mode's box is fixed as while it runs (stage_adapt_box: WRONG_STATE
+    while the mode runs or is armed), so the enable's check, the host's gait in the box,
+    still holds when RUN starts it: every gait it applies lies in the box in force."""
+    rig = rig_in(State.STAND, IDEAL_CFG)  # SGK: theta_s 1.1 rad
+    fw = rig.fw
+    set_resistance(rig, 0, PACKED_K)
+    assert fw.stage_adapt(0, True) == ACCEPTED
+    rig.tick()
+    code = fw.stage_adapt_box(0, (1.8, 1.9), (-2.0, 2.0), (0.05, 0.95))
+    to_run(rig)
+    tr = follow(rig, 3000)
+    box = fw.adapt_box(0)
+    applied = tr.raws[tr.adapt_on[:, 0] == 1, 0, :3]
+    assert len(applied) and (box[0::2] <= applied).all() and (applied <= box[1::2]).all(), (
+        f"gaits {np.unique(applied, axis=0).tolist()} outside the box {box.tolist()}"
+    )
+    assert code == ResultCode.WRONG_STATE
 
 
 def test_enable_is_refused_before_the_first_tick():
