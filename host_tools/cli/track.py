@@ -1,13 +1,15 @@
-"""``sandbot track``: one robot, one fixed gait, over a track of ground patches, measured.
+"""``sandbot track``: one robot over a track of ground patches, a fixed gait or the
+firmware's adaptive gait mode from it, measured.
 
 Examples::
 
     sandbot track --track "phi=0.58:0.5,phi=0.63:0.5" --preset sgk --seconds 60 --json
+    sandbot track --track "phi=0.58:0.5,phi=0.63:0.5" --preset hgk --adaptive --seconds 60
     sandbot track --track "phi=0.605:1000" --theta-s 1.1 --theta-0 -0.5 --dc 0.45 --seconds 8
 
-Exit codes: 0 ok; 1 the run failed (the board faulted or stopped answering); 2 usage error
-or a value outside its range (the message names the range or the track's grammar), and
-``--adaptive``, which needs the firmware's adaptive gait mode (issue 23, not built yet).
+Exit codes: 0 ok; 1 the run failed (the board faulted, refused the mode or stopped
+answering); 2 usage error or a value outside its range (the message names the range or the
+track's grammar).
 """
 
 from __future__ import annotations
@@ -59,7 +61,8 @@ def _gait(
 @click.option("--omega", type=OMEGA, default=None,
               help=f"Leg frequency, allowed {OMEGA.describe()} (default 8).")  # fmt: skip
 @click.option("--adaptive", is_flag=True,
-              help="Start from the gait in the firmware's adaptive mode (not built yet: exit 2).")  # fmt: skip
+              help="Start from the gait in the firmware's adaptive gait mode (ADAPT_CMD with "
+                   "RUN: the box of every gait, the largest steps per cycle it carries).")  # fmt: skip
 @click.option("--seconds", type=SECONDS, required=True,
               help=f"Emulated seconds of RUN measured, allowed {SECONDS.describe()}.")  # fmt: skip
 @click.option("--log", "log_path", type=click.Path(dir_okay=False), default=None,
@@ -77,24 +80,23 @@ def cli(
     log_path: str | None,
     as_json: bool,
 ) -> None:
-    """Run one robot (firmware, CAN stack, HIL rig) over --track with a fixed gait and print
-    the distance and speed the bench measured.
+    """Run one robot (firmware, CAN stack, HIL rig) over --track with a fixed gait, or the
+    adaptive gait mode from it (--adaptive), and print the distance and speed the bench
+    measured.
 
-    The host sets the gait and RUN over CAN (heartbeats on), lets the board run --seconds
-    emulated seconds in RUN, then stops it (the cycle finished, IDLE). Measured: the rig's
+    The host sets the gait, STAND and RUN over CAN (heartbeats on; with --adaptive, ADAPT_CMD
+    before RUN is reached, so the mode starts on the tick RUN begins), lets the board run
+    --seconds emulated seconds in RUN, then stops it (the cycle finished, IDLE; a stop ends
+    the mode). Measured: the rig's
     body position from the tick the board entered RUN to --seconds later; speed = that
     distance / --seconds (no cycle skipped; the stand-up and the stopping cycle are not
     measured). JSON: distance_m, speed_m_s, the track, the gait the board held, patches
     crossed, time on each phi, each patch visit, the model's speed over the track, the final
-    state and leg speed, emulated and wall seconds."""
+    state and leg speed, emulated and wall seconds; with --adaptive also every gait the board
+    reported (GAIT_STATUS) and how many changes it counted."""
     if track is None:
         raise click.UsageError(f"--track is required: {TRACK_FORMAT}")
     gait = _gait(preset, theta_s, theta_0, dc, omega)
-    if adaptive:
-        raise click.UsageError(
-            "--adaptive needs the firmware's adaptive gait mode (issue 23), which is not "
-            "built yet; run without --adaptive for the fixed gait"
-        )
     try:
         check_gait(gait)
     except ValueError as exc:
@@ -103,7 +105,9 @@ def cli(
     from host_tools.studies.track_run import run_track
 
     try:
-        run = run_track(track, gait, seconds, gait_name=preset, log_path=log_path)
+        run = run_track(
+            track, gait, seconds, gait_name=preset, log_path=log_path, adaptive=adaptive
+        )
     except (SandbotError, OSError) as exc:
         click.echo(f"sandbot track: {exc}", err=True)
         sys.exit(1)
@@ -125,7 +129,21 @@ def _text(run: TrackRun) -> str:
         f"cm/s (model over the track {100 * run.model_speed_m_s:.2f} cm/s)",
         f"patches crossed {m.patches_crossed}; time on "
         + ", ".join(f"phi {phi:g} {t:.1f} s" for phi, t in m.time_by_phi_s.items()),
+        *(
+            [
+                f"adaptive mode: {run.adapt_changes} gait changes; the last "
+                + _gait_text(run.gaits_seen[-1])
+                if run.gaits_seen
+                else "adaptive mode: no change"
+            ]
+            if run.adaptive
+            else []
+        ),
         f"ended {run.final_state}, fastest leg {run.final_leg_speed_rad_s:.3f} rad/s; "
         f"{run.emulated_s:.1f} s emulated in {run.wall_s:.1f} s wall",
     ]
     return "\n".join(lines)
+
+
+def _gait_text(g: dict[str, float]) -> str:
+    return f"{{theta_s {g['theta_s']:.3f}, theta_0 {g['theta_0']:.3f}, d_c {g['d_c']:.3f}}}"

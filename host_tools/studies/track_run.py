@@ -1,12 +1,15 @@
-"""``sandbot track``: one robot, one fixed gait, over a track of ground patches, over CAN.
+"""``sandbot track``: one robot, a fixed gait or the adaptive mode from it, over a track of
+ground patches, over CAN.
 
 What runs: the demo's board (:class:`host_tools.studies.demo.LockstepBoard`: an
 :class:`~emulator.emulator.Emulator` and a :class:`~host_tools.hil.rig.TerrainRig` stepped
 in lockstep with the host's :class:`~host_tools.client.sandbot_client.SandbotClient` on one
 in-process virtual bus, paced and leashed to the host), its rig laid over the track. The
 host does what an operator does: CONFIG_COMM (the demo's long watchdog, heartbeats on all
-along), the gait, RUN (through STAND), S emulated seconds of RUN, then STOP (the cycle
-finished, IDLE): no run ends with the robot in motion.
+along), the gait, RUN (through STAND), with ``adaptive`` the adaptive gait mode (ADAPT_CMD
+while the board stands: the mode starts on the tick RUN begins), S emulated seconds of RUN,
+then STOP (the cycle finished, IDLE; the stop ends the mode): no run ends with the robot in
+motion. In the mode the host records every gait GAIT_STATUS reports.
 
 What is measured (:func:`measure_track`, the one measurement of a run over a track): the
 bench's body position (the rig's) from the tick the board entered RUN to S seconds later,
@@ -42,7 +45,7 @@ from host_tools.plant.forces import ANISOTROPIC
 from host_tools.plant.terrain import Track
 from host_tools.studies.demo import LockstepBoard, warm_up_kernels
 from host_tools.studies.demo_report import WATCHDOG_MS
-from host_tools.studies.sweep import track_model_speed
+from host_tools.studies.sweep import ADAPT_STEP, track_model_speed
 
 #: [s] longest run: emulated seconds of RUN a track run may ask for
 MAX_SECONDS = 600.0
@@ -179,6 +182,20 @@ class TrackRun:
     run_wall_s: float
     compile_s: float
     log_path: str | None
+    adaptive: bool = False
+    #: with ``adaptive``: each gait GAIT_STATUS reported in the mode, in order, the first
+    #: the gait it started from (theta_s, theta_0, d_c, table_bin, changes: the board's
+    #: count mod 256, tick: the host's last STATUS tick when it was seen). GAIT_STATUS comes
+    #: every 100 ms and the mode changes at most once a cycle (>= 314 ms), so none is missed
+    gaits_seen: tuple[dict[str, float], ...] = ()
+
+    @property
+    def adapt_changes(self) -> int:
+        """Gait changes the mode made, by the board's count in GAIT_STATUS."""
+        if not self.gaits_seen:
+            return 0
+        first, last = self.gaits_seen[0]["changes"], self.gaits_seen[-1]["changes"]
+        return (int(last) - int(first)) % 256
 
     def to_dict(self) -> dict[str, Any]:
         m = self.measurement
@@ -190,7 +207,9 @@ class TrackRun:
             "seconds": self.seconds,
             "track": self.track.to_dict(),
             "gait": {"name": self.gait_name, **gait_dict(self.gait)},
-            "adaptive": False,
+            "adaptive": self.adaptive,
+            "gait_changes": self.adapt_changes if self.adaptive else 0,
+            "gaits_seen": [dict(g) for g in self.gaits_seen],
             "model_speed_m_s": self.model_speed_m_s,
             "patches_crossed": m.patches_crossed,
             "time_by_phi_s": m.to_dict()["time_by_phi_s"],
@@ -248,10 +267,12 @@ def run_track(
     telemetry_hz: int = TELEMETRY_HZ,
     say: Callable[[str], object] | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    adaptive: bool = False,
 ) -> TrackRun:
-    """Run ``gait`` for ``seconds`` emulated seconds of RUN over ``track`` (module doc) and
-    measure it. ``log_path``: keep the candump log of every frame there (None: a temporary
-    file, removed). ValueError for a gait the firmware refuses or seconds out of range."""
+    """Run ``gait`` (``adaptive``: the adaptive mode from it) for ``seconds`` emulated
+    seconds of RUN over ``track`` (module doc) and measure it. ``log_path``: keep the
+    candump log of every frame there (None: a temporary file, removed). ValueError for a
+    gait the firmware refuses or seconds out of range."""
     seconds = check_seconds(seconds)
     check_gait(gait)
     if say is None:
@@ -267,7 +288,7 @@ def run_track(
             run_start = clock()
             try:
                 board.thread.start()
-                held, run_tick, final = _drive(board, gait, seconds, telemetry_hz)
+                held, run_tick, final, seen = _drive(board, gait, seconds, telemetry_hz, adaptive)
             finally:
                 board.halt()
                 run_wall = clock() - run_start - (compiles.seconds - compile_s)
@@ -296,6 +317,8 @@ def run_track(
         run_wall_s=run_wall,
         compile_s=compiles.seconds,
         log_path=None if log_path is None else str(log_path),
+        adaptive=adaptive,
+        gaits_seen=seen,
     )
 
 
@@ -319,11 +342,12 @@ def _measure(board: _TrackBoard, run_tick: int, seconds: float, track: Track) ->
 
 
 def _drive(
-    board: _TrackBoard, gait: Gait, seconds: float, telemetry_hz: int
-) -> tuple[Gait, int, tuple[str, float]]:
-    """The host's side: CONFIG_COMM, the gait, RUN, ``seconds`` of RUN (the rig's trace
-    taken meanwhile), STOP to IDLE. Returns the gait the board holds, the RUN tick and
-    (the final state, the fastest leg's speed after the rest)."""
+    board: _TrackBoard, gait: Gait, seconds: float, telemetry_hz: int, adaptive: bool
+) -> tuple[Gait, int, tuple[str, float], tuple[dict[str, float], ...]]:
+    """The host's side: CONFIG_COMM, the gait, RUN (and the adaptive mode), ``seconds`` of
+    RUN (the rig's trace taken meanwhile), STOP to IDLE. Returns the gait the board holds,
+    the RUN tick, (the final state, the fastest leg's speed after the rest) and the gaits
+    GAIT_STATUS showed in the mode."""
     client = board.client
     bound = 120.0 + 10.0 * seconds  # [s] wall: the board runs at most 25x real time
     client.wait_state(State.IDLE, timeout=60.0)
@@ -331,8 +355,11 @@ def _drive(
     v = client.set_gait(gait).values
     held = Gait(v["theta_s"], v["theta_0"], v["d_c"], v["omega"])
     client.telemetry.drain()
+    seen: list[dict[str, float]] = []
     try:
         client.start()
+        if adaptive:  # the board stands (RUN pending) or has just begun RUN
+            client.set_adaptive(True, max_step=ADAPT_STEP)
         run_tick = _run_tick(board, held, deadline=time.monotonic() + 60.0)
         end_tick = run_tick + _window_ticks(seconds, board.tick_us)
         deadline = time.monotonic() + bound
@@ -343,12 +370,27 @@ def _drive(
             st = client.status
             if st is not None and st.state not in (State.RUN, State.STAND):
                 raise DemoError(f"the board left RUN: {st.state.name} (faults {st.faults})")
+            if adaptive:
+                _note_gait(client.gait_status, client.last_tick, seen)
             if time.monotonic() > deadline:
                 raise DemoError(f"the board did not run {seconds:g} s within {bound:.0f} s")
             time.sleep(0.01)
     finally:
         rest = client.rest()  # STOP: the cycle finished, IDLE (or a latched FAULT, PWM 0)
-    return held, run_tick, (rest.state.name, _leg_speed_after(board, rest.tick))
+    return held, run_tick, (rest.state.name, _leg_speed_after(board, rest.tick)), tuple(seen)
+
+
+def _note_gait(status: Any, tick: int | None, seen: list[dict[str, float]]) -> None:
+    """Append GAIT_STATUS's gait to ``seen`` if the mode runs and the board's change count
+    moved since the last one noted."""
+    if status is None or not status.adaptive or status.changes is None:
+        return
+    if seen and seen[-1]["changes"] == status.changes:
+        return
+    seen.append({
+        "theta_s": status.theta_s, "theta_0": status.theta_0, "d_c": status.d_c,
+        "table_bin": status.table_bin, "changes": status.changes, "tick": tick or 0,
+    })  # fmt: skip
 
 
 def _run_tick(board: _TrackBoard, held: Gait, deadline: float) -> int:
