@@ -4,9 +4,10 @@ Pages, multiplexed on ``InfoPage`` (the DBC's table): DEVICE_INFO (firmware and 
 version, tick rate), SEQUENCES (the last accepted counter of each sequenced command type,
 whether one was accepted since boot, whether a gait is held), CONFIG_PD, CONFIG_LIMITS and
 CONFIG_COMM (the configuration the board holds, in the CONFIG_* commands' scales; a value
-configured locally beyond a field's span reads as the span's end) and SESSION (the session
-nonce of this boot and the frames seen with the board's own identifiers). They are built in the
-RX path, when a query is handled, never in the control tick.
+configured locally beyond a field's span reads as the span's end), SESSION (the session
+nonce of this boot and the frames seen with the board's own identifiers) and ADAPT (the
+ADAPT_CMD counter: SEQUENCES has no room for a sixth). They are built in the RX path, when a
+query is handled, never in the control tick.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from firmware.config import FirmwareConfig
 from firmware.dbc import dbc_version
 
 PAGE_DEVICE_INFO, PAGE_SEQUENCES, PAGE_CONFIG_PD, PAGE_CONFIG_LIMITS, PAGE_CONFIG_COMM = range(5)
-PAGE_SESSION = 5
+PAGE_SESSION, PAGE_ADAPT = 5, 6
 #: BOARD_QUERY flag signal -> the page it asks for
 QUERY_FLAGS: tuple[tuple[str, int], ...] = (
     ("QueryDeviceInfo", PAGE_DEVICE_INFO),
@@ -29,16 +30,22 @@ QUERY_FLAGS: tuple[tuple[str, int], ...] = (
     ("QueryConfigLimits", PAGE_CONFIG_LIMITS),
     ("QueryConfigComm", PAGE_CONFIG_COMM),
     ("QuerySession", PAGE_SESSION),
+    ("QueryAdapt", PAGE_ADAPT),
 )
 QUERY_MASK = sum(1 << P.BOARD_QUERY.signal(n).start for n, _ in QUERY_FLAGS)
-#: SEQUENCES page signal suffix of each sequenced command
-SEQ_SUFFIX = {
-    P.MODE_CMD.msg_type: "Mode",
-    P.GAIT_CMD.msg_type: "Gait",
-    P.CONFIG_PD.msg_type: "Pd",
-    P.CONFIG_LIMITS.msg_type: "Limits",
-    P.CONFIG_COMM.msg_type: "Comm",
+#: page -> (sequenced command, signal suffix: Seq<suffix>, SeqValid<suffix>) on that page
+SEQ_PAGES: dict[int, tuple[tuple[int, str], ...]] = {
+    PAGE_SEQUENCES: (
+        (P.MODE_CMD.msg_type, "Mode"),
+        (P.GAIT_CMD.msg_type, "Gait"),
+        (P.CONFIG_PD.msg_type, "Pd"),
+        (P.CONFIG_LIMITS.msg_type, "Limits"),
+        (P.CONFIG_COMM.msg_type, "Comm"),
+    ),
+    PAGE_ADAPT: ((P.ADAPT_CMD.msg_type, "Adapt"),),
 }
+#: the signal suffix of each sequenced command (on whichever page it is)
+SEQ_SUFFIX = {t: suffix for pairs in SEQ_PAGES.values() for t, suffix in pairs}
 assert set(SEQ_SUFFIX) == set(P.SEQUENCED_TYPES)
 #: CONFIG page -> (BOARD_INFO signal, FirmwareConfig field) in page order
 CONFIG_PAGES: dict[int, tuple[tuple[str, str], ...]] = {
@@ -99,9 +106,9 @@ def page_frame(
             "DbcVersion": DBC_VERSION,
             "BoardTickRate": config.consts.tick_hz,
         }
-    elif page == PAGE_SEQUENCES:
-        raws = {"BoardHasGait": int(has_gait), "BoardState": state}
-        for msg_type, suffix in SEQ_SUFFIX.items():
+    elif page in SEQ_PAGES:
+        raws = {"BoardHasGait": int(has_gait), "BoardState": state} if page == PAGE_SEQUENCES else {}
+        for msg_type, suffix in SEQ_PAGES[page]:
             last = last_seq.get(msg_type)
             raws[f"Seq{suffix}"] = 0 if last is None else last
             raws[f"SeqValid{suffix}"] = int(last is not None)
