@@ -107,7 +107,9 @@ def page_frame(
             "BoardTickRate": config.consts.tick_hz,
         }
     elif page in SEQ_PAGES:
-        raws = {"BoardHasGait": int(has_gait), "BoardState": state} if page == PAGE_SEQUENCES else {}
+        raws = (
+            {"BoardHasGait": int(has_gait), "BoardState": state} if page == PAGE_SEQUENCES else {}
+        )
         for msg_type, suffix in SEQ_PAGES[page]:
             last = last_seq.get(msg_type)
             raws[f"Seq{suffix}"] = 0 if last is None else last

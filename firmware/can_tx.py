@@ -5,7 +5,9 @@ Per robot (the emulated board's CAN stack and controller), after every control t
 
 ``can_after_tick``: queue STATUS, STATUS_COUNTERS and GAIT_STATUS every 100 ms of firmware
 ticks, CLOCK_TELEM and MOTOR_TELEM at the configured telemetry rate (each motor staggered
-by a sixth of the period).
+by a sixth of the period), LOAD_TELEM's two leg pages at the same rate (a quarter and three
+quarters into the period) and its stroke page once for every leg whose stroke count
+changed since the last one it published (``stroke_seen``).
 
 Whenever a mailbox of the controller is empty, ``tx_refill`` (the TX-complete handler) loads
 the queued frame with the lowest identifier into it (FIFO within an identifier); the wire's
@@ -36,13 +38,25 @@ from firmware.memory import Field, Records, allocate
 KIND_OTHER, KIND_STATUS, KIND_TELEMETRY = 0, 1, 2
 US_PER_S = 1_000_000
 
-# message rows of the layout table
-M_STATUS, M_COUNTERS, M_GAIT, M_CLOCK, M_MOTOR = range(5)
-_MESSAGES = (P.STATUS, P.STATUS_COUNTERS, P.GAIT_STATUS, P.CLOCK_TELEM, P.MOTOR_TELEM)
+# message rows of the layout table: (message, the multiplexer value whose layout the row holds)
+M_STATUS, M_COUNTERS, M_GAIT, M_CLOCK, M_MOTOR, M_LOAD, M_STROKE = range(7)
+_ROWS = (
+    (P.STATUS, 0),
+    (P.STATUS_COUNTERS, 0),
+    (P.GAIT_STATUS, 0),
+    (P.CLOCK_TELEM, 0),
+    (P.MOTOR_TELEM, 0),  # every MotorIndex has this layout
+    (P.LOAD_TELEM, 0),  # LoadPage 0 and 1 (legs 0-2, 3-5) have this layout
+    (P.LOAD_TELEM, 2),  # LoadPage 2: a stroke's result
+)
 #: signals of the widest message the kernels pack (STATUS)
-MAX_SIGNALS = max(len(m.variant(0)) for m in _MESSAGES)
+MAX_SIGNALS = max(len(m.variant(mux)) for m, mux in _ROWS)
 # integer maps (firmware fixed point -> signal raw) in this order
-X_PWM, X_VEL, X_ANGLE, X_ERR, X_PHASE = range(5)
+X_PWM, X_VEL, X_ANGLE, X_ERR, X_PHASE, X_TORQUE, X_RESIST, X_SCORE = range(8)
+#: LOAD_TELEM's leg pages, and the legs each carries
+LOAD_PAGES = 2
+LEGS_PER_PAGE = N_LEGS // LOAD_PAGES
+LOAD_STROKE_PAGE = 2
 
 
 #: The DBC's layouts of the frames the kernels build: one record per message, in M_* order
@@ -73,14 +87,15 @@ def make_layout(maps: tuple[P.IntMap, ...]) -> tuple[np.recarray, np.recarray]:
     ``maps`` (in X_* order) as a table."""
     lay = allocate(
         TX_LAYOUT_FIELDS,
-        len(_MESSAGES),
-        msg_type=[m.msg_type for m in _MESSAGES],
-        dlc=[m.dlc for m in _MESSAGES],
+        len(_ROWS),
+        msg_type=[m.msg_type for m, _ in _ROWS],
+        dlc=[m.dlc for m, _ in _ROWS],
     )
-    for i, m in enumerate(_MESSAGES):
-        # a multiplexed message (MOTOR_TELEM on its motor index) has one layout for every
-        # value of its multiplexer: the table holds variant 0's, the kernel sets the index
-        for j, sig in enumerate(m.variant(0)):
+    for i, (m, mux) in enumerate(_ROWS):
+        # a multiplexed message (MOTOR_TELEM on its motor index) has one layout for the
+        # values of its multiplexer that share it: the row holds that variant's, the kernel
+        # sets the multiplexer
+        for j, sig in enumerate(m.variant(mux)):
             lay.start[i, j], lay.length[i, j] = sig.start, sig.length
     table = allocate(
         INT_MAP_FIELDS,
@@ -114,9 +129,12 @@ def tx_state_fields(depth: int) -> tuple[Field, ...]:
         ("node_id", np.int64, ()),  # the robot's node id (identifier's low bits)
         ("clock_acc", np.int64, ()),  # CLOCK_TELEM rate accumulator [ticks x Hz]
         ("motor_acc", np.int64, (N_LEGS,)),  # MOTOR_TELEM rate accumulators, one per motor
+        ("load_acc", np.int64, (LOAD_PAGES,)),  # LOAD_TELEM leg pages' rate accumulators
+        ("stroke_seen", np.int64, (N_LEGS,)),  # each leg's stroke_count last published
         ("config_seen", np.int64, ()),  # the firmware's config_gen last scheduled for
         # GAIT_STATUS
         ("gait_key", np.int64, ()),  # the active sequence gait_raws belong to
+        ("gait_gen_key", np.int64, ()),  # and the firmware's gait_gen they belong to
         ("gait_raws", np.int64, (4,)),  # GAIT_CMD raws of that gait
         # counters the RX side keeps (STATUS_COUNTERS, BOARD_INFO)
         ("rx_frames", np.int64, ()),  # frames taken from the RX FIFOs
@@ -144,6 +162,7 @@ def new_tx_state(node_ids: list[int], depth: int, reserve: int = 3) -> np.recarr
         node_id=node_ids,
         config_seen=-1,
         gait_key=-2,
+        gait_gen_key=-1,
     )
 
 
@@ -278,10 +297,12 @@ def _push_message(
 @kernel
 def schedule_telemetry(q: TxState, k: FirmwareConsts, r: int) -> None:
     """Restart robot ``r``'s telemetry schedule for its configuration (motor i first fires
-    i/6 of a period after the clock frame)."""
+    i/6 of a period after the clock frame, LOAD_TELEM's page p (2p + 1)/4 of a period after)."""
     hz = k.tick_hz[r]
     for i in range(N_LEGS):
         q.motor_acc[r, i] = hz - 1 - (i * hz) // N_LEGS
+    for p in range(LOAD_PAGES):
+        q.load_acc[r, p] = hz - 1 - ((2 * p + 1) * hz) // (2 * LOAD_PAGES)
     q.clock_acc[r] = hz - 1
 
 
@@ -317,14 +338,7 @@ def can_after_tick(
         raws[0], raws[1] = q.rx_frames[r] & 0xFFFF, q.cmd_rejected[r] & 0xFFFF
         raws[2], raws[3] = q.rx_overflows[r] & 0xFFFF, q.dropped[r] & 0xFFFF
         _push_message(q, lay, r, M_COUNTERS, raws, data, KIND_STATUS)
-        if q.gait_key[r] != f.active_seq[r]:  # the raws of the gait now active
-            q.gait_key[r] = f.active_seq[r]
-            for j in range(4):
-                q.gait_raws[r, j] = f.gait_raws[r, j] if f.active_seq[r] >= 0 else 0
-        for j in range(4):
-            raws[j] = q.gait_raws[r, j]
-        raws[4] = seq
-        _push_message(q, lay, r, M_GAIT, raws, data, KIND_STATUS)
+        _gait_status(q, lay, f, r, seq, raws, data)
     rate = k.telemetry_hz[r]
     if rate <= 0:
         return
@@ -346,3 +360,71 @@ def can_after_tick(
             raws[4] = int_map(maps, X_ANGLE, f.theta_q24[r, i])
             raws[5] = int_map(maps, X_ERR, f.error_q24[r, i])
             _push_message(q, lay, r, M_MOTOR, raws, data, KIND_TELEMETRY)
+    _load_telemetry(q, lay, maps, f, r, rate, hz, tick_lo, raws, data)
+
+
+@inlined
+def _gait_status(
+    q: TxState,
+    lay: TxLayout,
+    f: FirmwareState,
+    r: int,
+    seq: int,
+    raws: np.ndarray,
+    data: np.ndarray,
+) -> None:
+    """GAIT_STATUS: the gait in use (its raws refreshed whenever the firmware's gait_gen or
+    active sequence changes: a host gait or the adaptive mode's own change, same sequence),
+    the mode's flag, table entry and the change count; all zero before a gait is accepted."""
+    held = f.active_seq[r] >= 0
+    if q.gait_key[r] != f.active_seq[r] or q.gait_gen_key[r] != f.gait_gen[r]:
+        q.gait_key[r] = f.active_seq[r]
+        q.gait_gen_key[r] = f.gait_gen[r]
+        for j in range(4):
+            q.gait_raws[r, j] = f.gait_raws[r, j] if held else 0
+    for j in range(4):
+        raws[j] = q.gait_raws[r, j]
+    raws[4] = 1 if held and f.adapt_on[r] != 0 else 0  # GaitAdaptive
+    raws[5] = (f.adapt_bin[r] & 7) if held else 0  # GaitTableBin
+    raws[6] = seq  # ActiveGaitSeq
+    raws[7] = (f.gait_gen[r] & 0xFF) if held else 0  # GaitChanges
+    _push_message(q, lay, r, M_GAIT, raws, data, KIND_STATUS)
+
+
+@inlined
+def _load_telemetry(
+    q: TxState,
+    lay: TxLayout,
+    maps: IntMaps,
+    f: FirmwareState,
+    r: int,
+    rate: int,
+    hz: int,
+    tick_lo: int,
+    raws: np.ndarray,
+    data: np.ndarray,
+) -> None:
+    """LOAD_TELEM: the leg pages due at the telemetry rate, then one stroke page per leg
+    whose stroke count changed since the last one published."""
+    for p in range(LOAD_PAGES):
+        q.load_acc[r, p] += rate
+        if q.load_acc[r, p] >= hz:
+            q.load_acc[r, p] -= hz
+            raws[0], raws[1] = p, tick_lo
+            for j in range(LEGS_PER_PAGE):
+                leg = p * LEGS_PER_PAGE + j
+                raws[2 + 2 * j] = int_map(maps, X_TORQUE, f.load_q24[r, leg])
+                raws[3 + 2 * j] = f.load_phase[r, leg] & 3
+            _push_message(q, lay, r, M_LOAD, raws, data, KIND_TELEMETRY)
+    for leg in range(N_LEGS):
+        count = f.stroke_count[r, leg]
+        if count == q.stroke_seen[r, leg]:
+            continue
+        q.stroke_seen[r, leg] = count
+        raws[0], raws[1], raws[2] = LOAD_STROKE_PAGE, leg, f.stroke_class[r, leg] & 3
+        raws[3] = int_map(maps, X_RESIST, f.stroke_k_q16[r, leg])
+        raws[4] = int_map(maps, X_SCORE, f.stroke_score_q24[r, leg])
+        raws[5] = f.stroke_tick[r, leg] & 0xFFFF
+        raws[6] = count & 0xFF
+        raws[7] = f.adapt_bin[r] & 7
+        _push_message(q, lay, r, M_STROKE, raws, data, KIND_TELEMETRY)

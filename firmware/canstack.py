@@ -49,6 +49,7 @@ from firmware import board_info as INFO
 from firmware import can_tx as cantx
 from firmware import codec as P
 from firmware import fixedpoint as FX
+from firmware.adapt import ADAPT_ENABLE
 from firmware.board.can_controller import CanController, Frame
 from firmware.config import ConfigError, Gait
 from firmware.memory import Records
@@ -71,6 +72,8 @@ ANGLE_LSB_RAD = _TWO_PI / FX.ANGLE.scale  # ANGLE: turns Q24
 SPEED_LSB_RAD_S = _TWO_PI / FX.SPEED.scale  # SPEED: turns/s Q16
 DUTY_LSB = Fraction(1, FX.DUTY.scale)  # DUTY: Q15
 PHASE_LSB_CYCLE = Fraction(1, FX.PHASE_ONE)  # PHASE: 2^32 per cycle
+TORQUE_LSB_NM = Fraction(1, FX.TORQUE.scale)  # TORQUE: N m Q24
+RESISTANCE_LSB = Fraction(1, 1 << 16)  # the stroke's resistance: N/m Q16
 
 # Codegen-time checks: the firmware hands gaits to the core in these protocol units.
 P.exact_lsb(P.GAIT_CMD.signal("ThetaS"), Fraction(1, 1000))
@@ -84,6 +87,11 @@ _MAP_VEL = P.int_map(_MT.signal("LegVelocity0"), SPEED_LSB_RAD_S)
 _MAP_ANGLE = P.int_map(_MT.signal("LegAngle0"), ANGLE_LSB_RAD, wrap=True)
 _MAP_ERR = P.int_map(_MT.signal("TrackingError0"), ANGLE_LSB_RAD)
 _MAP_PHASE = P.int_map(P.CLOCK_TELEM.signal("ClockPhase"), PHASE_LSB_CYCLE, wrap=True, floor=True)
+_LT = P.LOAD_TELEM
+# mN m = shift_round(load_q24 * 1000, 24), saturated: exact (the ratio 1000 / 2^24 is kept)
+_MAP_TORQUE = P.int_map(_LT.signal("LoadTorque0"), TORQUE_LSB_NM)
+_MAP_RESIST = P.int_map(_LT.signal("Resistance"), RESISTANCE_LSB)
+_MAP_SCORE = P.int_map(_LT.signal("SolidScore"), TORQUE_LSB_NM)
 # codegen-time checks of the kernels' signal order (firmware.can_tx.can_after_tick)
 _MOTOR = ("MotorIndex", "Pwm", "LegVelocity", "TickLo", "LegAngle", "TrackingError")
 for _i in range(6):
@@ -92,13 +100,31 @@ for _i in range(6):
     assert [(s.start, s.length) for s in _MT.variant(_i)] == [
         (s.start, s.length) for s in _MT.variant(0)
     ]
+for _p in range(cantx.LOAD_PAGES):  # LOAD_TELEM's leg pages: legs 0-2, then 3-5
+    _legs = range(_p * cantx.LEGS_PER_PAGE, (_p + 1) * cantx.LEGS_PER_PAGE)
+    _pairs = (f"Load{n}{k}" for k in _legs for n in ("Torque", "Phase"))
+    _want = ("LoadPage", f"LoadTickLo{_p}", *_pairs)
+    assert tuple(s.name for s in _LT.variant(_p)) == _want, _want
+    assert [(s.start, s.length) for s in _LT.variant(_p)] == [
+        (s.start, s.length) for s in _LT.variant(0)
+    ]
+assert tuple(s.name for s in _LT.variant(cantx.LOAD_STROKE_PAGE)) == (
+    "LoadPage", "StrokeLeg", "GroundClass", "Resistance", "SolidScore", "StrokeTickLo",
+    "StrokeCount", "TableBin",
+)  # fmt: skip
+assert tuple(s.name for s in P.GAIT_STATUS.signals) == (
+    "ActiveThetaS", "ActiveTheta0", "ActiveDutyCycle", "ActiveOmega", "GaitAdaptive",
+    "GaitTableBin", "ActiveGaitSeq", "GaitChanges",
+)  # fmt: skip
 assert tuple(s.name for s in P.STATUS.signals) == (
     "State", "TickPeriodUs", "FaultStall", "FaultEncoderJump", "FaultEstop", "FaultWatchdog",
     "RunPending", "IdConflict", "StatusGaitSeq", "Tick",
 )  # fmt: skip
 #: the layout table and the integer maps the TX kernels pack with (rows in cantx.M_* and
 #: cantx.X_* order)
-TX_LAYOUT, TX_MAPS = cantx.make_layout((_MAP_PWM, _MAP_VEL, _MAP_ANGLE, _MAP_ERR, _MAP_PHASE))
+TX_LAYOUT, TX_MAPS = cantx.make_layout(
+    (_MAP_PWM, _MAP_VEL, _MAP_ANGLE, _MAP_ERR, _MAP_PHASE, _MAP_TORQUE, _MAP_RESIST, _MAP_SCORE)
+)
 
 # Which result a DBC range violation gives, per signal (all others: the message default).
 _RANGE_CODE: dict[str, ResultCode] = {
@@ -106,7 +132,34 @@ _RANGE_CODE: dict[str, ResultCode] = {
     "Theta0": ResultCode.THETA_0_OUT_OF_RANGE,
     "DutyCycle": ResultCode.DUTY_OUT_OF_RANGE,
     "Omega": ResultCode.OMEGA_OUT_OF_RANGE,
+    "AdaptThetaSLo": ResultCode.THETA_S_OUT_OF_RANGE,
+    "AdaptThetaSHi": ResultCode.THETA_S_OUT_OF_RANGE,
+    "AdaptStepThetaS": ResultCode.THETA_S_OUT_OF_RANGE,
+    "AdaptTheta0Lo": ResultCode.THETA_0_OUT_OF_RANGE,
+    "AdaptTheta0Hi": ResultCode.THETA_0_OUT_OF_RANGE,
+    "AdaptStepTheta0": ResultCode.THETA_0_OUT_OF_RANGE,
+    "AdaptDutyLo": ResultCode.DUTY_OUT_OF_RANGE,
+    "AdaptDutyHi": ResultCode.DUTY_OUT_OF_RANGE,
+    "AdaptStepDuty": ResultCode.DUTY_OUT_OF_RANGE,
 }
+_AD = P.ADAPT_CMD
+ADAPT_BOX_PAGE, ADAPT_DUTY_PAGE = 0, 1  # AdaptPage: THETA_BOX, DUTY_STEPS
+#: the box's bounds as (lo, hi) signal pairs, in the order of firmware.adapt.FULL_BOX_RAWS
+_BOX_SIGNALS = (
+    ("AdaptThetaSLo", "AdaptThetaSHi"),
+    ("AdaptTheta0Lo", "AdaptTheta0Hi"),
+    ("AdaptDutyLo", "AdaptDutyHi"),
+)
+_STEP_SIGNALS = ("AdaptStepThetaS", "AdaptStepTheta0", "AdaptStepDuty")
+# codegen-time checks: the box is in GAIT_CMD units, and the staging API takes SI values
+for _pair in _BOX_SIGNALS:
+    for _name in _pair:
+        P.exact_lsb(_AD.signal(_name), Fraction(1, 1000))
+#: [GAIT_CMD units] per raw LSB of a step signal (0.005 rad or 0.005 = 5 mrad or 5/1000)
+_STEP_UNITS = 5
+for _name in _STEP_SIGNALS:
+    P.exact_lsb(_AD.signal(_name), Fraction(_STEP_UNITS, 1000))
+_GAIT_UNIT = Fraction(1, 1000)  # rad per mrad, d_c per 1/1000
 _CONFIG_TYPES = {P.CONFIG_PD.msg_type, P.CONFIG_LIMITS.msg_type, P.CONFIG_COMM.msg_type}
 #: CONFIG_* signal -> FirmwareConfig field, converted from raw at acceptance (not in the tick)
 CONFIG_FIELDS: dict[str, tuple[str, type]] = {
@@ -405,6 +458,8 @@ class CanStack:
             return _Outcome(refused)
         if not seq_is_fresh(rc.last_seq[layout.msg_type], seq):
             return _Outcome(ResultCode.BAD_SEQUENCE)
+        if layout is _AD:
+            return self._stage_adapt(r, data)
         raws = P.unpack(layout, data)
         bad = P.out_of_range(layout, raws)
         fw = self.firmware
@@ -449,6 +504,51 @@ class CanStack:
         except ValueError:
             return _Outcome(ResultCode.VALUE_OUT_OF_RANGE)
         return _Outcome(ResultCode(self.firmware.stage_gait(r, gait, seq)))
+
+    def _stage_adapt(self, r: int, data: bytes) -> _Outcome:
+        """ADAPT_CMD after its DLC, session and sequence checks: the page's value ranges (the
+        multiplexer, every signal of the page, lo <= hi), the gait in the box, the state; then
+        the staging API. Page 0 stages the theta bounds (with the d_c bounds in force), page 1
+        enters the mode with its d_c bounds (the theta bounds in force) and steps, or leaves
+        it. Box and enable are staged together or not at all."""
+        v = P.unpack_named(_AD, data)  # the page's signals
+        page = v["AdaptPage"]
+        for sig in _AD.variant(page):  # the multiplexer first, then the page's signals
+            if not sig.raw_min <= v[sig.name] <= sig.raw_max:
+                return _Outcome(_RANGE_CODE.get(sig.name, ResultCode.VALUE_OUT_OF_RANGE), sig.name)
+        fw = self.firmware
+        if page == ADAPT_DUTY_PAGE and not v["AdaptEnable"]:
+            return _Outcome(ResultCode(fw.stage_adapt(r, False)))
+        box = [int(x) for x in fw.adapt_box(r)]  # the bounds in force, GAIT_CMD units
+        pairs = _BOX_SIGNALS[:2] if page == ADAPT_BOX_PAGE else _BOX_SIGNALS[2:]
+        first = 0 if page == ADAPT_BOX_PAGE else 2  # the first variable the page sets
+        for i, (lo, hi) in enumerate(pairs, start=first):
+            if v[lo] > v[hi]:
+                return _Outcome(_RANGE_CODE[lo], lo)
+            box[2 * i], box[2 * i + 1] = v[lo], v[hi]
+        if page == ADAPT_DUTY_PAGE:  # the enable's own checks, before anything is staged
+            gait = fw.gait_raws[r]
+            for i in range(3):
+                if not box[2 * i] <= gait[i] <= box[2 * i + 1]:
+                    signal = _BOX_SIGNALS[i][0] if i >= first else None  # on this page?
+                    return _Outcome(ResultCode.VALUE_OUT_OF_RANGE, signal)
+            staged = fw.staged
+            if (
+                int(fw.state[r]) != State.RUN
+                or staged.gait[r]
+                or fw.adapt_on[r]
+                or staged.adapt_req[r] == ADAPT_ENABLE
+            ):
+                return _Outcome(ResultCode.WRONG_STATE)
+        si = [float(raw * _GAIT_UNIT) for raw in box]
+        before = fw.staged[r].copy()  # the lane's parked commands, restored on a refusal
+        code = ResultCode(fw.stage_adapt_box(r, (si[0], si[1]), (si[2], si[3]), (si[4], si[5])))
+        if code == ResultCode.ACCEPTED and page == ADAPT_DUTY_PAGE:
+            steps = tuple(float(v[n] * _STEP_UNITS * _GAIT_UNIT) for n in _STEP_SIGNALS)
+            code = ResultCode(fw.stage_adapt(r, True, steps))
+            if code != ResultCode.ACCEPTED:  # not expected after the checks above
+                fw.staged[r] = before
+        return _Outcome(code)
 
     def _stage_config(self, r: int, layout: P.MessageLayout, raws: tuple[int, ...]) -> _Outcome:
         changes: dict[str, Any] = {}

@@ -240,8 +240,7 @@ CLOCK_TELEM = LAYOUTS["CLOCK_TELEM"]
 MOTOR_TELEM = LAYOUTS["MOTOR_TELEM"]
 BOARD_QUERY = LAYOUTS["BOARD_QUERY"]
 BOARD_INFO = LAYOUTS["BOARD_INFO"]
-ADAPT_CMD = LAYOUTS["ADAPT_CMD"]
-LOAD_TELEM = LAYOUTS["LOAD_TELEM"]
+ADAPT_CMD, LOAD_TELEM = LAYOUTS["ADAPT_CMD"], LAYOUTS["LOAD_TELEM"]  # sandbot-4
 
 #: node-addressed messages by msg_type (ESTOP_ALL shares type 0 with ESTOP)
 BY_TYPE: dict[int, MessageLayout] = {m.msg_type: m for m in LAYOUTS.values() if m is not ESTOP_ALL}

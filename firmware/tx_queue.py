@@ -18,7 +18,7 @@ from firmware.memory import kernel_view
 
 ACK_TYPE = P.CMD_ACK.msg_type
 STATUS_TYPES = frozenset({P.STATUS.msg_type, P.STATUS_COUNTERS.msg_type, P.GAIT_STATUS.msg_type})
-TELEMETRY_TYPES = frozenset({P.CLOCK_TELEM.msg_type, P.MOTOR_TELEM.msg_type})
+TELEMETRY_TYPES = frozenset({P.CLOCK_TELEM.msg_type, P.MOTOR_TELEM.msg_type, P.LOAD_TELEM.msg_type})
 
 
 def frame_kind(can_id: int) -> int:

@@ -227,10 +227,14 @@ def test_state_rules_and_value_range(rig: Rig) -> None:
 
 
 def test_unknown_command_and_board_frames(rig: Rig) -> None:
-    a = rig.raw(P.make_id(15, 1), bytes([0, 0, 0, 0, 0, 0, 33, 0]))
-    assert [(x.msg_type, x.seq, x.result) for x in a] == [(15, 33, RC.UNKNOWN_COMMAND)]
-    for board_type in (9, P.BOARD_INFO.msg_type):  # board-to-host frames are not commands
+    for unknown in (17, 127):  # the unassigned types (15 is ADAPT_CMD, 16 LOAD_TELEM)
+        a = rig.raw(P.make_id(unknown, 1), bytes([0, 0, 0, 0, 0, 0, 33, 0]))
+        assert [(x.msg_type, x.seq, x.result) for x in a] == [(unknown, 33, RC.UNKNOWN_COMMAND)]
+    conflicts = rig.emu.stack.counters(0)["IdConflicts"]
+    board_types = (9, P.BOARD_INFO.msg_type, P.LOAD_TELEM.msg_type)
+    for board_type in board_types:  # board-to-host frames are not commands
         assert rig.raw(P.make_id(board_type, 1), bytes(8)) == []
+    assert rig.emu.stack.counters(0)["IdConflicts"] == conflicts + len(board_types)
 
 
 def _info(rig: Rig, *pages: str) -> list[hp.Record]:
@@ -246,7 +250,7 @@ def test_board_query_answers_device_info_sequences_and_config(rig: Rig) -> None:
 
     dev, seqs = _info(rig, "DEVICE_INFO", "SEQUENCES")
     assert isinstance(dev, hp.DeviceInfo) and dev.firmware_version == firmware.FIRMWARE_VERSION
-    assert (dev.dbc_version, dev.tick_hz) == (3, 1000)
+    assert (dev.dbc_version, dev.tick_hz) == (4, 1000)
     assert isinstance(seqs, hp.Sequences) and not seqs.has_gait
     assert set(seqs.last.values()) == {None}  # nothing accepted since boot
     assert rig.one(hp.build_gait(1.1, -0.5, 0.45, 8.0, seq=42)).accepted

@@ -37,6 +37,7 @@ def test_cyclic_messages_carry_cycle_time_and_send_type() -> None:
         "GAIT_STATUS": 100,
         "CLOCK_TELEM": 10,
         "MOTOR_TELEM": 10,
+        "LOAD_TELEM": 10,  # the leg pages; the stroke page is an event on top
         "BENCH_BODY": 100,  # the test-bench rig's messages, not the board's
         "BENCH_GROUND": 100,
     }
@@ -72,9 +73,14 @@ def test_id_scheme_node_bits_and_priorities() -> None:
         and max(commands) < min(acks_status)
         and max(acks_status) < min(telemetry)
     )
-    assert all(P.msg_type_of(m.frame_id) < 8 for m in HOST_TO_BOARD)
+    # ADAPT_CMD (type 15) sits below the telemetry and the information pages, above LOAD_TELEM
+    assert max(telemetry + [by_name["BOARD_INFO"]]) < by_name["ADAPT_CMD"] < by_name["LOAD_TELEM"]
+    assert all(P.msg_type_of(m.frame_id) < 8 for m in HOST_TO_BOARD if m.name != "ADAPT_CMD")
+    assert P.msg_type_of(by_name["ADAPT_CMD"]) == 15 and P.msg_type_of(by_name["LOAD_TELEM"]) == 16
     assert all(P.msg_type_of(m.frame_id) >= 8 for m in BOARD_TO_HOST)
-    assert "arbitration_id = (msg_type << 4) | node_id" in _db_comment()
+    comment = _db_comment()
+    assert "arbitration_id = (msg_type << 4) | node_id" in comment
+    assert "msg_type is 0..127 (7 bits)" in comment
 
 
 def _db_comment() -> str:
@@ -141,6 +147,50 @@ def test_dbc_gait_ranges_equal_the_firmware_validation_ranges() -> None:
     for name in ("ThetaS", "Theta0", "DutyCycle", "Omega"):
         sig = g.signal(name)
         assert sig.bits_max > sig.raw_max
+
+
+def test_adapt_cmd_ranges_are_the_firmware_gait_ranges_and_step_ranges() -> None:
+    from firmware.staging import STEP_RAW_MAX
+
+    a = P.ADAPT_CMD
+    for (lo, hi), rng in zip(
+        (("AdaptThetaSLo", "AdaptThetaSHi"), ("AdaptTheta0Lo", "AdaptTheta0Hi"),
+         ("AdaptDutyLo", "AdaptDutyHi")),
+        (fc.THETA_S_MRAD_RANGE, fc.THETA_0_MRAD_RANGE, fc.D_C_MILLI_RANGE),
+        strict=True,
+    ):  # fmt: skip
+        for name in (lo, hi):
+            sig = a.signal(name)
+            assert (sig.raw_min, sig.raw_max) == rng and sig.bits_max > sig.raw_max, name
+    for name, top in zip(("AdaptStepThetaS", "AdaptStepTheta0", "AdaptStepDuty"), STEP_RAW_MAX,
+                         strict=True):  # fmt: skip
+        sig = a.signal(name)
+        # raw 0 is refused (a step of at least one LSB); the largest step is one the API takes
+        assert sig.raw_min == 1 and sig.raw_max == sig.bits_max and 5 * sig.raw_max <= top
+    assert a.has_crc and (a.signal("AdaptSeq").start, a.signal("AdaptCrc").start) == (48, 56)
+    assert a.mux_values() == (0, 1) and a.signal("AdaptPage").raw_max == 1
+
+
+def test_load_telem_tables_are_the_firmware_constants() -> None:
+    from firmware import ground
+
+    msg = DB.get_message_by_name("LOAD_TELEM")
+    classes = {int(k): str(v) for k, v in msg.get_signal_by_name("GroundClass").choices.items()}
+    assert classes == {ground.NO_CONTACT: "NO_CONTACT", ground.SOLID: "SOLID",
+                       ground.FLUID: "FLUID", ground.UNKNOWN: "UNKNOWN"}  # fmt: skip
+    for k in range(6):
+        phases = {
+            int(c): str(v) for c, v in msg.get_signal_by_name(f"LoadPhase{k}").choices.items()
+        }
+        assert phases == {
+            ground.PHASE_AIR: "AIR",
+            ground.PHASE_SLOW: "SLOW",
+            ground.PHASE_FAST: "FAST",
+        }
+    for page in (0, 1, 2):  # every page fills the 64 bits it uses without overlaps
+        bits = sorted((s.start, s.length) for s in P.LOAD_TELEM.variant(page))
+        assert all(a + n <= b for (a, n), (b, _) in zip(bits, bits[1:], strict=False))
+    assert sum(s.length for s in P.LOAD_TELEM.variant(0)) == 64
 
 
 def test_status_split_is_documented() -> None:

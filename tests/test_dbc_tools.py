@@ -42,7 +42,7 @@ def test_motor_telemetry_is_multiplexed_on_the_motor_index() -> None:
 
 
 def test_versions_are_one_source() -> None:
-    assert DB.version == "sandbot-3" and dbc.dbc_version() == 3
+    assert DB.version == "sandbot-4" and dbc.dbc_version() == 4
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     assert ".".join(map(str, firmware.FIRMWARE_VERSION)) == project["version"]
 

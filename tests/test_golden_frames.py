@@ -35,9 +35,9 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
      {"TelemetryRate": 100, "WatchdogTimeout": 250, "WatchdogStop": 2000, "CommSeq": 4,
       "CommCrc": 0x28}),
     ("HOST_HEARTBEAT", 0x061, "5a", {"HeartbeatCounter": 90}),
-    ("BOARD_QUERY", 0x071, "35",
+    ("BOARD_QUERY", 0x071, "75",
      {"QueryDeviceInfo": 1, "QuerySequences": 0, "QueryConfigPd": 1, "QueryConfigLimits": 0,
-      "QueryConfigComm": 1, "QuerySession": 1}),
+      "QueryConfigComm": 1, "QuerySession": 1, "QueryAdapt": 1}),
     ("CMD_ACK", 0x081, "02093808" "5a80b80b",
      {"AckedMsgType": 2, "AckRunPending": 0, "AckedSeq": 9, "Result": 8, "AckState": 3,
       "LastAcceptedSeq": 8, "AckedCrc": 0x5A, "AckSignalStart": 0, "AckSignalValid": 0,
@@ -65,9 +65,10 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
       "StatusGaitSeq": 200, "Tick": 0x12345678}),
     ("STATUS_COUNTERS", 0x0A1, "34120300ffff0201",
      {"RxFrames": 0x1234, "CmdRejected": 3, "RxOverflows": 0xFFFF, "TxDropped": 0x0102}),
-    ("GAIT_STATUS", 0x0B1, "52130418410611",
+    # sandbot-4: 8 bytes, the adaptive mode's flag and table entry, the gait change count
+    ("GAIT_STATUS", 0x0B1, "5213041841b611a5",
      {"ActiveThetaS": 850, "ActiveTheta0": 130, "ActiveDutyCycle": 560, "ActiveOmega": 800,
-      "ActiveGaitSeq": 17}),
+      "GaitAdaptive": 1, "GaitTableBin": 5, "ActiveGaitSeq": 17, "GaitChanges": 0xA5}),
     ("CLOCK_TELEM", 0x0C1, "efbe00800c0011",
      {"ClockTickLo": 0xBEEF, "ClockPhase": 0x8000, "CycleCount": 12, "ClockGaitSeq": 17}),
     ("MOTOR_TELEM", 0x0D1, "0c0880efbe00807f",
@@ -93,6 +94,25 @@ GOLDEN: list[tuple[str, int, str, dict[str, int]]] = [
       "CfgWatchdogStop": 2000}),
     ("BOARD_INFO", 0x0E1, "05d4c3b2a1020100",
      {"InfoPage": 5, "SessionNonce": SESSION, "IdConflicts": 0x0102}),
+    ("BOARD_INFO", 0x0E1, "064d010000000000", {"InfoPage": 6, "SeqAdapt": 77, "SeqValidAdapt": 1}),
+    # the adaptive mode's box (page 0) and its d_c bounds, steps and enable (page 1)
+    ("ADAPT_CMD", 0x0F1, "6009afe0cc120592",
+     {"AdaptPage": 0, "AdaptThetaSLo": 600, "AdaptThetaSHi": 1400, "AdaptTheta0Lo": -800,
+      "AdaptTheta0Hi": 300, "AdaptSeq": 5, "AdaptCrc": 0x92}),
+    ("ADAPT_CMD", 0x0F1, "b1c42b0a851206b2",
+     {"AdaptPage": 1, "AdaptDutyLo": 300, "AdaptDutyHi": 700, "AdaptStepThetaS": 40,
+      "AdaptStepTheta0": 20, "AdaptStepDuty": 10, "AdaptEnable": 1, "AdaptSeq": 6,
+      "AdaptCrc": 0xB2}),
+    # the load pages (legs 0-2 at the torque field's ends, legs 3-5) and a stroke's result
+    ("LOAD_TELEM", 0x101, "78f70580febffe3f",
+     {"LoadPage": 0, "LoadTickLo0": 0xBEEF, "LoadTorque0": -4096, "LoadPhase0": 2,
+      "LoadTorque1": 4095, "LoadPhase1": 1, "LoadTorque2": -1, "LoadPhase2": 0}),
+    ("LOAD_TELEM", 0x101, "0900902625770100",
+     {"LoadPage": 1, "LoadTickLo1": 1, "LoadTorque3": 1234, "LoadPhase3": 1,
+      "LoadTorque4": -567, "LoadPhase4": 2, "LoadTorque5": 0, "LoadPhase5": 0}),
+    ("LOAD_TELEM", 0x101, "6aff00f8ee8b7c00",
+     {"LoadPage": 2, "StrokeLeg": 5, "GroundClass": 1, "Resistance": 255, "SolidScore": -2048,
+      "StrokeTickLo": 0xBEEF, "StrokeCount": 200, "TableBin": 7}),
     # the test-bench node's message (29-bit id: no board's acceptance filter takes it)
     ("BENCH_BODY", 0x1BE0001, "c01dfeff2003efbe",
      {"BenchPosition": -123456, "BenchSpeed": 800, "BenchTickLo": 0xBEEF}),
@@ -109,7 +129,7 @@ def test_the_table_covers_every_message_and_every_variant() -> None:
         if layout.multiplexer is not None:
             seen = {raws[layout.multiplexer] for name, _, _, raws in GOLDEN if name == m.name}
             assert seen >= set(layout.mux_values()) - {1, 2, 3, 5}  # motors share a layout
-            if m.name == "BOARD_INFO":
+            if m.name in ("BOARD_INFO", "ADAPT_CMD", "LOAD_TELEM"):
                 assert seen == set(layout.mux_values())
 
 

@@ -252,7 +252,9 @@ def test_parse_board_frames_into_records() -> None:
     # not ours: extended ids, short frames, unknown types
     assert hp.parse(can.Message(arbitration_id=0x091, data=b"\x00", is_extended_id=False)) is None
     assert hp.parse(can.Message(arbitration_id=0x091, data=bytes(8), is_extended_id=True)) is None
-    assert hp.parse(can.Message(arbitration_id=0x0F1, data=bytes(8), is_extended_id=False)) is None
+    assert hp.parse(can.Message(arbitration_id=0x111, data=bytes(8), is_extended_id=False)) is None
+    adapt = hp.parse(can.Message(arbitration_id=0x0F1, data=bytes(8), is_extended_id=False))
+    assert isinstance(adapt, hp.Command) and adapt.name == "ADAPT_CMD"  # type 15 is a command
 
 
 @pytest.mark.parametrize("request_value", [1.5, "2", None, True])
