@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 
 import cantools
+import pytest
 from click.testing import CliRunner
 
 from firmware import codec as P
+from firmware.config import OMEGA_MAX
 from host_tools.cli.busload import cli
 from host_tools.monitor.busload import DEFAULT_LIMIT, compute_busload
 
@@ -38,15 +41,37 @@ def test_total_is_the_sum_of_rates_times_stuffed_lengths() -> None:
             rate = 100 * 6
         elif m.name == "CLOCK_TELEM":
             rate = 100
+        elif m.name == "LOAD_TELEM":  # two leg pages per period, a stroke page per stroke
+            rate = 100 * 2 + 6 * OMEGA_MAX / (2 * math.pi)
         elif m.cycle_time:
             rate = 1000 / m.cycle_time
         else:
             continue
         expected += rate * _stuffed_bits(m.length)
-    assert load.bits_per_s == expected
+    assert load.bits_per_s == pytest.approx(expected, rel=1e-12)
     assert {r.name for r in load.messages} == {
         m.name for m in DB.messages if m.cycle_time and m.senders != ["BENCH"]
     }
+
+
+def test_load_telem_counts_two_pages_per_period_and_the_worst_case_strokes() -> None:
+    rows = [m for m in compute_busload(telemetry_hz=50, nodes=2).messages if m.name == "LOAD_TELEM"]
+    pages, strokes = sorted(rows, key=lambda m: m.source != "telemetry rate")
+    assert (pages.source, pages.frames_per_s, pages.bits_per_frame) == ("telemetry rate", 200, 135)
+    # 6 legs, one stroke per cycle each, at the fastest gait the firmware takes (20 rad/s)
+    assert strokes.source == "stroke events"
+    assert strokes.frames_per_s == pytest.approx(2 * 6 * 20 / (2 * math.pi))
+    slow = compute_busload(stroke_omega_rad_s=8.0).messages
+    assert [m.frames_per_s for m in slow if m.source == "stroke events"] == [
+        pytest.approx(6 * 8 / (2 * math.pi))
+    ]
+    # telemetry off: the firmware sends no LOAD_TELEM at all
+    off = [m for m in compute_busload(telemetry_hz=0).messages if m.name == "LOAD_TELEM"]
+    assert [(m.source, m.frames_per_s) for m in off] == [("telemetry rate", 0)]
+    gait = next(m for m in compute_busload().messages if m.name == "GAIT_STATUS")
+    assert (gait.dlc, gait.bits_per_frame) == (8, 135)  # sandbot-4: 8 bytes
+    with pytest.raises(ValueError, match="stroke_omega_rad_s"):
+        compute_busload(stroke_omega_rad_s=21.0)
 
 
 def test_load_scales_with_nodes_rate_and_bitrate() -> None:
