@@ -54,9 +54,12 @@ class Board:
     """The emulator's board 1 and a host on its virtual bus, in lockstep; the stack's calls of
     ``stage_adapt_box`` / ``stage_adapt`` are recorded (``calls``) and passed on."""
 
-    def __init__(self, emu: Emulator, host: can.BusABC) -> None:
-        self.emu, self.host = emu, host
-        self.fw = emu.firmware
+    def __init__(self) -> None:
+        ch = f"adapt-can-{next(_channels)}"
+        self.emu = Emulator(channel=ch, firmware_config=FirmwareConfig(watchdog_timeout_ms=0))
+        self.host = can.Bus(interface="virtual", channel=ch)
+        self.emu.step(1)  # BOOT -> IDLE
+        self.fw = self.emu.firmware
         self.calls: list[tuple[str, tuple[Any, ...], ResultCode]] = []
         for name in ("stage_adapt_box", "stage_adapt"):
             self._spy(name)
@@ -139,18 +142,16 @@ class Board:
         st = self.fw.staged
         return not st.adapt_box[0] and st.adapt_req[0] == 0
 
+    def close(self) -> None:
+        self.host.shutdown()
+        self.emu.close()
+
 
 @pytest.fixture
 def board() -> Iterator[Board]:
-    ch = f"adapt-can-{next(_channels)}"
-    emu = Emulator(channel=ch, firmware_config=FirmwareConfig(watchdog_timeout_ms=0))
-    host = can.Bus(interface="virtual", channel=ch)
-    try:
-        emu.step(1)  # BOOT -> IDLE
-        yield Board(emu, host)
-    finally:
-        host.shutdown()
-        emu.close()
+    b = Board()
+    yield b
+    b.close()
 
 
 def _refused(ack: dict[str, int], code: ResultCode, signal: str | None) -> bool:
