@@ -364,6 +364,12 @@ def can_after_tick(
 
 
 @inlined
+def _table_bin(f: FirmwareState, r: int) -> int:
+    """The adaptive mode's table entry for the 3-bit fields: 0..7 (-1, none chosen yet: 0)."""
+    return max(0, min(7, f.adapt_bin[r]))
+
+
+@inlined
 def _gait_status(
     q: TxState,
     lay: TxLayout,
@@ -385,7 +391,7 @@ def _gait_status(
     for j in range(4):
         raws[j] = q.gait_raws[r, j]
     raws[4] = 1 if held and f.adapt_on[r] != 0 else 0  # GaitAdaptive
-    raws[5] = (f.adapt_bin[r] & 7) if held else 0  # GaitTableBin
+    raws[5] = _table_bin(f, r) if held else 0  # GaitTableBin
     raws[6] = seq  # ActiveGaitSeq
     raws[7] = (f.gait_gen[r] & 0xFF) if held else 0  # GaitChanges
     _push_message(q, lay, r, M_GAIT, raws, data, KIND_STATUS)
@@ -426,5 +432,5 @@ def _load_telemetry(
         raws[4] = int_map(maps, X_SCORE, f.stroke_score_q24[r, leg])
         raws[5] = f.stroke_tick[r, leg] & 0xFFFF
         raws[6] = count & 0xFF
-        raws[7] = f.adapt_bin[r] & 7
+        raws[7] = _table_bin(f, r)
         _push_message(q, lay, r, M_STROKE, raws, data, KIND_TELEMETRY)

@@ -478,7 +478,10 @@ def test_gait_status_shows_the_modes_changes_with_the_same_seq() -> None:
     (before,) = _gait_status(k.tick(100))
     assert set(before.values()) == {0} and len(before) == 8
     f.active_seq[0], f.gait_raws[0], f.gait_gen[0] = 7, [1100, -500, 450, 800], 1
-    f.adapt_on[0] = 0
+    f.adapt_on[0], f.adapt_bin[0] = 1, -1  # entered, no entry chosen yet
+    (entered,) = _gait_status(k.tick(150))
+    assert (entered["GaitAdaptive"], entered["GaitTableBin"]) == (1, 0)
+    f.adapt_on[0], f.adapt_bin[0] = 0, 3
     (host,) = _gait_status(k.tick(200))
     assert host == {"ActiveThetaS": 1100, "ActiveTheta0": -500, "ActiveDutyCycle": 450,
                     "ActiveOmega": 800, "GaitAdaptive": 0, "GaitTableBin": 3,
