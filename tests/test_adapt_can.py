@@ -508,3 +508,26 @@ def test_the_emulator_sends_load_telem_and_stroke_events(board: Board) -> None:
     board.emu.step(50)
     strokes = _load([(0, m) for m in board.frames()], 2)
     assert [(v["StrokeLeg"], v["StrokeCount"], v["GroundClass"]) for _, v in strokes] == [(3, 7, 2)]
+
+
+def test_gait_status_shows_the_mode_entered_and_left_over_the_bus(board: Board) -> None:
+    board.run()
+
+    def status_after(ticks: int) -> dict[str, int]:
+        board.frames()
+        board.emu.step(ticks)
+        return _gait_status(board.frames())[-1]
+
+    before = status_after(100)
+    assert (before["GaitAdaptive"], before["ActiveGaitSeq"]) == (0, 1)
+    assert board.adapt(ENTER)["Result"] == RC.ACCEPTED
+    inside = status_after(100)
+    assert inside["GaitAdaptive"] == 1 and inside["ActiveGaitSeq"] == 1
+    assert board.adapt(LEAVE)["Result"] == RC.ACCEPTED
+    left = status_after(100)
+    assert left["GaitAdaptive"] == 0 and left["ActiveGaitSeq"] == 1
+    # the gait shown is the host's again, and every change in between was counted
+    assert [left[n] for n in ("ActiveThetaS", "ActiveTheta0", "ActiveDutyCycle")] == [
+        GAIT["ThetaS"], GAIT["Theta0"], GAIT["DutyCycle"],
+    ]  # fmt: skip
+    assert (left["GaitChanges"] - before["GaitChanges"]) % 256 == int(board.fw.gait_gen[0]) - 1
