@@ -479,19 +479,19 @@ def test_gait_status_shows_the_modes_changes_with_the_same_seq() -> None:
     assert set(before.values()) == {0} and len(before) == 8
     f.active_seq[0], f.gait_raws[0], f.gait_gen[0] = 7, [1100, -500, 450, 800], 1
     f.adapt_on[0], f.adapt_bin[0] = 1, -1  # entered, no entry chosen yet
-    (entered,) = _gait_status(k.tick(150))
+    (entered,) = _gait_status(k.tick(200))
     assert (entered["GaitAdaptive"], entered["GaitTableBin"]) == (1, 0)
     f.adapt_on[0], f.adapt_bin[0] = 0, 3
-    (host,) = _gait_status(k.tick(200))
+    (host,) = _gait_status(k.tick(300))
     assert host == {"ActiveThetaS": 1100, "ActiveTheta0": -500, "ActiveDutyCycle": 450,
                     "ActiveOmega": 800, "GaitAdaptive": 0, "GaitTableBin": 3,
                     "ActiveGaitSeq": 7, "GaitChanges": 1}  # fmt: skip
     # the mode's own change: same seq, a new gait_gen
     f.gait_raws[0], f.gait_gen[0], f.adapt_on[0], f.adapt_bin[0] = [1000, -400, 500, 800], 258, 1, 5
-    (mode,) = _gait_status(k.tick(300))
+    (mode,) = _gait_status(k.tick(400))
     assert mode == host | {"ActiveThetaS": 1000, "ActiveTheta0": -400, "ActiveDutyCycle": 500,
                            "GaitAdaptive": 1, "GaitTableBin": 5, "GaitChanges": 2}  # fmt: skip
-    assert _gait_status(k.tick(301)) == []  # 10 Hz, not every tick
+    assert _gait_status(k.tick(401)) == []  # 10 Hz, not every tick
 
 
 # ---- end to end: the emulator's compiled loop ---------------------------------------------------
