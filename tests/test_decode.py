@@ -21,7 +21,8 @@ from host_tools.logs import messages as M
 BOARD = [m for m in D.DB.messages if m.senders != ["HOST"]]
 COMMANDS = [m for m in D.DB.messages if m.senders == ["HOST"]]
 #: signals whose record field is an enumeration
-ENUMS = {"Result": ResultCode, "AckState": State, "State": State, "BoardState": State}
+ENUMS = {"Result": ResultCode, "AckState": State, "State": State, "BoardState": State,
+         "GroundClass": M.GroundClass}  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -38,6 +39,14 @@ ENUMS = {"Result": ResultCode, "AckState": State, "State": State, "BoardState": 
         ("BOARD_INFO", "CfgMaxLegSpeed", "max_leg_speed"),
         ("BOARD_INFO", "SessionNonce", "nonce"),
         ("BENCH_BODY", "BenchPosition", "position"),
+        ("GAIT_STATUS", "GaitChanges", "changes"),
+        ("GAIT_STATUS", "GaitTableBin", "table_bin"),
+        ("LOAD_TELEM", "LoadTickLo1", "tick_lo"),  # the page's number: dropped
+        ("LOAD_TELEM", "LoadTorque0", "torque_0"),  # leg 0 on page 0: a leg's number, kept
+        ("LOAD_TELEM", "LoadPhase4", "phase_4"),
+        ("LOAD_TELEM", "GroundClass", "ground_class"),  # not the keyword "class"
+        ("LOAD_TELEM", "StrokeCount", "count"),
+        ("BOARD_INFO", "SeqAdapt", "seq_adapt"),
     ],
 )
 def test_the_naming_rule(message: str, signal: str, field: str) -> None:
@@ -55,8 +64,11 @@ def _frame(message, data: bytes) -> can.Message:
 @given(data=st.binary(min_size=0, max_size=8))
 def test_a_board_frame_decodes_into_its_record_with_cantools_values(message, data) -> None:
     rec = hp.parse(_frame(message, data))
+    # a message that grew (GAIT_STATUS) reads its shorter frames as cantools' truncated decode
+    shortest = D.min_length(message.name)
+    truncated = shortest is not None and shortest <= len(data) < message.length
     try:
-        want = message.decode(data, decode_choices=False, scaling=True)
+        want = message.decode(data, decode_choices=False, scaling=True, allow_truncated=truncated)
     except DecodeError:
         assert rec is None
         return

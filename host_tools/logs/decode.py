@@ -60,15 +60,19 @@ from host_tools.logs.messages import (
     PAGES,
     PD_LABELS,
     Ack,
+    AdaptSequences,
     Command,
     ConfigPage,
     DeviceInfo,
+    GaitStatus,
+    LoadSample,
     Record,
     Sequences,
     Status,
     fault_flag,
     field_name,
     field_names,
+    page_values,
     snake_case,
 )
 
@@ -141,14 +145,21 @@ class ArrayDecoder:
 
     ``rename`` maps DBC signal names to output names (several multiplexed signals may share
     one, e.g. ``LegAngle0`` .. ``LegAngle5`` -> ``leg_angle``); others keep their DBC name.
+    ``min_length`` [bytes] (default: the message's length) lets a shorter frame of a message
+    that grew decode as cantools' ``allow_truncated=True`` does: the signals it holds whole,
+    the others absent (GAIT_STATUS: 7 bytes before sandbot-4).
     """
 
     def __init__(
-        self, message: cantools.database.can.Message, rename: Mapping[str, str] | None = None
+        self,
+        message: cantools.database.can.Message,
+        rename: Mapping[str, str] | None = None,
+        min_length: int | None = None,
     ) -> None:
         self.name = message.name
         self.frame_id = message.frame_id
-        self.length = message.length  # [bytes]
+        self.length = message.length if min_length is None else min_length  # [bytes]
+        self.full_length = message.length  # [bytes]
         rename = rename or {}
         self._fields = [_field(s, rename.get(s.name, s.name)) for s in message.signals]
         muxers = [s for s in message.signals if s.is_multiplexer]
@@ -173,7 +184,8 @@ class ArrayDecoder:
         """The signals of one frame's ``data`` by output name, None if it does not decode."""
         if len(data) < self.length:
             return None
-        word = int.from_bytes(data[: self.length], "little")
+        have = 8 * min(len(data), self.full_length)  # [bits] of the message the frame holds
+        word = int.from_bytes(data[: self.full_length], "little")
         fields = self._fields
         if self.multiplexer is not None:
             m = self.multiplexer
@@ -183,6 +195,8 @@ class ArrayDecoder:
             fields = selected
         out: dict[str, int | float] = {}
         for f in fields:
+            if f.start + f.length > have:
+                continue  # a short frame of a message that grew: not in it
             raw = (word >> f.start) & ((1 << f.length) - 1)
             if f.signed and raw >> (f.length - 1):
                 raw -= 1 << f.length
@@ -209,6 +223,8 @@ class ArrayDecoder:
             else:
                 v = raw.astype(np.float64) * f.scale + f.offset
             here = ok if f.mux_ids is None or mux is None else ok & np.isin(mux, f.mux_ids)
+            if f.start + f.length > 8 * self.length:  # absent from a frame that short
+                here = here & (8 * np.minimum(length, self.full_length) >= f.start + f.length)
             if f.name in values:  # another multiplexed signal under the same name
                 kind = np.result_type(values[f.name], v)
                 values[f.name] = np.where(here, v, values[f.name]).astype(kind)
@@ -262,8 +278,8 @@ def _fold_device(v: Values, page: str | None) -> Values:
     return v
 
 
-def _sequenced() -> tuple[tuple[str, int], ...]:
-    """(x, msg_type) of every counter page SEQUENCES reports as SeqX and SeqValidX: the
+def _sequenced(page: str) -> tuple[tuple[str, int], ...]:
+    """(x, msg_type) of every counter BOARD_INFO ``page`` reports as SeqX and SeqValidX: the
     command whose counter signal is XSeq."""
     counters = {
         s.name.removesuffix("Seq"): MSG_TYPE[m.name]
@@ -273,22 +289,43 @@ def _sequenced() -> tuple[tuple[str, int], ...]:
         if s.name.endswith("Seq")
     }
     info = DB.get_message_by_name("BOARD_INFO")
-    page = [PAGES["SEQUENCES"]]
-    xs = [s.name.removeprefix("Seq") for s in info.signals if s.multiplexer_ids == page
+    ids = [PAGES[page]]
+    xs = [s.name.removeprefix("Seq") for s in info.signals if s.multiplexer_ids == ids
           and s.name.startswith("Seq") and not s.name.startswith("SeqValid")]  # fmt: skip
     return tuple((snake_case(x), counters[x]) for x in xs)
 
 
-_SEQUENCED = _sequenced()
+#: BOARD_INFO page -> the counters it reports ((x, msg_type): SeqX, SeqValidX)
+_SEQUENCED = {page: _sequenced(page) for page in ("SEQUENCES", "ADAPT")}
+#: the BOARD_INFO page that reports each sequenced command type's counter
+COUNTER_PAGE: dict[int, str] = {t: page for page, xs in _SEQUENCED.items() for _, t in xs}
 
 
 def _fold_sequences(v: Values, page: str | None) -> Values:
     last: dict[int, int | None] = {}
-    for x, msg_type in _SEQUENCED:
+    for x, msg_type in _SEQUENCED[str(page)]:
         seq, valid = v.pop(f"seq_{x}"), v.pop(f"seq_valid_{x}")
         last[msg_type] = int(seq) if valid else None
     v["last"] = last
     return v
+
+
+def _fold_gait(v: Values, page: str | None) -> Values:
+    v.setdefault("changes", None)  # a sandbot-3 frame (7 bytes): no GaitChanges
+    return v
+
+
+#: LOAD_TELEM's per-leg fields: torque_<k>, phase_<k> (k the leg)
+_PER_LEG = ("torque", "phase")
+
+
+def _fold_load(v: Values, page: str | None) -> Values:
+    legs = sorted(int(k.removeprefix("torque_")) for k in v if k.startswith("torque_"))
+    out: Values = {"tick_lo": v["tick_lo"], "legs": tuple(legs)}
+    for name in _PER_LEG:
+        kind = float if name == "torque" else int
+        out[name] = tuple(kind(v[f"{name}_{k}"]) for k in legs)
+    return out
 
 
 #: the record field of each CONFIG command signal -> its host name: page CONFIG_X's CfgY
@@ -309,14 +346,21 @@ def _fold_config(v: Values, page: str | None) -> Values:
 _FOLDS: dict[type, Callable[[Values, str | None], Values]] = {
     Ack: _fold_ack,
     Status: _fold_status,
+    GaitStatus: _fold_gait,
+    LoadSample: _fold_load,
     DeviceInfo: _fold_device,
     Sequences: _fold_sequences,
+    AdaptSequences: _fold_sequences,
     ConfigPage: _fold_config,
 }
 
 
 def _same(x: Any) -> Any:
     return x
+
+
+def _int_or_none(x: Any) -> int | None:
+    return None if x is None else int(x)
 
 
 def _converter(hint: Any) -> Callable[[Any], Any]:
@@ -327,7 +371,7 @@ def _converter(hint: Any) -> Callable[[Any], Any]:
     if hint in (bool, int, float):
         return typing.cast(Callable[[Any], Any], hint)
     if hint == int | None:
-        return int
+        return _int_or_none
     raise TypeError(f"no conversion of a signal to {hint}")
 
 
@@ -363,8 +407,9 @@ def _bind(cls: type[Any]) -> dict[int | None, _Binding]:
     fold = _FOLDS.get(cls)
     muxer = next((names[s.name] for s in message.signals if s.is_multiplexer), None)
     out: dict[int | None, _Binding] = {}
+    pages = page_values(message.name) if getattr(cls, "PAGES", ()) else {}
     for page in getattr(cls, "PAGES", ()) or (None,):
-        mux = None if page is None else PAGES[page]
+        mux = None if page is None else pages[page]
         signals = {names[s.name] for s in message.signals
                    if mux is None or mux in (s.multiplexer_ids or ())}  # fmt: skip
         zeros = dict.fromkeys(signals, 0)
@@ -398,6 +443,15 @@ class _Target:
         return self.bindings[page].build(node, v)
 
 
+def min_length(message: str) -> int | None:
+    """[bytes] the shortest frame of ``message`` its record decodes (None: its length):
+    a message that grew keeps reading the frames of logs recorded before."""
+    for cls in BOARD_RECORDS:
+        if cls.MESSAGE == message and hasattr(cls, "MIN_LENGTH"):
+            return int(cls.MIN_LENGTH)
+    return None
+
+
 def _targets() -> dict[str, _Target]:
     bindings: dict[str, dict[int | None, _Binding]] = {}
     for cls in BOARD_RECORDS:
@@ -405,7 +459,7 @@ def _targets() -> dict[str, _Target]:
     out = {}
     for m in DB.messages:
         bound = bindings.get(m.name, {})
-        decoder = ArrayDecoder(m, field_names(m) if bound else None)
+        decoder = ArrayDecoder(m, field_names(m) if bound else None, min_length(m.name))
         paged = bool(bound) and None not in bound
         muxer = decoder.multiplexer.name if paged and decoder.multiplexer is not None else None
         out[m.name] = _Target(m, decoder, bound, muxer)

@@ -19,7 +19,12 @@ numpy over all samples:
 * the active gait and state at each sample (latest ActiveGaitSeq and State before it in tick
   order; the gait values of a sequence number come from GAIT_STATUS). Without STATUS the
   state is unknown and every sample counts as running (a warning says so); without any
-  ActiveGaitSeq the gait is unknown (-1) -- the plant does not need it.
+  ActiveGaitSeq the gait is unknown (-1) -- the plant does not need it;
+* from LOAD_TELEM (when the log has it): each leg's estimated load torque and its phase
+  (``TelemetryLog.load``) and every finished stroke with its ground class
+  (``TelemetryLog.strokes``); from GAIT_STATUS, the gait in use over time with the adaptive
+  mode's flag, table bin and change count (``TelemetryLog.gait_trace``). A log without
+  them (recorded before sandbot-4, its GAIT_STATUS 7 bytes) reads as before, these empty.
 
 Nothing here depends on the emulator: any log that follows the DBC works, a real robot's too.
 """
@@ -37,8 +42,8 @@ from numpy.typing import NDArray
 from firmware import DBC_PATH
 from firmware.dbc import NODE_BITS, NODE_MASK, database, msg_type_of
 from host_tools.errors import LogReadError, TelemetryError
-from host_tools.logs.decode import ArrayDecoder
-from host_tools.logs.messages import TICK_LO_BITS, field_names, tick_lo_step
+from host_tools.logs.decode import ArrayDecoder, min_length
+from host_tools.logs.messages import LOAD_PAGES, TICK_LO_BITS, field_names, tick_lo_step
 from host_tools.logs.read import FrameArrays, LogHealth, read_frames
 
 SUFFIXES = (".log", ".asc", ".blf", ".csv")
@@ -83,6 +88,57 @@ class LegSamples:
 
 
 @dataclass
+class LoadSamples:
+    """One leg's LOAD_TELEM samples, in tick order, duplicates dropped. Arrays of equal length."""
+
+    tick: NDArray[np.int64]  # full firmware tick
+    t_s: NDArray[np.float64]  # time [s]
+    torque_n_m: NDArray[np.float64]  # estimated external load [N m], leg coordinates
+    phase: NDArray[np.int64]  # 0 air, 1 slow phase in the ground, 2 fast (LOAD_PHASES)
+
+
+def _empty(dtype: type = np.float64) -> NDArray:
+    return np.zeros(0, dtype=dtype)
+
+
+@dataclass
+class Strokes:
+    """Every LOAD_TELEM stroke event (a leg finished a stroke), in tick order. Arrays of equal
+    length; ``ground_class`` holds GroundClass values (0 NO_CONTACT, 1 SOLID, 2 FLUID, 3
+    UNKNOWN)."""
+
+    tick: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+    t_s: NDArray[np.float64] = field(default_factory=_empty)
+    leg: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+    ground_class: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+    resistance_n_m: NDArray[np.float64] = field(default_factory=_empty)  # [N/m]
+    solid_score_n_m: NDArray[np.float64] = field(default_factory=_empty)  # [N m]
+    count: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))  # mod 256
+    table_bin: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+
+
+@dataclass
+class GaitTrace:
+    """Every GAIT_STATUS, in tick order (each at the latest full tick known before it): the
+    gait in use over time, the adaptive mode's flag and table bin, and the board's count of
+    gait changes (-1 where a sandbot-3 frame has none). Arrays of equal length."""
+
+    t_s: NDArray[np.float64] = field(default_factory=_empty)
+    theta_s: NDArray[np.float64] = field(default_factory=_empty)  # [rad]
+    theta_0: NDArray[np.float64] = field(default_factory=_empty)  # [rad]
+    duty: NDArray[np.float64] = field(default_factory=_empty)  # [1]
+    omega: NDArray[np.float64] = field(default_factory=_empty)  # [rad/s]
+    adaptive: NDArray[np.bool_] = field(default_factory=lambda: _empty(np.bool_))
+    table_bin: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+    changes: NDArray[np.int64] = field(default_factory=lambda: _empty(np.int64))
+
+    @property
+    def has_changes(self) -> bool:
+        """Some GAIT_STATUS carried GaitChanges (sandbot-4 and later)."""
+        return bool((self.changes >= 0).any())
+
+
+@dataclass
 class TelemetryLog:
     """Decoded telemetry of one node."""
 
@@ -101,6 +157,15 @@ class TelemetryLog:
     states: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     #: (K, 2) (time [s], body position [m]) of the test bench's BENCH_BODY, in tick order
     bench: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    #: LOAD_TELEM per leg (index = leg 0..5; empty arrays: none in the log)
+    load: list[LoadSamples] = field(default_factory=list)
+    strokes: Strokes = field(default_factory=Strokes)  # LOAD_TELEM stroke events
+    gait_trace: GaitTrace = field(default_factory=GaitTrace)  # GAIT_STATUS over time
+
+    @property
+    def has_load(self) -> bool:
+        """The log holds LOAD_TELEM load samples of this node."""
+        return any(leg.tick.size for leg in self.load)
 
 
 def load_dbc(dbc_path: Path | str = DBC_PATH) -> cantools.database.can.Database:
@@ -126,8 +191,8 @@ def _check_path(path: Path) -> None:
 
 
 #: message kinds read_log decodes, in the code order of ``_Records.kind``
-_KINDS = ("MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM", "BENCH_BODY")
-MOTOR, STATUS, GAIT, CLOCK, BENCH = range(len(_KINDS))
+_KINDS = ("MOTOR_TELEM", "STATUS", "GAIT_STATUS", "CLOCK_TELEM", "BENCH_BODY", "LOAD_TELEM")
+MOTOR, STATUS, GAIT, CLOCK, BENCH, LOAD = range(len(_KINDS))
 _MASK = (1 << TICK_LO_BITS) - 1
 
 
@@ -149,7 +214,7 @@ def _decoders(dbc_path: str) -> tuple[ArrayDecoder, ...]:
     out = []
     for name in _KINDS:
         m = db.get_message_by_name(name)
-        out.append(ArrayDecoder(m, field_names(m)))
+        out.append(ArrayDecoder(m, field_names(m), min_length(name)))
     return tuple(out)
 
 
@@ -180,9 +245,9 @@ def read_log(path: Path | str, node: int = 1, dbc_path: Path | str = DBC_PATH) -
 def _decode(
     path: Path, frames: FrameArrays, node: int, decoders: tuple[ArrayDecoder, ...]
 ) -> tuple[_Records, int]:
-    """The frames of ``node`` that decode as MOTOR_TELEM, STATUS, GAIT_STATUS, CLOCK_TELEM
-    (standard ids, neither error nor remote frames) or BENCH_BODY (the bench's 29-bit id),
-    and how many of the first four did not decode."""
+    """The frames of ``node`` that decode as MOTOR_TELEM, STATUS, GAIT_STATUS, CLOCK_TELEM,
+    LOAD_TELEM (standard ids, neither error nor remote frames) or BENCH_BODY (the bench's
+    29-bit id), and how many of the board's did not decode."""
     ids = frames.can_id
     mine = (ids & NODE_MASK) == node
     bench_type = msg_type_of(decoders[BENCH].frame_id)
@@ -205,7 +270,9 @@ def _decode(
             )
         undecodable += int((~d.ok).sum())
         kind[sel[d.ok]] = k
-        decoded.append((sel[d.ok], {name: v[d.ok] for name, v in d.values.items()}))
+        values = {name: v[d.ok] for name, v in d.values.items()}
+        values |= {f"has_{name}": h[d.ok] for name, h in d.present.items() if not h[d.ok].all()}
+        decoded.append((sel[d.ok], values))
     keep = np.flatnonzero(kind >= 0)  # the records, in log order
     rows = [np.searchsorted(keep, at) for at, _ in decoded]
     return _Records(kind[keep], rows, [v for _, v in decoded]), undecodable
@@ -217,7 +284,7 @@ def _full_ticks(r: _Records) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
     anchored backwards from it. GAIT_STATUS carries none (known False)."""
     n = r.kind.shape[0]
     lo = np.zeros(n, dtype=np.int64)
-    for k, name in ((MOTOR, "tick_lo"), (CLOCK, "tick_lo"), (BENCH, "tick_lo")):
+    for k, name in ((MOTOR, "tick_lo"), (CLOCK, "tick_lo"), (BENCH, "tick_lo"), (LOAD, "tick_lo")):
         lo[r.rows[k]] = r.values[k][name]
     status_tick = np.zeros(n, dtype=np.int64)
     status_tick[r.rows[STATUS]] = r.values[STATUS]["tick"]
@@ -324,6 +391,7 @@ def _reconstruct(path: Path, node: int, r: _Records, undecodable: int) -> Teleme
     b_time = full[r.rows[BENCH]] * period_us * 1e-6
     bench = np.stack([b_time, r.values[BENCH]["position"]], axis=1).reshape(-1, 2)
     bench = bench[np.lexsort((bench[:, 1], bench[:, 0]))].astype(np.float64)
+    load, strokes = _load(r.values[LOAD], full[r.rows[LOAD]], period_us)
     return TelemetryLog(
         path,
         node,
@@ -337,7 +405,59 @@ def _reconstruct(path: Path, node: int, r: _Records, undecodable: int) -> Teleme
         warnings=warnings,
         states=states,
         bench=bench,
+        load=load,
+        strokes=strokes,
+        gait_trace=_gait_trace(r, full, known, period_us),
     )
+
+
+def _load(
+    v: dict[str, NDArray], tick: NDArray[np.int64], period_us: int
+) -> tuple[list[LoadSamples], Strokes]:
+    """Each leg's load samples and the stroke events of the LOAD_TELEM rows ``v`` (their
+    full ``tick``), in tick order; a leg's duplicate ticks dropped."""
+    per_s = period_us * 1e-6
+    page = v["page"].astype(np.int64)
+    times = (tick * per_s).astype(np.float64)
+    legs = []
+    for leg in range(N_LEGS):
+        sel = page == (LOAD_PAGES["LEGS_0_2"] if leg < 3 else LOAD_PAGES["LEGS_3_5"])
+        t, torque = tick[sel], v[f"torque_{leg}"][sel].astype(np.float64)
+        phase = v[f"phase_{leg}"][sel].astype(np.int64)
+        order = np.argsort(t, kind="stable")
+        keep = order[np.concatenate([[True], np.diff(t[order]) > 0])] if t.size else order
+        legs.append(LoadSamples(t[keep], times[sel][keep], torque[keep], phase[keep]))
+    sel = np.flatnonzero(page == LOAD_PAGES["STROKE"])
+    sel = sel[np.argsort(tick[sel], kind="stable")]
+    strokes = Strokes(
+        tick[sel], times[sel], v["leg"][sel].astype(np.int64),
+        v["ground_class"][sel].astype(np.int64), v["resistance"][sel].astype(np.float64),
+        v["solid_score"][sel].astype(np.float64), v["count"][sel].astype(np.int64),
+        v["table_bin"][sel].astype(np.int64),
+    )  # fmt: skip
+    return legs, strokes
+
+
+def _gait_trace(
+    r: _Records, full: NDArray[np.int64], known: NDArray[np.bool_], period_us: int
+) -> GaitTrace:
+    """The GAIT_STATUS rows in tick order, each at the latest full tick known before it."""
+    idx = np.where(known, np.arange(known.shape[0]), -1)
+    np.maximum.accumulate(idx, out=idx)
+    rows = r.rows[GAIT]
+    at = idx[rows]
+    tick = np.where(at >= 0, full[np.clip(at, 0, None)], 0)
+    order = np.argsort(tick, kind="stable")
+    g = r.values[GAIT]
+    changes = g["changes"].astype(np.int64)
+    if "has_changes" in g:  # sandbot-3 frames (7 bytes) among them: no count
+        changes = np.where(g["has_changes"], changes, -1)
+    return GaitTrace(
+        (tick * (period_us * 1e-6)).astype(np.float64)[order], g["theta_s"][order].astype(np.float64),
+        g["theta_0"][order].astype(np.float64), g["duty_cycle"][order].astype(np.float64),
+        g["omega"][order].astype(np.float64), g["adaptive"][order].astype(bool),
+        g["table_bin"][order].astype(np.int64), changes[order],
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
