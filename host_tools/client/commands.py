@@ -13,6 +13,7 @@ host); the DBC holds node 1's ids, other nodes are derived with it.
 
 from __future__ import annotations
 
+import typing
 from typing import Any
 
 import can
@@ -20,11 +21,14 @@ import cantools
 from crccheck.crc import Crc8SaeJ1850
 
 from firmware import dbc
+from firmware.adapt import DEFAULT_STEP_RAWS, FULL_BOX_RAWS
 from firmware.dbc import DBC_PATH, DEFAULT_NODE, NODE_MASK, msg_type_of, node_of
 from firmware.states import Fault, ModeRequest, ResultCode, State
 from host_tools.errors import ProtocolError
-from host_tools.logs.decode import BY_TYPE, DB, MSG_TYPE, parse
+from host_tools.logs.decode import BY_TYPE, COUNTER_PAGE, DB, MSG_TYPE, parse
 from host_tools.logs.messages import (
+    ADAPT_LABELS,
+    ADAPT_PAGES,
     COMM_LABELS,
     GAIT_LABELS,
     LIMITS_LABELS,
@@ -35,7 +39,10 @@ from host_tools.logs.messages import (
 )
 
 __all__ = [
+    "ADAPT_LABELS",
+    "Bounds",
     "COMM_LABELS",
+    "COUNTER_PAGE",
     "DB",
     "DBC_PATH",
     "DEFAULT_NODE",
@@ -291,6 +298,87 @@ def build_config_comm(
     return _encode("CONFIG_COMM", node_id, values, strict, COMM_LABELS, session)
 
 
+Bounds = tuple[float, float]
+#: THE adaptive mode's defaults where :meth:`SandbotClient.set_adaptive
+#: <host_tools.client.sandbot_client.SandbotClient.set_adaptive>` is given no value, in SI:
+#: the box is every gait the firmware accepts (theta_s [rad], theta_0 [rad], d_c) and the
+#: largest change per cycle the firmware's own default; both from ``firmware.adapt``
+#: (FULL_BOX_RAWS, DEFAULT_STEP_RAWS: GAIT_CMD units of 1/1000), so host and board agree
+ADAPT_FULL_BOX: dict[str, Bounds] = {
+    name: (FULL_BOX_RAWS[2 * i] / 1000, FULL_BOX_RAWS[2 * i + 1] / 1000)
+    for i, name in enumerate(("theta_s", "theta_0", "d_c"))
+}
+ADAPT_DEFAULT_STEP: tuple[float, float, float] = (
+    DEFAULT_STEP_RAWS[0] / 1000,  # theta_s [rad]
+    DEFAULT_STEP_RAWS[1] / 1000,  # theta_0 [rad]
+    DEFAULT_STEP_RAWS[2] / 1000,  # d_c
+)
+
+
+def _bounds(name: str, pair: object) -> Bounds:
+    """``pair`` as (lo, hi) floats, else ProtocolError naming ``name``. lo > hi passes: the
+    board refuses it with the variable's code (its rule, one place)."""
+    try:
+        lo, hi = typing.cast(tuple[Any, Any], pair)
+        return float(lo), float(hi)
+    except (TypeError, ValueError):
+        raise ProtocolError(f"{name} must be a (lo, hi) pair of numbers (got {pair!r})") from None
+
+
+def build_adapt_box(
+    theta_s: Bounds,
+    theta_0: Bounds,
+    seq: int,
+    node_id: int = DEFAULT_NODE,
+    strict: bool = True,
+    session: int = 0,
+) -> can.Message:
+    """ADAPT_CMD page THETA_BOX: the adaptive mode's theta_s and theta_0 bounds [rad], each
+    (lo, hi), rounded to 0.001 rad (the d_c bounds in force stay)."""
+    (ts_lo, ts_hi), (t0_lo, t0_hi) = _bounds("theta_s", theta_s), _bounds("theta_0", theta_0)
+    values = {
+        "AdaptPage": ADAPT_PAGES["THETA_BOX"],
+        "AdaptThetaSLo": ts_lo,
+        "AdaptThetaSHi": ts_hi,
+        "AdaptTheta0Lo": t0_lo,
+        "AdaptTheta0Hi": t0_hi,
+        "AdaptSeq": _seq(seq),
+    }
+    return _encode("ADAPT_CMD", node_id, values, strict, ADAPT_LABELS, session)
+
+
+def build_adapt_steps(
+    enable: bool,
+    d_c: Bounds,
+    max_step: tuple[float, float, float],
+    seq: int,
+    node_id: int = DEFAULT_NODE,
+    strict: bool = True,
+    session: int = 0,
+) -> can.Message:
+    """ADAPT_CMD page DUTY_STEPS: the d_c bounds (lo, hi), the largest change per cycle
+    (theta_s [rad], theta_0 [rad], d_c; 0.005 steps) and AdaptEnable (``enable``: enter the
+    mode; False: leave it, the other values only range-checked)."""
+    lo, hi = _bounds("d_c", d_c)
+    try:
+        step_ts, step_t0, step_dc = (float(v) for v in max_step)
+    except (TypeError, ValueError):
+        raise ProtocolError(
+            f"max_step must be three numbers (theta_s [rad], theta_0 [rad], d_c) (got {max_step!r})"
+        ) from None
+    values = {
+        "AdaptPage": ADAPT_PAGES["DUTY_STEPS"],
+        "AdaptDutyLo": lo,
+        "AdaptDutyHi": hi,
+        "AdaptStepThetaS": step_ts,
+        "AdaptStepTheta0": step_t0,
+        "AdaptStepDuty": step_dc,
+        "AdaptEnable": int(bool(enable)),
+        "AdaptSeq": _seq(seq),
+    }
+    return _encode("ADAPT_CMD", node_id, values, strict, ADAPT_LABELS, session)
+
+
 def build_heartbeat(counter: int, node_id: int = DEFAULT_NODE) -> can.Message:
     """HOST_HEARTBEAT (feeds the watchdog)."""
     return _encode("HOST_HEARTBEAT", node_id, {"HeartbeatCounter": counter & 0xFF}, True, {})
@@ -319,7 +407,7 @@ def sent_values(msg: can.Message) -> dict[str, float]:
     rec = parse(msg)
     if not isinstance(rec, Command):
         return {}
-    labels = GAIT_LABELS | PD_LABELS | LIMITS_LABELS | COMM_LABELS
+    labels = GAIT_LABELS | PD_LABELS | LIMITS_LABELS | COMM_LABELS | ADAPT_LABELS
     out: dict[str, float] = {}
     for name, value in rec.signals.items():
         if name in labels:

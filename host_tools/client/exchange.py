@@ -22,14 +22,16 @@ from collections.abc import Iterator
 import can
 
 from host_tools.errors import CommandTimeout
-from host_tools.logs.messages import Ack, ConfigPage, DeviceInfo, Sequences, SessionInfo
+from host_tools.logs.messages import (
+    Ack,
+    AdaptSequences,
+    ConfigPage,
+    DeviceInfo,
+    Sequences,
+    SessionInfo,
+)
 
-InfoRecord = DeviceInfo | Sequences | ConfigPage | SessionInfo
-_PAGE_OF: dict[type, str] = {
-    DeviceInfo: "DEVICE_INFO",
-    Sequences: "SEQUENCES",
-    SessionInfo: "SESSION",
-}
+InfoRecord = DeviceInfo | Sequences | AdaptSequences | ConfigPage | SessionInfo
 #: buses (by class, or a base class) that stamp each frame with this machine's wall clock
 #: when it is put on the bus or received (virtual, socketcan's kernel stamps, the served
 #: bus's server, UDP multicast): their stamps are compared with a query's send time as such.
@@ -170,7 +172,7 @@ class Exchange:
                 waiter.ack = rec
                 waiter.event.set()
             return
-        page = rec.page if isinstance(rec, ConfigPage) else _PAGE_OF[type(rec)]
+        page = rec.page if isinstance(rec, ConfigPage) else type(rec).PAGES[0]
         with self._lock:
             waiting = self._pages.get(page, [])
             offset = self.clock.offset() if waiting else None

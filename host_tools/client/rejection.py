@@ -3,8 +3,9 @@
 The CMD_ACK carries the result, the state the board was in, whether it holds a gait, and
 for some results the limit (LEG_SPEED_TOO_HIGH: MaxLegSpeed) or the refused signal
 (CONFIG_OUT_OF_RANGE, VALUE_OUT_OF_RANGE). :func:`explain` turns that into the sentence an
-operator needs: the allowed range, or the next step (in FAULT: run ``sandbot clear``);
-:func:`rejected` makes it the :class:`~host_tools.errors.CommandRejected` the client raises.
+operator needs: the allowed range, or the next step (in FAULT: run ``sandbot clear``). An
+ADAPT_CMD's range codes name a box bound (lo > hi) or a step, told apart by the page the
+client sent (the ack's ``values``); :func:`rejected` makes it the :class:`~host_tools.errors.CommandRejected` the client raises.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from host_tools.client import frames as hp
 from host_tools.errors import CommandRejected
 
 RC = ResultCode
-_LABELS = hp.GAIT_LABELS | hp.PD_LABELS | hp.LIMITS_LABELS | hp.COMM_LABELS
+_LABELS = hp.GAIT_LABELS | hp.PD_LABELS | hp.LIMITS_LABELS | hp.COMM_LABELS | hp.ADAPT_LABELS
 #: where each mode request is allowed from (firmware.staging.ALLOWED_REQUESTS)
 _ALLOWED_FROM = {
     ModeRequest.IDLE: "IDLE, STAND or FAULT",
@@ -36,11 +37,58 @@ def _range_text(message: str, signal: str) -> str:
     return f"{_LABELS.get(signal, signal)} must be in [{lo:g}, {hi:g}]{unit}"
 
 
+#: ADAPT_CMD: the variable a range code names -> its box bounds' and its step's signals
+_ADAPT_SIGNALS = {
+    RC.THETA_S_OUT_OF_RANGE: ("AdaptThetaSLo", "AdaptThetaSHi", "AdaptStepThetaS"),
+    RC.THETA_0_OUT_OF_RANGE: ("AdaptTheta0Lo", "AdaptTheta0Hi", "AdaptStepTheta0"),
+    RC.DUTY_OUT_OF_RANGE: ("AdaptDutyLo", "AdaptDutyHi", "AdaptStepDuty"),
+}
+
+
+def _explain_adapt(ack: hp.Ack) -> str | None:
+    """ADAPT_CMD's refusals (None: the common words apply): which bound or step, its
+    allowed range, or what the mode needs first. ``ack.values`` (the sent frame) names the
+    page and its values."""
+    r, v = ack.result, ack.values
+    box_page = "theta_s_lo" in v
+    if r in _ADAPT_SIGNALS:
+        lo_sig, hi_sig, step_sig = _ADAPT_SIGNALS[r]
+        lo, hi = _LABELS[lo_sig], _LABELS[hi_sig]
+        step = _range_text("ADAPT_CMD", step_sig)
+        if lo not in v:  # a theta code for page DUTY_STEPS: its step
+            return step
+        low, high, unit = hp.signal_range("ADAPT_CMD", lo_sig)
+        unit = f" {unit}" if unit != "fraction" else ""
+        got = f" (got {v[lo]:g} > {v[hi]:g})" if v[lo] > v[hi] else ""
+        bounds = f"{lo} and {hi} must be in [{low:g}, {high:g}]{unit} with {lo} <= {hi}{got}"
+        if got or r != RC.DUTY_OUT_OF_RANGE:
+            return bounds
+        return f"{bounds}, and {step}"  # d_c's bounds and step share page DUTY_STEPS
+    if r == RC.VALUE_OUT_OF_RANGE and ack.signal is None:
+        return (
+            "the gait in use must lie inside the box: widen the box (theta_s, theta_0, d_c) "
+            "or set a gait inside it first"
+        )
+    if r == RC.WRONG_STATE and ack.state != State.FAULT:
+        if box_page:
+            return (
+                "the box is fixed while the adaptive mode runs: leave the mode first "
+                "(set_adaptive(False)), then set the box and enter again"
+            )
+        return (
+            f"the adaptive mode is entered only in RUN (board in {ack.state.name}), with no "
+            "gait waiting to be applied and the mode not running: `sandbot start` first"
+        )
+    return None
+
+
 def explain(message_name: str, ack: hp.Ack) -> str:
     """What the rejection means and what to do next, in one sentence."""
     r, state = ack.result, ack.state
     if state == State.FAULT and r == RC.WRONG_STATE:
         return "the board is in FAULT: run `sandbot clear` first (then `sandbot start` again)"
+    if message_name == "ADAPT_CMD" and (adapt := _explain_adapt(ack)) is not None:
+        return adapt
     if r == RC.WRONG_STATE:
         if message_name.startswith("CONFIG_"):
             return (

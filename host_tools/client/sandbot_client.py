@@ -1,7 +1,7 @@
 """SandbotClient: drive one SandBot board over any python-can bus.
 
-- Commands (``set_gait``, ``set_mode``, ``start``, ``stop``, ``estop``, ``clear``,
-  ``configure``) block until the board's CMD_ACK with the same message type and sequence
+- Commands (``set_gait``, ``set_adaptive``, ``set_mode``, ``start``, ``stop``, ``estop``,
+  ``clear``, ``configure``) block until the board's CMD_ACK with the same message type and sequence
   counter arrives; they return the :class:`~host_tools.logs.messages.Ack` (its ``values``: the
   command's values as the board holds them, quantised) or raise :class:`CommandRejected`
   (the reason, the board's state and the allowed range or next step) or
@@ -21,7 +21,8 @@
 - ``read_device_info()`` and ``read_config()`` ask the board what it is and what it holds.
 - A background thread sends HOST_HEARTBEAT every ``heartbeat_period_s`` while connected
   (``heartbeat=False`` disables it, e.g. to test the watchdog).
-- Telemetry (MOTOR_TELEM, CLOCK_TELEM) arrives as :class:`TelemetrySample` records with the
+- Telemetry (MOTOR_TELEM, CLOCK_TELEM, LOAD_TELEM's load samples and stroke events)
+  arrives as :class:`TelemetrySample` records with the
   firmware tick unwrapped to a full count (anchored on STATUS.Tick) and converted to
   seconds, in ``client.telemetry`` (a bounded stream; oldest samples go first when full).
 - ``close()`` (or leaving the ``with`` block) stops the heartbeat thread and the notifier; a
@@ -61,15 +62,18 @@ from host_tools.errors import (
 )
 from host_tools.logs.messages import (
     Ack,
+    AdaptSequences,
     ClockSample,
     ConfigPage,
     Counters,
     DeviceInfo,
     GaitStatus,
+    LoadSample,
     MotorSample,
     Sequences,
     SessionInfo,
     Status,
+    StrokeEvent,
 )
 
 __all__ = [
@@ -190,10 +194,12 @@ class SandbotClient(SequencedCommands):
         rec = hp.parse(msg)
         if rec is None or rec.node_id != self.node_id:
             return
-        if isinstance(rec, Ack | DeviceInfo | Sequences | ConfigPage | SessionInfo):
+        if isinstance(
+            rec, Ack | DeviceInfo | Sequences | AdaptSequences | ConfigPage | SessionInfo
+        ):
             self.acks_received += isinstance(rec, Ack)
             self._exchange.answer(rec, msg)
-        elif isinstance(rec, MotorSample | ClockSample):
+        elif isinstance(rec, MotorSample | ClockSample | LoadSample | StrokeEvent):
             tick = self._ticks.unwrap(rec.tick_lo)
             self.last_tick = tick
             self.telemetry.put(

@@ -33,7 +33,14 @@ from host_tools.client import frames as hp
 from host_tools.client.exchange import Exchange, InfoRecord
 from host_tools.client.rejection import rejected
 from host_tools.errors import ClientClosed, CommandTimeout
-from host_tools.logs.messages import Ack, ConfigPage, DeviceInfo, Sequences, SessionInfo
+from host_tools.logs.messages import (
+    Ack,
+    AdaptSequences,
+    ConfigPage,
+    DeviceInfo,
+    Sequences,
+    SessionInfo,
+)
 
 MT = hp.MSG_TYPE
 #: the board accepts a counter up to this far ahead of its last accepted one (1..127)
@@ -76,11 +83,17 @@ class SequencedCommands:
         msg = hp.build_query(*pages, node_id=self.node_id)
         return self._exchange.query(msg, pages, self.ack_timeout_s, 1 + self.retries)
 
-    def read_sequences(self) -> Sequences:
+    def read_sequences(self, msg_type: int | None = None) -> Sequences:
         """The board's last accepted sequence counter per command type, and its state (and
-        its session nonce, read in the same query: this joins the board's boot)."""
-        seqs, info = self._query("SEQUENCES", "SESSION")
+        its session nonce, read in the same query: this joins the board's boot). With
+        ``msg_type`` whose counter another page reports (ADAPT_CMD: page ADAPT), that page
+        is read in the same query and its counter is in ``last`` too."""
+        page = hp.COUNTER_PAGE.get(msg_type, "SEQUENCES") if msg_type is not None else "SEQUENCES"
+        seqs, info, *more = self._query("SEQUENCES", "SESSION", *{page} - {"SEQUENCES"})
         assert isinstance(seqs, Sequences) and isinstance(info, SessionInfo)
+        for extra in more:
+            assert isinstance(extra, AdaptSequences)
+            seqs = dataclasses.replace(seqs, last=seqs.last | extra.last)
         self.session, self.session_info = info.nonce, info
         return seqs
 
@@ -123,7 +136,7 @@ class SequencedCommands:
         has_gait = False
         with self._cmd_lock:
             if self.resync:
-                board = self.read_sequences()
+                board = self.read_sequences(msg_type)
                 has_gait = board.has_gait
                 base = board.next_seq(msg_type)
                 seq = self._past_own_rejections(msg_type, base)
@@ -175,7 +188,7 @@ class SequencedCommands:
             if answer.result in _SESSION_RESULTS and not rejoined:
                 rejoined = True  # the board drew a new nonce: join it, send once more
                 old = self.session
-                base = seq = self.read_sequences().next_seq(msg_type)
+                base = seq = self.read_sequences(msg_type).next_seq(msg_type)
                 if self.session != old or answer.result == ResultCode.BAD_SESSION:
                     msg = build(seq, self.session)
                     continue
@@ -221,6 +234,61 @@ class SequencedCommands:
             "GAIT_CMD",
             lambda seq, ses: hp.build_gait(ts, t0, dc, om, seq, self.node_id, session=ses),
         )
+
+    def set_adaptive(
+        self,
+        enable: bool,
+        *,
+        theta_s: hp.Bounds | None = None,
+        theta_0: hp.Bounds | None = None,
+        d_c: hp.Bounds | None = None,
+        max_step: tuple[float, float, float] | None = None,
+    ) -> Ack:
+        """Enter (``enable``) or leave the board's adaptive gait mode (ADAPT_CMD), as
+        :meth:`set_gait` sends a gait: each page is one command (counter, session, retries),
+        its CMD_ACK returned or :class:`CommandRejected` raised with the ResultCode and the
+        allowed range or next step.
+
+        Entering: with ``theta_s`` or ``theta_0`` given ((lo, hi) [rad]), page THETA_BOX
+        first (the board keeps the theta box in force otherwise); then page DUTY_STEPS with
+        ``d_c`` (lo, hi), ``max_step`` (theta_s [rad], theta_0 [rad], d_c: the largest change
+        per cycle) and AdaptEnable 1. The board takes it only in RUN with the gait in use
+        inside the box (else WRONG_STATE, VALUE_OUT_OF_RANGE); a bound with lo > hi is
+        refused with the variable's code (THETA_S_ / THETA_0_ / DUTY_OUT_OF_RANGE). A theta
+        box accepted is the board's from then on, also when the enable after it is refused.
+        Values not given are ``hp.ADAPT_FULL_BOX`` and ``hp.ADAPT_DEFAULT_STEP``
+        (``host_tools.client.commands``: the full gait ranges, steps 0.2 rad, 0.2 rad,
+        0.05). Every value is range-checked before anything is sent (ProtocolError).
+
+        Leaving (``enable`` False): page DUTY_STEPS with AdaptEnable 0, accepted in every
+        state; the board returns to the last host gait without a step. Bounds and steps
+        are not taken (TypeError): the board ignores them there.
+
+        Returns the last page's ack; its ``values`` hold every value sent (``theta_s_lo``
+        ... ``max_step_d_c``, ``enable``) as the board holds them."""
+        if not isinstance(enable, bool):
+            raise TypeError(f"enable must be True or False (got {enable!r})")
+        given = {"theta_s": theta_s, "theta_0": theta_0, "d_c": d_c, "max_step": max_step}
+        if not enable and any(v is not None for v in given.values()):
+            raise TypeError("set_adaptive(False) leaves the mode: it takes no bounds or steps")
+        box = hp.ADAPT_FULL_BOX
+        steps = max_step if max_step is not None else hp.ADAPT_DEFAULT_STEP
+        dc = d_c if d_c is not None else box["d_c"]
+        node = self.node_id
+
+        def page_1(seq: int, ses: int) -> can.Message:
+            return hp.build_adapt_steps(enable, dc, steps, seq, node, session=ses)
+
+        page_1(0, 0)  # raises ProtocolError before anything is sent
+        sent: dict[str, float] = {}
+        if theta_s is not None or theta_0 is not None:
+            ts = theta_s if theta_s is not None else box["theta_s"]
+            t0 = theta_0 if theta_0 is not None else box["theta_0"]
+            sent = self._command(
+                "ADAPT_CMD", lambda seq, ses: hp.build_adapt_box(ts, t0, seq, node, session=ses)
+            ).values
+        ack = self._command("ADAPT_CMD", page_1)
+        return dataclasses.replace(ack, values=sent | ack.values)
 
     def set_mode(self, request: ModeRequest | int) -> Ack:
         """Request a state transition (ModeRequest)."""

@@ -1,6 +1,6 @@
 """The host client's streams: telemetry samples, and the STATUS tick streams of one node.
 
-MOTOR_TELEM and CLOCK_TELEM carry only the low 16 bits of the firmware tick (``TickLo``);
+MOTOR_TELEM, CLOCK_TELEM and LOAD_TELEM carry only the low 16 bits of the firmware tick (``TickLo``);
 :class:`TickUnwrapper` extends them to a full tick count, anchored on STATUS.Tick (32 bits)
 whenever a STATUS arrives. :class:`SampleStream` is the bounded, thread-safe FIFO of
 timestamped samples the client's receive thread fills and user code drains.
@@ -15,7 +15,15 @@ from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from host_tools.logs.messages import TICK_LO_BITS, ClockSample, MotorSample, Status, unwrap_tick
+from host_tools.logs.messages import (
+    TICK_LO_BITS,
+    ClockSample,
+    LoadSample,
+    MotorSample,
+    Status,
+    StrokeEvent,
+    unwrap_tick,
+)
 
 __all__ = ["TICK_LO_BITS", "SampleStream", "StatusStreams", "TelemetrySample", "TickUnwrapper"]
 
@@ -32,7 +40,7 @@ class TelemetrySample:
     node_id: int
     tick: int  # [ticks] since boot, unwrapped
     time_s: float  # [s] tick * tick period
-    record: MotorSample | ClockSample
+    record: MotorSample | ClockSample | LoadSample | StrokeEvent
 
 
 class TickUnwrapper:
