@@ -206,7 +206,7 @@ def test_device_info_and_configuration_readback(running: Running) -> None:
     with SandbotClient(running.bus()) as c:
         info = c.read_device_info()
         assert (info.firmware_version, info.dbc_version, info.tick_hz) == (
-            firmware.FIRMWARE_VERSION, 3, 1000,
+            firmware.FIRMWARE_VERSION, 4, 1000,  # sandbot-4: ADAPT_CMD, LOAD_TELEM
         )  # fmt: skip
         c.configure_limits(25.0, 0.4, 0.3, 1.5)
         c.wait_status()

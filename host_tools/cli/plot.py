@@ -1,5 +1,8 @@
 """``sandbot plot LOG --out PNG``: leg angles with targets, tracking error, PWM, state and
-body distance of a telemetry log, one panel each (``host_tools.logs.plot``).
+body distance of a telemetry log, one panel each (``host_tools.logs.plot``); a log with
+LOAD_TELEM adds the estimated load per leg with the strokes' ground classes, and the gait in
+use over time when its GAIT_STATUS has the gait changes (``--json``: ``panels``,
+``load_samples_per_leg``, ``strokes``, ``gait_samples``).
 
 Exit codes: 0 written, 1 the log cannot be read or holds no telemetry of the node, 2 usage
 error.
@@ -45,4 +48,7 @@ def cli(log: Path, out: Path, node: int, dpi: int, law_name: str, settings: tupl
     if as_json:
         click.echo(json.dumps(asdict(info)))
     else:
-        click.echo(f"sandbot plot: {out} ({sum(info.samples_per_leg)} leg samples)")
+        load = (
+            f", {sum(info.load_samples_per_leg)} load samples" if info.load_samples_per_leg else ""
+        )
+        click.echo(f"sandbot plot: {out} ({sum(info.samples_per_leg)} leg samples{load})")

@@ -130,9 +130,9 @@ ADAPT_LABELS = {
     "AdaptTheta0Hi": "theta_0_hi",
     "AdaptDutyLo": "d_c_lo",
     "AdaptDutyHi": "d_c_hi",
-    "AdaptStepThetaS": "step_theta_s",
-    "AdaptStepTheta0": "step_theta_0",
-    "AdaptStepDuty": "step_d_c",
+    "AdaptStepThetaS": "max_step_theta_s",
+    "AdaptStepTheta0": "max_step_theta_0",
+    "AdaptStepDuty": "max_step_d_c",
     "AdaptEnable": "enable",
 }
 
