@@ -9,7 +9,8 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -388,6 +389,17 @@ def test_a_refusal_names_the_bound_or_step_and_its_range(
     assert words in text
 
 
+#: [s] failure guard only: how long a wait may take before the test calls it hung
+GUARD_S = 10.0
+
+
+def _until(what: str, done: Callable[[], object]) -> None:
+    deadline = time.monotonic() + GUARD_S
+    while not done():
+        assert time.monotonic() < deadline, f"gave up waiting for {what}"
+        time.sleep(0.02)
+
+
 class Board:
     """The plugin's bench (a real-time board on its own virtual channel) and a client."""
 
@@ -429,6 +441,15 @@ def test_enable_is_refused_outside_run_accepted_in_run_and_disable_accepted_in_i
         c.wait_after(ack)
         assert board.fw.adapt_on[0] == 1
         assert board.fw.adapt_box(0).tolist() == [500, 1500, -500, 500, 200, 800]
+        _until("a GAIT_STATUS showing the mode", lambda: c.gait_status and c.gait_status.adaptive)
+        # the monitor on the same bus sees the mode and the board's load telemetry
+        args = ["monitor", "--once", "--json", "--timeout", "0.5", "--interface", "virtual",
+                "--channel", board.bench.channel]  # fmt: skip
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 0, r.output
+        (node,) = json.loads(r.stdout)["nodes"]
+        assert node["adaptive"]["on"] is True and node["state"] == "RUN"
+        assert all(isinstance(e["load_n_m"], float) for e in node["load"])
         # both pages took a counter of ADAPT_CMD's own, one after the other
         assert c.read_sequences(ADAPT_TYPE).last[ADAPT_TYPE] == ack.seq
         off = c.set_adaptive(False)
