@@ -1,8 +1,10 @@
 """``sandbot record OUT``: the bus to a log file (.log, .asc, .blf or .csv, by suffix).
 
 A live frame count on stderr; Ctrl-C (SIGINT), SIGTERM or ``--duration`` ends the recording
-cleanly: the frames already received are written and the file is closed complete. Read it
-back with ``sandbot speed``, ``sandbot plot``, ``sandbot monitor --replay`` or python-can.
+cleanly: the frames already received are written and the file is closed complete. Every
+frame is kept as received, whatever its message (LOAD_TELEM's load pages and stroke events
+too). Read it back with ``sandbot speed``, ``sandbot plot``, ``sandbot monitor --replay``
+(all three decode LOAD_TELEM and GAIT_STATUS's adaptive fields) or python-can.
 
 Exit codes: 0 recorded (also when interrupted), 1 no bus or a write error, 2 usage error.
 """

@@ -1,3 +1,4 @@
+# over ~450 lines: the layout tables, the frame and array decoders and the record bindings are the one decoder the module doc describes
 """The host's one decoder of SandBot frames, built from the DBC's layout tables.
 
 Every signal of every message (``firmware.dbc``, read with cantools) becomes one row of a

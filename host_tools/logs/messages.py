@@ -1,3 +1,4 @@
+# over ~450 lines: one short record class per DBC message (and page), with the one naming rule they are bound by
 """The typed record of every frame the board sends, one class per DBC message (or per page of
 the multiplexed BOARD_INFO and LOAD_TELEM), the names of signals at the host, and the TickLo
 arithmetic.

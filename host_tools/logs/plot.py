@@ -105,20 +105,8 @@ def plot_log(
         ax_s.step(st[:, 0] * log.tick_period_us * 1e-6, st[:, 1], where="post", color="k", lw=1)
     ax_s.set_yticks([s.value for s in State], [s.name for s in State], fontsize=7)
     ax_s.set_ylabel("state")
-    n_dist = 0
-    try:
-        segments = segments_from_log(log, law)
-    except TelemetryError:
-        segments = []
-    offset = 0.0
-    for seg in segments:
-        ax_d.plot(seg.t_s, 100 * (offset + seg.position_m), color="k", lw=1)
-        offset += seg.segment_distance_m  # the whole segment's travel, not its window's
-        n_dist += int(seg.t_s.size)
-    ax_d.set_ylabel(f"body distance\n[cm] ({law.kind})")
-    strokes: dict[str, int] = {}
-    if "load" in panels:
-        strokes = _load_panel(axes[panels.index("load")], log)
+    n_dist = _distance_panel(ax_d, log, law)
+    strokes = _load_panel(axes[panels.index("load")], log) if "load" in panels else {}
     n_gait = _gait_panel(axes[panels.index("gait")], log) if "gait" in panels else 0
     axes[-1].set_xlabel("firmware time [s]")
     for ax in axes:
@@ -140,6 +128,23 @@ def plot_log(
         strokes,
         n_gait,
     )
+
+
+def _distance_panel(ax: Axes, log: TelemetryLog, law: ForceLaw) -> int:
+    """The body distance the plant computes from the legs, segment after segment; the
+    points drawn."""
+    n_dist = 0
+    try:
+        segments = segments_from_log(log, law)
+    except TelemetryError:
+        segments = []
+    offset = 0.0
+    for seg in segments:
+        ax.plot(seg.t_s, 100 * (offset + seg.position_m), color="k", lw=1)
+        offset += seg.segment_distance_m  # the whole segment's travel, not its window's
+        n_dist += int(seg.t_s.size)
+    ax.set_ylabel(f"body distance\n[cm] ({law.kind})")
+    return n_dist
 
 
 def _load_panel(ax: Axes, log: TelemetryLog) -> dict[str, int]:

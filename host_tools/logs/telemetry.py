@@ -1,3 +1,4 @@
+# over ~450 lines: one log reader; the legs, the load, the strokes and the gait trace are built from the same decoded arrays and ticks
 """A node's telemetry from a recorded log (.log, .asc, .blf, .csv): :func:`read_log`.
 
 The log is read with :func:`host_tools.logs.read.read_frames` (python-can's readers; a malformed
