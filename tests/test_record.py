@@ -45,6 +45,24 @@ def test_record_writes_every_frame(tmp_path: Path, suffix: str) -> None:
     assert [int.from_bytes(m.data, "little") for m in back] == list(range(300))
 
 
+@pytest.mark.parametrize("suffix", [".blf", ".log"])
+def test_a_channel_named_with_a_large_number_records(tmp_path: Path, suffix: str) -> None:
+    # a virtual channel's name ending in 123456: more than a .blf channel's 16 bits
+    ch, out = "record-123456", tmp_path / f"bus{suffix}"
+    with (
+        can.Bus(interface="virtual", channel=ch) as rx,
+        can.Bus(interface="virtual", channel=ch) as tx,
+    ):
+        for m in _frames(20):
+            tx.send(m)
+        stop = threading.Event()
+        stop.set()
+        result = record(rx, out, stop=stop)
+    back = list(can.LogReader(str(out)))
+    assert result.frames == len(back) == 20
+    assert [int.from_bytes(m.data, "little") for m in back] == list(range(20))
+
+
 def test_record_cli_duration_and_bad_suffix(tmp_path: Path) -> None:
     out = tmp_path / "x.log"
     r = CliRunner().invoke(

@@ -41,6 +41,26 @@ def check_suffix(path: Path) -> None:
         )
 
 
+#: the largest channel number a .blf object holds (python-can writes channel + 1, 16 bits)
+_BLF_MAX_CHANNEL = 0xFFFE
+
+
+def _blf_safe(msg: can.Message) -> can.Message:
+    """``msg`` as a .blf file can hold it: a channel whose name ends in a number too large
+    for the format's 16 bits (a virtual channel named ``...-123456``) written as none,
+    rather than the writer failing on it."""
+    number = can.util.channel2int(msg.channel)
+    if number is None or 0 <= number <= _BLF_MAX_CHANNEL:
+        return msg
+    return can.Message(
+        timestamp=msg.timestamp, arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+        is_error_frame=msg.is_error_frame, channel=None, dlc=msg.dlc, data=msg.data,
+        is_fd=msg.is_fd, is_rx=msg.is_rx, bitrate_switch=msg.bitrate_switch,
+        error_state_indicator=msg.error_state_indicator,
+    )  # fmt: skip
+
+
 def record(
     bus: can.BusABC,
     path: Path | str,
@@ -51,7 +71,12 @@ def record(
     """Write every frame of ``bus`` to ``path`` until ``stop``, ``duration_s`` or Ctrl-C."""
     path = Path(path)
     check_suffix(path)
-    writer = can.Logger(str(path))
+    logger = can.Logger(str(path))
+    blf = isinstance(logger, can.BLFWriter)
+
+    def writer(msg: can.Message) -> None:
+        logger(_blf_safe(msg) if blf else msg)
+
     frames = 0
     t0 = time.monotonic()
     next_report = t0 + PROGRESS_S
@@ -77,5 +102,5 @@ def record(
             writer(msg)
             frames += 1
     finally:
-        writer.stop()
+        logger.stop()
     return RecordResult(str(path), frames, time.monotonic() - t0, interrupted)
