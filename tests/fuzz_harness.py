@@ -37,7 +37,7 @@ _channels = itertools.count()
 DRIVEN = {State.STAND, State.RUN, State.STOPPING}
 QUIET = {State.BOOT, State.IDLE, State.FAULT}
 MT = hp.MSG_TYPE
-BOARD_TYPES = set(range(8, 15))
+BOARD_TYPES = set(range(8, 15)) | {16}  # LOAD_TELEM (sandbot-4) is the board's
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,7 @@ def expected_acks(msg: can.Message) -> int:
         return int(msg.dlc != 1)
     if msg_type == MT["BOARD_QUERY"]:
         b = msg.data[0] if msg.dlc else 0
-        return int(msg.dlc != 1 or b == 0 or b & ~0x1F != 0)
+        return int(msg.dlc != 1 or b == 0 or b & ~0x7F != 0)
     return 1
 
 
@@ -118,7 +118,7 @@ def malformed_frame(rng: random.Random) -> Sent:
         m = _command(rng, seq)
         n = rng.choice([d for d in range(9) if d != 8])
         return Sent(_msg(m.arbitration_id, bytes(m.data[:n])), ResultCode.BAD_DLC)
-    msg_type = rng.randrange(15, 128)
+    msg_type = rng.randrange(17, 128)  # 15 ADAPT_CMD, 16 LOAD_TELEM (sandbot-4)
     return Sent(_msg(make_id(msg_type, NODE), rng.randbytes(8)), ResultCode.UNKNOWN_COMMAND)
 
 

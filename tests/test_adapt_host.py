@@ -427,7 +427,7 @@ def test_enable_is_refused_outside_run_accepted_in_run_and_disable_accepted_in_i
         with pytest.raises(CommandRejected, match="WRONG_STATE") as info:
             c.set_adaptive(True)
         assert info.value.reason == ResultCode.WRONG_STATE and info.value.state == State.IDLE
-        assert info.value.message_name == "ADAPT_CMD" and "only in RUN" in info.value.detail
+        assert info.value.message_name == "ADAPT_CMD" and "in RUN or STAND" in info.value.detail
         assert info.value.ack.msg_type == ADAPT_TYPE and not board.fw.adapt_on[0]
         c.run()
         ack = c.set_adaptive(True, theta_s=(0.5, 1.5), theta_0=(-0.5, 0.5), d_c=(0.2, 0.8),

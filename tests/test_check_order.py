@@ -63,7 +63,7 @@ def test_limits_a_held_gait_breaks_outside_idle_are_refused_for_the_speed(emu_ho
     assert a.result == ResultCode.WRONG_STATE
 
 
-@pytest.mark.parametrize("msg_type", [15, 16, 64, 127])
+@pytest.mark.parametrize("msg_type", [17, 64, 127])
 def test_unknown_types_are_acked_within_the_dbc_range(emu_host, msg_type: int) -> None:
     emu, host = emu_host
     msg = can.Message(arbitration_id=make_id(msg_type, 1), data=bytes(8), is_extended_id=False)

@@ -73,17 +73,22 @@ def _lane_problems(batch: dict[str, np.ndarray], lane: int, single: dict) -> lis
     for f in PER_TICK:  # bit-identical, floats included: lanes never interact
         if (m := first_mismatch(f, single[f][:n], batch[f][:, lane])) is not None:
             problems.append(m)
-    # CAN: the lane's frames carry the same bytes in the same order; sharing the bus with the
-    # other lanes can only delay them (node id = low nibble of the arbitration id)
+    # CAN: the lane's frames of each identifier carry the same bytes in the same order;
+    # sharing the bus with the other lanes can only delay them, and a delayed frame may be
+    # overtaken by a lower identifier queued after it (node id = low nibble of the id)
     mine = node_of(batch["can_id"]) == lane + 1
     k = int(mine.sum())
-    for f in ("can_dlc", "can_data"):
-        if not np.array_equal(batch[f][mine], single[f][:k]):
-            problems.append(f"{f} of node {lane + 1} differs")
-    if not np.array_equal(batch["can_id"][mine] - lane, single["can_id"][:k]):
-        problems.append(f"can_id of node {lane + 1} differs")
-    if (batch["can_tick"][mine] < single["can_tick"][:k]).any():
-        problems.append(f"a frame of node {lane + 1} left earlier in the batch")
+    ids = batch["can_id"][mine] - lane
+    for can_id in np.unique(ids):
+        b, s = ids == can_id, single["can_id"] == can_id
+        n_b = int(b.sum())
+        for f in ("can_dlc", "can_data"):
+            if not np.array_equal(batch[f][mine][b], single[f][s][:n_b]):
+                problems.append(f"{f} of node {lane + 1} id 0x{can_id:03X} differs")
+        if n_b > int(s.sum()):
+            problems.append(f"can_id of node {lane + 1}: more 0x{can_id:03X} frames")
+        elif (batch["can_tick"][mine][b] < single["can_tick"][s][:n_b]).any():
+            problems.append(f"a frame of node {lane + 1} left earlier in the batch")
     if k < int((single["can_tick"] < n - 1).sum()):
         problems.append(f"node {lane + 1} sent too few frames in the batch")
     return problems

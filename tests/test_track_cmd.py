@@ -151,12 +151,37 @@ def test_bad_input_is_a_usage_error_naming_the_range(args: list[str], needle: st
     assert "Traceback" not in result.output
 
 
-def test_adaptive_is_refused_until_the_firmware_has_the_mode() -> None:
-    args = ["track", "--track", "phi=0.6:1", "--preset", "hgk", "--adaptive", "--seconds", "1"]
-    result = CliRunner().invoke(main, args)
-    assert result.exit_code == 2, result.output
-    assert "adaptive gait mode" in result.output and "issue 23" in result.output
-    assert result.exception is None or isinstance(result.exception, SystemExit)
+def test_adaptive_run_changes_gait_by_the_ground_and_goes_further_than_the_fixed_gait() -> None:
+    """`--adaptive` from HGK over loose/packed patches: the board reports (GAIT_STATUS) the
+    table's rows as the ground under the legs changes, ends at rest, covers more ground than
+    HGK fixed over the same track, and the batch lane in the mode (`sweep --adaptive`)
+    measures the same run within 2 % (the same firmware and rig; the host's commands only
+    come a few ticks apart)."""
+    from firmware.config import FirmwareConfig
+    from host_tools.studies.sweep import SweepSpec, run_gaits
+
+    spec = "phi=0.58:0.15,phi=0.63:0.15"
+    base = ["track", "--track", spec, "--preset", "hgk", "--seconds", "12", "--json"]
+    fixed = CliRunner().invoke(main, base)
+    adapt = CliRunner().invoke(main, [*base, "--adaptive"])
+    assert fixed.exit_code == 0 and adapt.exit_code == 0, adapt.output
+    f, a = json.loads(fixed.stdout), json.loads(adapt.stdout)
+    assert a["adaptive"] and not f["adaptive"]
+    assert a["final_state"] == "IDLE" and a["at_rest"]
+    rows = {tuple(round(v, 3) for v in row[1:]) for row in FirmwareConfig().adapt_table}
+    seen = [(round(g["theta_s"], 3), round(g["theta_0"], 3), round(g["d_c"], 3))
+            for g in a["gaits_seen"]]  # fmt: skip
+    hgk = PRESETS["hgk"]
+    assert seen[0] == (hgk.theta_s, hgk.theta_0, hgk.d_c)  # it started from the host's gait
+    assert set(seen[1:]) <= rows and len(set(seen[1:])) >= 2  # table rows, loose and packed
+    assert a["gait_changes"] == len(seen) - 1 >= 3
+    assert a["distance_m"] > 1.3 * f["distance_m"]
+    lane = run_gaits(
+        SweepSpec((0.0,), (0.0,), (0.5,), (8.0,), track=parse_track(spec), seconds=12.0,
+                  adaptive=True),
+        np.array([[hgk.theta_s, hgk.theta_0, hgk.d_c, hgk.omega]]),
+    )  # fmt: skip
+    assert lane.speed_m_s[0] == pytest.approx(a["speed_m_s"], rel=0.02)
 
 
 def test_sweep_seconds_measures_as_sandbot_track_does() -> None:

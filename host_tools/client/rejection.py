@@ -76,8 +76,8 @@ def _explain_adapt(ack: hp.Ack) -> str | None:
                 "(set_adaptive(False)), then set the box and enter again"
             )
         return (
-            f"the adaptive mode is entered only in RUN (board in {ack.state.name}), with no "
-            "gait waiting to be applied and the mode not running: `sandbot start` first"
+            f"the adaptive mode is entered in RUN or STAND (board in {ack.state.name}), with "
+            "no gait waiting to be applied and the mode not already on: `sandbot start` first"
         )
     return None
 
