@@ -9,10 +9,13 @@ in RUN, the mode
    without one are left out, and with none the mode waits) and takes two quantiles of them,
    ``adapt_quantiles`` (up, down): the legs cross a boundary one after another, front first,
    and the quantiles say how many must have crossed before the mode moves to firmer (up) or
-   looser (down) ground's row;
-2. moves up to the last row whose edge the up-quantile has passed by ``adapt_hysteresis`` (a
-   fraction), or else down to the row of the down-quantile once it is below the current row's
-   edge by that fraction, so a stroke at an edge does not toggle it;
+   looser (down) ground's row. The defaults (0.6, 0.8) move up once three legs read firmer
+   ground and down once five read looser; up <= down, so the two never hold at once (with
+   up > down, two legs on packed grains and four on loose would move the mode up and down on
+   alternate cycles);
+2. moves up, row by row, past every edge the up-quantile has passed by ``adapt_hysteresis``
+   (a fraction); or else down, row by row, past every edge the down-quantile is below by that
+   fraction; so a reading near an edge does not toggle it;
 3. clips the row's gait to the host's box and moves the running gait toward it by at most the
    host's step per cycle in each of theta_s, theta_0 and d_c (GAIT_CMD units);
 4. quantises the result with integer arithmetic only and applies it through the clock's
@@ -21,7 +24,7 @@ in RUN, the mode
 
 omega is always the host's. The mode only chooses gaits: the watchdog, e-stop, stall, encoder
 jump and every state transition run as without it. It lives in RUN: an enable in STAND arms
-it, and it starts on the tick RUN begins; leaving RUN (a stop, a fault), an ADAPT disable or a
+it, and it starts on the first tick in RUN, before the clock's first step there; leaving RUN (a stop, a fault), an ADAPT disable or a
 new host gait ends it (and disarms it); all but the last switch back to the host's gait
 through the same continuity switch.
 """
@@ -151,13 +154,21 @@ def adapt_enter(f: Records, c: Records, r: int) -> None:
 
 @inlined
 def adapt_leave(f: Records, c: Records, r: int) -> None:
-    """End the mode and switch back to the host's gait with the commanded angles unchanged."""
+    """End the mode and switch back to the host's quantised gait with the commanded angles
+    unchanged (the host's own quantisation: its gait may lie off the GAIT_CMD grid the mode
+    steps on, so equal raws are not enough)."""
     f.adapt_on[r] = 0
-    same = True
     for j in range(4):
-        if f.gait_raws[r, j] != f.host_raws[r, j]:
-            same = False
         f.gait_raws[r, j] = f.host_raws[r, j]
+    same = (
+        c.a0_q24[r] == f.host_gait[r, 0]
+        and c.s_q24[r] == f.host_gait[r, 1]
+        and c.pd_q32[r] == f.host_gait[r, 2]
+        and c.inc_q32[r] == f.host_gait[r, 3]
+        and c.inc_ext[r] == f.host_gait[r, 4]
+        and c.k_slow[r] == f.host_gait[r, 5]
+        and c.k_fast[r] == f.host_gait[r, 6]
+    )
     if same:
         return
     c.a0_q24[r] = f.host_gait[r, 0]
@@ -214,19 +225,20 @@ def _row_of(k: Records, r: int, kq: int) -> int:
 
 @inlined
 def _next_row(k: Records, r: int, k_up: int, k_down: int, current: int) -> int:
-    """The row to steer to from ``current``: up when the ``k_up`` statistic is past the new
-    row's edge by the hysteresis, down when ``k_down`` is below the current row's edge by
-    it (the first decision takes the row of ``k_up`` as it is)."""
-    up = _row_of(k, r, k_up)
+    """The row to steer to from ``current``: up past every further row whose edge the
+    ``k_up`` statistic has passed by the hysteresis; else down past every row whose edge
+    ``k_down`` is below by it (the first decision takes the row of ``k_up`` as it is)."""
     if current < 0:
-        return up
+        return _row_of(k, r, k_up)
     h = k.adapt_hyst[r]
-    if up > current and k_up * 65536 >= k.adapt_k_lo[r, up] * (65536 + h):
-        return up
-    down = _row_of(k, r, k_down)
-    if down < current and k_down * 65536 < k.adapt_k_lo[r, current] * (65536 - h):
-        return down
-    return current
+    row = current
+    while row + 1 < k.adapt_n[r] and k_up * 65536 >= k.adapt_k_lo[r, row + 1] * (65536 + h):
+        row += 1
+    if row != current:
+        return row
+    while row > 0 and k_down * 65536 < k.adapt_k_lo[r, row] * (65536 - h):
+        row -= 1
+    return row
 
 
 @inlined

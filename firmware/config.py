@@ -197,7 +197,7 @@ class FirmwareConfig:
     # the adaptive gait mode (firmware.adapt): rows (k_lo [N/m], theta_s, theta_0, d_c)
     adapt_table: tuple[tuple[float, float, float, float], ...] = DEFAULT_ADAPT_TABLE
     adapt_hysteresis: float = 0.02  # [-] [0, 0.5]: fraction past an edge to change rows
-    adapt_quantiles: tuple[float, float] = (0.8, 0.6)  # [-] (up, down) in [0, 1]: of the legs' k
+    adapt_quantiles: tuple[float, float] = (0.6, 0.8)  # [-] (up, down), 0 <= up <= down <= 1
     consts: FirmwareConstants = field(init=False, repr=False, compare=False)
     #: (kp, kd) were left at None and taken from DEFAULT_GAINS
     gains_from_table: tuple[bool, bool] = field(init=False, repr=False, compare=False)
@@ -410,8 +410,11 @@ def _ground_constants(cfg: FirmwareConfig) -> dict[str, Any]:
         not isinstance(qs, tuple)
         or len(qs) != 2
         or not all(_is_real(v) and 0.0 <= v <= 1.0 for v in qs)
+        or qs[0] > qs[1]
     ):
-        raise _bad("adapt_quantiles", qs, "(up, down), each in [0, 1]")
+        # up > down would let both hold at once (some legs on firmer ground, more on
+        # looser): the mode would move up and down on alternate cycles
+        raise _bad("adapt_quantiles", qs, "(up, down) with 0 <= up <= down <= 1")
     # the fluid load per N/m at the centre of each of the table's angle bins: torque
     # -F R = -k 2 R^2 (cos(b (theta - beta_0)) + 1)
     g = []

@@ -261,7 +261,7 @@ def apply_staged(
         f.config_gen[r] += 1
         s.config[r] = False
     if s.adapt_box[r]:
-        if not f.adapt_on[r]:
+        if not (f.adapt_on[r] or f.adapt_armed[r]):
             for j in range(6):
                 f.adapt_box_raws[r, j] = s.adapt_box_raws[r, j]
         s.adapt_box[r] = False

@@ -266,11 +266,8 @@ class StagingMixin:
             if not (lo <= ra <= rb <= hi):
                 return code
             raws[2 * i], raws[2 * i + 1] = ra, rb
-        if (
-            self._state[r] == _FAULT
-            or self._adapt_on[r]
-            or self.staged.adapt_req[r] == ADAPT_ENABLE
-        ):
+        busy = self._adapt_on[r] or self._adapt_armed[r] or self.staged.adapt_req[r] == ADAPT_ENABLE
+        if self._state[r] == _FAULT or busy:
             return ResultCode.WRONG_STATE
         self.staged.adapt_box_raws[r] = raws
         self.staged.adapt_box[r] = True
@@ -288,8 +285,8 @@ class StagingMixin:
     ) -> ResultCode:
         """Enter (``enable``) or leave the adaptive gait mode at the next tick.
 
-        Entering: in RUN, or in STAND (the mode then starts on the tick RUN begins; a stand
-        or a rest drops it), else WRONG_STATE; with the host's gait inside the box (else
+        Entering: in RUN, or in STAND (the mode then starts before the clock's first step in
+        RUN; a rest drops it), with the mode neither on nor armed, else WRONG_STATE; with the host's gait inside the box (else
         VALUE_OUT_OF_RANGE); ``max_step`` (theta_s [rad], theta_0 [rad], d_c) is the largest
         change per cycle, each in (0, the variable's span] after rounding to GAIT_CMD units
         (else the variable's code); None keeps the last. Leaving is accepted in every state.
@@ -315,7 +312,13 @@ class StagingMixin:
                 steps[i] = raw
         elif not steps.any():
             steps[:] = self._adapt_steps[r]
-        if self._state[r] not in (_RUN, _STAND) or self._st_gait[r] or not self._has_gait[r]:
+        busy = self._adapt_on[r] or self._adapt_armed[r]
+        if (
+            self._state[r] not in (_RUN, _STAND)
+            or self._st_gait[r]
+            or not self._has_gait[r]
+            or busy
+        ):
             return ResultCode.WRONG_STATE
         box = self.adapt_box(r)
         g = self._gait_raws[r]

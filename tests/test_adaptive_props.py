@@ -106,7 +106,7 @@ def configs(draw, omega: float) -> FirmwareConfig:
         tick_hz=draw(st.sampled_from([250, 500])),
         adapt_table=table,
         adapt_hysteresis=draw(st.sampled_from([0.0, 0.02, 0.1]) | st.floats(0.0, 0.5)),
-        adapt_quantiles=(draw(quantile), draw(quantile)),
+        adapt_quantiles=tuple(sorted((draw(quantile), draw(quantile)))),  # up <= down
     )
 
 
@@ -276,11 +276,12 @@ def documented_row(cfg: FirmwareConfig, k_in: np.ndarray, current: int) -> int:
     passed = [i for i, e in enumerate(edges) if i > 0 and k_up * 65536 >= e * (65536 + h)]
     if passed and passed[-1] > current:
         return passed[-1]
-    # else down: to the down-quantile's row once it is below the current row's edge by it
-    down = row_of(k_down)
-    if down < current and k_down * 65536 < edges[current] * (65536 - h):
-        return down
-    return current
+    # else down: below the current row's edge by it, and on past every lower edge it is
+    # below by it
+    row = current
+    while row > 0 and k_down * 65536 < edges[row] * (65536 - h):
+        row -= 1
+    return row
 
 
 @settings(max_examples=25, deadline=None)

@@ -126,9 +126,10 @@ def test_landscape_writes_png_and_reports_peak(
 def test_figures_command_writes_every_figure(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from host_tools.studies import figures
+    from host_tools.studies import figures, figures_adapt
 
     monkeypatch.setattr(figures, "CLOSED_LOOP_GRID", (5, 9))  # the code path, not the detail
+    monkeypatch.setattr(figures_adapt, "SECONDS", 13.5)
     res = CliRunner().invoke(main, ["figures", "--out", str(tmp_path / "figs")])
     assert res.exit_code == 0, res.output
     names = sorted(p.name for p in (tmp_path / "figs").iterdir())
@@ -143,6 +144,7 @@ def test_figures_command_writes_every_figure(
             "closed_loop_cuts.png",
             "speed_vs_omega.png",
             "speed_vs_phi.png",
+            "adaptation_boundary.png",
         ]
     )
     for n in names:

@@ -12,6 +12,7 @@ import pytest
 from host_tools.plant import model
 from host_tools.plant.forces import ANISOTROPIC
 from host_tools.studies import figures as F
+from host_tools.studies import figures_adapt as FA
 from host_tools.studies import figures_ground as G
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -115,9 +116,10 @@ def test_make_all_writes_every_figure(tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.setattr(F, "CLOSED_LOOP_GRID", (5, 9))  # the code paths, not the detail
     monkeypatch.setattr(G, "OMEGA_STEP", 7.0)
     monkeypatch.setattr(G, "CLOSED_LOOP_PHI", (0.605,))
+    monkeypatch.setattr(FA, "SECONDS", 13.5)  # the first loose-to-packed boundary
     paths = F.make_all(tmp_path)
     names = [p.name for p in paths]
-    assert {"speed_vs_omega.png", "speed_vs_phi.png", "speed_vs_duty.png"} <= set(names)
-    assert sorted(names) == sorted(p.name for p in tmp_path.iterdir()) and len(names) == 9
+    assert {"speed_vs_omega.png", "speed_vs_phi.png", "adaptation_boundary.png"} <= set(names)
+    assert sorted(names) == sorted(p.name for p in tmp_path.iterdir()) and len(names) == 10
     for p in paths:
         assert _is_png(p), p

@@ -85,7 +85,7 @@ def cli(
     measured.
 
     The host sets the gait, STAND and RUN over CAN (heartbeats on; with --adaptive, ADAPT_CMD
-    before RUN is reached, so the mode starts on the tick RUN begins), lets the board run
+    before RUN is reached, so the mode starts with RUN, before the clock's first step), lets the board run
     --seconds emulated seconds in RUN, then stops it (the cycle finished, IDLE; a stop ends
     the mode). Measured: the rig's
     body position from the tick the board entered RUN to --seconds later; speed = that

@@ -253,7 +253,7 @@ class SequencedCommands:
         first (the board keeps the theta box in force otherwise); then page DUTY_STEPS with
         ``d_c`` (lo, hi), ``max_step`` (theta_s [rad], theta_0 [rad], d_c: the largest change
         per cycle) and AdaptEnable 1. The board takes it in RUN, or in STAND (the mode then
-        starts on the tick RUN begins), with the gait in use
+        starts with RUN, before the clock's first step), with the gait in use
         inside the box (else WRONG_STATE, VALUE_OUT_OF_RANGE); a bound with lo > hi is
         refused with the variable's code (THETA_S_ / THETA_0_ / DUTY_OUT_OF_RANGE). A theta
         box accepted is the board's from then on, also when the enable after it is refused.

@@ -20,7 +20,10 @@ hatches the gaits the firmware rejects instead of plotting a speed there
 * ``speed_vs_omega.png`` -- speed against omega 2-16 rad/s for HGK, SGK, OPT: the model, the
   model as published and the closed loop;
 * ``speed_vs_phi.png`` -- speed against the packing fraction 0.55-0.64 at omega 8, the
-  paper's phi = 0.605 marked.
+  paper's phi = 0.605 marked;
+* ``adaptation_boundary.png`` -- the firmware's adaptive mode across loose-to-packed
+  boundaries: the gait it runs, the resistance each leg measured, one leg's estimated and
+  true load, the body speed (:mod:`host_tools.studies.figures_adapt`).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from numpy.typing import NDArray  # noqa: E402
 from firmware.states import ResultCode  # noqa: E402
 from host_tools.plant import body, ideal, model  # noqa: E402
 from host_tools.plant.forces import ANISOTROPIC, ISOTROPIC, ForceLaw  # noqa: E402
+from host_tools.studies.figures_adapt import adaptation_figure  # noqa: E402
 from host_tools.studies.figures_ground import (  # noqa: E402
     MARKS,
     MEASURED,
@@ -372,6 +376,7 @@ FIGURES = (
     ("closed_loop_cuts.png", closed_loop_cuts_figure),
     ("speed_vs_omega.png", omega_figure),
     ("speed_vs_phi.png", phi_figure),
+    ("adaptation_boundary.png", adaptation_figure),
 )
 
 

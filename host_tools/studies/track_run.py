@@ -7,7 +7,7 @@ in lockstep with the host's :class:`~host_tools.client.sandbot_client.SandbotCli
 in-process virtual bus, paced and leashed to the host), its rig laid over the track. The
 host does what an operator does: CONFIG_COMM (the demo's long watchdog, heartbeats on all
 along), the gait, RUN (through STAND), with ``adaptive`` the adaptive gait mode (ADAPT_CMD
-while the board stands: the mode starts on the tick RUN begins), S emulated seconds of RUN,
+while the board stands: the mode starts with RUN, before the clock's first step), S emulated seconds of RUN,
 then STOP (the cycle finished, IDLE; the stop ends the mode): no run ends with the robot in
 motion. In the mode the host records every gait GAIT_STATUS reports.
 
