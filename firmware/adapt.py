@@ -3,7 +3,7 @@ ground it measures.
 
 Policy (a table learnt offline, ``FirmwareConfig.adapt_table``): each row is a gait and the
 lowest ground resistance k [N/m] it is for. Once per clock cycle (at the master phase's wrap)
-in RUN, the mode
+in RUN, and the first time on the tick a leg has first measured the ground, the mode
 
 1. sorts the six legs' last measured resistances (``firmware.ground``: ``leg_k_q16``; legs
    without one are left out, and with none the mode waits) and takes two quantiles of them,
@@ -142,7 +142,7 @@ def adapt_arm(f: Records, s: Records, r: int) -> None:
 @inlined
 def adapt_enter(f: Records, c: Records, r: int) -> None:
     """Start the mode (the host's gait is the clock's now): keep the host's gait to return
-    to; the first decision comes at the next cycle wrap."""
+    to; the first decision comes once a leg has measured the ground."""
     _save_gait(f, c, r)
     for j in range(4):
         f.host_raws[r, j] = f.gait_raws[r, j]
@@ -256,12 +256,13 @@ def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool, stand: boo
     if not run:
         adapt_leave(f, c, r)
         return
-    if c.cycle_count[r] == f.adapt_cycle[r]:
+    first = f.adapt_bin[r] < 0  # no decision yet: as soon as a leg has measured the ground
+    if c.cycle_count[r] == f.adapt_cycle[r] and not first:
         return
-    f.adapt_cycle[r] = c.cycle_count[r]
     n = _sorted_k(f, r)
     if n == 0:
         return
+    f.adapt_cycle[r] = c.cycle_count[r]
     k_up = _quantile_k(f, r, n, k.adapt_q_up[r])
     k_down = _quantile_k(f, r, n, k.adapt_q_down[r])
     row = _next_row(k, r, k_up, k_down, f.adapt_bin[r])

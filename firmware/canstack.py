@@ -49,7 +49,6 @@ from firmware import board_info as INFO
 from firmware import can_tx as cantx
 from firmware import codec as P
 from firmware import fixedpoint as FX
-from firmware.adapt import ADAPT_ENABLE
 from firmware.board.can_controller import CanController, Frame
 from firmware.config import ConfigError, Gait
 from firmware.memory import Records
@@ -532,13 +531,7 @@ class CanStack:
                 if not box[2 * i] <= gait[i] <= box[2 * i + 1]:
                     signal = _BOX_SIGNALS[i][0] if i >= first else None  # on this page?
                     return _Outcome(ResultCode.VALUE_OUT_OF_RANGE, signal)
-            staged = fw.staged
-            if (
-                int(fw.state[r]) != State.RUN
-                or staged.gait[r]
-                or fw.adapt_on[r]
-                or staged.adapt_req[r] == ADAPT_ENABLE
-            ):
+            if not fw.adapt_enable_allowed(r):  # the staging API's own state check
                 return _Outcome(ResultCode.WRONG_STATE)
         si = [float(raw * _GAIT_UNIT) for raw in box]
         before = fw.staged[r].copy()  # the lane's parked commands, restored on a refusal

@@ -280,6 +280,15 @@ class StagingMixin:
         src = self.staged.adapt_box_raws if self.staged.adapt_box[r] else self._adapt_box
         return src[r].copy()
 
+    def adapt_enable_allowed(self, robot: int) -> bool:
+        """True if lane ``robot``'s state lets the adaptive mode be entered now: RUN or
+        STAND, a gait held and none parked, the mode neither on nor armed nor an enable
+        parked (the one state check of an enable, the CAN stack's too)."""
+        r = self._robot(robot)
+        on = self._adapt_on[r] or self._adapt_armed[r] or self.staged.adapt_req[r] == ADAPT_ENABLE
+        state_ok = self._state[r] in (_RUN, _STAND) and self._has_gait[r]
+        return bool(state_ok and not self._st_gait[r] and not on)
+
     def stage_adapt(
         self, robot: int, enable: bool, max_step: tuple[float, float, float] | None = None
     ) -> ResultCode:
@@ -312,13 +321,7 @@ class StagingMixin:
                 steps[i] = raw
         elif not steps.any():
             steps[:] = self._adapt_steps[r]
-        busy = self._adapt_on[r] or self._adapt_armed[r]
-        if (
-            self._state[r] not in (_RUN, _STAND)
-            or self._st_gait[r]
-            or not self._has_gait[r]
-            or busy
-        ):
+        if not self.adapt_enable_allowed(r):
             return ResultCode.WRONG_STATE
         box = self.adapt_box(r)
         g = self._gait_raws[r]

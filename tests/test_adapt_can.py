@@ -229,11 +229,21 @@ def test_enter_in_run_stages_the_duty_bounds_steps_and_enable(board: Board) -> N
     assert list(steps) == [200, 100, 50]  # GAIT_CMD units: mrad, mrad, 1/1000
 
 
-@pytest.mark.parametrize("state", [State.IDLE, State.STAND, State.FAULT])
-def test_enter_outside_run_is_wrong_state_and_stages_no_box(board: Board, state: State) -> None:
+def test_enter_in_stand_arms_the_mode(board: Board) -> None:
+    """An enable while the board stands is taken (the mode starts with RUN)."""
     assert board.gait(1)["Result"] == RC.ACCEPTED
-    if state == State.STAND:
-        assert board.mode(ModeRequest.STAND, 1)["Result"] == RC.ACCEPTED
+    assert board.mode(ModeRequest.STAND, 1)["Result"] == RC.ACCEPTED
+    assert board.state == State.STAND
+    ack = board.adapt(ENTER)
+    assert ack["Result"] == RC.ACCEPTED and ack["AckState"] == State.STAND
+    assert board.fw.staged.adapt_req[0] == ADAPT_ENABLE or board.fw.fw.adapt_armed[0] == 1
+
+
+@pytest.mark.parametrize("state", [State.IDLE, State.FAULT])
+def test_enter_outside_run_and_stand_is_wrong_state_and_stages_no_box(
+    board: Board, state: State
+) -> None:
+    assert board.gait(1)["Result"] == RC.ACCEPTED
     if state == State.FAULT:
         board.send(P.ESTOP.frame_id_for(NODE), bytes([9]))
     assert board.state == state
