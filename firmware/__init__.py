@@ -11,6 +11,6 @@ DBC_PATH = Path(__file__).resolve().parent / "data" / "sandbot.dbc"
 
 #: Firmware version (major, minor, patch), reported in BOARD_INFO page DEVICE_INFO; the
 #: package version in pyproject.toml is the same (a test checks it).
-FIRMWARE_VERSION = (0, 3, 0)
+FIRMWARE_VERSION = (0, 4, 0)
 
 __all__ = ["DBC_PATH", "FIRMWARE_VERSION"]

@@ -41,7 +41,7 @@ from firmware.config import (
     THETA_S_MRAD_RANGE,
 )
 from firmware.fixedpoint import ANGLE_ONE, PHASE_ONE, TURN_RAD
-from firmware.jit import inlined
+from firmware.jit import called, inlined
 from firmware.memory import Field, Records
 
 #: the host's box of gaits, GAIT_CMD units: theta_s lo, hi [mrad], theta_0 lo, hi [mrad],
@@ -241,7 +241,7 @@ def _next_row(k: Records, r: int, k_up: int, k_down: int, current: int) -> int:
     return row
 
 
-@inlined
+@called
 def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool, stand: bool) -> None:
     """Tick step 2d (after the stroke classifier, before the clock): an armed mode starts
     in RUN (and is dropped outside STAND and RUN); the mode's decision at each cycle wrap in

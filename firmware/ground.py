@@ -40,7 +40,7 @@ import numpy as np
 from firmware.clock import N_LEGS
 from firmware.config import GROUND_TABLE_SIZE
 from firmware.fixedpoint import ANGLE_ONE
-from firmware.jit import inlined
+from firmware.jit import called, inlined
 from firmware.memory import Field, Records
 
 #: ground classes of a stroke (LOAD_TELEM GroundClass)
@@ -133,7 +133,7 @@ def _finish_stroke(f: Records, k: Records, r: int, leg: int) -> None:
         f.leg_k_q16[r, leg] = k_hat
 
 
-@inlined
+@called
 def step_ground(f: Records, k: Records, c: Records, r: int, running: bool) -> None:
     """Tick step 2c (after the load estimate): each leg's load phase, and its stroke's sums;
     a stroke that ends is classified. ``c``: the clock's state (its commanded segment)."""

@@ -112,6 +112,14 @@ def kernel(fn: F) -> F:
     return numba.njit(**_OPTIONS)(fn)
 
 
+def called(fn: F) -> F:
+    """Compile ``fn`` as a kernel its callers call instead of inlining (numba's IR or LLVM):
+    for a large step run once per tick (the stroke classifier, the adaptive mode), where a
+    call costs little against its own work and inlining it into every tick loop multiplies
+    the compile time."""
+    return numba.njit(**{**_OPTIONS, "forceinline": False})(fn)
+
+
 def inlined(fn: F) -> F:
     """A kernel that numba inlines into its caller before compiling it (``inline="always"``):
     for the steps of the tick, each called from one place.
