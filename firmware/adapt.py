@@ -74,6 +74,7 @@ ADAPT_STATE_FIELDS: tuple[Field, ...] = (
 )
 #: initial values of the mode's state (firmware.core.new_firmware_state)
 ADAPT_INITIAL = {
+    "adapt_bin": -1,  # no row chosen yet
     "adapt_box_raws": np.array(FULL_BOX_RAWS),
     "adapt_step_raws": np.array(DEFAULT_STEP_RAWS),
 }

@@ -293,12 +293,15 @@ def documented_row(cfg: FirmwareConfig, k_in: np.ndarray, current: int) -> int:
 )
 @given(sc=scenarios())
 def test_the_row_follows_the_documented_rule(sc):
-    """At each decision the mode steers to the row of firmware.adapt's rule 2, from the
-    quantiles of the resistances it read."""
+    """At each decision (a cycle wrap, and the first as soon as a leg has measured the
+    ground) the mode steers to the row of firmware.adapt's rule 2, from the quantiles of the
+    resistances it read."""
     rec = run(sc)
     for r in range(len(sc.lanes)):
         current = -1
-        for t in np.flatnonzero(np.diff(rec.decided[:-1, r]) != 0) + 1:
+        at_wrap = np.diff(rec.decided[:-1, r]) != 0  # the decisions at a cycle wrap
+        first = (rec.bin[:-2, r] < 0) & (rec.bin[1:-1, r] >= 0)  # the first, on any tick
+        for t in np.flatnonzero(at_wrap | first) + 1:
             k_in = rec.k_in[t, r]
             if not (k_in > 0).any():  # no reading: the mode waits
                 assert rec.bin[t, r] == current
