@@ -33,7 +33,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from firmware.clock import N_LEGS, clock_switch, leg_speed_ok
+from firmware.clock import (
+    GAIT_FIELDS,
+    N_LEGS,
+    clock_restore_gait,
+    clock_save_gait,
+    clock_switch,
+    ff_scales,
+    leg_speed_ok,
+)
 from firmware.config import (
     ADAPT_TABLE_MAX,
     D_C_MILLI_RANGE,
@@ -50,7 +58,7 @@ FULL_BOX_RAWS = (*THETA_S_MRAD_RANGE, *THETA_0_MRAD_RANGE, *D_C_MILLI_RANGE)
 #: largest change per cycle (theta_s [mrad], theta_0 [mrad], d_c [1/1000]) by default
 DEFAULT_STEP_RAWS = (200, 200, 50)
 #: the number of GAIT fields a stored gait keeps (firmware.clock.GAIT_FIELDS)
-N_GAIT_FIELDS = 7
+N_GAIT_FIELDS = len(GAIT_FIELDS)
 #: halvings of a step that fails the leg-speed limit before the mode stays where it is
 MAX_HALVINGS = 4
 #: the quantiles' unit (FirmwareConfig.adapt_quantiles)
@@ -106,30 +114,11 @@ def _angle_q24(half_mrad: int) -> int:
 
 
 @inlined
-def _load_raws(c: Records, r: int, ts: int, t0: int, dc: int, hz: int) -> None:
-    """Write the gait (theta_s, theta_0 [mrad], d_c [1/1000]) into robot ``r``'s clock
-    fields, integers only; the advance per tick (omega) is kept. The same quantities as
-    ``firmware.clock.quantize_gait`` (within one LSB of its float rounding)."""
-    s = _angle_q24(2 * ts)
-    pd = (dc * PHASE_ONE + 500) // 1000
-    c.s_q24[r] = s
-    c.a0_q24[r] = _angle_q24(2 * t0 - ts)
-    c.pd_q32[r] = pd
-    c.k_slow[r] = (2 * s * hz * ANGLE_ONE + pd) // (2 * pd)
-    c.k_fast[r] = (2 * (ANGLE_ONE - s) * hz * ANGLE_ONE + (PHASE_ONE - pd)) // (
-        2 * (PHASE_ONE - pd)
-    )
-
-
-@inlined
-def _save_gait(f: Records, c: Records, r: int) -> None:
-    f.host_gait[r, 0] = c.a0_q24[r]
-    f.host_gait[r, 1] = c.s_q24[r]
-    f.host_gait[r, 2] = c.pd_q32[r]
-    f.host_gait[r, 3] = c.inc_q32[r]
-    f.host_gait[r, 4] = c.inc_ext[r]
-    f.host_gait[r, 5] = c.k_slow[r]
-    f.host_gait[r, 6] = c.k_fast[r]
+def _quantize_raws(ts: int, t0: int, dc: int) -> tuple[int, int, int]:
+    """(a0, s, pd) of a gait in GAIT_CMD units (theta_s, theta_0 [mrad], d_c [1/1000]) as
+    ANGLE Q24 and PHASE Q32, integers only: the quantities ``firmware.clock.quantize_gait``
+    computes from floats, within one LSB of its rounding."""
+    return _angle_q24(2 * t0 - ts), _angle_q24(2 * ts), (dc * PHASE_ONE + 500) // 1000
 
 
 @inlined
@@ -144,7 +133,7 @@ def adapt_arm(f: Records, s: Records, r: int) -> None:
 def adapt_enter(f: Records, c: Records, r: int) -> None:
     """Start the mode (the host's gait is the clock's now): keep the host's gait to return
     to; the first decision comes once a leg has measured the ground."""
-    _save_gait(f, c, r)
+    clock_save_gait(c, r, f.host_gait[r])
     for j in range(4):
         f.host_raws[r, j] = f.gait_raws[r, j]
     f.adapt_armed[r] = 0
@@ -161,26 +150,8 @@ def adapt_leave(f: Records, c: Records, r: int) -> None:
     f.adapt_on[r] = 0
     for j in range(4):
         f.gait_raws[r, j] = f.host_raws[r, j]
-    same = (
-        c.a0_q24[r] == f.host_gait[r, 0]
-        and c.s_q24[r] == f.host_gait[r, 1]
-        and c.pd_q32[r] == f.host_gait[r, 2]
-        and c.inc_q32[r] == f.host_gait[r, 3]
-        and c.inc_ext[r] == f.host_gait[r, 4]
-        and c.k_slow[r] == f.host_gait[r, 5]
-        and c.k_fast[r] == f.host_gait[r, 6]
-    )
-    if same:
-        return
-    c.a0_q24[r] = f.host_gait[r, 0]
-    c.s_q24[r] = f.host_gait[r, 1]
-    c.pd_q32[r] = f.host_gait[r, 2]
-    c.inc_q32[r] = f.host_gait[r, 3]
-    c.inc_ext[r] = f.host_gait[r, 4]
-    c.k_slow[r] = f.host_gait[r, 5]
-    c.k_fast[r] = f.host_gait[r, 6]
-    clock_switch(c, r, c, r)
-    f.gait_gen[r] += 1
+    if clock_restore_gait(c, r, f.host_gait[r]):
+        f.gait_gen[r] += 1
 
 
 @inlined
@@ -274,17 +245,16 @@ def step_adapt(f: Records, k: Records, c: Records, r: int, run: bool, stand: boo
     t_d = max(box[4], min(box[5], k.adapt_gaits[r, row, 2]))
     c_s, c_0, c_d = f.gait_raws[r, 0], f.gait_raws[r, 1], f.gait_raws[r, 2]
     step = f.adapt_step_raws[r]
-    hz = k.tick_hz[r]
     for h in range(MAX_HALVINGS + 1):
         n_s = c_s + max(-(step[0] >> h), min(step[0] >> h, t_s - c_s))
         n_0 = c_0 + max(-(step[1] >> h), min(step[1] >> h, t_0 - c_0))
         n_d = c_d + max(-(step[2] >> h), min(step[2] >> h, t_d - c_d))
         if n_s == c_s and n_0 == c_0 and n_d == c_d:
             return
-        s_q24 = _angle_q24(2 * n_s)
-        pd = (n_d * PHASE_ONE + 500) // 1000
+        a0, s_q24, pd = _quantize_raws(n_s, n_0, n_d)
         if leg_speed_ok(s_q24, pd, c.inc_q32[r], c.inc_ext[r], k.max_step[r]):
-            _load_raws(c, r, n_s, n_0, n_d, hz)
+            c.a0_q24[r], c.s_q24[r], c.pd_q32[r] = a0, s_q24, pd
+            c.k_slow[r], c.k_fast[r] = ff_scales(s_q24, pd, k.tick_hz[r])
             clock_switch(c, r, c, r)
             f.gait_raws[r, 0], f.gait_raws[r, 1], f.gait_raws[r, 2] = n_s, n_0, n_d
             f.gait_gen[r] += 1

@@ -43,7 +43,7 @@ actual phase increment, ``shift_round(inc_leg * K_seg, 32)`` in SPEED_Q16, with 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
@@ -103,6 +103,9 @@ GAITQ_FIELDS: tuple[str, ...] = GaitQ._fields
 _PHASE_EXT_SCALE = float(PHASE_EXT.scale)
 
 
+#: an integer argument of a kernel that Python calls with ints and numba with int64
+I64 = TypeVar("I64", int, np.int64)
+
 #: one quantised gait: the fields of GaitQ, in order
 GaitFields = tuple[np.int64, np.int64, np.int64, np.int64, np.int64, np.int64, np.int64]
 
@@ -121,11 +124,19 @@ def quantize_gait(
     inc56 = np.int64(np.floor(omega / TURN_RAD * _PHASE_EXT_SCALE / tick_hz + 0.5))
     inc = inc56 >> PHASE_EXT_BITS
     inc_ext = inc56 & PHASE_EXT_MASK
-    hz = np.int64(tick_hz)
-    # K = slope * tick_hz * 2**24 (see module doc); numerators < 2**24 * 10**4 * 2**24 < 2**62
-    k_slow = (2 * s * hz * ANGLE_ONE + pd) // (2 * pd)
-    k_fast = (2 * (ANGLE_ONE - s) * hz * ANGLE_ONE + (PHASE_ONE - pd)) // (2 * (PHASE_ONE - pd))
+    k_slow, k_fast = ff_scales(s, pd, np.int64(tick_hz))
     return a0, s, pd, inc, inc_ext, k_slow, k_fast
+
+
+@inlined
+def ff_scales(s_q24: I64, pd_q32: I64, tick_hz: I64) -> tuple[I64, I64]:
+    """The feed-forward scales (k_slow, k_fast) [FF_SCALE Q32] of a quantised gait:
+    K = slope * tick_hz * 2**24 (see the module doc), rounded half up; the numerators are
+    below 2**24 * 10**4 * 2**24 < 2**62."""
+    k_slow = (2 * s_q24 * tick_hz * ANGLE_ONE + pd_q32) // (2 * pd_q32)
+    rest = PHASE_ONE - pd_q32
+    k_fast = (2 * (ANGLE_ONE - s_q24) * tick_hz * ANGLE_ONE + rest) // (2 * rest)
+    return k_slow, k_fast
 
 
 @inlined
@@ -265,6 +276,33 @@ def clock_switch(c: ClockState, r: int, q: Records, i: int) -> None:
             best = d_c
     c.phase_q32[r] = best
     clock_evaluate(c, r)
+
+
+@kernel
+def clock_save_gait(c: ClockState, r: int, out: np.ndarray) -> None:
+    """Copy robot ``r``'s gait (the GAIT_FIELDS, in order) into ``out`` (7,)."""
+    out[0], out[1], out[2] = c.a0_q24[r], c.s_q24[r], c.pd_q32[r]
+    out[3], out[4] = c.inc_q32[r], c.inc_ext[r]
+    out[5], out[6] = c.k_slow[r], c.k_fast[r]
+
+
+@kernel
+def clock_restore_gait(c: ClockState, r: int, saved: np.ndarray) -> bool:
+    """Switch robot ``r`` (with continuity: :func:`clock_switch`) to the gait
+    :func:`clock_save_gait` wrote into ``saved``; False (nothing done) if it runs it
+    already."""
+    same = (
+        c.a0_q24[r] == saved[0] and c.s_q24[r] == saved[1] and c.pd_q32[r] == saved[2]
+        and c.inc_q32[r] == saved[3] and c.inc_ext[r] == saved[4]
+        and c.k_slow[r] == saved[5] and c.k_fast[r] == saved[6]
+    )  # fmt: skip
+    if same:
+        return False
+    c.a0_q24[r], c.s_q24[r], c.pd_q32[r] = saved[0], saved[1], saved[2]
+    c.inc_q32[r], c.inc_ext[r] = saved[3], saved[4]
+    c.k_slow[r], c.k_fast[r] = saved[5], saved[6]
+    clock_switch(c, r, c, r)
+    return True
 
 
 @kernel

@@ -1,7 +1,8 @@
 """Helpers shared by the stroke-classifier and adaptive-mode tests (issue 23).
 
 Not a test module (pytest collects only ``test_*.py``); the tests import it by name. Two
-benches: the batch rig (the firmware on the plant, :func:`start_batch`) and the board-less
+benches: the batch rig (the firmware on the plant, started by
+:func:`host_tools.studies.adaptation.start_lanes`) and the board-less
 firmware on ideal motors (``core_rig.Rig``, the encoders follow the reference), where the
 classifier's output the mode reads (``leg_k_q16``) is written by the test
 (:func:`set_resistance`).
@@ -18,7 +19,6 @@ from firmware.clock import GAITQ_FIELDS
 from firmware.config import FirmwareConfig, Gait, check_gait_arrays, gaits_to_protocol
 from firmware.fixedpoint import ANGLE_ONE
 from firmware.states import ModeRequest, ResultCode, State
-from host_tools.hil.rig import BatchRig
 
 #: the gaits of the classifier's study: hard-ground kinematics and the adaptive table's
 #: loose-ground (G_l) and packed-ground (G_p) rows
@@ -33,26 +33,6 @@ TRACK = "phi=0.58:0.5,phi=0.63:0.5"
 #: threshold no ideal motor reaches, so every stroke is NO_CONTACT and the classifier never
 #: writes ``leg_k_q16``: the resistances the mode reads are the test's alone.
 IDEAL_CFG = FirmwareConfig(watchdog_timeout_ms=0, stand_speed=8.0, contact_threshold_nm=10.0)
-
-
-def start_batch(rig: BatchRig, gaits: Sequence[Gait], limit: int = 5000) -> int:
-    """Upload ``gaits`` (one per lane), STAND, RUN, one tick per call until every lane runs;
-    returns the ticks run."""
-    fw = rig.firmware
-    n = rig.n_robots
-    g = np.array([[x.theta_s, x.theta_0, x.d_c, x.omega] for x in gaits])
-    assert (fw.stage_gait_arrays(np.arange(n), *g.T, 1) == ResultCode.ACCEPTED).all()
-    rig.run(1, threads=1)
-    for request in (ModeRequest.STAND, ModeRequest.RUN):
-        for r in range(n):
-            assert fw.stage_mode(r, request) == ResultCode.ACCEPTED
-        rig.run(1, threads=1)
-    ticks = 3
-    while (fw.state != State.RUN).any():
-        assert ticks < limit, "a lane never reached RUN"
-        rig.run(1, threads=1)
-        ticks += 1
-    return ticks
 
 
 def start_ideal(rig: Rig, gaits: Sequence[Gait], feed: bool = False, limit: int = 20_000) -> None:

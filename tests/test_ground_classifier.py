@@ -17,12 +17,13 @@ from functools import cache
 
 import numpy as np
 import pytest
-from adaptive_helpers import GAITS, start_batch
+from adaptive_helpers import GAITS
 
 from firmware.config import FirmwareConfig
 from firmware.ground import FLUID, NO_CONTACT, PHASE_AIR, SOLID, UNKNOWN
 from host_tools.hil.rig import BatchRig
 from host_tools.plant.forces import ANISOTROPIC
+from host_tools.studies.adaptation import start_lanes
 
 CFG = FirmwareConfig(watchdog_timeout_ms=0)
 PHIS = (0.58, 0.63)
@@ -54,7 +55,7 @@ def _run(phi: float | None) -> Strokes:
     law = ANISOTROPIC.at_phi(0.6 if phi is None else phi)
     rig = BatchRig(len(GAITS), CFG, law=law, terrain=phi is not None)
     fw = rig.firmware
-    start_batch(rig, list(GAITS.values()))
+    start_lanes(rig, np.array([[g.theta_s, g.theta_0, g.d_c, g.omega] for g in GAITS.values()]))
     rows = []
     for _ in range(TICKS):
         rig.run(1, threads=1)

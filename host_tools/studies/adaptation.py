@@ -62,7 +62,8 @@ def start_lanes(
     step: tuple[float, float, float] | None = None,
 ) -> None:  # fmt: skip
     """Stage each lane's gait (n, 4), STAND and RUN (and the adaptive mode, armed with RUN),
-    and run until every lane is in RUN; ValueError if the firmware refuses a gait."""
+    and run until every lane is in RUN; ValueError if the firmware refuses a gait or a
+    request."""
     fw = rig.firmware
     n = len(gaits)
     lanes = np.arange(n)
@@ -73,9 +74,11 @@ def start_lanes(
     rig.run(1)
     for request in (ModeRequest.STAND, ModeRequest.RUN):
         for r in range(n):
-            fw.stage_mode(r, request)
-            if adaptive and request == ModeRequest.RUN:
-                fw.stage_adapt(r, True, step)
+            code = fw.stage_mode(r, request)
+            if code == ResultCode.ACCEPTED and adaptive and request == ModeRequest.RUN:
+                code = fw.stage_adapt(r, True, step)
+            if code != ResultCode.ACCEPTED:
+                raise ValueError(f"lane {r}: {request.name} refused: {code.name}")
         rig.run(1)
     for _ in range(10_000):
         if (fw.state == int(State.RUN)).all():
