@@ -1,3 +1,4 @@
+# over ~450 lines: the clock and every kernel that touches its gait fields (quantise, load, switch, save and restore), one owner
 """Buehler clock for six legs in two tripods, batched over robots, integers only.
 
 Profile of one leg (leg coordinates, ANGLE_Q24; phase ``p`` in PHASE_Q32, ``P`` = 2**32)::
